@@ -1,0 +1,394 @@
+"""The local consensus QP of one agent, built once in OSQP and then only updated.
+
+Decision vector: for each copy c (c = 0 is the problem's owner in ADMM) the block
+[x_0 .. x_K, u_0 .. u_{K-1}]. The same class serves the centralised reference (every
+copy carries its own cost, no consensus terms) and FC-Opt (one copy plus rows against
+neighbours' fixed predictions), so all methods share cost, constraints and solver.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from agent.models import DynamicsModel
+from swarm.errors import ConfigError
+
+__all__ = ["OsqpSettings", "StageCost", "LocalQP", "QPResult", "collision_normals"]
+
+_OK = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
+
+
+@dataclass(frozen=True)
+class OsqpSettings:
+    """Solver settings, recorded with every run (adaptive_rho_interval fixed for reproducibility)."""
+
+    eps_abs: float = 1e-3
+    eps_rel: float = 1e-3
+    max_iter: int = 100_000
+    adaptive_rho_interval: int = 25
+    check_termination: int = 5
+    scaling: int = 0  # Ruiz scaling off: halves the per-solve time on these problems (docs/performance.md)
+    polish: bool = False
+    warm_starting: bool = True
+
+    def as_kwargs(self) -> dict:
+        return dict(
+            eps_abs=self.eps_abs,
+            eps_rel=self.eps_rel,
+            max_iter=self.max_iter,
+            adaptive_rho_interval=self.adaptive_rho_interval,
+            check_termination=self.check_termination,
+            scaling=self.scaling,
+            polishing=self.polish,
+            warm_starting=self.warm_starting,
+            verbose=False,
+        )
+
+
+@dataclass(frozen=True)
+class StageCost:
+    """J(x, u) = sum_k 1/2 (x_k-g)'Q(x_k-g) + 1/2 u_k'R u_k + 1/2 (x_K-g)'Qf(x_K-g), diagonal weights."""
+
+    goal: np.ndarray
+    q: np.ndarray  # diag of Q, (nx,)
+    r: np.ndarray  # diag of R, (nu,)
+    qf: np.ndarray  # diag of Qf, (nx,)
+
+    def value(self, x: np.ndarray, u: np.ndarray) -> float:
+        e = x - self.goal
+        return float(
+            0.5 * np.sum(e[:-1] ** 2 * self.q) + 0.5 * np.sum(u**2 * self.r) + 0.5 * np.sum(e[-1] ** 2 * self.qf)
+        )
+
+
+@dataclass
+class QPResult:
+    ok: bool
+    status: str
+    iterations: int
+    solve_ms: float
+    x: np.ndarray = field(repr=False)  # (m, K+1, nx)
+    u: np.ndarray = field(repr=False)  # (m, K, nu)
+
+
+def collision_normals(pa: np.ndarray, pb: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Unit normals (pa - pb)/|pa - pb| per knot; where the points coincide, `fallback`."""
+    d = pa - pb
+    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    good = n[..., 0] > 1e-6
+    out = np.where(good[..., None], d / np.maximum(n, 1e-12), fallback)
+    return out
+
+
+class LocalQP:
+    """min 1/2 v'Pv + q'v  s.t.  l <= A v <= u, for m copies of one model over horizon K.
+
+    Rows, in order: initial states, dynamics, input boxes, finite state bounds (k=1..K),
+    pair collision rows n.(p_a - p_b) >= r (k=1..K), fixed-other rows n.p_0 >= b (k=1..K).
+    """
+
+    def __init__(
+        self,
+        model: DynamicsModel,
+        K: int,
+        m: int,
+        costs: dict[int, StageCost],
+        pairs: list[tuple[int, int]],
+        n_fixed: int = 0,
+        settings: OsqpSettings = OsqpSettings(),
+        relin_tol: float = 0.0,
+    ) -> None:
+        if K < 1:
+            raise ConfigError("K", K, ">= 1")
+        if m < 1:
+            raise ConfigError("copies", m, ">= 1")
+        self.model, self.K, self.m = model, K, m
+        self.costs = costs
+        self.pairs = list(pairs)
+        self.n_fixed = n_fixed
+        self.settings = settings
+        self.relin_tol = relin_tol
+        nx, nu = model.nx, model.nu
+        self.nx, self.nu = nx, nu
+        self.nblk = (K + 1) * nx + K * nu
+        self.n = m * self.nblk
+        self.pdim = len(model.pos_idx)
+        self._pos = np.array(model.pos_idx)
+
+        # --- P: diagonal; cost part fixed, penalty part updated -------------------
+        self._p_cost = np.zeros(self.n)
+        self._q_cost = np.zeros(self.n)
+        for c, cost in costs.items():
+            xs, us = self._xsl(c), self._usl(c)
+            qdiag = np.vstack([np.tile(cost.q, (K, 1)), cost.qf[None, :]])  # (K+1, nx)
+            self._p_cost[xs] = qdiag.ravel()
+            self._p_cost[us] = np.tile(cost.r, K)
+            self._q_cost[xs] = (-qdiag * cost.goal[None, :]).ravel()
+        self._rho = np.zeros(m)
+        self._mu = np.zeros(m)
+        self._pen_diag = np.zeros(self.n)
+
+        # --- A in COO, with fixed pattern -------------------------------------------
+        rows: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
+        r0 = 0
+        # initial conditions
+        self._row_init = r0
+        for c in range(m):
+            idx = self._x_index(c, 0)
+            rows.append(r0 + np.arange(nx))
+            cols.append(idx)
+            r0 += nx
+        # dynamics: x_{k+1} - A_k x_k - B_k u_k = c_k
+        if hasattr(model, "pattern"):
+            amask, bmask = model.pattern()
+        else:
+            amask, bmask = model.A != 0, model.B != 0
+        amask = amask | np.eye(nx, dtype=bool)
+        ai, aj = np.nonzero(amask)
+        bi, bj = np.nonzero(bmask)
+        self._ai, self._aj, self._bi, self._bj = ai, aj, bi, bj
+        self._row_dyn = r0
+        dyn_start = sum(len(r) for r in rows)
+        for c in range(m):
+            for k in range(K):
+                base = r0 + k * nx
+                rows += [base + np.arange(nx), base + ai, base + bi]
+                cols += [self._x_index(c, k + 1), self._x_index(c, k)[aj], self._u_index(c, k)[bj]]
+            r0 += K * nx
+        self._dyn_nnz = (nx + len(ai) + len(bi))
+        self._dyn_slice = slice(dyn_start, sum(len(r) for r in rows))
+        # input boxes
+        self._row_inp = r0
+        for c in range(m):
+            rows.append(r0 + np.arange(K * nu))
+            cols.append(self._usl_idx(c))
+            r0 += K * nu
+        # finite state bounds, k=1..K
+        self._sb = np.nonzero(np.isfinite(model.x_min) | np.isfinite(model.x_max))[0]
+        self._row_sb = r0
+        for c in range(m):
+            for k in range(1, K + 1):
+                rows.append(r0 + np.arange(len(self._sb)))
+                cols.append(self._x_index(c, k)[self._sb])
+                r0 += len(self._sb)
+        # collision rows among copies
+        self._row_col = r0
+        col_start = sum(len(r) for r in rows)
+        pd = self.pdim
+        for a, b in self.pairs:
+            for k in range(1, K + 1):
+                rows += [np.full(pd, r0), np.full(pd, r0)]
+                cols += [self._x_index(a, k)[self._pos], self._x_index(b, k)[self._pos]]
+                r0 += 1
+        self._col_slice = slice(col_start, sum(len(r) for r in rows))
+        # fixed-other rows on copy 0
+        self._row_fix = r0
+        fix_start = sum(len(r) for r in rows)
+        for _ in range(n_fixed):
+            for k in range(1, K + 1):
+                rows.append(np.full(pd, r0))
+                cols.append(self._x_index(0, k)[self._pos])
+                r0 += 1
+        self._fix_slice = slice(fix_start, sum(len(r) for r in rows))
+        self.n_rows = r0
+
+        R = np.concatenate(rows)
+        C = np.concatenate(cols)
+        order = np.lexsort((R, C))  # CSC: by column, then row
+        self._order = order
+        self._coo_rows, self._coo_cols = R, C
+        self._vals = np.zeros(len(R))
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(C, minlength=self.n))])
+        self._A_indices = R[order]
+        self._A_indptr = indptr
+
+        # constant values: initial identity, dynamics identity on x_{k+1}, input/state box identity
+        self._fill_constant_values()
+
+        # bounds
+        self.l = np.zeros(self.n_rows)
+        self.u = np.zeros(self.n_rows)
+        ni = K * nu
+        for c in range(m):
+            s = self._row_inp + c * ni
+            self.l[s : s + ni] = np.tile(model.u_min, K)
+            self.u[s : s + ni] = np.tile(model.u_max, K)
+        nsb = len(self._sb) * K
+        for c in range(m):
+            s = self._row_sb + c * nsb
+            self.l[s : s + nsb] = np.tile(model.x_min[self._sb], K)
+            self.u[s : s + nsb] = np.tile(model.x_max[self._sb], K)
+        ncol = (len(self.pairs) + n_fixed) * K
+        self.l[self._row_col : self._row_col + ncol] = -np.inf
+        self.u[self._row_col : self._row_col + ncol] = np.inf
+
+        self._solver: osqp.OSQP | None = None
+        self._q = self._q_cost.copy()
+        self._dirty_P = True
+        self._dirty_A = True
+        self.last_x: np.ndarray | None = None
+
+    # ---- index helpers -----------------------------------------------------------------
+    def _xsl(self, c: int) -> slice:
+        s = c * self.nblk
+        return slice(s, s + (self.K + 1) * self.nx)
+
+    def _usl(self, c: int) -> slice:
+        s = c * self.nblk + (self.K + 1) * self.nx
+        return slice(s, s + self.K * self.nu)
+
+    def _usl_idx(self, c: int) -> np.ndarray:
+        sl = self._usl(c)
+        return np.arange(sl.start, sl.stop)
+
+    def _x_index(self, c: int, k: int) -> np.ndarray:
+        s = c * self.nblk + k * self.nx
+        return np.arange(s, s + self.nx)
+
+    def _u_index(self, c: int, k: int) -> np.ndarray:
+        s = c * self.nblk + (self.K + 1) * self.nx + k * self.nu
+        return np.arange(s, s + self.nu)
+
+    def _fill_constant_values(self) -> None:
+        nx, K, m = self.nx, self.K, self.m
+        v = self._vals
+        v[: m * nx] = 1.0  # initial conditions
+        # dynamics block values are written by set_dynamics; identity part now
+        blk = self._dyn_nnz
+        for c in range(m):
+            for k in range(K):
+                s = self._dyn_slice.start + (c * K + k) * blk
+                v[s : s + nx] = 1.0
+        # input + state-bound identities sit between dynamics and collision entries
+        v[self._dyn_slice.stop : self._col_slice.start] = 1.0
+
+    # ---- data updates ------------------------------------------------------------------
+    def set_dynamics(self, A: np.ndarray, B: np.ndarray, c: np.ndarray, copy: int | None = None) -> None:
+        """Set (A_k, B_k, c_k) for one copy (or all when copy is None): shapes (K,nx,nx), (K,nx,nu), (K,nx)."""
+        nx, K = self.nx, self.K
+        blk = self._dyn_nnz
+        copies = range(self.m) if copy is None else [copy]
+        na = len(self._ai)
+        aval = -A[:, self._ai, self._aj]  # (K, na)
+        bval = -B[:, self._bi, self._bj]
+        for cc in copies:
+            s = self._dyn_slice.start + cc * K * blk
+            block = self._vals[s : s + K * blk].reshape(K, blk)
+            block[:, nx : nx + na] = aval
+            block[:, nx + na :] = bval
+            r = self._row_dyn + cc * K * nx
+            self.l[r : r + K * nx] = c.ravel()
+            self.u[r : r + K * nx] = c.ravel()
+        self._dirty_A = True
+
+    def set_initial_state(self, copy: int, x0: np.ndarray) -> None:
+        r = self._row_init + copy * self.nx
+        self.l[r : r + self.nx] = x0
+        self.u[r : r + self.nx] = x0
+
+    def set_pair_rows(self, normals: np.ndarray, rhs: np.ndarray | float) -> None:
+        """normals (n_pairs, K, pdim) for knots 1..K; rows n.(p_a - p_b) >= rhs."""
+        npairs = len(self.pairs)
+        if npairs == 0:
+            return
+        pd = self.pdim
+        vals = np.empty((npairs, self.K, 2, pd))
+        vals[:, :, 0, :] = normals
+        vals[:, :, 1, :] = -normals
+        vals = vals.ravel()
+        s = self._row_col
+        self.l[s : s + npairs * self.K] = np.broadcast_to(rhs, (npairs, self.K)).ravel()
+        # A re-linearisation that moves no normal by more than relin_tol keeps the
+        # factorisation: the constraint is the same to that precision.
+        old = self._vals[self._col_slice]
+        if self._solver is not None and np.max(np.abs(vals - old)) <= self.relin_tol:
+            return
+        self._vals[self._col_slice] = vals
+        self._dirty_A = True
+
+    def set_fixed_rows(self, normals: np.ndarray, rhs: np.ndarray, active: np.ndarray) -> None:
+        """normals (n_fixed, K, pdim), rhs (n_fixed, K): rows n.p_0,k >= rhs where active, else free."""
+        if self.n_fixed == 0:
+            return
+        self._vals[self._fix_slice] = np.where(active[..., None], normals, 0.0).ravel()
+        s = self._row_fix
+        self.l[s : s + self.n_fixed * self.K] = np.where(active, rhs, -np.inf).ravel()
+        self._dirty_A = True
+
+    def set_penalties(self, rho: np.ndarray, mu: np.ndarray) -> None:
+        """Per-copy consensus penalties; P is refactorised only when they changed."""
+        rho = np.asarray(rho, dtype=float)
+        mu = np.asarray(mu, dtype=float)
+        if np.array_equal(rho, self._rho) and np.array_equal(mu, self._mu) and not self._dirty_P:
+            return
+        self._rho, self._mu = rho.copy(), mu.copy()
+        nxk = (self.K + 1) * self.nx
+        d = np.empty((self.m, self.nblk))
+        d[:, :nxk] = rho[:, None]
+        d[:, nxk:] = mu[:, None]
+        self._pen_diag = d.ravel()
+        self._dirty_P = True
+
+    def set_linear_terms(self, zt: np.ndarray, wt: np.ndarray, y: np.ndarray, lam: np.ndarray) -> None:
+        """q from the consensus terms rho/2|x - z + y/rho|^2 (unscaled duals): q = y - rho z."""
+        nxk = (self.K + 1) * self.nx
+        qc = np.empty((self.m, self.nblk))
+        qc[:, :nxk] = (y - self._rho[:, None, None] * zt).reshape(self.m, -1)
+        qc[:, nxk:] = (lam - self._mu[:, None, None] * wt).reshape(self.m, -1)
+        self._q = self._q_cost + qc.ravel()
+
+    # ---- solve -------------------------------------------------------------------------
+    def _csc(self, diag: np.ndarray) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+        P = sp.csc_matrix((diag, np.arange(self.n), np.arange(self.n + 1)), shape=(self.n, self.n))
+        A = sp.csc_matrix(
+            (self._vals[self._order], self._A_indices, self._A_indptr), shape=(self.n_rows, self.n)
+        )
+        return P, A
+
+    def solve(self, warm: tuple[np.ndarray, np.ndarray] | None = None) -> QPResult:
+        pdiag = self._p_cost + self._pen_diag
+        if self._solver is None:
+            P, A = self._csc(pdiag)
+            self._solver = osqp.OSQP()
+            self._solver.setup(P, self._q, A, self.l, self.u, **self.settings.as_kwargs())
+        else:
+            kw: dict = {"q": self._q, "l": self.l, "u": self.u}
+            if self._dirty_P:
+                kw["Px"] = pdiag.copy()
+            if self._dirty_A:
+                kw["Ax"] = self._vals[self._order]
+            self._solver.update(**kw)
+        self._dirty_P = self._dirty_A = False
+        if warm is not None:
+            self._solver.warm_start(x=warm[0], y=warm[1])
+        res = self._solver.solve()
+        ok = res.info.status_val in _OK and res.x is not None and np.all(np.isfinite(res.x))
+        v = res.x if ok else np.full(self.n, np.nan)
+        if ok:
+            self.last_x = v.copy()
+        xs, us = self.unpack(v)
+        return QPResult(
+            ok=bool(ok),
+            status=str(res.info.status),
+            iterations=int(res.info.iter),
+            solve_ms=1e3 * float(res.info.run_time),
+            x=xs,
+            u=us,
+        )
+
+    def unpack(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        b = v.reshape(self.m, self.nblk)
+        nxk = (self.K + 1) * self.nx
+        return b[:, :nxk].reshape(self.m, self.K + 1, self.nx), b[:, nxk:].reshape(self.m, self.K, self.nu)
+
+    def pack(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return np.concatenate([x.reshape(self.m, -1), u.reshape(self.m, -1)], axis=1).ravel()
+
+    def warm_start_primal(self, x: np.ndarray, u: np.ndarray) -> None:
+        if self._solver is not None:
+            self._solver.warm_start(x=self.pack(x, u))

@@ -1,0 +1,245 @@
+"""Dynamics models: discrete (A, B) or a linearisation about a reference, and input limits.
+
+Every model is x_{k+1} = A_k x_k + B_k u_k + c_k over a horizon; linear models have
+constant A, B and c = 0, the Dubins car is linearised about a reference trajectory.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from swarm.errors import ConfigError
+
+__all__ = [
+    "DynamicsModel",
+    "DoubleIntegrator2D",
+    "DubinsCar",
+    "Drone3D",
+    "make_model",
+    "MODEL_NAMES",
+]
+
+
+class DynamicsModel(Protocol):
+    """What the local QP needs of a robot's dynamics."""
+
+    name: str
+    nx: int
+    nu: int
+    dt: float
+    pos_idx: tuple[int, ...]
+    linear: bool
+
+    @property
+    def u_min(self) -> np.ndarray: ...
+
+    @property
+    def u_max(self) -> np.ndarray: ...
+
+    @property
+    def x_min(self) -> np.ndarray: ...
+
+    @property
+    def x_max(self) -> np.ndarray: ...
+
+    def linearize(self, x_ref: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, c) of shapes (K, nx, nx), (K, nx, nu), (K, nx) about x_ref (K+1, nx), u_ref (K, nu)."""
+        ...
+
+    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The model's own next state (the true dynamics, not a linearisation)."""
+        ...
+
+
+def _check_dt(dt: float) -> None:
+    if not (np.isfinite(dt) and dt > 0):
+        raise ConfigError("dt", dt, "a positive finite number of seconds")
+
+
+class _LinearModel:
+    """Shared code of the time-invariant models (A, B constant, c = 0)."""
+
+    A: np.ndarray
+    B: np.ndarray
+
+    def linearize(self, x_ref: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        K = u_ref.shape[0]
+        A = np.broadcast_to(self.A, (K, *self.A.shape))
+        B = np.broadcast_to(self.B, (K, *self.B.shape))
+        return A, B, np.zeros((K, self.A.shape[0]))
+
+    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return self.A @ x + self.B @ u
+
+
+class DoubleIntegrator2D(_LinearModel):
+    """Planar double integrator, state (px, py, vx, vy), input (ax, ay), exact zero-order hold."""
+
+    name = "double_integrator_2d"
+    nx = 4
+    nu = 2
+    pos_idx = (0, 1)
+    linear = True
+
+    def __init__(self, dt: float = 0.075, a_max: float = 4.0, v_max: float = np.inf) -> None:
+        _check_dt(dt)
+        if not a_max > 0:
+            raise ConfigError("a_max", a_max, "> 0")
+        I2 = np.eye(2)
+        A = np.block([[I2, dt * I2], [np.zeros((2, 2)), I2]])
+        B = np.vstack([0.5 * dt**2 * I2, dt * I2])
+        self.A, self.B = A, B
+        self.dt = dt
+        self.a_max = a_max
+        self.v_max = v_max
+
+    @property
+    def u_min(self) -> np.ndarray:
+        return -np.full(2, self.a_max)
+
+    @property
+    def u_max(self) -> np.ndarray:
+        return np.full(2, self.a_max)
+
+    @property
+    def x_min(self) -> np.ndarray:
+        return np.array([-np.inf, -np.inf, -self.v_max, -self.v_max])
+
+    @property
+    def x_max(self) -> np.ndarray:
+        return np.array([np.inf, np.inf, self.v_max, self.v_max])
+
+
+class Drone3D(_LinearModel):
+    """Linear 3D drone with 9 states and 6 inputs (the paper's dimensions; it cites GCBF+).
+
+    State (p, v, a) in R^9: position, velocity and the acceleration the attitude loop
+    delivers. Input (j, f) in R^6: j is the commanded jerk (the rate at which tilt and
+    collective thrust change the acceleration), f is a small direct force per unit mass
+    acting on the velocity (fast thrust-vector correction). Continuous time
+        p' = v,   v' = a + f,   a' = j,
+    discretised with an exact zero-order hold (the matrix exponential of a nilpotent
+    block is a finite series). The model keeps the acceleration as a state so that the
+    plan is smooth enough for a real attitude controller, and the direct channel f keeps
+    the system responsive; both are bounded separately.
+    """
+
+    name = "drone_3d"
+    nx = 9
+    nu = 6
+    pos_idx = (0, 1, 2)
+    linear = True
+
+    def __init__(self, dt: float = 0.075, j_max: float = 20.0, f_max: float = 2.0, v_max: float = 3.0, a_max: float = 5.0) -> None:
+        _check_dt(dt)
+        I3 = np.eye(3)
+        Z3 = np.zeros((3, 3))
+        A = np.block([[I3, dt * I3, dt**2 / 2 * I3], [Z3, I3, dt * I3], [Z3, Z3, I3]])
+        B = np.block([[dt**3 / 6 * I3, dt**2 / 2 * I3], [dt**2 / 2 * I3, dt * I3], [dt * I3, Z3]])
+        self.A, self.B = A, B
+        self.dt = dt
+        self.j_max, self.f_max, self.v_max, self.a_max = j_max, f_max, v_max, a_max
+
+    @property
+    def u_min(self) -> np.ndarray:
+        return -self.u_max
+
+    @property
+    def u_max(self) -> np.ndarray:
+        return np.array([self.j_max] * 3 + [self.f_max] * 3)
+
+    @property
+    def x_min(self) -> np.ndarray:
+        return -self.x_max
+
+    @property
+    def x_max(self) -> np.ndarray:
+        return np.array([np.inf] * 3 + [self.v_max] * 3 + [self.a_max] * 3)
+
+
+class DubinsCar:
+    """Dubins car with speed state: x = (px, py, theta, v), u = (a, omega).
+
+    Continuous dynamics px' = v cos(theta), py' = v sin(theta), theta' = omega, v' = a,
+    discretised with the explicit Euler step used by the MPC; `linearize` gives the
+    first-order Taylor expansion of that step about a reference (x_ref, u_ref).
+    """
+
+    name = "dubins"
+    nx = 4
+    nu = 2
+    pos_idx = (0, 1)
+    linear = False
+
+    def __init__(
+        self, dt: float = 0.075, a_max: float = 2.0, omega_max: float = 2.0, v_min: float = 0.0, v_max: float = 1.5
+    ) -> None:
+        _check_dt(dt)
+        if not v_max > v_min:
+            raise ConfigError("v_max", v_max, f"> v_min={v_min}")
+        self.dt = dt
+        self.a_max, self.omega_max, self.v_min, self.v_max = a_max, omega_max, v_min, v_max
+
+    @property
+    def u_min(self) -> np.ndarray:
+        return np.array([-self.a_max, -self.omega_max])
+
+    @property
+    def u_max(self) -> np.ndarray:
+        return np.array([self.a_max, self.omega_max])
+
+    @property
+    def x_min(self) -> np.ndarray:
+        return np.array([-np.inf, -np.inf, -np.inf, self.v_min])
+
+    @property
+    def x_max(self) -> np.ndarray:
+        return np.array([np.inf, np.inf, np.inf, self.v_max])
+
+    def pattern(self) -> tuple[np.ndarray, np.ndarray]:
+        """Structural non-zeros of (A_k, B_k), fixed whatever the reference."""
+        amask = np.eye(4, dtype=bool)
+        amask[0, 2] = amask[0, 3] = amask[1, 2] = amask[1, 3] = True
+        bmask = np.zeros((4, 2), dtype=bool)
+        bmask[3, 0] = bmask[2, 1] = True
+        return amask, bmask
+
+    def _f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        th, v = x[..., 2], x[..., 3]
+        return np.stack([v * np.cos(th), v * np.sin(th), u[..., 1], u[..., 0]], axis=-1)
+
+    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return x + self.dt * self._f(x, u)
+
+    def linearize(self, x_ref: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        K = u_ref.shape[0]
+        xr = x_ref[:K]
+        th, v = xr[:, 2], xr[:, 3]
+        dt = self.dt
+        A = np.tile(np.eye(4), (K, 1, 1))
+        A[:, 0, 2] = -dt * v * np.sin(th)
+        A[:, 0, 3] = dt * np.cos(th)
+        A[:, 1, 2] = dt * v * np.cos(th)
+        A[:, 1, 3] = dt * np.sin(th)
+        B = np.zeros((K, 4, 2))
+        B[:, 3, 0] = dt
+        B[:, 2, 1] = dt
+        f_ref = self.step(xr, u_ref)
+        c = f_ref - np.einsum("kij,kj->ki", A, xr) - np.einsum("kij,kj->ki", B, u_ref)
+        return A, B, c
+
+
+MODEL_NAMES = ("double_integrator_2d", "dubins", "drone_3d")
+
+
+def make_model(name: str, dt: float) -> DynamicsModel:
+    """The model called `name` with its default limits."""
+    if name == "double_integrator_2d":
+        return DoubleIntegrator2D(dt)
+    if name == "dubins":
+        return DubinsCar(dt)
+    if name == "drone_3d":
+        return Drone3D(dt)
+    raise ConfigError("model", name, f"one of {', '.join(MODEL_NAMES)}")
