@@ -8,6 +8,7 @@ neighbours' fixed predictions), so all methods share cost, constraints and solve
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -351,6 +352,8 @@ class LocalQP:
         return P, A
 
     def solve(self, warm: tuple[np.ndarray, np.ndarray] | None = None) -> QPResult:
+        """Update what changed, solve warm-started; solve_ms is the wall time of this call."""
+        t0 = time.perf_counter()
         pdiag = self._p_cost + self._pen_diag
         if self._solver is None:
             P, A = self._csc(pdiag)
@@ -366,7 +369,7 @@ class LocalQP:
         self._dirty_P = self._dirty_A = False
         if warm is not None:
             self._solver.warm_start(x=warm[0], y=warm[1])
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         ok = res.info.status_val in _OK and res.x is not None and np.all(np.isfinite(res.x))
         v = res.x if ok else np.full(self.n, np.nan)
         if ok:
@@ -376,7 +379,7 @@ class LocalQP:
             ok=bool(ok),
             status=str(res.info.status),
             iterations=int(res.info.iter),
-            solve_ms=1e3 * float(res.info.run_time),
+            solve_ms=1e3 * (time.perf_counter() - t0),
             x=xs,
             u=us,
         )

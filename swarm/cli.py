@@ -1,0 +1,155 @@
+"""The `swarm` command line: plan, bench (and, registered from other modules, up/agent/...)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+try:  # typer >= 0.2x vendors click
+    from typer._click import exceptions as _cx
+except ImportError:  # pragma: no cover - older typer on top of click
+    from click import exceptions as _cx
+
+from swarm.errors import ConfigError, SwarmError
+
+__all__ = ["app", "main"]
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Delay-aware distributed multi-robot motion planning (DA-ADMM) and its baselines.",
+)
+
+METHOD_HELP = "da (delay-aware), lb (lower-bound), fp (fixed penalty), rb (residual balancing), fc (fixed-constraint), central (joint QP reference)"
+
+
+def _check_range(name: str, value, lo=None, hi=None, lo_open=False, allowed: str | None = None) -> None:
+    bad = (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi)
+    if bad:
+        raise ConfigError(name, value, allowed or f"[{lo}, {hi}]")
+
+
+@app.command()
+def plan(
+    agents: int = typer.Option(8, "--agents", "-n", help="Number of robots on the circle (>= 2)."),
+    method: str = typer.Option("da", "--method", "-m", help=METHOD_HELP),
+    delay_prob: float = typer.Option(0.0, "--delay-prob", help="Probability in [0, 1] that a message is delayed, per link, round and iteration."),
+    max_delay: int = typer.Option(2, "--max-delay", help="Largest delay in iterations (1 <= d_max < K); delays are uniform on 1..d_max."),
+    drop_prob: float = typer.Option(0.0, "--drop-prob", help="Probability in [0, 1] that a message is lost (beyond the paper)."),
+    seed: int = typer.Option(0, "--seed", help="Seed (>= 0) of the delay realisation and the start jitter."),
+    iterations: int = typer.Option(30, "--iterations", help="ADMM iterations (>= 1)."),
+    sqp_steps: int = typer.Option(5, "--sqp-steps", help="Re-linearisations of the collision constraints per iteration (>= 1)."),
+    global_update: str = typer.Option("full", "--global-update", help="'full' = sum(y + rho x)/sum(rho) (default), 'avg' = the paper's weighted average."),
+    margin: Optional[float] = typer.Option(None, "--margin", help="Collision margin over r_min in metres (>= 0); default: the shared configuration."),
+    neighbourhood: Optional[int] = typer.Option(None, "--neighbourhood", help="k nearest agents (self included) instead of all agents."),
+    out: Path = typer.Option(None, "--out", "-o", help="Output folder for summary.json and trajectories.npz (default recordings/plan-<method>-<seed>)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only the output paths."),
+) -> None:
+    """Plan the circle swap once (trajectory optimisation) in the in-process engine."""
+    from agent.admm import ADMMConfig
+    from agent.policies import METHODS
+    from bridge.delay import DelayConfig
+    from sim.scenarios.trajopt import CircleSwapConfig
+    from swarm.plan import PlanConfig, run_plan, write_outputs
+    from swarm.shared_params import SHARED
+
+    if method not in METHODS:
+        raise ConfigError("--method", method, f"one of {', '.join(METHODS)}")
+    _check_range("--agents", agents, 2, None, allowed=">= 2")
+    _check_range("--delay-prob", delay_prob, 0.0, 1.0)
+    _check_range("--drop-prob", drop_prob, 0.0, 1.0)
+    _check_range("--seed", seed, 0, None, allowed="an integer >= 0")
+    _check_range("--iterations", iterations, 1, None, allowed=">= 1")
+    _check_range("--sqp-steps", sqp_steps, 1, None, allowed=">= 1")
+    if global_update not in ("full", "avg"):
+        raise ConfigError("--global-update", global_update, "'full' or 'avg'")
+    K = SHARED.scenario.K
+    _check_range("--max-delay", max_delay, 1 if delay_prob > 0 else 0, K - 1, allowed=f"{1 if delay_prob > 0 else 0} <= max_delay < K={K}")
+    if margin is not None:
+        _check_range("--margin", margin, 0.0, None, allowed=">= 0")
+    if neighbourhood is not None:
+        _check_range("--neighbourhood", neighbourhood, 1, agents, allowed=f"1..{agents}")
+    delay = DelayConfig(delay_prob, max_delay, drop_prob, seed)
+    sc = CircleSwapConfig(**{**SHARED.scenario_kwargs(), "n_agents": agents, "neighbourhood": neighbourhood})
+    admm = ADMMConfig(
+        **{
+            **SHARED.admm_kwargs(),
+            "method": method,
+            "d_max": delay.d_max,
+            "sqp_steps": sqp_steps,
+            "global_update": global_update,
+            "r_min": sc.r_min,
+            **({"margin": margin} if margin is not None else {}),
+        }
+    )
+    result = run_plan(PlanConfig(scenario=sc, admm=admm, delay=delay, iterations=iterations))
+    out = out or Path("recordings") / f"plan-{method}-{seed}"
+    sp, tp = write_outputs(out, result)
+    s = result.summary
+    if not quiet:
+        pr = s["primal_residual"][-1] if s["primal_residual"] else float("nan")
+        status = "SUCCESS" if s["success"] else "FAILURE"
+        typer.echo(
+            f"{status}: {method} N={agents} P_delay={delay_prob} d_max={max_delay} seed={seed}  "
+            f"cost={s['cost']:.3f}  min_sep={s['min_separation']:.3f} (r_min={sc.r_min})  collisions={s['collisions']}  "
+            f"max_goal_err={max(s['goal_errors']):.3f}  final_primal={pr:.3g}  wall={s['timings']['wall_s']:.1f}s"
+        )
+    typer.echo(f"wrote {sp}\nwrote {tp}")
+
+
+@app.command()
+def bench(
+    deploy: bool = typer.Option(False, "--deploy", help="Also measure the multi-process system (message round trip, communication share)."),
+    quick: bool = typer.Option(False, "--quick", help="Fewer repetitions (for a smoke test; numbers are noisier)."),
+) -> None:
+    """Print one JSON object of timings measured on this machine."""
+    from swarm.bench import run_bench
+
+    res = run_bench(quick=quick)
+    if deploy:
+        from swarm.bench_deploy import bench_deploy
+
+        res["deploy"] = bench_deploy()
+    typer.echo(json.dumps(res, indent=2))
+
+
+def _register_optional() -> None:
+    """Commands that live in other modules register themselves here."""
+    for mod in ("swarm.cli_deploy",):
+        try:
+            m = __import__(mod, fromlist=["register"])
+        except ModuleNotFoundError as e:
+            if e.name != mod:
+                raise
+            continue
+        m.register(app)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: one-line errors with exit code 2 for bad input, never a traceback."""
+    _register_optional()
+    try:
+        rv = app(args=argv, standalone_mode=False, prog_name="swarm")
+    except _cx.NoArgsIsHelpError:
+        return 0  # typer has printed the help already
+    except _cx.UsageError as e:
+        typer.echo(f"error: {e.format_message()}", err=True)
+        return 2
+    except ConfigError as e:
+        typer.echo(f"error: {e}", err=True)
+        return 2
+    except (_cx.Abort if hasattr(_cx, 'Abort') else typer.Abort, typer.Abort):
+        typer.echo("aborted", err=True)
+        return 130
+    except SwarmError as e:
+        typer.echo(f"error: {e}", err=True)
+        return 1
+    return rv if isinstance(rv, int) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

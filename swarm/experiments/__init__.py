@@ -1,0 +1,1 @@
+"""Sweeps of trials: run in worker processes, resumable CSV of results, statistics."""

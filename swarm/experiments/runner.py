@@ -1,0 +1,121 @@
+"""Run many trajectory-optimisation trials in worker processes, appending rows to a CSV.
+
+A row is written as soon as its trial finishes, so an interrupted sweep resumes where it
+stopped: trials whose key is already in the file are skipped.
+"""
+
+from __future__ import annotations
+
+import csv
+import multiprocessing as mp
+import os
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+
+from agent.admm import ADMMConfig
+from bridge.delay import DelayConfig
+from sim.scenarios.trajopt import CircleSwapConfig
+from swarm.plan import PlanConfig, run_plan
+
+__all__ = ["Trial", "run_trial", "run_trials", "FIELDS"]
+
+FIELDS = [
+    "key", "tag", "method", "global_update", "delay_prob", "max_delay", "seed", "success", "collisions",
+    "min_separation", "max_goal_error", "cost", "final_primal", "final_dual", "final_primal_owner",
+    "final_disagreement", "solver_failures", "staleness_mean", "solve_ms_median", "wall_s",
+]
+
+
+@dataclass(frozen=True)
+class Trial:
+    tag: str  # names the shared configuration (e.g. a sweep point)
+    scenario: CircleSwapConfig
+    admm: ADMMConfig
+    delay: DelayConfig
+    iterations: int = 30
+
+    @property
+    def key(self) -> str:
+        return f"{self.tag}|{self.admm.method}|{self.admm.global_update}|{self.delay.delay_prob}|{self.delay.max_delay}|{self.delay.seed}"
+
+
+def run_trial(trial: Trial) -> dict:
+    admm = replace(trial.admm, d_max=trial.delay.d_max, r_min=trial.scenario.r_min)
+    s = run_plan(PlanConfig(scenario=trial.scenario, admm=admm, delay=trial.delay, iterations=trial.iterations)).summary
+    last = lambda v: v[-1] if v else float("nan")  # noqa: E731
+    return {
+        "key": trial.key,
+        "tag": trial.tag,
+        "method": admm.method,
+        "global_update": admm.global_update,
+        "delay_prob": trial.delay.delay_prob,
+        "max_delay": trial.delay.max_delay,
+        "seed": trial.delay.seed,
+        "success": int(s["success"]),
+        "collisions": s["collisions"],
+        "min_separation": s["min_separation"],
+        "max_goal_error": max(s["goal_errors"]),
+        "cost": s["cost"],
+        "final_primal": last(s["primal_residual"]),
+        "final_dual": last(s["dual_residual"]),
+        "final_primal_owner": last(s["primal_residual_owner"]),
+        "final_disagreement": last(s["disagreement"]),
+        "solver_failures": s["solver_failures"],
+        "staleness_mean": s["staleness"]["mean"],
+        "solve_ms_median": s["timings"]["solve_ms_median"],
+        "wall_s": s["timings"]["wall_s"],
+    }
+
+
+def _done_keys(path: Path) -> set[str]:
+    if not path.exists():
+        return set()
+    with path.open() as f:
+        return {row["key"] for row in csv.DictReader(f)}
+
+
+def run_trials(
+    trials: Iterable[Trial], path: Path, workers: int | None = None, progress: Callable[[int, int, dict], None] | None = None
+) -> int:
+    """Run the trials not yet in `path`; returns how many ran."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    done = _done_keys(path)
+    todo = [t for t in trials if t.key not in done]
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS)
+        if new:
+            w.writeheader()
+            f.flush()
+        workers = workers or os.cpu_count() or 1
+        if workers == 1:
+            it = map(run_trial, todo)
+            pool = None
+        else:
+            pool = mp.get_context("spawn").Pool(workers)
+            it = pool.imap_unordered(run_trial, todo)
+        try:
+            for n, row in enumerate(it, 1):
+                w.writerow(row)
+                f.flush()
+                if progress:
+                    progress(n, len(todo), row)
+        finally:
+            if pool is not None:
+                pool.terminate()
+                pool.join()
+    return len(todo)
+
+
+def read_rows(path: Path) -> list[dict]:
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        for k in ("delay_prob", "min_separation", "max_goal_error", "cost", "final_primal", "final_dual", "final_primal_owner", "final_disagreement", "staleness_mean", "wall_s"):
+            r[k] = float(r[k]) if r[k] not in ("", "None") else np.nan
+        for k in ("max_delay", "seed", "success", "collisions", "solver_failures"):
+            r[k] = int(r[k])
+    return rows

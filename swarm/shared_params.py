@@ -1,0 +1,35 @@
+"""The one shared trajectory-optimisation configuration, used by every method alike.
+
+The paper leaves cost weights, collision margin, solver tolerances and N unreported.
+They were chosen once, for all methods, by scripts/sweep_shared_params.py (results in
+docs/sweeps/trajopt_shared_params.md); nothing here is tuned per method or per seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from agent.admm import ADMMConfig
+from agent.local_qp import OsqpSettings
+from sim.scenarios.trajopt import CircleSwapConfig, CostWeights
+
+__all__ = ["SharedParams", "SHARED"]
+
+
+@dataclass(frozen=True)
+class SharedParams:
+    scenario: CircleSwapConfig
+    admm: ADMMConfig
+
+    def scenario_kwargs(self) -> dict:
+        return {f: getattr(self.scenario, f) for f in self.scenario.__dataclass_fields__}
+
+    def admm_kwargs(self) -> dict:
+        return {f: getattr(self.admm, f) for f in self.admm.__dataclass_fields__}
+
+
+# cost scale 0.1 of (q_pos=1, r=0.1, qf=100) and margin 0.1 m: see docs/sweeps
+SHARED = SharedParams(
+    scenario=CircleSwapConfig(cost=CostWeights(q_pos=0.1, q_vel=0.0, r=0.01, qf_pos=10.0, qf_vel=10.0)),
+    admm=ADMMConfig(margin=0.1, osqp=OsqpSettings()),
+)
