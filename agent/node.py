@@ -1,0 +1,381 @@
+"""One robot as its own OS process: the transport-free Agent driven by a wall clock over Zenoh.
+
+The run's control message gives the epoch t0 and period T; the agent's iteration counter
+is floor((now - t0) / T) and every message it sends carries it. Within a period the
+phases run at: local update at t0 + tT, global update once every fresh copy is in (at the
+latest at `global_at`·T), dual update once every fresh z is in (at the latest at
+`dual_at`·T). An agent whose local update overruns its period really is late: its
+messages arrive stale and it skips to the current counter. Messages to itself never
+leave the process (own links are never delayed, DESIGN §2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import queue
+import sys
+import time
+import traceback
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from agent.admm import ADMMAgent, FCAgent, make_agent
+from agent.messages import Message
+from swarm.envelope import SUPERVISOR, RejectCounter, Shapes, Stamper, control_key, decode, encode, metrics_key, out_key, roster_key, to_message
+from swarm.errors import ConfigError, MessageError
+from swarm.procs import ShutdownFlag, check_run_id, client_config, parent_alive
+from swarm.runconfig import Phases, plan_config_from_dict
+
+__all__ = ["Clock", "AgentNode", "run_node", "build_one", "main"]
+
+_POLL_S = 0.2  # longest wait between checks of the shutdown flag and the parent
+
+
+class Stopped(Exception):
+    """The run was stopped (control stop, signal, parent gone) before this node finished."""
+
+
+@dataclass(frozen=True)
+class Clock:
+    """The run's wall clock: epoch (ns since the Unix epoch) and period (ns)."""
+
+    epoch_ns: int
+    period_ns: int
+    phases: Phases
+
+    def counter(self, now_ns: int | None = None) -> int:
+        now = time.time_ns() if now_ns is None else now_ns
+        return math.floor((now - self.epoch_ns) / self.period_ns)
+
+    def at(self, t: int, frac: float = 0.0) -> int:
+        return self.epoch_ns + int(round((t + frac) * self.period_ns))
+
+
+def build_one(problem, admm_cfg, i: int):
+    """Agent i exactly as swarm/plan.py::build_agents builds it (both runtimes start equal)."""
+    holders = problem.holders()
+    nb = problem.neighbours[i]
+    return make_agent(i, problem.model, problem.K, problem.costs[i], nb, holders[i], problem.x0[nb], problem.x_init[nb], problem.u_init[nb], admm_cfg)
+
+
+class AgentNode:
+    """The loop around one Agent. Zenoh callbacks only enqueue; all agent calls are on one thread."""
+
+    def __init__(self, session: zenoh.Session, run: str, agent_id: int, stop: ShutdownFlag, parent_pid: int | None = None) -> None:
+        self.session, self.run, self.id = session, run, agent_id
+        self.stop, self.parent_pid = stop, parent_pid
+        self.inbox: queue.Queue = queue.Queue()
+        self.rejected = RejectCounter()
+        self.stamper = Stamper(run, agent_id)
+        self.shapes: Shapes | None = None
+        self.agent: ADMMAgent | FCAgent | None = None
+        self.sent = 0
+        self.received = 0
+        self.late = 0
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._subs: list = []
+        self._token = None
+        self._last_arrival: dict[str, tuple[int, int]] = {}  # round -> (recv ns, sent ns) of the newest fresh message
+        self.stop_cmd = False
+
+    # ---- transport ------------------------------------------------------------------------
+    def open(self) -> None:
+        # subscriptions first, token last: whoever sees the token can already reach us
+        self._subs.append(self.session.declare_subscriber(f"swarm/{self.run}/in/{self.id}/**", self._on_in))
+        self._subs.append(self.session.declare_subscriber(control_key(self.run), self._on_control))
+        self._token = self.session.liveliness().declare_token(roster_key(self.run, self.id))
+
+    def close(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        for s in self._subs:
+            s.undeclare()
+        self._subs.clear()
+        for p in self._pubs.values():
+            p.undeclare()
+        self._pubs.clear()
+
+    def _on_in(self, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        key = str(sample.key_expr)
+        shapes = self.shapes
+        if shapes is None:
+            self.rejected.add(MessageError("early", "agent message before setup"))
+            return
+        try:
+            env = decode(sample.payload.to_bytes(), run=self.run, key=key, shapes=shapes)
+            msg = to_message(env)
+        except MessageError as e:
+            self.rejected.add(e)
+            return
+        self.inbox.put(("msg", now, env.sent, msg))
+
+    def _on_control(self, sample: zenoh.Sample) -> None:
+        try:
+            env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr))
+        except MessageError as e:
+            self.rejected.add(e)
+            return
+        self.inbox.put(("control", time.time_ns(), env.sent, env.payload))
+
+    def _pub(self, key: str) -> zenoh.Publisher:
+        p = self._pubs.get(key)
+        if p is None:
+            p = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+            self._pubs[key] = p
+        return p
+
+    def publish(self, kind: str, payload: dict, it: int = -1) -> None:
+        self._pub(metrics_key(self.run, self.id)).put(self.stamper.make(kind, SUPERVISOR, it, payload))
+
+    def send(self, msgs: list[Message]) -> None:
+        for m in msgs:
+            if m.dst == self.id:
+                self.agent.receive(m)
+                continue
+            self._pub(out_key(self.run, m.src, m.dst, m.round)).put(self.stamper.message(m))
+            self.sent += 1
+
+    # ---- waiting ------------------------------------------------------------------------------
+    def _check_alive(self) -> None:
+        if self.stop.is_set() or self.stop_cmd:
+            raise Stopped("stop requested")
+        if not parent_alive(self.parent_pid):
+            raise Stopped("parent process gone")
+
+    def _handle(self, item, control: list | None) -> None:
+        kind, recv, sent, body = item
+        if kind == "control":
+            if body.get("cmd") in ("stop", "finish"):
+                self.stop_cmd = True
+            elif control is not None:
+                control.append(body)
+            return
+        if self.agent is None:
+            return
+        self.received += 1
+        t = getattr(self, "_t", None)
+        if t is not None and body.it >= t:
+            self._last_arrival[body.round] = (recv, sent)
+        self.agent.receive(body)
+
+    def pump(self, deadline_ns: int, cond=None, control: list | None = None) -> bool:
+        """Deliver arriving messages until `cond()` holds or the deadline passes; returns cond()."""
+        while True:
+            if cond is not None and cond():
+                return True
+            self._check_alive()
+            now = time.time_ns()
+            if now >= deadline_ns:
+                return cond() if cond is not None else True
+            try:
+                item = self.inbox.get(timeout=min((deadline_ns - now) / 1e9, _POLL_S))
+            except queue.Empty:
+                continue
+            self._handle(item, control)
+            while True:  # drain what else is there without waiting
+                try:
+                    item = self.inbox.get_nowait()
+                except queue.Empty:
+                    break
+                self._handle(item, control)
+
+    def wait_control(self, cmd: str, timeout_s: float) -> dict:
+        got: list[dict] = []
+        deadline = time.time_ns() + int(timeout_s * 1e9)
+        while True:
+            self.pump(min(deadline, time.time_ns() + int(_POLL_S * 1e9)), control=got)
+            for body in got:
+                if body.get("cmd") == cmd:
+                    return body
+            got.clear()
+            if time.time_ns() >= deadline:
+                raise Stopped(f"no control {cmd!r} within {timeout_s:.0f} s")
+
+    # ---- the run ------------------------------------------------------------------------------
+    def setup(self, body: dict) -> None:
+        from sim.scenarios.trajopt import circle_swap
+
+        cfg = plan_config_from_dict(body.get("config", {}))
+        n = body.get("n_agents", cfg.scenario.n_agents)
+        if not (0 <= self.id < n):
+            raise ConfigError("agent id", self.id, f"0..{n - 1} for a run of {n} agents")
+        problem = circle_swap(cfg.scenario, seed=cfg.seed)
+        self.agent = build_one(problem, cfg.admm, self.id)
+        self.problem, self.cfg = problem, cfg
+        self.shapes = Shapes(problem.K, problem.model.nx, problem.model.nu)
+
+    def _fresh_lg(self, t: int) -> bool:
+        a = self.agent
+        if isinstance(a, FCAgent):
+            return bool(np.all(a.pred_stamp[1:] >= t))
+        return bool(np.all(a.c_stamp >= t))
+
+    def _fresh_gl(self, t: int) -> bool:
+        a = self.agent
+        if isinstance(a, FCAgent):
+            return True
+        return bool(np.all(a.z_stamp >= t))
+
+    def _lat(self, rnd: str) -> float:
+        v = self._last_arrival.get(rnd)
+        return 0.0 if v is None else max(0.0, (v[0] - v[1]) / 1e6)
+
+    def iterate(self, clock: Clock, iterations: int) -> int:
+        """Run iterations until the budget is spent; returns how many this agent completed."""
+        a = self.agent
+        holders_src = [j for j in getattr(a, "holders", []) if j != self.id]
+        nbr_src = list(a.nbrs[1:])
+        t = max(0, clock.counter())
+        done = 0
+        ph = clock.phases
+        while t < iterations:
+            self.pump(clock.at(t))
+            self._t = t
+            self._last_arrival.clear()
+            w0 = time.perf_counter()
+            msgs = a.local_update(t)
+            self.send(msgs)
+            c_local = time.perf_counter() - w0
+            w1 = time.perf_counter()
+            self.pump(clock.at(t, ph.global_at), lambda: self._fresh_lg(t))
+            wait_lg = time.perf_counter() - w1
+            w2 = time.perf_counter()
+            self.send(a.global_update(t))
+            c_global = time.perf_counter() - w2
+            w3 = time.perf_counter()
+            if not isinstance(a, FCAgent):
+                self.pump(clock.at(t, ph.dual_at), lambda: self._fresh_gl(t))
+            wait_gl = time.perf_counter() - w3
+            w4 = time.perf_counter()
+            a.dual_update(t)
+            c_dual = time.perf_counter() - w4
+            st = a.end_iteration()
+            done += 1
+            now = time.time_ns()
+            late = now > clock.at(t + 1)
+            self.late += int(late)
+            t_next = max(t + 1, clock.counter(now))
+            self.publish(
+                "metrics",
+                {
+                    "t": t,
+                    "primal": st.primal,
+                    "dual": st.dual,
+                    "stale_gl": st.stale_gl,
+                    "stale_gl_src": nbr_src,
+                    "stale_lg": st.stale_lg,
+                    "stale_lg_src": holders_src,
+                    "solve_ms": st.solve_ms,
+                    "rho": st.rho,
+                    "compute_ms": 1e3 * (c_local + c_global + c_dual),
+                    "comm_ms": self._lat("lg") + self._lat("gl"),
+                    "wait_ms": 1e3 * (wait_lg + wait_gl),
+                    "late": late,
+                    "skipped": t_next - t - 1,
+                    "sent": self.sent,
+                    "received": self.received,
+                },
+                it=t,
+            )
+            t = t_next
+        self._t = None
+        return done
+
+    def final(self, iterations_done: int) -> None:
+        x, u = self.agent.plan()
+        self.publish(
+            "final",
+            {
+                "x": x,
+                "u": u,
+                "sent": self.sent,
+                "received": self.received,
+                "rejected": self.rejected.as_dict(),
+                "iterations": iterations_done,
+                "late": self.late,
+                "failures": int(self.agent.failures),
+            },
+        )
+
+
+def _free_id(session: zenoh.Session, run: str, timeout_s: float = 2.0) -> int:
+    """Lowest agent id without a roster token (best effort: two joiners at once may collide; use --id)."""
+    taken: set[int] = set()
+    for reply in session.liveliness().get(f"swarm/{run}/roster/*", timeout=timeout_s):
+        try:
+            chunk = str(reply.ok.key_expr).rsplit("/", 1)[-1]
+        except Exception:  # an error reply carries no key
+            continue
+        if chunk.isdigit():
+            taken.add(int(chunk))
+    i = 0
+    while i in taken:
+        i += 1
+    return i
+
+
+def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: int | None = None, setup_timeout_s: float = 600.0, stop: ShutdownFlag | None = None) -> int:
+    """Join run `run` through the router at `connect` and plan until the budget is spent. Exit code."""
+    stop = stop or ShutdownFlag()
+    with zenoh.open(client_config(connect)) as session:
+        if agent_id is None:
+            agent_id = _free_id(session, run)
+        node = AgentNode(session, run, agent_id, stop, parent_pid)
+        node.open()
+        code = 0
+        try:
+            node.publish("status", {"state": "joined", "detail": f"agent {agent_id}"})
+            setup = node.wait_control("setup", setup_timeout_s)
+            node.setup(setup)
+            node.publish("status", {"state": "ready", "detail": f"neighbours {node.agent.nbrs}"})
+            start = node.wait_control("start", 60.0)
+            clock = Clock(int(start["epoch_ns"]), int(start["period_ns"]), Phases(*start.get("phases", Phases().as_list())))
+            done = node.iterate(clock, int(start["iterations"]))
+            node.final(done)
+            node.publish("status", {"state": "finished", "detail": f"{done} iterations, {node.late} late"})
+            try:
+                node.wait_control("stop", 60.0)
+            except Stopped:
+                pass
+        except Stopped as e:
+            try:
+                if node.agent is not None:
+                    node.final(len(node.agent.history))
+                node.publish("status", {"state": "stopped", "detail": str(e)})
+            except Exception:  # the session may already be gone; shutting down anyway
+                pass
+            code = 0 if (stop.is_set() or node.stop_cmd) else 1
+        except Exception as e:  # report to the supervisor, then fail
+            try:
+                node.publish("status", {"state": "error", "detail": f"{type(e).__name__}: {e}"})
+            except Exception:
+                pass
+            traceback.print_exc()
+            code = 1
+        finally:
+            node.close()
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="swarm-agent", description=__doc__)
+    ap.add_argument("--connect", required=True)
+    ap.add_argument("--run", required=True)
+    ap.add_argument("--id", type=int, default=None)
+    ap.add_argument("--parent-pid", type=int, default=None)
+    ap.add_argument("--setup-timeout", type=float, default=600.0)
+    a = ap.parse_args(argv)
+    zenoh.init_log_from_env_or("error")
+    if a.id is not None and a.id < 0:
+        print(f"error: id={a.id} is invalid: allowed an integer >= 0", file=sys.stderr)
+        return 2
+    return run_node(a.connect, check_run_id(a.run), a.id, a.parent_pid, a.setup_timeout)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

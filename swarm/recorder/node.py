@@ -1,0 +1,109 @@
+"""The recorder process: subscribes `swarm/<run>/**` and writes every sample to run.mcap.
+
+Zenoh callbacks only enqueue; one writer thread owns the file. The open chunk is closed
+every `flush_s` so a killed recorder leaves every completed chunk readable. It ends on
+SIGINT / SIGTERM, on the supervisor's control `finish`, or when its parent is gone, and
+always calls `finish()` on the way out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import sys
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import zenoh
+
+from swarm.envelope import RECORDER, SUPERVISOR, control_key, decode, roster_key
+from swarm.errors import MessageError
+from swarm.procs import ShutdownFlag, check_run_id, client_config, parent_alive
+from swarm.recorder.writer import McapRecorder
+
+__all__ = ["run_recorder", "main"]
+
+_STOP = object()
+
+
+def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent_pid: int | None = None, stop: ShutdownFlag | None = None) -> dict:
+    stop = stop or ShutdownFlag()
+    q: queue.Queue = queue.Queue()
+    rec = McapRecorder(out, run, {"connect": connect})
+    finish_seen = threading.Event()
+    ckey = control_key(run)
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        q.put((key, data, time.time_ns(), "envelope"))
+        if key == ckey:
+            try:
+                env = decode(data, run=run, key=key)
+            except MessageError:
+                return
+            if env.src == SUPERVISOR and env.payload.get("cmd") == "finish":
+                finish_seen.set()
+                q.put(_STOP)  # enqueued after the control message itself, so it is recorded
+
+    def on_liveliness(sample: zenoh.Sample) -> None:
+        alive = sample.kind == zenoh.SampleKind.PUT
+        now = time.time_ns()
+        q.put((str(sample.key_expr), msgpack.packb({"alive": alive, "t": now}), now, "liveliness"))
+
+    stats: dict = {}
+    with zenoh.open(client_config(connect)) as session:
+        sub = session.declare_subscriber(f"swarm/{run}/**", on_sample)
+        lsub = session.liveliness().declare_subscriber(f"swarm/{run}/roster/**", on_liveliness, history=True)
+        token = session.liveliness().declare_token(roster_key(run, RECORDER))
+        last_flush = time.monotonic()
+        try:
+            while True:
+                try:
+                    item = q.get(timeout=0.1)
+                except queue.Empty:
+                    item = None
+                if item is _STOP:
+                    break
+                if item is not None:
+                    rec.add(item[0], item[1], item[2], fmt=item[3])
+                if time.monotonic() - last_flush >= flush_s:
+                    rec.flush()
+                    last_flush = time.monotonic()
+                if stop.is_set() or not parent_alive(parent_pid):
+                    break
+        finally:
+            token.undeclare()
+            sub.undeclare()
+            lsub.undeclare()
+            # whatever already arrived is written, then the summary section
+            while True:
+                try:
+                    item = q.get_nowait()
+                except queue.Empty:
+                    break
+                if item is not _STOP:
+                    rec.add(item[0], item[1], item[2], fmt=item[3])
+            rec.finish()
+            stats = {"recorded": rec.count, "bytes": rec.bytes, "channels": len(rec.channels), "oversized": rec.oversized, "finish_seen": finish_seen.is_set()}
+    return stats
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="swarm-recorder", description=__doc__)
+    ap.add_argument("--connect", required=True)
+    ap.add_argument("--run", required=True)
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--parent-pid", type=int, default=None)
+    a = ap.parse_args(argv)
+    zenoh.init_log_from_env_or("error")
+    stats = run_recorder(a.connect, check_run_id(a.run), a.out, parent_pid=a.parent_pid)
+    print(json.dumps({"recorder": stats}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,71 @@
+"""Writes raw Zenoh payloads into an MCAP file: one channel per key, msgpack encoding."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from swarm.envelope import MAX_BYTES
+
+__all__ = ["McapRecorder", "CHUNK_SIZE", "PROFILE"]
+
+# The writer closes a chunk once it exceeds chunk_size, i.e. after one more message; leave
+# room for the largest message we accept so no chunk exceeds 256 KiB.
+CHUNK_SIZE = 256 * 1024 - 16 * 1024
+PROFILE = "swarm"
+
+
+class McapRecorder:
+    """Append-only MCAP writer. `flush()` closes the open chunk so a later kill loses nothing before it."""
+
+    def __init__(self, path: Path, run: str, metadata: dict[str, str] | None = None) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(self.path, "wb")
+        self._w = Writer(self._fh, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        self._w.start(profile=PROFILE, library="swarm-recorder")
+        self._w.add_metadata("run", {"run": run, "started_ns": str(time.time_ns()), **(metadata or {})})
+        self._channels: dict[str, int] = {}
+        self.count = 0
+        self.bytes = 0
+        self.oversized = 0
+        self._closed = False
+
+    def _channel(self, key: str, fmt: str) -> int:
+        cid = self._channels.get(key)
+        if cid is None:
+            cid = self._w.register_channel(topic=key, message_encoding="msgpack", schema_id=0, metadata={"format": fmt})
+            self._channels[key] = cid
+        return cid
+
+    def add(self, key: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None, fmt: str = "envelope") -> None:
+        if self._closed:
+            return
+        if len(data) > MAX_BYTES:
+            # recorded elsewhere as a count: keeps the chunk bound; the receivers reject it anyway
+            self.oversized += 1
+            return
+        cid = self._channel(key, fmt)
+        self.count += 1
+        self.bytes += len(data)
+        self._w.add_message(cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns or log_time_ns, sequence=self.count)
+
+    def flush(self) -> None:
+        if not self._closed:
+            self._w.flush()
+
+    def finish(self) -> None:
+        """Write the summary section and close the file; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._w.finish()
+        finally:
+            self._fh.close()
+
+    @property
+    def channels(self) -> dict[str, int]:
+        return dict(self._channels)

@@ -1,0 +1,68 @@
+"""The configuration of one deployed run, as carried by the control message to every agent.
+
+A joining agent knows nothing but the router and the run id: it learns the problem, the
+method, the delay model and the clock (epoch, period, phase deadlines) from here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from agent.admm import ADMMConfig
+from agent.local_qp import OsqpSettings
+from bridge.delay import DelayConfig
+from sim.scenarios.trajopt import CircleSwapConfig, CostWeights
+from swarm.errors import ConfigError
+from swarm.plan import PlanConfig, to_jsonable
+
+__all__ = ["Phases", "plan_config_to_dict", "plan_config_from_dict"]
+
+
+@dataclass(frozen=True)
+class Phases:
+    """Deadlines inside one period, as fractions of T: the global update starts at the latest
+    at `global_at`, the dual update at `dual_at` (earlier when every fresh message is in)."""
+
+    global_at: float = 0.7
+    dual_at: float = 0.9
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.global_at < self.dual_at < 1.0):
+            raise ConfigError("phases", (self.global_at, self.dual_at), "0 < global_at < dual_at < 1")
+
+    def as_list(self) -> list[float]:
+        return [self.global_at, self.dual_at]
+
+
+def plan_config_to_dict(cfg: PlanConfig) -> dict:
+    return to_jsonable({"scenario": cfg.scenario, "admm": cfg.admm, "delay": cfg.delay, "iterations": cfg.iterations, "goal_tol": cfg.goal_tol})
+
+
+def _build(cls, d: dict, name: str, nested: dict | None = None):
+    if not isinstance(d, dict):
+        raise ConfigError(name, d, "a map")
+    fields = set(cls.__dataclass_fields__)
+    unknown = set(d) - fields
+    if unknown:
+        raise ConfigError(name, sorted(unknown), f"fields of {cls.__name__}: {sorted(fields)}")
+    kw = dict(d)
+    for k, sub in (nested or {}).items():
+        if k in kw:
+            kw[k] = _build(sub, kw[k], f"{name}.{k}")
+    try:
+        return cls(**kw)
+    except TypeError as e:
+        raise ConfigError(name, d, f"a valid {cls.__name__} ({e})") from None
+
+
+def plan_config_from_dict(d: dict) -> PlanConfig:
+    """Inverse of `plan_config_to_dict`; every dataclass validates itself on construction."""
+    if not isinstance(d, dict):
+        raise ConfigError("config", d, "a map")
+    return PlanConfig(
+        scenario=_build(CircleSwapConfig, d.get("scenario", {}), "scenario", {"cost": CostWeights}),
+        admm=_build(ADMMConfig, d.get("admm", {}), "admm", {"osqp": OsqpSettings}),
+        delay=_build(DelayConfig, d.get("delay", {}), "delay"),
+        iterations=d.get("iterations", 30),
+        goal_tol=d.get("goal_tol", 0.1),
+    )

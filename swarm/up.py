@@ -1,0 +1,533 @@
+"""`swarm up`: the supervisor that owns a whole deployed run (DESIGN §4).
+
+It opens the embedded Zenoh router (this process's session, router mode), spawns the
+recorder, the proxy and N agent processes (fresh interpreters, never a fork after
+zenoh.open), waits for the roster, sends setup and start on the control key, shows live
+progress, collects the agents' final plans and writes summary.json + trajectories.npz
+beside run.mcap. The tree ends on completion, on SIGINT / SIGTERM and when any child or
+agent dies; every wait has a deadline and stubborn children are killed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from swarm.envelope import PROXY, RECORDER, SUPERVISOR, Stamper, control_key, decode
+from swarm.errors import ConfigError, MessageError
+from swarm.metrics import evaluate_trajectories, staleness_stats
+from swarm.plan import PlanConfig, PlanResult, makespan, to_jsonable, write_outputs
+from swarm.procs import ShutdownFlag, check_endpoint, check_run_id, router_config
+from swarm.recorder.reader import channel_counts, summary_counts
+from swarm.runconfig import Phases, plan_config_to_dict
+
+__all__ = ["UpConfig", "UpResult", "Supervisor", "run_up", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "EXIT_INTERRUPTED"]
+
+EXIT_OK = 0  # run completed, plan successful
+EXIT_PLAN_FAILED = 1  # run completed, but the plan collides or misses a goal
+EXIT_TREE_FAILED = 3  # a process died, a wait timed out, the router could not listen
+EXIT_INTERRUPTED = 130
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class UpConfig:
+    plan: PlanConfig
+    run: str
+    out: Path
+    agents: int = 8  # agent processes spawned here (ids 0..agents-1)
+    wait_for: int | None = None  # agents (local + joined) present before the clock starts; None: `agents`
+    listen: str = "tcp/127.0.0.1:7447"
+    period_s: float = 1.0
+    phases: Phases = field(default_factory=Phases)
+    wait_timeout_s: float = 120.0  # for the roster (joiners) and for readiness
+    start_lead_s: float = 0.5  # epoch = start message + this, so every agent has it in time
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        check_run_id(self.run)
+        check_endpoint("listen", self.listen)
+        if self.agents < 0:
+            raise ConfigError("agents", self.agents, ">= 0 local agent processes")
+        if self.n_expected < 2:
+            raise ConfigError("wait_for", self.wait_for, ">= 2 agents in the run")
+        if self.wait_for is not None and self.wait_for < self.agents:
+            raise ConfigError("wait_for", self.wait_for, f">= --agents ({self.agents})")
+        if not self.period_s > 0:
+            raise ConfigError("period", self.period_s, "> 0")
+        if not self.wait_timeout_s > 0:
+            raise ConfigError("wait_timeout", self.wait_timeout_s, "> 0")
+
+    @property
+    def n_expected(self) -> int:
+        return self.agents if self.wait_for is None else self.wait_for
+
+    @property
+    def connect(self) -> str:
+        """Where local children connect: the listen endpoint, 0.0.0.0 replaced by loopback."""
+        return self.listen.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+
+
+@dataclass
+class UpResult:
+    code: int
+    reason: str
+    summary: dict | None = None
+    paths: list[Path] = field(default_factory=list)
+    pids: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass
+class _Child:
+    role: str
+    proc: subprocess.Popen
+    log: Path
+    expected_exit: bool = False
+
+
+def _describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exited with code {code}"
+
+
+def _tail(path: Path, n: int = 5) -> str:
+    try:
+        lines = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return " | ".join(lines[-n:])
+
+
+class TreeFailure(Exception):
+    pass
+
+
+class Interrupted(Exception):
+    pass
+
+
+class Supervisor:
+    def __init__(self, cfg: UpConfig, stop: ShutdownFlag | None = None, console=None) -> None:
+        self.cfg = cfg
+        self.stop = stop or ShutdownFlag()
+        self.children: dict[str, _Child] = {}
+        self.events: queue.Queue = queue.Queue()
+        self.roster: set[str] = set()
+        self.ever: set[str] = set()
+        self.status: dict[str, str] = {}
+        self.metrics: dict[int, dict[int, dict]] = defaultdict(dict)  # agent -> t -> payload
+        self.finals: dict[int, dict] = {}
+        self.proxy_stats: dict = {}
+        self.decisions = 0
+        self.dropped_decisions = 0
+        self.rejected: dict[str, int] = defaultdict(int)
+        self.stamper = Stamper(cfg.run, SUPERVISOR)
+        self.console = console
+        self.session: zenoh.Session | None = None
+        self.t_start = time.monotonic()
+        self.log_dir = cfg.out / "logs"
+
+    # ---- zenoh ---------------------------------------------------------------------------------
+    def _on_metrics(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            env = decode(sample.payload.to_bytes(), run=self.cfg.run, key=key)
+        except MessageError as e:
+            self.events.put(("rejected", e.reason, None))
+            return
+        self.events.put(("metrics", env.src, env))
+
+    def _on_decision(self, sample: zenoh.Sample) -> None:
+        try:
+            env = decode(sample.payload.to_bytes(), run=self.cfg.run, key=str(sample.key_expr))
+        except MessageError as e:
+            self.events.put(("rejected", e.reason, None))
+            return
+        self.events.put(("decision", env.src, env.payload["dropped"]))
+
+    def _on_roster(self, sample: zenoh.Sample) -> None:
+        who = str(sample.key_expr).rsplit("/", 1)[-1]
+        self.events.put(("roster", who, sample.kind == zenoh.SampleKind.PUT))
+
+    def control(self, cmd: str, **payload) -> None:
+        self.session.put(control_key(self.cfg.run), self.stamper.make("control", "all", -1, {"cmd": cmd, **payload}), congestion_control=zenoh.CongestionControl.BLOCK)
+
+    # ---- children -------------------------------------------------------------------------------
+    def spawn(self, role: str, module: str, args: list[str]) -> _Child:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log = self.log_dir / f"{role}.log"
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+        cmd = [sys.executable, "-m", module, "--connect", self.cfg.connect, "--run", self.cfg.run, "--parent-pid", str(os.getpid()), *args]
+        with open(log, "wb") as fh:
+            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, cwd=str(REPO_ROOT))
+        c = _Child(role, proc, log)
+        self.children[role] = c
+        return c
+
+    def _check_children(self) -> None:
+        for c in self.children.values():
+            rc = c.proc.poll()
+            if rc is not None and not c.expected_exit:
+                why = _describe_exit(rc)
+                tail = _tail(c.log)
+                raise TreeFailure(f"{c.role} (pid {c.proc.pid}) {why}" + (f": {tail}" if tail and rc > 0 else ""))
+
+    def pump(self, timeout_s: float) -> None:
+        """Handle events for up to `timeout_s`; raises on child death, agent error or a signal."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self.stop.is_set():
+                raise Interrupted(f"signal {self.stop.signal}")
+            self._check_children()
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            try:
+                ev = self.events.get(timeout=min(left, 0.1))
+            except queue.Empty:
+                continue
+            self._handle(ev)
+
+    def _handle(self, ev) -> None:
+        kind, who, body = ev
+        if kind == "roster":
+            if body:
+                self.roster.add(who)
+                self.ever.add(who)
+            else:
+                self.roster.discard(who)
+                if who.isdigit() and int(who) not in self.finals and self.status.get(who) not in ("finished", "stopped"):
+                    if who in self.expected_roster:
+                        raise TreeFailure(f"agent {who} left the roster before finishing (liveliness token gone)")
+        elif kind == "rejected":
+            self.rejected[who] += 1
+        elif kind == "decision":
+            self.decisions += 1
+            self.dropped_decisions += int(body)
+        elif kind == "metrics":
+            env = body
+            if env.kind == "status":
+                self.status[str(who)] = env.payload["state"]
+                if env.payload["state"] == "error":
+                    raise TreeFailure(f"agent {who} reported an error: {env.payload.get('detail', '')}")
+            elif env.kind == "metrics":
+                self.metrics[int(who)][env.payload["t"]] = env.payload
+                self.on_progress()
+            elif env.kind == "final":
+                self.finals[int(who)] = env.payload
+            elif env.kind == "proxy_stats":
+                self.proxy_stats = env.payload
+
+    expected_roster: set[str] = set()
+
+    def wait_until(self, cond, timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not cond():
+            if time.monotonic() >= deadline:
+                raise TreeFailure(f"timed out after {timeout_s:.0f} s waiting for {what}")
+            self.pump(0.1)
+
+    def agents_present(self) -> list[int]:
+        return sorted(int(w) for w in self.roster if w.isdigit())
+
+    # ---- progress ---------------------------------------------------------------------------------
+    def on_progress(self) -> None:
+        if self.live is not None:
+            self.live.update(self.render())
+        elif self.cfg.progress:
+            t_done = self.iteration_done()
+            if t_done > self._printed:
+                self._printed = t_done
+                pr = self.residual_at(t_done - 1)
+                print(f"iteration {t_done}/{self.plan.iterations}  primal {pr:.3g}", flush=True)
+
+    live = None
+    _printed = 0
+
+    def iteration_done(self) -> int:
+        if not self.metrics:
+            return 0
+        return min((max(m) + 1 if m else 0) for m in (self.metrics.get(i, {}) for i in range(self.n)))
+
+    def residual_at(self, t: int) -> float:
+        vals = [m[t]["primal"] for m in self.metrics.values() if t in m]
+        return float(np.sqrt(np.sum(np.square(vals)))) if vals else float("nan")
+
+    def render(self):
+        from rich.table import Table
+
+        t_done = self.iteration_done()
+        title = f"swarm up  run={self.cfg.run}  {self.plan.admm.method}  N={self.n}  iteration {t_done}/{self.plan.iterations}  primal {self.residual_at(t_done - 1):.3g}"
+        tab = Table(title=title)
+        for col in ("agent", "pid", "state", "it", "primal", "dual", "stale mean", "solve ms", "late", "sent"):
+            tab.add_column(col, justify="right")
+        for i in range(self.n):
+            m = self.metrics.get(i, {})
+            last = m[max(m)] if m else None
+            st = [v for p in m.values() for v in p["stale_gl"] + p["stale_lg"]]
+            c = self.children.get(f"agent-{i}")
+            tab.add_row(
+                str(i),
+                str(c.proc.pid) if c else "remote",
+                self.status.get(str(i), "?"),
+                str(last["t"]) if last else "-",
+                f"{last['primal']:.3g}" if last else "-",
+                f"{last['dual']:.3g}" if last else "-",
+                f"{np.mean(st):.2f}" if st else "-",
+                f"{sum(last['solve_ms']):.0f}" if last else "-",
+                str(sum(int(p["late"]) for p in m.values())),
+                str(last["sent"]) if last else "-",
+            )
+        ps = self.proxy_stats
+        tab.caption = f"proxy: forwarded {ps.get('forwarded', 0)}  delayed {ps.get('delayed', 0)}  dropped {ps.get('dropped', 0)}   decisions {self.decisions}"
+        return tab
+
+    # ---- the run -------------------------------------------------------------------------------------
+    def run(self) -> UpResult:
+        cfg = self.cfg
+        cfg.out.mkdir(parents=True, exist_ok=True)
+        self.plan = cfg.plan
+        self.n = cfg.n_expected
+        try:
+            self.session = zenoh.open(router_config(cfg.listen))
+        except Exception as e:  # zenoh raises a plain ZError when the port is taken
+            return UpResult(EXIT_TREE_FAILED, f"cannot open the router on {cfg.listen}: {e}")
+        reason, code = "", EXIT_OK
+        try:
+            s = self.session
+            subs = [
+                s.declare_subscriber(f"swarm/{cfg.run}/metrics/*", self._on_metrics),
+                s.declare_subscriber(f"swarm/{cfg.run}/decision/**", self._on_decision),
+                s.liveliness().declare_subscriber(f"swarm/{cfg.run}/roster/*", self._on_roster, history=True),
+            ]
+            token = s.liveliness().declare_token(f"swarm/{cfg.run}/roster/{SUPERVISOR}")
+            code, reason = self._run_phases()
+        except Interrupted as e:
+            code, reason = EXIT_INTERRUPTED, f"interrupted ({e})"
+        except TreeFailure as e:
+            code, reason = EXIT_TREE_FAILED, str(e)
+        finally:
+            self.shutdown()
+            try:
+                self.session.close()
+            except Exception:
+                pass
+        summary, paths = None, []
+        if self.finals and len(self.finals) == self.n and code in (EXIT_OK,):
+            summary, paths = self.write_outputs()
+            if not summary["success"]:
+                code, reason = EXIT_PLAN_FAILED, "plan failed: " + self._verdict(summary)
+        elif code == EXIT_OK:
+            code, reason = EXIT_TREE_FAILED, f"only {len(self.finals)}/{self.n} agents reported a final plan"
+        mcap = cfg.out / "run.mcap"
+        if mcap.exists() and mcap not in paths:
+            paths.insert(0, mcap)
+        return UpResult(code, reason or "completed", summary, paths, {r: c.proc.pid for r, c in self.children.items()})
+
+    def _run_phases(self) -> tuple[int, str]:
+        cfg, plan = self.cfg, self.cfg.plan
+        pd = plan.delay
+        self.spawn(RECORDER, "swarm.recorder.node", ["--out", str(cfg.out / "run.mcap")])
+        self.spawn(
+            PROXY,
+            "bridge.proxy",
+            ["--delay-prob", repr(pd.delay_prob), "--max-delay", str(pd.max_delay), "--drop-prob", repr(pd.drop_prob), "--seed", str(pd.seed), "--period-ms", repr(cfg.period_s * 1e3)],
+        )
+        self.wait_until(lambda: {RECORDER, PROXY} <= self.roster, 30.0, "the recorder and the proxy")
+        for i in range(cfg.agents):
+            self.spawn(f"agent-{i}", "agent.node", ["--id", str(i)])
+        self.say("pids: " + ", ".join(f"{r}={c.proc.pid}" for r, c in self.children.items()) + f"  (supervisor/router {os.getpid()})")
+        self.wait_until(lambda: len(self.agents_present()) >= cfg.n_expected, cfg.wait_timeout_s, f"{cfg.n_expected} agents on the roster")
+        ids = self.agents_present()
+        if ids != list(range(len(ids))):
+            raise TreeFailure(f"agent ids {ids} are not 0..{len(ids) - 1}")
+        self.n = len(ids)
+        self.expected_roster = {str(i) for i in ids}
+        self.plan = plan = replace(plan, scenario=replace(plan.scenario, n_agents=self.n))
+        conf = plan_config_to_dict(plan)
+        ready = lambda: all(self.status.get(str(i)) in ("ready", "finished") or i in self.metrics for i in ids)  # noqa: E731
+        deadline = time.monotonic() + cfg.wait_timeout_s
+        while not ready():
+            self.control("setup", config=conf, n_agents=self.n)
+            if time.monotonic() >= deadline:
+                raise TreeFailure(f"agents not ready within {cfg.wait_timeout_s:.0f} s: {[i for i in ids if self.status.get(str(i)) != 'ready']}")
+            self.pump(1.0)
+        epoch = time.time_ns() + int(cfg.start_lead_s * 1e9)
+        period_ns = int(round(cfg.period_s * 1e9))
+        start = dict(epoch_ns=epoch, period_ns=period_ns, iterations=plan.iterations, phases=cfg.phases.as_list(), n_agents=self.n)
+        self.control("start", **start)
+        self.say(f"started: {self.n} agents, period {cfg.period_s * 1e3:.0f} ms, {plan.iterations} iterations")
+        self._start_live()
+        end = epoch / 1e9 + plan.iterations * cfg.period_s
+        while len(self.finals) < self.n:
+            if not self.metrics and time.time_ns() < epoch + 3 * period_ns:
+                self.control("start", **start)  # idempotent: late receivers simply begin late
+            self.pump(0.2)
+            if time.time() > end + max(10.0, 5 * cfg.period_s):
+                missing = [i for i in ids if i not in self.finals]
+                raise TreeFailure(f"no final plan from agents {missing} {max(10.0, 5 * cfg.period_s):.0f} s after the last iteration")
+        return EXIT_OK, ""
+
+    def _start_live(self) -> None:
+        if not self.cfg.progress:
+            return
+        from rich.console import Console
+        from rich.live import Live
+
+        console = self.console or Console()
+        if console.is_terminal:
+            self.live = Live(self.render(), console=console, refresh_per_second=4, transient=False)
+            self.live.start()
+
+    def say(self, text: str) -> None:
+        if self.cfg.progress:
+            print(text, flush=True)
+
+    # ---- shutdown ----------------------------------------------------------------------------------
+    def shutdown(self) -> None:
+        """Stop everything in order (agents + proxy, then the recorder); at most ~4.5 s in all."""
+        if self.live is not None:
+            self.live.stop()
+            self.live = None
+        for c in self.children.values():
+            c.expected_exit = True
+        others = [c for r, c in self.children.items() if r != RECORDER]
+        rec = self.children.get(RECORDER)
+        try:
+            self.control("stop", reason="run over")
+        except Exception:
+            pass
+        self._reap(others, grace_s=2.0)
+        try:
+            self.control("finish", reason="run over")
+        except Exception:
+            pass
+        # let the last messages (finals, proxy stats) reach us before the router goes
+        t_end = time.monotonic() + 0.3
+        while time.monotonic() < t_end:
+            try:
+                ev = self.events.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            try:
+                self._handle(ev)
+            except TreeFailure:
+                pass
+        if rec is not None:
+            self._reap([rec], grace_s=1.5)
+
+    def _reap(self, children: list[_Child], grace_s: float) -> None:
+        deadline = time.monotonic() + grace_s
+        for c in children:
+            try:
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+        alive = [c for c in children if c.proc.poll() is None]
+        for c in alive:
+            c.proc.terminate()
+        deadline = time.monotonic() + 0.7
+        for c in alive:
+            try:
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait(timeout=2.0)
+
+    # ---- outputs ------------------------------------------------------------------------------------
+    @staticmethod
+    def _verdict(s: dict) -> str:
+        return f"collisions={s['collisions']} min_sep={s['min_separation']:.3f} max_goal_err={max(s['goal_errors']):.3f}"
+
+    def write_outputs(self) -> tuple[dict, list[Path]]:
+        from sim.scenarios.trajopt import circle_swap
+
+        cfg, plan = self.cfg, self.plan
+        problem = circle_swap(plan.scenario, seed=plan.seed)
+        x = np.stack([self.finals[i]["x"] for i in range(self.n)])
+        u = np.stack([self.finals[i]["u"] for i in range(self.n)])
+        ev = evaluate_trajectories(x, u, problem.goals, problem.model.pos_idx, problem.r_min, problem.costs, plan.goal_tol)
+        T = plan.iterations
+        per_t = [[self.metrics[i][t] for i in range(self.n) if t in self.metrics.get(i, {})] for t in range(T)]
+        primal = [float(np.sqrt(sum(p["primal"] ** 2 for p in ps))) if ps else None for ps in per_t]
+        dual = [float(np.sqrt(sum(p["dual"] ** 2 for p in ps))) if ps else None for ps in per_t]
+        allm = [p for m in self.metrics.values() for p in m.values()]
+        stale = [v for p in allm for v in p["stale_gl"] + p["stale_lg"]]
+        solve = [v for p in allm for v in p["solve_ms"]]
+        mcap = cfg.out / "run.mcap"
+        counts = summary_counts(mcap) or channel_counts(mcap)
+        rec_out = sum(n for k, n in counts.items() if k.startswith(f"swarm/{cfg.run}/out/"))
+        rec_in = sum(n for k, n in counts.items() if k.startswith(f"swarm/{cfg.run}/in/"))
+        sent = sum(f["sent"] for f in self.finals.values())
+        rejected = sum(sum(f["rejected"].values()) for f in self.finals.values()) + sum(self.proxy_stats.get("rejected", {}).values())
+        summary = {
+            "method": plan.admm.method,
+            "seed": plan.seed,
+            "scenario": problem.name,
+            "config": to_jsonable(
+                {
+                    "scenario": plan.scenario,
+                    "admm": plan.admm,
+                    "delay": plan.delay,
+                    "iterations": plan.iterations,
+                    "goal_tol": plan.goal_tol,
+                    "geometry": problem.geometry,
+                    "deploy": {"run": cfg.run, "listen": cfg.listen, "period_ms": cfg.period_s * 1e3, "phases": cfg.phases.as_list(), "agents_local": cfg.agents, "wait_for": cfg.n_expected},
+                }
+            ),
+            **ev,
+            "makespan_s": makespan(x, problem.goals, problem.model.pos_idx, problem.model.dt, plan.goal_tol),
+            "primal_residual": primal,
+            "dual_residual": dual,
+            "staleness": staleness_stats(stale),
+            "messages": {
+                "sent": sent,
+                "received": sum(f["received"] for f in self.finals.values()),
+                "dropped_by_proxy": self.proxy_stats.get("dropped", self.dropped_decisions),
+                "delayed_by_proxy": self.proxy_stats.get("delayed"),
+                "forwarded_by_proxy": self.proxy_stats.get("forwarded"),
+                "rejected": rejected,
+                "recorded": rec_out,
+                "recorded_in": rec_in,
+                "recorded_total": int(sum(counts.values())),
+                "decisions": self.decisions,
+            },
+            "solver_failures": int(sum(f["failures"] for f in self.finals.values())),
+            "timings": {
+                "wall_s": time.monotonic() - self.t_start,
+                "period_ms": cfg.period_s * 1e3,
+                "solve_ms_median": float(np.median(solve)) if solve else None,
+                "solve_ms_p95": float(np.percentile(solve, 95)) if solve else None,
+                "compute_ms_median": float(np.median([p["compute_ms"] for p in allm])) if allm else None,
+                "compute_ms_max": float(np.max([p["compute_ms"] for p in allm])) if allm else None,
+                "comm_ms_median": float(np.median([p["comm_ms"] for p in allm])) if allm else None,
+                "late_iterations": int(sum(int(p["late"]) for p in allm)),
+                "skipped_iterations": int(sum(p["skipped"] for p in allm)),
+                "iterations_per_agent": [self.finals[i]["iterations"] for i in range(self.n)],
+            },
+            "pids": {r: c.proc.pid for r, c in self.children.items()} | {"supervisor": os.getpid()},
+        }
+        result = PlanResult(to_jsonable(summary), x, u, problem)
+        sp, tp = write_outputs(cfg.out, result)
+        return result.summary, [mcap, sp, tp]
+
+
+def run_up(cfg: UpConfig, stop: ShutdownFlag | None = None) -> UpResult:
+    return Supervisor(cfg, stop).run()
