@@ -166,6 +166,7 @@ class AgentNode:
     def pump(self, deadline_ns: int, cond=None, control: list | None = None) -> bool:
         """Deliver arriving messages until `cond()` holds or the deadline passes; returns cond()."""
         while True:
+            self._drain(control)  # a late agent still takes in everything that has arrived
             if cond is not None and cond():
                 return True
             self._check_alive()
@@ -177,12 +178,14 @@ class AgentNode:
             except queue.Empty:
                 continue
             self._handle(item, control)
-            while True:  # drain what else is there without waiting
-                try:
-                    item = self.inbox.get_nowait()
-                except queue.Empty:
-                    break
-                self._handle(item, control)
+
+    def _drain(self, control: list | None) -> None:
+        while True:
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            self._handle(item, control)
 
     def wait_control(self, cmd: str, timeout_s: float) -> dict:
         got: list[dict] = []

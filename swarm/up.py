@@ -173,6 +173,10 @@ class Supervisor:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         log = self.log_dir / f"{role}.log"
         env = dict(os.environ)
+        # one BLAS thread per process: N agents already share the cores, and idle OpenBLAS
+        # workers spin-wait, which costs the solves several times their CPU time
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            env.setdefault(var, "1")
         env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
         cmd = [sys.executable, "-m", module, "--connect", self.cfg.connect, "--run", self.cfg.run, "--parent-pid", str(os.getpid()), *args]
         with open(log, "wb") as fh:

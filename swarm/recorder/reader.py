@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,6 +12,9 @@ from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 
 __all__ = ["RecordedMessage", "iter_recording", "channel_counts", "summary_counts"]
+
+# what the mcap reader raises on a file that ends mid-record
+_TRUNCATED = (McapError, EOFError, ValueError, OSError, struct.error)
 
 
 @dataclass(frozen=True)
@@ -32,7 +36,7 @@ def iter_recording(path: Path) -> Iterator[RecordedMessage]:
                 _schema, ch, msg = next(it)
             except StopIteration:
                 return
-            except (McapError, EOFError, ValueError, OSError):
+            except _TRUNCATED:
                 return
             yield RecordedMessage(ch.topic, msg.log_time, msg.publish_time, bytes(msg.data), ch.metadata.get("format", ""))
 
@@ -47,7 +51,7 @@ def summary_counts(path: Path) -> Counter[str] | None:
     try:
         with open(path, "rb") as fh:
             s = make_reader(fh).get_summary()
-    except (McapError, EOFError, ValueError, OSError):
+    except _TRUNCATED:
         return None
     if s is None or s.statistics is None:
         return None

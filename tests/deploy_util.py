@@ -1,0 +1,106 @@
+"""Helpers of the deployment tests: free loopback ports, waiting with deadlines, process trees."""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(cond, timeout: float, what: str, poll: threading.Event | None = None) -> None:
+    """Block until cond() holds; fails the test after `timeout` seconds (never a fixed sleep)."""
+    ev = poll or threading.Event()
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        ev.wait(0.02)
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is gone for our purposes
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+class Proc:
+    """A subprocess whose stdout lines are collected by a thread, so tests can wait on them."""
+
+    def __init__(self, args: list[str], env: dict | None = None) -> None:
+        e = dict(os.environ)
+        e["PYTHONPATH"] = str(REPO)
+        e.update(env or {})
+        self.p = subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=REPO, env=e, text=True, bufsize=1)
+        self.lines: list[str] = []
+        self._q: queue.Queue = queue.Queue()
+        self._t = threading.Thread(target=self._read, daemon=True)
+        self._t.start()
+
+    def _read(self) -> None:
+        for line in self.p.stdout:
+            self.lines.append(line.rstrip("\n"))
+        self.p.stdout.close()
+
+    def wait_line(self, prefix: str, timeout: float) -> str:
+        found: list[str] = []
+
+        def cond():
+            found[:] = [ln for ln in self.lines if ln.startswith(prefix)]
+            return bool(found) or self.p.poll() is not None and not self._t.is_alive()
+
+        wait_for(cond, timeout, f"a line starting with {prefix!r}; got:\n" + "\n".join(self.lines[-20:]))
+        if not found:
+            raise AssertionError(f"process ended without {prefix!r}:\n" + "\n".join(self.lines[-30:]))
+        return found[0]
+
+    def wait(self, timeout: float) -> int:
+        rc = self.p.wait(timeout=timeout)
+        self._t.join(timeout=5)
+        return rc
+
+    @property
+    def text(self) -> str:
+        return "\n".join(self.lines)
+
+    def kill_tree(self, pids: list[int] = ()) -> None:
+        for pid in [self.p.pid, *pids]:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        try:
+            self.p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            pass
+
+
+def parse_pids(line: str) -> dict[str, int]:
+    """`pids: recorder=1 proxy=2 agent-0=3 ... (supervisor/router 9)` -> {role: pid}."""
+    out = {}
+    for tok in line.replace(",", " ").split():
+        if "=" in tok:
+            k, v = tok.split("=", 1)
+            v = v.strip("()")
+            if v.isdigit():
+                out[k] = int(v)
+    return out
