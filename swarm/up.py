@@ -219,6 +219,14 @@ class Supervisor:
                 self.roster.discard(who)
                 if who.isdigit() and int(who) not in self.finals and self.status.get(who) not in ("finished", "stopped"):
                     if who in self.expected_roster:
+                        # the token often goes before the exit status is in: name the cause if it is local
+                        c = self.children.get(f"agent-{who}")
+                        if c is not None:
+                            try:
+                                c.proc.wait(timeout=1.0)
+                            except subprocess.TimeoutExpired:
+                                pass
+                            self._check_children()
                         raise TreeFailure(f"agent {who} left the roster before finishing (liveliness token gone)")
         elif kind == "rejected":
             self.rejected[who] += 1

@@ -1,0 +1,234 @@
+"""`swarm up` as real processes on loopback: the recording is complete and consistent, zero delay
+reproduces the engine, joining works, and the tree goes down cleanly on a kill -9 or a Ctrl-C.
+
+Every run uses its own free port and a small problem (K=12..20, 3-4 agents) to stay fast.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from collections import Counter, defaultdict
+
+import numpy as np
+import pytest
+
+from bridge.delay import DelayModel
+from swarm.cli import main as cli_main
+from swarm.envelope import decode
+from swarm.plan import run_plan
+from swarm.recorder import iter_recording
+from swarm.recorder.reader import summary_counts
+from swarm.runconfig import plan_config_from_dict
+from tests.deploy_util import Proc, free_port, parse_pids, pid_alive, wait_for
+
+
+def _up(tmp_path, run: str, *args: str) -> tuple[Proc, str, str]:
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    out = tmp_path / run
+    p = Proc(["-m", "swarm.cli", "up", "--listen", ep, "--run", run, "--out", str(out), *args])
+    return p, ep, str(out)
+
+
+def _read(out: str, run: str):
+    """Every envelope of the recording, decoded and validated, with its topic."""
+    msgs = []
+    for m in iter_recording(os.path.join(out, "run.mcap")):
+        if m.fmt == "envelope":
+            msgs.append((m.topic, decode(m.data, run=run, key=m.topic)))
+    return msgs
+
+
+def _config(out: str):
+    s = json.loads(open(os.path.join(out, "summary.json")).read())
+    c = s["config"]
+    return s, plan_config_from_dict({k: c[k] for k in ("scenario", "admm", "delay", "iterations", "goal_tol")})
+
+
+def _finish(p: Proc, timeout: float) -> int:
+    try:
+        return p.wait(timeout)
+    except Exception:
+        p.kill_tree()
+        raise
+
+
+def test_zero_delay_lock_step_equals_engine(tmp_path):
+    run = "lock"
+    p, _, out = _up(tmp_path, run, "--agents", "4", "--iterations", "4", "--horizon", "20", "--period-ms", "700")
+    rc = _finish(p, 90)
+    assert rc in (0, 1), p.text  # 1 = the (short) plan itself failed; the run completed
+    s, plan = _config(out)
+    ref = run_plan(plan)
+    tr = np.load(os.path.join(out, "trajectories.npz"))
+    assert tr["x"].shape == ref.x.shape
+    np.testing.assert_allclose(tr["x"], ref.x, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(tr["u"], ref.u, atol=1e-6, rtol=0)
+    assert s["timings"]["late_iterations"] == 0
+    msgs = _read(out, run)
+    finals = {e.src: e.payload for t, e in msgs if e.kind == "final"}
+    n_out = sum(1 for t, e in msgs if "/out/" in t)
+    assert len(finals) == 4
+    assert n_out == sum(f["sent"] for f in finals.values()) == 4 * 4 * 3 * 2
+    assert s["messages"]["recorded"] == s["messages"]["sent"] == n_out
+    decisions = [e.payload for t, e in msgs if e.kind == "decision"]
+    assert len(decisions) == n_out and not any(d["delay"] or d["dropped"] for d in decisions)
+    pids = s["pids"]
+    assert len(set(pids.values())) == len(pids) == 4 + 3  # 4 agents, proxy, recorder, supervisor
+
+
+def _expected_staleness(delivered: dict, src: int, dst: int, rnd: str, t: int) -> int:
+    """t minus the newest stamp of src->dst (round rnd) that had arrived by iteration t (-1: none)."""
+    stamps = [it for it in range(t + 1) if delivered.get((rnd, src, dst, it), t + 1) <= t]
+    return t - (max(stamps) if stamps else -1)
+
+
+def test_recording_is_complete_and_staleness_matches_the_proxy(tmp_path):
+    run = "delays"
+    args = ["--agents", "4", "--iterations", "8", "--horizon", "20", "--period-ms", "700", "--delay-prob", "0.4", "--max-delay", "2", "--drop-prob", "0.1", "--seed", "5"]
+    p, _, out = _up(tmp_path, run, *args)
+    rc = _finish(p, 120)
+    assert rc in (0, 1), p.text
+    s, plan = _config(out)
+    # --- everything below comes from the MCAP alone ---
+    msgs = _read(out, run)
+    finals = {e.src: e.payload for t, e in msgs if e.kind == "final"}
+    outs = [(t, e) for t, e in msgs if "/out/" in t]
+    assert len(finals) == 4
+    assert len(outs) == sum(f["sent"] for f in finals.values())  # sent by agents == recorded
+    # one decision per message, equal to the delay model's for the seed, at the configured rates
+    dec = {(e.payload["round"], e.payload["src"], e.payload["dst"], e.payload["it"]): e.payload for t, e in msgs if e.kind == "decision"}
+    assert len(dec) == len(outs)
+    assert set(dec) == {(t.rsplit("/", 1)[-1], e.src, e.dst, e.it) for t, e in outs}
+    model = DelayModel(plan.delay, record=False)
+    for (rnd, src, dst, it), d in dec.items():
+        ref = model.decide(rnd, src, dst, it)
+        assert (d["delay"], d["dropped"]) == (ref.delay, ref.dropped)
+    n = len(dec)
+    delayed = sum(d["delay"] > 0 for d in dec.values())
+    dropped = sum(d["dropped"] for d in dec.values())
+    for k, prob in ((delayed, 0.4), (dropped, 0.1)):
+        assert abs(k - prob * n) <= 4 * np.sqrt(n * prob * (1 - prob)) + 1, (k, prob, n)
+    assert {d["delay"] for d in dec.values() if d["delay"]} == {1, 2}
+    # what the proxy forwarded: exactly the undropped messages (minus any still held at the stop)
+    ins = Counter((t.rsplit("/", 1)[-1], e.src, e.dst, e.it) for t, e in msgs if "/in/" in t)
+    undropped = {k for k, d in dec.items() if not d["dropped"]}
+    assert set(ins) <= undropped and max(ins.values()) == 1
+    assert {k for k in undropped if k[3] + dec[k]["delay"] < plan.iterations - 1} <= set(ins)
+    # the staleness each agent measured is the one the proxy's delays imply
+    metrics = [e.payload | {"me": e.src} for t, e in msgs if e.kind == "metrics"]
+    assert len(metrics) == 4 * plan.iterations
+    assert not any(m["late"] for m in metrics), "an agent overran its period: the machine is too loaded for this check"
+    delivered = {k: k[3] + d["delay"] for k, d in dec.items() if not d["dropped"]}
+    checked = 0
+    for m in metrics:
+        t, me = m["t"], m["me"]
+        for src, d in zip(m["stale_lg_src"], m["stale_lg"]):
+            assert d == _expected_staleness(delivered, src, me, "lg", t), ("lg", src, me, t)
+            checked += 1
+        for src, d in zip(m["stale_gl_src"], m["stale_gl"]):
+            assert d == _expected_staleness(delivered, src, me, "gl", t), ("gl", src, me, t)
+            checked += 1
+    assert checked == 4 * plan.iterations * 3 * 2
+    assert max(max(m["stale_lg"] + m["stale_gl"]) for m in metrics) >= 2  # delays and drops really showed
+    # and with every deadline met, the delayed multi-process run is the engine's run
+    ref = run_plan(plan)
+    tr = np.load(os.path.join(out, "trajectories.npz"))
+    np.testing.assert_allclose(tr["x"], ref.x, atol=1e-6, rtol=0)
+
+
+def test_second_terminal_agent_joins(tmp_path):
+    run = "join"
+    p, ep, out = _up(tmp_path, run, "--agents", "2", "--wait-for", "3", "--iterations", "3", "--horizon", "12", "--period-ms", "500")
+    try:
+        pids = parse_pids(p.wait_line("pids:", 60))
+        assert set(k for k in pids if k.startswith("agent-")) == {"agent-0", "agent-1"}
+        joiner = Proc(["-m", "swarm.cli", "agent", "--connect", ep, "--run", run])
+        rc = _finish(p, 90)
+        assert joiner.wait(30) == 0, joiner.text
+    finally:
+        p.kill_tree()
+    assert rc in (0, 1), p.text
+    s, plan = _config(out)
+    assert plan.scenario.n_agents == 3 and len(s["goal_errors"]) == 3
+    finals = {e.src for t, e in _read(out, run) if e.kind == "final"}
+    assert finals == {0, 1, 2}
+    assert "agent-2" not in s["pids"]  # the third agent was not spawned by swarm up
+
+
+def _start_long_run(tmp_path, run):
+    p, _, out = _up(tmp_path, run, "--agents", "3", "--iterations", "200", "--horizon", "12", "--period-ms", "300")
+    line = p.wait_line("pids:", 60)
+    pids = parse_pids(line)
+    p.wait_line("iteration 2/", 60)
+    return p, out, pids
+
+
+def _all_gone(pids, timeout: float) -> None:
+    wait_for(lambda: not any(pid_alive(v) for v in pids.values()), timeout, f"processes {pids} to end")
+
+
+def test_kill_9_of_an_agent_brings_the_tree_down(tmp_path):
+    p, out, pids = _start_long_run(tmp_path, "kill9")
+    try:
+        victim = pids["agent-1"]
+        os.kill(victim, signal.SIGKILL)
+        t0 = time.monotonic()
+        rc = p.wait(10)
+        elapsed = time.monotonic() - t0
+        _all_gone(pids, 1.0)
+    finally:
+        p.kill_tree(list(pids.values()))
+    assert elapsed < 5.0, elapsed
+    assert rc == 3, p.text
+    assert f"agent-1 (pid {victim}) killed by SIGKILL" in p.text
+    counts = summary_counts(os.path.join(out, "run.mcap"))
+    assert counts is not None, "the recorder did not finish the file"
+    msgs = _read(out, "kill9")
+    its = [e.it for t, e in msgs if e.kind == "metrics"]
+    assert max(its) >= 1 and any(e.kind == "copy" for t, e in msgs)
+
+
+def test_ctrl_c_ends_everything_and_finalises_the_recording(tmp_path):
+    p, out, pids = _start_long_run(tmp_path, "ctrlc")
+    try:
+        os.kill(p.p.pid, signal.SIGINT)
+        t0 = time.monotonic()
+        rc = p.wait(10)
+        _all_gone(pids, max(0.1, 5.0 - (time.monotonic() - t0)))
+        elapsed = time.monotonic() - t0
+    finally:
+        p.kill_tree(list(pids.values()))
+    assert elapsed < 5.0, elapsed
+    assert rc == 130, p.text
+    counts = summary_counts(os.path.join(out, "run.mcap"))
+    assert counts is not None and sum(counts.values()) > 0
+    assert any("/control" in k for k in counts)
+
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--agents", "1"], "--agents=1"),
+        (["--period-ms", "5"], "--period-ms=5.0"),
+        (["--delay-prob", "1.5"], "--delay-prob=1.5"),
+        (["--method", "central"], "--method='central'"),
+        (["--listen", "udp/1.2.3.4:9"], "--listen='udp/1.2.3.4:9'"),
+        (["--wait-for", "3"], "--wait-for=3"),
+        (["--delay-prob", "0.3", "--max-delay", "0"], "--max-delay=0"),
+        (["--run", "a/b"], "run='a/b'"),
+    ],
+)
+def test_up_rejects_bad_options(args, fragment, capsys):
+    assert cli_main(["up", *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and fragment in err and "allowed" in err
+
+
+def test_agent_rejects_bad_options(capsys):
+    assert cli_main(["agent", "--run", "r", "--connect", "tcp/host"]) == 2
+    assert "--connect='tcp/host'" in capsys.readouterr().err
+    assert cli_main(["agent", "--run", "r", "--id", "-1"]) == 2
