@@ -224,9 +224,13 @@ class AgentNode:
             return True
         return bool(np.all(a.z_stamp >= t))
 
-    def _lat(self, rnd: str) -> float:
+    def _lat(self, rnd: str, wait_start_ns: int) -> float:
+        """Transport time this agent waited on: from max(sent, wait start) to the arrival of the
+        last fresh message of the round. Zero if everything was in before it began to wait."""
         v = self._last_arrival.get(rnd)
-        return 0.0 if v is None else max(0.0, (v[0] - v[1]) / 1e6)
+        if v is None or v[0] <= wait_start_ns:
+            return 0.0
+        return (v[0] - max(v[1], wait_start_ns)) / 1e6
 
     def iterate(self, clock: Clock, iterations: int) -> int:
         """Run iterations until the budget is spent; returns how many this agent completed."""
@@ -245,12 +249,14 @@ class AgentNode:
             self.send(msgs)
             c_local = time.perf_counter() - w0
             w1 = time.perf_counter()
+            ws_lg = time.time_ns()
             self.pump(clock.at(t, ph.global_at), lambda: self._fresh_lg(t))
             wait_lg = time.perf_counter() - w1
             w2 = time.perf_counter()
             self.send(a.global_update(t))
             c_global = time.perf_counter() - w2
             w3 = time.perf_counter()
+            ws_gl = time.time_ns()
             if not isinstance(a, FCAgent):
                 self.pump(clock.at(t, ph.dual_at), lambda: self._fresh_gl(t))
             wait_gl = time.perf_counter() - w3
@@ -276,7 +282,7 @@ class AgentNode:
                     "solve_ms": st.solve_ms,
                     "rho": st.rho,
                     "compute_ms": 1e3 * (c_local + c_global + c_dual),
-                    "comm_ms": self._lat("lg") + self._lat("gl"),
+                    "comm_ms": self._lat("lg", ws_lg) + self._lat("gl", ws_gl),
                     "wait_ms": 1e3 * (wait_lg + wait_gl),
                     "late": late,
                     "skipped": t_next - t - 1,

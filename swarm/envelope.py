@@ -73,7 +73,7 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "solve_ms": ("lf", True),
         "rho": ("lf", True),
         "compute_ms": ("f", True),  # local + global + dual update, this iteration
-        "comm_ms": ("f", True),  # transport latency of the last fresh message of each round
+        "comm_ms": ("f", True),  # transport the agent waited on: last fresh message of each round
         "wait_ms": ("f", True),  # idle time waiting for messages or the phase deadline
         "late": ("b", True),  # the local update overran the period
         "skipped": ("i", True),  # iterations skipped because this one overran

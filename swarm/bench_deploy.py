@@ -1,0 +1,158 @@
+"""`swarm bench --deploy`: what the multi-process system costs on this machine.
+
+1. Latency of one agent message through the proxy (agent -> router -> proxy -> router ->
+   agent) on loopback, with a realistic copy message (K=40 double integrators, ~4 KiB).
+2. A real `swarm up` of 8 agents at zero added delay, read back from its recording: the
+   share of an iteration spent solving, in transport (the last fresh message of each
+   round, the critical path) and waiting for slower peers.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from agent.messages import CopyMsg
+from swarm.envelope import PROXY, decode, encode_message, out_key, roster_key
+from swarm.procs import client_config, router_config
+
+__all__ = ["bench_deploy", "proxy_latency", "iteration_shares"]
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def proxy_latency(n: int = 500, K: int = 40, timeout_s: float = 30.0) -> dict:
+    """n sequential messages agent 0 -> proxy -> agent 1; one-way latency in ms (same clock)."""
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    run = "bench"
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT), OPENBLAS_NUM_THREADS="1")
+    router = zenoh.open(router_config(ep))
+    proxy = None
+    try:
+        present = threading.Event()
+        lsub = router.liveliness().declare_subscriber(roster_key(run, PROXY), lambda s: present.set(), history=True)
+        proxy = subprocess.Popen(
+            [sys.executable, "-m", "bridge.proxy", "--connect", ep, "--run", run, "--period-ms", "1000", "--parent-pid", str(os.getpid())],
+            env=env, cwd=str(REPO_ROOT), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+        if not present.wait(timeout_s):
+            raise RuntimeError("the proxy did not come up")
+        a = zenoh.open(client_config(ep))
+        b = zenoh.open(client_config(ep))
+        got = threading.Event()
+        arrival: list[int] = []
+
+        def on_in(sample):
+            arrival.append(time.perf_counter_ns())
+            got.set()
+
+        sub = b.declare_subscriber(f"swarm/{run}/in/1/0/lg", on_in)
+        pub = a.declare_publisher(out_key(run, 0, 1, "lg"), congestion_control=zenoh.CongestionControl.BLOCK)
+        rng = np.random.default_rng(0)
+        msg = CopyMsg(0, 1, 0, rng.normal(size=(K + 1, 4)), rng.normal(size=(K, 2)), rng.normal(size=(K + 1, 4)), rng.normal(size=(K, 2)), 0.1, 0.001)
+        lat = []
+        size = 0
+        for k in range(n + 20):  # the first 20 warm the route up
+            data = encode_message(CopyMsg(0, 1, k, msg.x, msg.u, msg.y, msg.lam, msg.rho, msg.mu), run, k + 1)
+            size = len(data)
+            got.clear()
+            t0 = time.perf_counter_ns()
+            pub.put(data)
+            if not got.wait(5.0):
+                raise RuntimeError(f"message {k} did not come back through the proxy within 5 s")
+            if k >= 20:
+                lat.append((arrival[-1] - t0) / 1e6)
+        sub.undeclare()
+        pub.undeclare()
+        a.close()
+        b.close()
+        lsub.undeclare()
+        v = np.array(lat)
+        return {"messages": n, "bytes": size, "median_ms": float(np.median(v)), "p99_ms": float(np.percentile(v, 99)), "max_ms": float(v.max())}
+    finally:
+        if proxy is not None:
+            proxy.terminate()
+            try:
+                proxy.wait(5)
+            except subprocess.TimeoutExpired:
+                proxy.kill()
+        router.close()
+
+
+def iteration_shares(out: Path, run: str) -> dict:
+    """Solve / transport / peer-wait shares of the active part of each agent-iteration, from run.mcap."""
+    from swarm.recorder import iter_recording
+
+    rows = []
+    for m in iter_recording(out / "run.mcap"):
+        if m.fmt == "envelope" and "/metrics/" in m.topic:
+            env = decode(m.data, run=run, key=m.topic)
+            if env.kind == "metrics":
+                p = env.payload
+                rows.append((p["compute_ms"], p["comm_ms"], p["wait_ms"], p["late"]))
+    a = np.array([r[:3] for r in rows])
+    compute, comm, wait = a[:, 0], a[:, 1], a[:, 2]
+    comm = np.minimum(comm, wait)  # transport counts only where the agent had to wait for it
+    active = compute + wait  # from the period start to the end of the dual update
+    tot = active.sum()
+    return {
+        "agent_iterations": len(rows),
+        "late": int(sum(r[3] for r in rows)),
+        "compute_ms_median": float(np.median(compute)),
+        "wait_ms_median": float(np.median(wait)),
+        "comm_ms_median": float(np.median(comm)),
+        "comm_ms_p95": float(np.percentile(comm, 95)),
+        "share_solve": float(compute.sum() / tot),
+        "share_comm": float(comm.sum() / tot),
+        "share_peer_wait": float((wait - comm).sum() / tot),
+    }
+
+
+def deployed_iteration(agents: int = 8, iterations: int = 10, period_ms: float = 2000.0) -> dict:
+    from agent.admm import ADMMConfig
+    from bridge.delay import DelayConfig
+    from sim.scenarios.trajopt import CircleSwapConfig
+    from swarm.plan import PlanConfig
+    from swarm.shared_params import SHARED
+    from swarm.up import UpConfig, run_up
+
+    sc = CircleSwapConfig(**{**SHARED.scenario_kwargs(), "n_agents": agents})
+    admm = ADMMConfig(**{**SHARED.admm_kwargs(), "d_max": 0})
+    plan = PlanConfig(scenario=sc, admm=admm, delay=DelayConfig(), iterations=iterations)
+    with tempfile.TemporaryDirectory() as tmp:
+        run = "bench-deploy"
+        cfg = UpConfig(plan=plan, run=run, out=Path(tmp), agents=agents, listen=f"tcp/127.0.0.1:{_free_port()}", period_s=period_ms / 1e3, progress=False)
+        res = run_up(cfg)
+        if res.summary is None:
+            raise RuntimeError(f"the benchmark run failed: {res.reason}")
+        shares = iteration_shares(Path(tmp), run)
+    return {"agents": agents, "iterations": iterations, "period_ms": period_ms, "cores": os.cpu_count(), **shares}
+
+
+def bench_deploy(quick: bool = False) -> dict:
+    return {
+        "proxy_latency": proxy_latency(n=100 if quick else 500),
+        "iteration": deployed_iteration(iterations=4 if quick else 10),
+    }
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(bench_deploy(quick="--quick" in sys.argv), indent=2))
