@@ -298,7 +298,7 @@ class Supervisor:
             tab.add_row(
                 str(i),
                 str(c.proc.pid) if c else "remote",
-                self.status.get(str(i), "?"),
+                ("running" if m and self.status.get(str(i)) == "ready" else self.status.get(str(i), "?")),
                 str(last["t"]) if last else "-",
                 f"{last['primal']:.3g}" if last else "-",
                 f"{last['dual']:.3g}" if last else "-",
@@ -349,6 +349,8 @@ class Supervisor:
         elif code == EXIT_OK:
             code, reason = EXIT_TREE_FAILED, f"only {len(self.finals)}/{self.n} agents reported a final plan"
         mcap = cfg.out / "run.mcap"
+        if summary is None:
+            paths = [self.write_failure(reason)]
         if mcap.exists() and mcap not in paths:
             paths.insert(0, mcap)
         return UpResult(code, reason or "completed", summary, paths, {r: c.proc.pid for r, c in self.children.items()})
@@ -467,6 +469,33 @@ class Supervisor:
     @staticmethod
     def _verdict(s: dict) -> str:
         return f"collisions={s['collisions']} min_sep={s['min_separation']:.3f} max_goal_err={max(s['goal_errors']):.3f}"
+
+    def write_failure(self, reason: str) -> Path:
+        """summary.json of a run that did not complete: what is known, `success` false, and why."""
+        cfg, plan = self.cfg, self.plan
+        allm = [p for m in self.metrics.values() for p in m.values()]
+        mcap = cfg.out / "run.mcap"
+        counts = (summary_counts(mcap) or channel_counts(mcap)) if mcap.exists() else {}
+        summary = {
+            "method": plan.admm.method,
+            "seed": plan.seed,
+            "scenario": "circle_swap",
+            "config": to_jsonable({"scenario": plan.scenario, "admm": plan.admm, "delay": plan.delay, "iterations": plan.iterations, "deploy": {"run": cfg.run, "period_ms": cfg.period_s * 1e3}}),
+            "success": False,
+            "failure": reason,
+            "staleness": staleness_stats([v for p in allm for v in p["stale_gl"] + p["stale_lg"]]),
+            "messages": {
+                "sent": int(sum(max((p["sent"] for p in m.values()), default=0) for m in self.metrics.values())),
+                "recorded": int(sum(n for k, n in counts.items() if k.startswith(f"swarm/{cfg.run}/out/"))),
+                "recorded_total": int(sum(counts.values())),
+                "decisions": self.decisions,
+            },
+            "iterations_reported": {str(i): len(m) for i, m in sorted(self.metrics.items())},
+            "pids": {r: c.proc.pid for r, c in self.children.items()} | {"supervisor": os.getpid()},
+        }
+        sp = cfg.out / "summary.json"
+        sp.write_text(json.dumps(to_jsonable(summary), indent=2))
+        return sp
 
     def write_outputs(self) -> tuple[dict, list[Path]]:
         from sim.scenarios.trajopt import circle_swap

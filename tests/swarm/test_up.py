@@ -185,6 +185,8 @@ def test_kill_9_of_an_agent_brings_the_tree_down(tmp_path):
     assert elapsed < 5.0, elapsed
     assert rc == 3, p.text
     assert f"agent-1 (pid {victim}) killed by SIGKILL" in p.text
+    s = json.loads(open(os.path.join(out, "summary.json")).read())
+    assert s["success"] is False and "agent-1" in s["failure"]
     counts = summary_counts(os.path.join(out, "run.mcap"))
     assert counts is not None, "the recorder did not finish the file"
     msgs = _read(out, "kill9")
@@ -232,3 +234,15 @@ def test_agent_rejects_bad_options(capsys):
     assert cli_main(["agent", "--run", "r", "--connect", "tcp/host"]) == 2
     assert "--connect='tcp/host'" in capsys.readouterr().err
     assert cli_main(["agent", "--run", "r", "--id", "-1"]) == 2
+
+
+def test_no_orphans_when_the_supervisor_is_killed(tmp_path):
+    p, out, pids = _start_long_run(tmp_path, "orphans")
+    try:
+        os.kill(p.p.pid, signal.SIGKILL)
+        p.wait(5)
+        _all_gone(pids, 5.0)  # children notice they were re-parented and shut down
+    finally:
+        p.kill_tree(list(pids.values()))
+    # the recorder still finished its file on the way out
+    assert summary_counts(os.path.join(out, "run.mcap")) is not None
