@@ -24,7 +24,7 @@ import zenoh
 
 from agent.admm import ADMMAgent, FCAgent, make_agent
 from agent.messages import Message
-from swarm.envelope import SUPERVISOR, RejectCounter, Shapes, Stamper, control_key, decode, encode, metrics_key, out_key, roster_key, to_message
+from swarm.envelope import SUPERVISOR, RejectCounter, Shapes, Stamper, control_key, decode, metrics_key, out_key, roster_key, to_message
 from swarm.errors import ConfigError, MessageError
 from swarm.procs import ShutdownFlag, check_run_id, client_config, parent_alive
 from swarm.runconfig import Phases, plan_config_from_dict

@@ -6,7 +6,7 @@ method, the delay model and the clock (epoch, period, phase deadlines) from here
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from agent.admm import ADMMConfig
 from agent.local_qp import OsqpSettings

@@ -142,6 +142,11 @@ class Supervisor:
         self.session: zenoh.Session | None = None
         self.t_start = time.monotonic()
         self.log_dir = cfg.out / "logs"
+        self.expected_roster: set[str] = set()  # agents in the run, once it has started
+        self.plan = cfg.plan
+        self.n = cfg.n_expected
+        self.live = None  # rich Live display when on a terminal
+        self._printed = 0
 
     # ---- zenoh ---------------------------------------------------------------------------------
     def _on_metrics(self, sample: zenoh.Sample) -> None:
@@ -247,8 +252,6 @@ class Supervisor:
             elif env.kind == "proxy_stats":
                 self.proxy_stats = env.payload
 
-    expected_roster: set[str] = set()
-
     def wait_until(self, cond, timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s
         while not cond():
@@ -269,9 +272,6 @@ class Supervisor:
                 self._printed = t_done
                 pr = self.residual_at(t_done - 1)
                 print(f"iteration {t_done}/{self.plan.iterations}  primal {pr:.3g}", flush=True)
-
-    live = None
-    _printed = 0
 
     def iteration_done(self) -> int:
         if not self.metrics:

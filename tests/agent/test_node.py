@@ -9,16 +9,14 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import replace
 
 import numpy as np
-import pytest
 
 from agent.node import AgentNode, Clock, build_one
 from bridge.delay import DelayConfig, DelayModel
 from sim.scenarios.trajopt import CircleSwapConfig, circle_swap
 from swarm.engine import Engine
-from swarm.envelope import decode, encode
+from swarm.envelope import decode
 from swarm.plan import PlanConfig, build_agents
 from swarm.procs import ShutdownFlag
 from swarm.runconfig import Phases, plan_config_to_dict
