@@ -76,6 +76,11 @@ class IterationStats:
     rho: list[float] = field(default_factory=list)
 
 
+def _shift(a: np.ndarray) -> np.ndarray:
+    """Drop the first knot, repeat the last: a plan moved one control step forward."""
+    return np.concatenate([a[1:], a[-1:]], axis=0)
+
+
 def _pairs(m: int) -> list[tuple[int, int]]:
     return [(a, b) for a in range(m) for b in range(a + 1, m)]
 
@@ -110,6 +115,8 @@ class _Base:
         self.stats = IterationStats()
         self.history: list[IterationStats] = []
         self.failures = 0
+        self.step_failed = False  # a local solve of the current planning step failed
+        self.last_ok = True  # the latest local solve succeeded: the plan is feasible
 
     def _fallback_normals(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         pos = np.array(self.model.pos_idx)
@@ -151,13 +158,14 @@ class ADMMAgent(_Base):
         u_init: np.ndarray,
         cfg: ADMMConfig,
         policy: PenaltyPolicy | None = None,
+        x_bounds: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         super().__init__(agent_id, model, K, cost, neighbours, x0, x_init, u_init, cfg)
         if agent_id not in holders:
             raise ConfigError("holders", holders, f"a list containing the agent itself ({agent_id})")
         self.policy = policy or make_policy(cfg.method, cfg.rho_x, cfg.rho_u, cfg.d_max)
         m = len(self.nbrs)
-        self.qp = LocalQP(model, K, m, {0: cost}, _pairs(m), settings=cfg.osqp, relin_tol=cfg.relin_tol)
+        self.qp = LocalQP(model, K, m, {0: cost}, _pairs(m), settings=cfg.osqp, relin_tol=cfg.relin_tol, x_bounds=x_bounds)
         if model.linear:
             self._set_dynamics(self.qp, self.X, self.U, range(m))
         for c in range(m):
@@ -188,6 +196,72 @@ class ADMMAgent(_Base):
         self.c_stamp = np.full(h, -1, dtype=int)
         self.z_own, self.w_own = own_x.copy(), own_u.copy()
 
+    # ---- receding horizon -------------------------------------------------------------------
+    def rebase(
+        self,
+        t0: int,
+        neighbours: list[int],
+        holders: list[int],
+        x0: np.ndarray,
+        x_guess: np.ndarray,
+        u_guess: np.ndarray,
+        cost: StageCost | None = None,
+    ) -> None:
+        """Start a new MPC step at global iteration t0 from observed states x0 (m, nx).
+
+        Neighbours kept from the last step keep their copies, duals and held consensus
+        values, shifted one knot forward (warm start), and their stamps, so staleness keeps
+        counting across steps. New neighbours start from the guess with stamp t0 - 1.
+        """
+        m = len(self.nbrs)
+        if len(neighbours) != m or neighbours[0] != self.id:
+            raise ConfigError("neighbours", neighbours, f"{m} ids starting with {self.id}")
+        if self.id not in holders:
+            raise ConfigError("holders", holders, f"a list containing {self.id}")
+        old = {j: c for c, j in enumerate(self.nbrs)}
+        X, U = np.array(x_guess, float), np.array(u_guess, float)
+        Y, L = np.zeros_like(X), np.zeros_like(U)
+        Z, W = X.copy(), U.copy()
+        zst = np.full(m, t0 - 1, dtype=int)
+        for c, j in enumerate(neighbours):
+            o = old.get(j)
+            if o is None:
+                continue
+            X[c], U[c] = _shift(self.X[o]), _shift(self.U[o])
+            Y[c], L[c] = _shift(self.Y[o]), _shift(self.L[o])
+            Z[c], W[c], zst[c] = _shift(self.Z[o]), _shift(self.W[o]), self.z_stamp[o]
+        X[:, 0] = x0
+        self.nbrs, self.index = list(neighbours), {j: c for c, j in enumerate(neighbours)}
+        self.x0 = np.array(x0, float)
+        self.X, self.U, self.Y, self.L, self.Z, self.W, self.z_stamp = X, U, Y, L, Z, W, zst
+        self.Zs, self.Ws = Z.copy(), W.copy()
+        self.rho, self.mu = self.policy.local(np.maximum((t0 - 1) - zst, 0))
+        for c in range(m):
+            self.qp.set_initial_state(c, self.x0[c])
+        if cost is not None:
+            self.cost = cost
+            self.qp.set_cost(0, cost)
+        # owner side
+        oldh = {j: h for h, j in enumerate(self.holders)}
+        h = len(holders)
+        own_x, own_u = X[0], U[0]
+        cx, cu = np.tile(own_x, (h, 1, 1)), np.tile(own_u, (h, 1, 1))
+        cy, cl = np.zeros_like(cx), np.zeros_like(cu)
+        r0, m0 = self.policy.local(np.zeros(1, dtype=int))
+        c_rho, c_mu = np.full(h, float(r0[0])), np.full(h, float(m0[0]))
+        c_stamp = np.full(h, t0 - 1, dtype=int)
+        for k, j in enumerate(holders):
+            o = oldh.get(j)
+            if o is None:
+                continue
+            cx[k], cu[k], cy[k], cl[k] = _shift(self.cx[o]), _shift(self.cu[o]), _shift(self.cy[o]), _shift(self.cl[o])
+            c_rho[k], c_mu[k], c_stamp[k] = self.c_rho[o], self.c_mu[o], self.c_stamp[o]
+        self.holders, self.hindex = list(holders), {j: k for k, j in enumerate(holders)}
+        self.cx, self.cu, self.cy, self.cl = cx, cu, cy, cl
+        self.c_rho, self.c_mu, self.c_stamp = c_rho, c_mu, c_stamp
+        self.z_own, self.w_own = _shift(self.z_own), _shift(self.w_own)
+        self.step_failed = False
+
     # ---- phase 1: local update ------------------------------------------------------------
     def local_update(self, t: int) -> list[CopyMsg]:
         qp, cfg = self.qp, self.cfg
@@ -199,6 +273,7 @@ class ADMMAgent(_Base):
         for _ in range(cfg.sqp_steps):
             if not self.model.linear:
                 self._set_dynamics(qp, Xr, Ur, range(len(self.nbrs)))
+                qp.set_trust_region(Xr)
             if len(a):
                 pa = Xr[a][:, 1:, :][..., pos]
                 pb = Xr[b][:, 1:, :][..., pos]
@@ -210,8 +285,10 @@ class ADMMAgent(_Base):
             if not res.ok:
                 self.stats.failures += 1
                 self.failures += 1
+                self.step_failed = True
                 break
             Xr, Ur = res.x, res.u
+        self.last_ok = res.ok
         self.X, self.U = Xr, Ur
         return [
             CopyMsg(self.id, j, t, self.X[c], self.U[c], self.Y[c].copy(), self.L[c].copy(), float(self.rho[c]), float(self.mu[c]))
@@ -286,14 +363,45 @@ class FCAgent(_Base):
         x_init: np.ndarray,
         u_init: np.ndarray,
         cfg: ADMMConfig,
+        x_bounds: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         super().__init__(agent_id, model, K, cost, neighbours, x0, x_init, u_init, cfg)
-        self.qp = LocalQP(model, K, 1, {0: cost}, [], n_fixed=len(self.nbrs) - 1, settings=cfg.osqp)
+        self.qp = LocalQP(model, K, 1, {0: cost}, [], n_fixed=len(self.nbrs) - 1, settings=cfg.osqp, x_bounds=x_bounds)
         if model.linear:
             self._set_dynamics(self.qp, self.X, self.U, range(1))
         self.qp.set_initial_state(0, self.x0[0])
         self.qp.set_penalties(np.zeros(1), np.zeros(1))
         self.pred_stamp = np.full(len(self.nbrs), -1, dtype=int)
+
+    def rebase(
+        self,
+        t0: int,
+        neighbours: list[int],
+        holders: list[int],
+        x0: np.ndarray,
+        x_guess: np.ndarray,
+        u_guess: np.ndarray,
+        cost: StageCost | None = None,
+    ) -> None:
+        """New MPC step: own plan shifted, kept neighbours' predictions shifted, new ones guessed."""
+        m = len(self.nbrs)
+        if len(neighbours) != m or neighbours[0] != self.id:
+            raise ConfigError("neighbours", neighbours, f"{m} ids starting with {self.id}")
+        old = {j: c for c, j in enumerate(self.nbrs)}
+        X, U = np.array(x_guess, float), np.array(u_guess, float)
+        st = np.full(m, t0 - 1, dtype=int)
+        for c, j in enumerate(neighbours):
+            o = old.get(j)
+            if o is not None:
+                X[c], U[c], st[c] = _shift(self.X[o]), _shift(self.U[o]), self.pred_stamp[o]
+        X[:, 0] = x0
+        self.nbrs, self.index = list(neighbours), {j: c for c, j in enumerate(neighbours)}
+        self.x0, self.X, self.U, self.pred_stamp = np.array(x0, float), X, U, st
+        self.qp.set_initial_state(0, self.x0[0])
+        if cost is not None:
+            self.cost = cost
+            self.qp.set_cost(0, cost)
+        self.step_failed = False
 
     def local_update(self, t: int) -> list[PlanMsg]:
         qp, cfg = self.qp, self.cfg
@@ -305,6 +413,7 @@ class FCAgent(_Base):
         for _ in range(cfg.sqp_steps):
             if not self.model.linear:
                 self._set_dynamics(qp, Xr, Ur, range(1))
+                qp.set_trust_region(Xr)
             if len(others):
                 p0 = np.broadcast_to(Xr[0][1:][:, pos], (len(others), self.K, len(pos)))
                 pj = self.X[others][:, 1:, :][..., pos]
@@ -320,8 +429,10 @@ class FCAgent(_Base):
             if not res.ok:
                 self.stats.failures += 1
                 self.failures += 1
+                self.step_failed = True
                 break
             Xr, Ur = res.x, res.u
+        self.last_ok = res.ok
         self.X[0], self.U[0] = Xr[0], Ur[0]
         return [PlanMsg(self.id, j, t, self.X[0].copy(), self.U[0].copy()) for j in self.nbrs[1:]]
 
@@ -350,9 +461,10 @@ def make_agent(
     x_init: np.ndarray,
     u_init: np.ndarray,
     cfg: ADMMConfig,
+    x_bounds: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> ADMMAgent | FCAgent:
     if cfg.method in ADMM_METHODS:
-        return ADMMAgent(agent_id, model, K, cost, neighbours, holders, x0, x_init, u_init, cfg)
+        return ADMMAgent(agent_id, model, K, cost, neighbours, holders, x0, x_init, u_init, cfg, x_bounds=x_bounds)
     if cfg.method == "fc":
-        return FCAgent(agent_id, model, K, cost, neighbours, x0, x_init, u_init, cfg)
+        return FCAgent(agent_id, model, K, cost, neighbours, x0, x_init, u_init, cfg, x_bounds=x_bounds)
     raise ConfigError("method", cfg.method, f"a distributed method ({', '.join(ADMM_METHODS)}, fc)")

@@ -102,6 +102,7 @@ class LocalQP:
         n_fixed: int = 0,
         settings: OsqpSettings = OsqpSettings(),
         relin_tol: float = 0.0,
+        x_bounds: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         if K < 1:
             raise ConfigError("K", K, ">= 1")
@@ -124,11 +125,7 @@ class LocalQP:
         self._p_cost = np.zeros(self.n)
         self._q_cost = np.zeros(self.n)
         for c, cost in costs.items():
-            xs, us = self._xsl(c), self._usl(c)
-            qdiag = np.vstack([np.tile(cost.q, (K, 1)), cost.qf[None, :]])  # (K+1, nx)
-            self._p_cost[xs] = qdiag.ravel()
-            self._p_cost[us] = np.tile(cost.r, K)
-            self._q_cost[xs] = (-qdiag * cost.goal[None, :]).ravel()
+            self._write_cost(c, cost)
         self._rho = np.zeros(m)
         self._mu = np.zeros(m)
         self._pen_diag = np.zeros(self.n)
@@ -170,7 +167,15 @@ class LocalQP:
             cols.append(self._usl_idx(c))
             r0 += K * nu
         # finite state bounds, k=1..K
-        self._sb = np.nonzero(np.isfinite(model.x_min) | np.isfinite(model.x_max))[0]
+        x_lo, x_hi = x_bounds if x_bounds is not None else (model.x_min, model.x_max)
+        x_lo, x_hi = np.asarray(x_lo, dtype=float), np.asarray(x_hi, dtype=float)
+        # state rows: finite bounds, plus the model's trust-region components (re-centred
+        # on the reference every SQP step: a linearisation is only trusted near it)
+        self._trust = dict(getattr(model, "trust_region", ()))
+        has_row = np.isfinite(x_lo) | np.isfinite(x_hi)
+        has_row[list(self._trust)] = True
+        self._sb = np.nonzero(has_row)[0]
+        self._sb_lo, self._sb_hi = x_lo[self._sb], x_hi[self._sb]
         self._row_sb = r0
         for c in range(m):
             for k in range(1, K + 1):
@@ -222,8 +227,8 @@ class LocalQP:
         nsb = len(self._sb) * K
         for c in range(m):
             s = self._row_sb + c * nsb
-            self.l[s : s + nsb] = np.tile(model.x_min[self._sb], K)
-            self.u[s : s + nsb] = np.tile(model.x_max[self._sb], K)
+            self.l[s : s + nsb] = np.tile(x_lo[self._sb], K)
+            self.u[s : s + nsb] = np.tile(x_hi[self._sb], K)
         ncol = (len(self.pairs) + n_fixed) * K
         self.l[self._row_col : self._row_col + ncol] = -np.inf
         self.u[self._row_col : self._row_col + ncol] = np.inf
@@ -268,7 +273,24 @@ class LocalQP:
         # input + state-bound identities sit between dynamics and collision entries
         v[self._dyn_slice.stop : self._col_slice.start] = 1.0
 
+    def _write_cost(self, c: int, cost: StageCost) -> bool:
+        xs, us = self._xsl(c), self._usl(c)
+        K = self.K
+        qdiag = np.vstack([np.tile(cost.q, (K, 1)), cost.qf[None, :]])  # (K+1, nx)
+        p_new = np.concatenate([qdiag.ravel(), np.tile(cost.r, K)])
+        changed = not np.array_equal(p_new, np.concatenate([self._p_cost[xs], self._p_cost[us]]))
+        self._p_cost[xs] = qdiag.ravel()
+        self._p_cost[us] = np.tile(cost.r, K)
+        self._q_cost[xs] = (-qdiag * cost.goal[None, :]).ravel()
+        return changed
+
     # ---- data updates ------------------------------------------------------------------
+    def set_cost(self, c: int, cost: StageCost) -> None:
+        """Replace copy c's cost (a new goal changes only q; new weights refactorise)."""
+        self.costs[c] = cost
+        if self._write_cost(c, cost):
+            self._dirty_P = True
+
     def set_dynamics(self, A: np.ndarray, B: np.ndarray, c: np.ndarray, copy: int | None = None) -> None:
         """Set (A_k, B_k, c_k) for one copy (or all when copy is None): shapes (K,nx,nx), (K,nx,nu), (K,nx)."""
         nx, K = self.nx, self.K
@@ -286,6 +308,23 @@ class LocalQP:
             self.l[r : r + K * nx] = c.ravel()
             self.u[r : r + K * nx] = c.ravel()
         self._dirty_A = True
+
+    def set_trust_region(self, X_ref: np.ndarray) -> None:
+        """Bounds |x_k[i] - x_ref_k[i]| <= delta_i (k = 1..K) for the model's trust components."""
+        if not self._trust:
+            return
+        K, ns = self.K, len(self._sb)
+        lo = np.tile(self._sb_lo, (self.m, K, 1))
+        hi = np.tile(self._sb_hi, (self.m, K, 1))
+        for col, (i, delta) in enumerate((i, self._trust.get(int(i))) for i in self._sb):
+            if delta is None:
+                continue
+            ref = X_ref[:, 1:, i]
+            lo[:, :, col] = np.maximum(lo[:, :, col], ref - delta)
+            hi[:, :, col] = np.minimum(hi[:, :, col], ref + delta)
+        s = self._row_sb
+        self.l[s : s + self.m * K * ns] = lo.ravel()
+        self.u[s : s + self.m * K * ns] = hi.ravel()
 
     def set_initial_state(self, copy: int, x0: np.ndarray) -> None:
         r = self._row_init + copy * self.nx

@@ -52,6 +52,10 @@ class DynamicsModel(Protocol):
         """The model's own next state (the true dynamics, not a linearisation)."""
         ...
 
+    def fallback(self, x: np.ndarray) -> np.ndarray:
+        """The safety input applied when the robot has no feasible plan."""
+        ...
+
 
 def _check_dt(dt: float) -> None:
     if not (np.isfinite(dt) and dt > 0):
@@ -94,6 +98,10 @@ class DoubleIntegrator2D(_LinearModel):
         self.dt = dt
         self.a_max = a_max
         self.v_max = v_max
+
+    def fallback(self, x: np.ndarray) -> np.ndarray:
+        """Brake as hard as allowed: the safety input when no feasible plan exists."""
+        return np.clip(-x[2:4] / self.dt, -self.a_max, self.a_max)
 
     @property
     def u_min(self) -> np.ndarray:
@@ -142,6 +150,13 @@ class Drone3D(_LinearModel):
         self.dt = dt
         self.j_max, self.f_max, self.v_max, self.a_max = j_max, f_max, v_max, a_max
 
+    def fallback(self, x: np.ndarray) -> np.ndarray:
+        """Brake: drive the acceleration and the velocity to zero as fast as the limits allow."""
+        v, a = x[3:6], x[6:9]
+        j = np.clip((-v / 0.5 - a) / self.dt, -self.j_max, self.j_max)
+        f = np.clip(-v / self.dt, -self.f_max, self.f_max)
+        return np.concatenate([j, f])
+
     @property
     def u_min(self) -> np.ndarray:
         return -self.u_max
@@ -172,6 +187,8 @@ class DubinsCar:
     nu = 2
     pos_idx = (0, 1)
     linear = False
+    # the linearisation is trusted within 0.3 rad of the reference heading per SQP step
+    trust_region = ((2, 0.3),)
 
     def __init__(
         self, dt: float = 0.075, a_max: float = 2.0, omega_max: float = 2.0, v_min: float = 0.0, v_max: float = 1.5
@@ -181,6 +198,10 @@ class DubinsCar:
             raise ConfigError("v_max", v_max, f"> v_min={v_min}")
         self.dt = dt
         self.a_max, self.omega_max, self.v_min, self.v_max = a_max, omega_max, v_min, v_max
+
+    def fallback(self, x: np.ndarray) -> np.ndarray:
+        """The paper's safety manoeuvre: maximum deceleration, zero turn rate."""
+        return np.array([-self.a_max if x[3] > 0 else 0.0, 0.0])
 
     @property
     def u_min(self) -> np.ndarray:
