@@ -119,7 +119,7 @@ def bench(
 
 def _register_optional() -> None:
     """Commands that live in other modules register themselves here."""
-    for mod in ("swarm.cli_deploy",):
+    for mod in ("swarm.cli_deploy", "swarm.cli_record"):
         try:
             m = __import__(mod, fromlist=["register"])
         except ModuleNotFoundError as e:

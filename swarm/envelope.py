@@ -100,6 +100,7 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "iterations": ("i", False),
         "phases": ("lf", False),
         "reason": ("s", False),
+        "deploy": ("m", False),  # on finish: the supervisor's facts the recording cannot see otherwise
     },
     "decision": {"round": ("s", True), "src": ("i", True), "dst": ("i", True), "it": ("i", True), "delay": ("i", True), "dropped": ("b", True)},
     "proxy_stats": {"received": ("i", True), "forwarded": ("i", True), "dropped": ("i", True), "delayed": ("i", True), "rejected": ("mi", True)},

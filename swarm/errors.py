@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["SwarmError", "ConfigError", "SolverError", "MessageError"]
+__all__ = ["SwarmError", "ConfigError", "SolverError", "MessageError", "RecordingError"]
 
 
 class SwarmError(Exception):
@@ -29,3 +29,13 @@ class MessageError(SwarmError, ValueError):
     def __init__(self, reason: str, detail: str = "") -> None:
         self.reason = reason
         super().__init__(f"{reason}: {detail}" if detail else reason)
+
+
+class RecordingError(ConfigError):
+    """A file given on the command line is not a usable recording (not MCAP, truncated, no run).
+
+    A ConfigError, so the CLI reports it in one line with exit code 2 like any bad input."""
+
+    def __init__(self, detail: str) -> None:
+        SwarmError.__init__(self, detail)
+        self.name, self.value, self.allowed = "FILE", None, detail

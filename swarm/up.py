@@ -26,8 +26,8 @@ import zenoh
 
 from swarm.envelope import PROXY, RECORDER, SUPERVISOR, Stamper, control_key, decode
 from swarm.errors import ConfigError, MessageError
-from swarm.metrics import evaluate_trajectories, staleness_stats
-from swarm.plan import PlanConfig, PlanResult, makespan, to_jsonable, write_outputs
+from swarm.metrics import staleness_stats
+from swarm.plan import PlanConfig, to_jsonable, write_outputs
 from swarm.procs import ShutdownFlag, check_endpoint, check_run_id, router_config
 from swarm.recorder.reader import channel_counts, summary_counts
 from swarm.runconfig import Phases, plan_config_to_dict
@@ -147,6 +147,7 @@ class Supervisor:
         self.n = cfg.n_expected
         self.live = None  # rich Live display when on a terminal
         self._printed = 0
+        self.wall_s: float | None = None  # set when the run is over (sent on `finish`)
 
     # ---- zenoh ---------------------------------------------------------------------------------
     def _on_metrics(self, sample: zenoh.Sample) -> None:
@@ -429,8 +430,9 @@ class Supervisor:
         except Exception:
             pass
         self._reap(others, grace_s=2.0)
+        self.wall_s = time.monotonic() - self.t_start
         try:
-            self.control("finish", reason="run over")
+            self.control("finish", reason="run over", deploy=self.deploy_facts())
         except Exception:
             pass
         # let the last messages (finals, proxy stats) reach us before the router goes
@@ -497,76 +499,29 @@ class Supervisor:
         sp.write_text(json.dumps(to_jsonable(summary), indent=2))
         return sp
 
-    def write_outputs(self) -> tuple[dict, list[Path]]:
-        from sim.scenarios.trajopt import circle_swap
-
-        cfg, plan = self.cfg, self.plan
-        problem = circle_swap(plan.scenario, seed=plan.seed)
-        x = np.stack([self.finals[i]["x"] for i in range(self.n)])
-        u = np.stack([self.finals[i]["u"] for i in range(self.n)])
-        ev = evaluate_trajectories(x, u, problem.goals, problem.model.pos_idx, problem.r_min, problem.costs, plan.goal_tol)
-        T = plan.iterations
-        per_t = [[self.metrics[i][t] for i in range(self.n) if t in self.metrics.get(i, {})] for t in range(T)]
-        primal = [float(np.sqrt(sum(p["primal"] ** 2 for p in ps))) if ps else None for ps in per_t]
-        dual = [float(np.sqrt(sum(p["dual"] ** 2 for p in ps))) if ps else None for ps in per_t]
-        allm = [p for m in self.metrics.values() for p in m.values()]
-        stale = [v for p in allm for v in p["stale_gl"] + p["stale_lg"]]
-        solve = [v for p in allm for v in p["solve_ms"]]
-        mcap = cfg.out / "run.mcap"
-        counts = summary_counts(mcap) or channel_counts(mcap)
-        rec_out = sum(n for k, n in counts.items() if k.startswith(f"swarm/{cfg.run}/out/"))
-        rec_in = sum(n for k, n in counts.items() if k.startswith(f"swarm/{cfg.run}/in/"))
-        sent = sum(f["sent"] for f in self.finals.values())
-        rejected = sum(sum(f["rejected"].values()) for f in self.finals.values()) + sum(self.proxy_stats.get("rejected", {}).values())
-        summary = {
-            "method": plan.admm.method,
-            "seed": plan.seed,
-            "scenario": problem.name,
-            "config": to_jsonable(
-                {
-                    "scenario": plan.scenario,
-                    "admm": plan.admm,
-                    "delay": plan.delay,
-                    "iterations": plan.iterations,
-                    "goal_tol": plan.goal_tol,
-                    "geometry": problem.geometry,
-                    "deploy": {"run": cfg.run, "listen": cfg.listen, "period_ms": cfg.period_s * 1e3, "phases": cfg.phases.as_list(), "agents_local": cfg.agents, "wait_for": cfg.n_expected},
-                }
-            ),
-            **ev,
-            "makespan_s": makespan(x, problem.goals, problem.model.pos_idx, problem.model.dt, plan.goal_tol),
-            "primal_residual": primal,
-            "dual_residual": dual,
-            "staleness": staleness_stats(stale),
-            "messages": {
-                "sent": sent,
-                "received": sum(f["received"] for f in self.finals.values()),
-                "dropped_by_proxy": self.proxy_stats.get("dropped", self.dropped_decisions),
-                "delayed_by_proxy": self.proxy_stats.get("delayed"),
-                "forwarded_by_proxy": self.proxy_stats.get("forwarded"),
-                "rejected": rejected,
-                "recorded": rec_out,
-                "recorded_in": rec_in,
-                "recorded_total": int(sum(counts.values())),
-                "decisions": self.decisions,
-            },
-            "solver_failures": int(sum(f["failures"] for f in self.finals.values())),
-            "timings": {
-                "wall_s": time.monotonic() - self.t_start,
-                "period_ms": cfg.period_s * 1e3,
-                "solve_ms_median": float(np.median(solve)) if solve else None,
-                "solve_ms_p95": float(np.percentile(solve, 95)) if solve else None,
-                "compute_ms_median": float(np.median([p["compute_ms"] for p in allm])) if allm else None,
-                "compute_ms_max": float(np.max([p["compute_ms"] for p in allm])) if allm else None,
-                "comm_ms_median": float(np.median([p["comm_ms"] for p in allm])) if allm else None,
-                "late_iterations": int(sum(int(p["late"]) for p in allm)),
-                "skipped_iterations": int(sum(p["skipped"] for p in allm)),
-                "iterations_per_agent": [self.finals[i]["iterations"] for i in range(self.n)],
-            },
+    def deploy_facts(self) -> dict:
+        """What summary.json says about the deployment; sent on `finish` so the recording has it too."""
+        cfg = self.cfg
+        return {
+            "run": cfg.run,
+            "listen": cfg.listen,
+            "period_ms": cfg.period_s * 1e3,
+            "phases": cfg.phases.as_list(),
+            "agents_local": cfg.agents,
+            "wait_for": cfg.n_expected,
             "pids": {r: c.proc.pid for r, c in self.children.items()} | {"supervisor": os.getpid()},
+            "wall_s": self.wall_s if self.wall_s is not None else time.monotonic() - self.t_start,
         }
-        result = PlanResult(to_jsonable(summary), x, u, problem)
-        sp, tp = write_outputs(cfg.out, result)
+
+    def write_outputs(self) -> tuple[dict, list[Path]]:
+        # the same function recomputes this summary from the MCAP alone (swarm replay --summary)
+        from swarm.recorder.summary import RunLog, deployed_summary
+
+        mcap = self.cfg.out / "run.mcap"
+        counts = summary_counts(mcap) or channel_counts(mcap)
+        log = RunLog(self.plan, self.deploy_facts(), dict(self.metrics), self.finals, self.proxy_stats, self.decisions, self.dropped_decisions, counts)
+        result = deployed_summary(log)
+        sp, tp = write_outputs(self.cfg.out, result)
         return result.summary, [mcap, sp, tp]
 
 

@@ -1,6 +1,7 @@
 """The recorder process: subscribes `swarm/<run>/**` and writes every sample to run.mcap.
 
-Zenoh callbacks only enqueue; one writer thread owns the file. The open chunk is closed
+Zenoh callbacks only enqueue; one writer thread owns the file and, from the same samples,
+adds the Foxglove visualisation channels (`swarm.foxglove.SceneBuilder`). The open chunk is closed
 every `flush_s` so a killed recorder leaves every completed chunk readable. It ends on
 SIGINT / SIGTERM, on the supervisor's control `finish`, or when its parent is gone, and
 always calls `finish()` on the way out.
@@ -21,6 +22,7 @@ import zenoh
 
 from swarm.envelope import RECORDER, SUPERVISOR, control_key, decode, roster_key
 from swarm.errors import MessageError
+from swarm.foxglove import SceneBuilder
 from swarm.procs import ShutdownFlag, check_run_id, client_config, parent_alive
 from swarm.recorder.writer import McapRecorder
 
@@ -29,10 +31,27 @@ __all__ = ["run_recorder", "main"]
 _STOP = object()
 
 
-def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent_pid: int | None = None, stop: ShutdownFlag | None = None) -> dict:
+def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent_pid: int | None = None, stop: ShutdownFlag | None = None, viz: bool = True) -> dict:
     stop = stop or ShutdownFlag()
     q: queue.Queue = queue.Queue()
     rec = McapRecorder(out, run, {"connect": connect})
+    scene = SceneBuilder(run) if viz else None
+    cpu0 = time.process_time()
+    backlog = 0
+    viz_errors: list[str] = []
+
+    def write(item) -> None:
+        key, data, t, fmt = item
+        rec.add(key, data, t, fmt=fmt)
+        if scene is not None:
+            try:
+                viz = scene.feed(key, data, t, fmt)
+            except Exception as e:  # a visualisation bug must never cost the raw recording
+                viz_errors.append(f"{type(e).__name__}: {e}")
+                return
+            for v in viz:
+                rec.add_viz(v.topic, v.encoding, v.schema_name, v.schema_encoding, v.schema_data, v.data, v.log_time)
+
     finish_seen = threading.Event()
     ckey = control_key(run)
 
@@ -69,7 +88,8 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
                 if item is _STOP:
                     break
                 if item is not None:
-                    rec.add(item[0], item[1], item[2], fmt=item[3])
+                    write(item)
+                    backlog = max(backlog, q.qsize())
                 if time.monotonic() - last_flush >= flush_s:
                     rec.flush()
                     last_flush = time.monotonic()
@@ -86,9 +106,25 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
                 except queue.Empty:
                     break
                 if item is not _STOP:
-                    rec.add(item[0], item[1], item[2], fmt=item[3])
+                    write(item)
+            if scene is not None:
+                for v in scene.flush(time.time_ns()):
+                    rec.add_viz(v.topic, v.encoding, v.schema_name, v.schema_encoding, v.schema_data, v.data, v.log_time)
             rec.finish()
-            stats = {"recorded": rec.count, "bytes": rec.bytes, "channels": len(rec.channels), "oversized": rec.oversized, "finish_seen": finish_seen.is_set()}
+            stats = {
+                "recorded": rec.count,
+                "bytes": rec.bytes,
+                "channels": len(rec.channels),
+                "oversized": rec.oversized,
+                "viz_messages": rec.viz_count,
+                "viz_bytes": rec.viz_bytes,
+                "file_bytes": rec.path.stat().st_size,
+                "viz_errors": len(viz_errors),
+                "viz_first_error": viz_errors[0] if viz_errors else "",
+                "max_backlog": backlog,  # most samples waiting in the queue at once
+                "cpu_s": time.process_time() - cpu0,
+                "finish_seen": finish_seen.is_set(),
+            }
     return stats
 
 
@@ -98,9 +134,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--run", required=True)
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--parent-pid", type=int, default=None)
+    ap.add_argument("--flush-s", type=float, default=1.0, help="close the open chunk at least this often (s)")
+    ap.add_argument("--no-viz", action="store_true", help="raw channels only, no Foxglove channels")
     a = ap.parse_args(argv)
     zenoh.init_log_from_env_or("error")
-    stats = run_recorder(a.connect, check_run_id(a.run), a.out, parent_pid=a.parent_pid)
+    stats = run_recorder(a.connect, check_run_id(a.run), a.out, flush_s=a.flush_s, parent_pid=a.parent_pid, viz=not a.no_viz)
     print(json.dumps({"recorder": stats}), flush=True)
     return 0
 

@@ -1,4 +1,5 @@
-"""Writes raw Zenoh payloads into an MCAP file: one channel per key, msgpack encoding."""
+"""Writes raw Zenoh payloads into an MCAP file: one channel per key, msgpack encoding, plus the
+visualisation channels derived from them (Foxglove protobuf schemas, JSON plot channels)."""
 
 from __future__ import annotations
 
@@ -28,6 +29,10 @@ class McapRecorder:
         self._w.start(profile=PROFILE, library="swarm-recorder")
         self._w.add_metadata("run", {"run": run, "started_ns": str(time.time_ns()), **(metadata or {})})
         self._channels: dict[str, int] = {}
+        self._viz_channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self.viz_count = 0
+        self.viz_bytes = 0
         self.count = 0
         self.bytes = 0
         self.oversized = 0
@@ -51,6 +56,26 @@ class McapRecorder:
         self.count += 1
         self.bytes += len(data)
         self._w.add_message(cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns or log_time_ns, sequence=self.count)
+
+    def _viz_channel(self, topic: str, encoding: str, schema_name: str, schema_encoding: str, schema_data: bytes) -> int:
+        cid = self._viz_channels.get(topic)
+        if cid is None:
+            sid = self._schemas.get(schema_name)
+            if sid is None:
+                sid = self._w.register_schema(name=schema_name, encoding=schema_encoding, data=schema_data)
+                self._schemas[schema_name] = sid
+            cid = self._w.register_channel(topic=topic, message_encoding=encoding, schema_id=sid, metadata={"format": "viz"})
+            self._viz_channels[topic] = cid
+        return cid
+
+    def add_viz(self, topic: str, encoding: str, schema_name: str, schema_encoding: str, schema_data: bytes, data: bytes, log_time_ns: int) -> None:
+        """One visualisation message (protobuf or JSON with its schema); counted apart from the raw traffic."""
+        if self._closed:
+            return
+        cid = self._viz_channel(topic, encoding, schema_name, schema_encoding, schema_data)
+        self.viz_count += 1
+        self.viz_bytes += len(data)
+        self._w.add_message(cid, log_time=log_time_ns, data=data, publish_time=log_time_ns, sequence=self.viz_count)
 
     def flush(self) -> None:
         if not self._closed:

@@ -1,0 +1,128 @@
+"""`swarm inspect`, `swarm recover`, `swarm replay`: working with recordings (registered into swarm/cli.py)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from swarm.errors import ConfigError
+
+__all__ = ["inspect", "recover", "replay", "register"]
+
+
+def inspect(
+    file: Path = typer.Argument(..., help="A recording (run.mcap)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
+    all_channels: bool = typer.Option(False, "--all-channels", help="List every channel, not one line per key pattern."),
+) -> None:
+    """Channels, message counts per kind, duration, run config, seed and success of a recording."""
+    from swarm.replay.inspect import format_report, inspect_recording
+
+    r = inspect_recording(file)
+    typer.echo(json.dumps(r, indent=2) if as_json else format_report(r, all_channels))
+
+
+def recover(
+    file: Path = typer.Argument(..., help="An MCAP file whose writer was killed."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Where to write the rebuilt file (default FILE.recovered.mcap beside it)."),
+) -> None:
+    """Rebuild a finished MCAP from a cut one: every completed chunk is kept."""
+    from swarm.recorder.recover import recover as do_recover
+
+    r = do_recover(file, out)
+    state = "was already finished" if r.was_finished else f"torn tail of {r.bytes_lost} bytes dropped"
+    typer.echo(f"recovered {r.messages} messages in {r.chunks} chunks on {r.channels} channels ({state}) -> {r.out}")
+
+
+def _window(rec, t_from: Optional[float], t_to: Optional[float]) -> tuple[int | None, int | None]:
+    if t_from is not None and t_from < 0:
+        raise ConfigError("--from", t_from, ">= 0 s from the start of the recording")
+    if t_to is not None and (t_to <= 0 or (t_from is not None and t_to <= t_from)):
+        raise ConfigError("--to", t_to, f"> {t_from or 0} s")
+    lo = None if t_from is None else rec.start_ns + int(t_from * 1e9)
+    hi = None if t_to is None else rec.start_ns + int(t_to * 1e9)
+    return lo, hi
+
+
+def _differences(a, b, path: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b)) for d in _differences(a.get(k), b.get(k), f"{path}.{k}" if path else k)]
+    return [] if json.dumps(a) == json.dumps(b) else [path]
+
+
+def replay(
+    file: Path = typer.Argument(..., help="A recording (run.mcap)."),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="Write the figures (PNG) into this folder."),
+    render: Optional[Path] = typer.Option(None, "--render", help="Write an animated GIF of the run here."),
+    republish: bool = typer.Option(False, "--republish", help="Publish the recorded messages on Zenoh again, on their original keys."),
+    connect: str = typer.Option("tcp/127.0.0.1:7447", "--connect", help="Router to republish to, tcp/HOST:PORT."),
+    speed: float = typer.Option(1.0, "--speed", help="Republish speed (> 0): 1 = recorded timing, 10 = ten times faster."),
+    t_from: Optional[float] = typer.Option(None, "--from", help="Start at this many seconds into the recording."),
+    t_to: Optional[float] = typer.Option(None, "--to", help="End at this many seconds into the recording."),
+    summary: bool = typer.Option(False, "--summary", help="Recompute summary.json from the recording alone and print it."),
+    summary_out: Optional[Path] = typer.Option(None, "--summary-out", help="Write the recomputed summary here instead of printing it."),
+) -> None:
+    """Re-plot, re-render, re-publish or re-summarise a recording."""
+    from swarm.procs import ShutdownFlag, check_endpoint
+    from swarm.recorder.reader import open_recording
+    from swarm.recorder.summary import deployed_summary, runlog_from_recording
+
+    rec = open_recording(file)
+    lo, hi = _window(rec, t_from, t_to)
+    if not (plot or render or republish or summary or summary_out):
+        raise ConfigError("action", None, "at least one of --plot DIR, --render FILE.gif, --republish, --summary")
+    if render is not None and render.suffix.lower() != ".gif":
+        raise ConfigError("--render", str(render), "a path ending in .gif")
+    if republish:
+        check_endpoint("--connect", connect)
+        if not speed > 0:
+            raise ConfigError("--speed", speed, "> 0")
+    if summary or summary_out:
+        s = deployed_summary(runlog_from_recording(file)).summary
+        text = json.dumps(s, indent=2)
+        if summary_out:
+            summary_out.parent.mkdir(parents=True, exist_ok=True)
+            summary_out.write_text(text)
+            typer.echo(f"wrote {summary_out}")
+        else:
+            typer.echo(text)
+        live = Path(file).with_name("summary.json")
+        if live.exists():
+            diff = _differences(s, json.loads(live.read_text()))
+            typer.echo(f"recomputed summary {'equals' if not diff else 'differs from'} {live}" + (f" in {', '.join(diff)}" if diff else ""), err=True)
+    if plot or render:
+        log = runlog_from_recording(file, lo, hi)
+        if plot:
+            from swarm.replay.plots import write_plots
+
+            for p in write_plots(log, plot):
+                typer.echo(f"wrote {p}")
+        if render:
+            from swarm.replay.render import render_gif
+
+            p, n = render_gif(log, render)
+            typer.echo(f"wrote {p} ({n} frames)")
+    if republish:
+        import zenoh
+
+        from swarm.replay.republish import republish as do_republish
+
+        zenoh.init_log_from_env_or("error")
+        r = do_republish(rec, connect, speed, lo, hi, ShutdownFlag())
+        typer.echo(f"republished {r.published} messages on {connect} in {r.wall_s:.2f} s (recorded span {r.recorded_s:.2f} s, speed {speed:g}); skipped {r.skipped} liveliness/visualisation")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("inspect")(inspect)
+    app.command("recover")(recover)
+    app.command("replay")(replay)
+
+
+if __name__ == "__main__":
+    from swarm.cli import main
+
+    sys.exit(main())

@@ -1,0 +1,188 @@
+"""The summary of a deployed run, computed from the messages the run produced.
+
+One function for both sides of the round trip: the supervisor calls it with what it
+received live, `swarm replay --summary` with what the MCAP holds (`runlog_from_recording`).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from swarm.errors import RecordingError
+from swarm.metrics import evaluate_trajectories, staleness_stats
+
+__all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "raw_counts"]
+
+
+@dataclass
+class RunLog:
+    """What a deployed run's messages say (DESIGN §4): setup, per-iteration metrics, finals."""
+
+    plan: object  # swarm.plan.PlanConfig
+    deploy: dict  # run, listen, period_ms, phases, agents_local, wait_for, pids, wall_s
+    metrics: dict[int, dict[int, dict]] = field(default_factory=dict)  # agent -> t -> payload
+    finals: dict[int, dict] = field(default_factory=dict)
+    proxy_stats: dict = field(default_factory=dict)
+    decisions: int = 0
+    dropped_decisions: int = 0
+    counts: Counter = field(default_factory=Counter)  # recorded messages per raw topic
+    # for plots and replays: observed sim states (agent -> [(log_ns, x)]), each agent's latest own plan
+    states: dict[int, list] = field(default_factory=dict)
+    plans: dict[int, np.ndarray] = field(default_factory=dict)
+    start_ns: int = 0
+    end_ns: int = 0
+
+    @property
+    def n(self) -> int:
+        return self.plan.scenario.n_agents
+
+
+def raw_counts(counts: Counter | dict) -> Counter:
+    """Only the recorded Zenoh traffic (swarm/...), not the visualisation channels derived from it."""
+    return Counter({k: v for k, v in counts.items() if k.startswith("swarm/")})
+
+
+def deployed_summary(log: RunLog):
+    """summary.json of a completed deployed run (DESIGN §7) and its trajectories, as a PlanResult."""
+    from sim.scenarios.trajopt import circle_swap
+    from swarm.plan import PlanResult, makespan, to_jsonable
+
+    plan, n, run = log.plan, log.n, log.deploy["run"]
+    missing = [i for i in range(n) if i not in log.finals]
+    if missing:
+        raise RecordingError(f"no final plan from agents {missing}: the run did not complete, there is no summary to compute")
+    problem = circle_swap(plan.scenario, seed=plan.seed)
+    x = np.stack([log.finals[i]["x"] for i in range(n)])
+    u = np.stack([log.finals[i]["u"] for i in range(n)])
+    ev = evaluate_trajectories(x, u, problem.goals, problem.model.pos_idx, problem.r_min, problem.costs, plan.goal_tol)
+    per_t = [[log.metrics[i][t] for i in range(n) if t in log.metrics.get(i, {})] for t in range(plan.iterations)]
+    primal = [float(np.sqrt(sum(p["primal"] ** 2 for p in ps))) if ps else None for ps in per_t]
+    dual = [float(np.sqrt(sum(p["dual"] ** 2 for p in ps))) if ps else None for ps in per_t]
+    allm = [p for i in sorted(log.metrics) for _, p in sorted(log.metrics[i].items())]
+    stale = [v for p in allm for v in p["stale_gl"] + p["stale_lg"]]
+    solve = [v for p in allm for v in p["solve_ms"]]
+    counts = raw_counts(log.counts)
+    ps = log.proxy_stats
+    d = log.deploy
+    summary = {
+        "method": plan.admm.method,
+        "seed": plan.seed,
+        "scenario": problem.name,
+        "config": to_jsonable(
+            {
+                "scenario": plan.scenario,
+                "admm": plan.admm,
+                "delay": plan.delay,
+                "iterations": plan.iterations,
+                "goal_tol": plan.goal_tol,
+                "geometry": problem.geometry,
+                "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "phases", "agents_local", "wait_for")},
+            }
+        ),
+        **ev,
+        "makespan_s": makespan(x, problem.goals, problem.model.pos_idx, problem.model.dt, plan.goal_tol),
+        "primal_residual": primal,
+        "dual_residual": dual,
+        "staleness": staleness_stats(stale),
+        "messages": {
+            "sent": sum(f["sent"] for f in log.finals.values()),
+            "received": sum(f["received"] for f in log.finals.values()),
+            "dropped_by_proxy": ps.get("dropped", log.dropped_decisions),
+            "delayed_by_proxy": ps.get("delayed"),
+            "forwarded_by_proxy": ps.get("forwarded"),
+            "rejected": sum(sum(f["rejected"].values()) for f in log.finals.values()) + sum(ps.get("rejected", {}).values()),
+            "recorded": sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/out/")),
+            "recorded_in": sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/in/")),
+            "recorded_total": int(sum(counts.values())),
+            "decisions": log.decisions,
+        },
+        "solver_failures": int(sum(f["failures"] for f in log.finals.values())),
+        "timings": {
+            "wall_s": d.get("wall_s"),
+            "period_ms": d.get("period_ms"),
+            "solve_ms_median": float(np.median(solve)) if solve else None,
+            "solve_ms_p95": float(np.percentile(solve, 95)) if solve else None,
+            "compute_ms_median": float(np.median([p["compute_ms"] for p in allm])) if allm else None,
+            "compute_ms_max": float(np.max([p["compute_ms"] for p in allm])) if allm else None,
+            "comm_ms_median": float(np.median([p["comm_ms"] for p in allm])) if allm else None,
+            "late_iterations": int(sum(int(p["late"]) for p in allm)),
+            "skipped_iterations": int(sum(p["skipped"] for p in allm)),
+            "iterations_per_agent": [log.finals[i]["iterations"] for i in range(n)],
+        },
+        "pids": dict(d.get("pids") or {}),
+    }
+    return PlanResult(to_jsonable(summary), x, u, problem)
+
+
+def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int | None = None) -> RunLog:
+    """Rebuild the supervisor's view of a run from its MCAP alone.
+
+    With a window, only metrics, states and plans logged in [start_ns, end_ns) count; the
+    run's configuration is read wherever it is."""
+    from swarm.envelope import PROXY, SUPERVISOR, decode
+    from swarm.errors import MessageError
+    from swarm.recorder.reader import open_recording
+    from swarm.runconfig import plan_config_from_dict
+
+    rec = open_recording(path)
+    run = rec.run
+    plan = None
+    deploy: dict = {"run": run, "listen": rec.metadata.get("connect")}
+    log_metrics: dict[int, dict[int, dict]] = {}
+    finals: dict[int, dict] = {}
+    proxy_stats: dict = {}
+    decisions = dropped = 0
+    counts: Counter = Counter()
+    states: dict[int, list] = {}
+    plans: dict[int, np.ndarray] = {}
+    lo = start_ns if start_ns is not None else -1
+    hi = end_ns if end_ns is not None else 1 << 63
+    for m in rec.messages():
+        if not m.topic.startswith("swarm/"):
+            continue
+        counts[m.topic] += 1
+        if m.fmt != "envelope":
+            continue
+        inside = lo <= m.log_time < hi
+        parts = m.topic.split("/")
+        if not inside and parts[2] != "control":
+            continue
+        if parts[2] == "in" or (parts[2] == "out" and parts[3] != parts[4]):
+            continue  # copies and consensus between agents: counted, not needed decoded
+        try:
+            env = decode(m.data, run=run, key=m.topic)
+        except MessageError:
+            continue  # recorded as sent; the live receivers dropped it too
+        k = env.kind
+        if k == "control":
+            p = env.payload
+            if p["cmd"] == "setup" and "config" in p:
+                plan = plan_config_from_dict(p["config"])
+            elif p["cmd"] == "start":
+                deploy.setdefault("period_ms", p.get("period_ns", 0) / 1e6)
+                deploy.setdefault("phases", p.get("phases"))
+                deploy.setdefault("wait_for", p.get("n_agents"))
+            elif p["cmd"] == "finish" and "deploy" in p:
+                deploy.update(p["deploy"])
+        elif k == "metrics":
+            log_metrics.setdefault(int(env.src), {})[env.payload["t"]] = env.payload
+        elif k == "final":
+            finals[int(env.src)] = env.payload
+        elif k == "proxy_stats" and env.src == PROXY:
+            proxy_stats = env.payload
+        elif k == "decision":
+            decisions += 1
+            dropped += int(env.payload["dropped"])
+        elif k == "state":
+            states.setdefault(int(env.dst), []).append((m.log_time, env.payload["x"]))
+        elif k in ("copy", "plan") and parts[2] == "out" and env.src == env.dst:
+            plans[int(env.src)] = env.payload["x"]
+        elif k == "cmd" and "x" in env.payload:
+            plans[int(env.src)] = env.payload["x"]
+    if plan is None:
+        raise RecordingError(f"{path}: no setup message from {SUPERVISOR!r} in the recording, so no run configuration")
+    return RunLog(plan, deploy, log_metrics, finals, proxy_stats, decisions, dropped, counts, states, plans, max(lo, rec.start_ns), min(hi, rec.end_ns))

@@ -1,0 +1,124 @@
+"""`swarm inspect`: what a recording holds — channels, message counts per kind, duration, run config, seed, success."""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+from pathlib import Path
+
+import msgpack
+
+from swarm.errors import SwarmError
+from swarm.recorder.reader import open_recording
+
+__all__ = ["inspect_recording", "format_report"]
+
+
+def _kind(data: bytes) -> str:
+    try:
+        env = msgpack.unpackb(data, raw=False, strict_map_key=False)
+    except (ValueError, TypeError, msgpack.UnpackException, msgpack.ExtraData):
+        return "malformed"
+    return str(env.get("kind", "malformed")) if isinstance(env, dict) else "malformed"
+
+
+def inspect_recording(path: Path) -> dict:
+    """A JSON-able report; raises RecordingError for a file that is not a finished MCAP."""
+    from swarm.recorder.summary import deployed_summary, runlog_from_recording
+
+    rec = open_recording(path)
+    kinds: Counter = Counter()
+    for m in rec.messages():
+        if m.fmt == "envelope":
+            kinds[_kind(m.data)] += 1
+        elif m.fmt == "liveliness":
+            kinds["liveliness"] += 1
+        else:
+            kinds["viz:" + m.topic.split("/")[2] if m.topic.count("/") >= 2 else "viz"] += 1
+    groups: dict[str, list] = {}
+    for c in rec.channels:
+        g = re.sub(r"/\d+(?=/|$)", "/*", c.topic)
+        e = groups.setdefault(g, [0, 0, c.message_encoding, c.schema])
+        e[0] += 1
+        e[1] += c.count
+    report: dict = {
+        "file": str(rec.path),
+        "bytes": rec.path.stat().st_size,
+        "chunks": rec.chunks,
+        "run": rec.run,
+        "started_ns": rec.start_ns,
+        "duration_s": rec.duration_s,
+        "messages": rec.message_count,
+        "raw_messages": sum(c.count for c in rec.channels if c.fmt != "viz"),
+        "viz_messages": sum(c.count for c in rec.channels if c.fmt == "viz"),
+        "kinds": dict(sorted(kinds.items())),
+        "channel_groups": {g: {"channels": v[0], "messages": v[1], "encoding": v[2], "schema": v[3]} for g, v in sorted(groups.items())},
+        "channels": [c.__dict__ for c in rec.channels],
+        "config": None,
+        "seed": None,
+        "success": None,
+    }
+    try:
+        log = runlog_from_recording(path)
+    except SwarmError as e:
+        report["note"] = str(e)
+        return report
+    plan = log.plan
+    sc, ad, de = plan.scenario, plan.admm, plan.delay
+    report["config"] = {
+        "method": ad.method,
+        "n_agents": sc.n_agents,
+        "K": sc.K,
+        "dt": sc.dt,
+        "r_min": sc.r_min,
+        "delay_prob": de.delay_prob,
+        "max_delay": de.max_delay,
+        "drop_prob": de.drop_prob,
+        "iterations": plan.iterations,
+        "period_ms": log.deploy.get("period_ms"),
+        "global_update": ad.global_update,
+    }
+    report["seed"] = plan.seed
+    report["finals"] = f"{len(log.finals)}/{log.n}"
+    try:
+        s = deployed_summary(log).summary
+    except SwarmError as e:
+        report["note"] = str(e)
+        return report
+    report["success"] = s["success"]
+    report["outcome"] = {k: s[k] for k in ("collisions", "min_separation", "makespan_s", "cost")} | {"max_goal_error": max(s["goal_errors"])}
+    return report
+
+
+def format_report(r: dict, all_channels: bool = False) -> str:
+    mb = r["bytes"] / 1e6
+    lines = [
+        f"file      {r['file']}  ({mb:.2f} MB, {r['chunks']} chunks, finished)",
+        f"run       {r['run'] or '?'}  duration {r['duration_s']:.2f} s  messages {r['messages']} ({r['raw_messages']} raw, {r['viz_messages']} visualisation)",
+    ]
+    c = r.get("config")
+    if c:
+        lines.append(
+            f"config    {c['method']}  N={c['n_agents']}  K={c['K']}  dt={c['dt']:g} s  r_min={c['r_min']:g} m  P_delay={c['delay_prob']:g}  d_max={c['max_delay']}  "
+            f"drop={c['drop_prob']:g}  iterations={c['iterations']}  period={c['period_ms']:g} ms  global_update={c['global_update']}"
+        )
+        lines.append(f"seed      {r['seed']}")
+    if r.get("success") is not None:
+        o = r["outcome"]
+        ms = "never" if o["makespan_s"] is None else f"{o['makespan_s']:.2f} s"
+        lines.append(
+            f"success   {r['success']}  (collisions {o['collisions']}, min separation {o['min_separation']:.3f} m, max goal error {o['max_goal_error']:.3f} m, makespan {ms}, cost {o['cost']:.3f})"
+        )
+    else:
+        lines.append(f"success   unknown  ({r.get('note', 'no final plans')})")
+    lines.append("kinds     " + "  ".join(f"{k} {n}" for k, n in r["kinds"].items()))
+    lines.append("channels")
+    if all_channels:
+        w = max(len(ch["topic"]) for ch in r["channels"]) if r["channels"] else 10
+        for ch in r["channels"]:
+            lines.append(f"  {ch['topic']:<{w}}  {ch['count']:>7}  {ch['message_encoding']:<9} {ch['schema'] or '-'}")
+    else:
+        w = max(len(g) for g in r["channel_groups"]) if r["channel_groups"] else 10
+        for g, v in r["channel_groups"].items():
+            lines.append(f"  {g:<{w}}  {v['channels']:>4} ch  {v['messages']:>7} msgs  {v['encoding']:<9} {v['schema'] or '-'}")
+    return "\n".join(lines)
