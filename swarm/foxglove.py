@@ -4,7 +4,9 @@
 from a file) and returns the messages to add beside them:
 
 * `/viz/scene` — `foxglove.SceneUpdate`: every robot (footprint of diameter r_min, heading,
-  id), its goal, its planned horizon, the neighbour predictions it has received, and one
+  id), its goal, its planned horizon (its consensus trajectory z_i, FC's own plan, the plan
+  of its latest `cmd`, and at the end its exported plan), the neighbour predictions it has
+  received (z_j, or FC plans), and one
   line per link coloured by the staleness of the latest message on it. Poses come from the
   simulator's `state` messages when the run has them, otherwise from the first knot of the
   agent's own plan (trajectory optimisation: the robots do not move while they plan).
@@ -159,7 +161,9 @@ class SceneBuilder:
         self.geo = _Geometry()
         self.pose: dict[int, np.ndarray] = {}  # latest observed state (sim) per agent
         self.has_state: set[int] = set()
-        self.plan: dict[int, np.ndarray] = {}  # own planned horizon x (K+1, nx)
+        self.method = "da"
+        self.plan: dict[int, np.ndarray] = {}  # planned horizon (K+1, nx): z_i, FC's own plan, cmd's plan, the final plan
+        self.plan_it: dict[int, int] = {}
         self.received: dict[int, dict[int, np.ndarray]] = {}  # i -> j -> latest prediction of j at i
         self.link_stale: dict[tuple[int, int], int] = {}  # (i, j): staleness at i of the latest z_j
         self.iter_metrics: dict[int, dict[int, tuple[float, float]]] = {}  # t -> agent -> (primal, dual)
@@ -183,23 +187,27 @@ class SceneBuilder:
         out.extend(self.poll(log_time))
         return out
 
-    @staticmethod
-    def _wanted(rest: list[str]) -> bool:
+    def _wanted(self, rest: list[str]) -> bool:
         sec = rest[0]
-        if sec == "out":  # own copy / own plan: the agent's planned horizon
-            return len(rest) == 4 and rest[1] == rest[2]
+        if sec == "out":  # what agent i sends about itself: z_i (ADMM) or its own plan (FC)
+            return len(rest) == 4 and rest[3] == ("lg" if self.method == "fc" else "gl")
         if sec == "in":  # what an agent received from others (z, or plans for FC)
-            return len(rest) == 4 and rest[1] != rest[2]
+            return len(rest) == 4 and rest[1] != rest[2] and rest[3] == ("lg" if self.method == "fc" else "gl")
         return sec in ("metrics", "state", "cmd", "control")
 
     def _apply(self, rest: list[str], env, t: int, out: list[VizMessage]) -> None:
         k, p = env.kind, env.payload
         if k == "control" and p["cmd"] == "setup" and "config" in p:
             self.geo = _geometry_from_config(p["config"], p.get("n_agents"))
+            admm = p["config"].get("admm", {})
+            self.method = admm.get("method", self.method) if isinstance(admm, dict) else self.method
             self.dirty.add("goals")
-        elif k in ("copy", "plan") and rest[0] == "out":
-            self._set_plan(int(env.src), p["x"])
-        elif k == "cmd" and "x" in p:
+        elif rest[0] == "out" and k in ("consensus", "plan"):
+            i = int(env.src)
+            if env.it > self.plan_it.get(i, -2):  # z_i goes to every holder: take each iteration's once
+                self.plan_it[i] = env.it
+                self._set_plan(i, p["z"] if k == "consensus" else p["x"])
+        elif k in ("cmd", "final") and "x" in p:
             self._set_plan(int(env.src), p["x"])
         elif k == "state":
             i = int(env.dst)

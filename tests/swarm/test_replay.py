@@ -1,0 +1,134 @@
+"""`swarm replay / inspect` on one real deployed run (3 agents, delays): the summary recomputed from the
+MCAP equals the live one, the Foxglove channels agree with the raw messages, plots and GIF are written,
+republishing puts every recorded envelope back on Zenoh.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from sim.scenarios.trajopt import circle_swap
+from swarm.cli import main as cli_main
+from swarm.envelope import decode
+from swarm.foxglove import SCENE_TOPIC, staleness_color
+from swarm.procs import router_config
+from swarm.recorder import iter_recording
+from swarm.runconfig import plan_config_from_dict
+from tests.deploy_util import Proc, free_port, wait_for
+
+RUN = "replay"
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("rec") / RUN
+    args = ["--agents", "3", "--iterations", "5", "--horizon", "12", "--period-ms", "500", "--delay-prob", "0.5", "--max-delay", "2", "--seed", "3"]
+    p = Proc(["-m", "swarm.cli", "up", "--listen", f"tcp/127.0.0.1:{free_port()}", "--run", RUN, "--out", str(out), *args])
+    try:
+        rc = p.wait(90)
+    except Exception:
+        p.kill_tree()
+        raise
+    assert rc in (0, 1), p.text
+    return out
+
+
+def _envelopes(mcap: Path):
+    return [(m.topic, m.log_time, decode(m.data, run=RUN, key=m.topic)) for m in iter_recording(mcap) if m.fmt == "envelope"]
+
+
+def test_summary_round_trip(run_dir, capsys):
+    live = json.loads((run_dir / "summary.json").read_text())
+    out = run_dir / "recomputed.json"
+    assert cli_main(["replay", str(run_dir / "run.mcap"), "--summary-out", str(out)]) == 0
+    assert "equals" in capsys.readouterr().err
+    again = json.loads(out.read_text())
+    assert json.dumps(again, sort_keys=True) == json.dumps(live, sort_keys=True)
+    # and the numbers are the recording's, computed here independently from the raw envelopes
+    envs = _envelopes(run_dir / "run.mcap")
+    metrics = {(e.src, e.payload["t"]): e.payload for _, _, e in envs if e.kind == "metrics"}
+    for t, pr in enumerate(again["primal_residual"]):
+        assert pr == pytest.approx(np.sqrt(sum(metrics[(i, t)]["primal"] ** 2 for i in range(3))), rel=1e-12)
+    stale = [v for m in metrics.values() for v in m["stale_gl"] + m["stale_lg"]]
+    assert again["staleness"]["histogram"] == {str(k): c for k, c in sorted(Counter(stale).items())}
+    assert again["messages"]["recorded"] == sum(1 for t, _, _ in envs if "/out/" in t)
+    assert again["pids"] == live["pids"] and len(again["pids"]) == 3 + 3
+
+
+def test_scene_channels_match_the_raw_messages(run_dir):
+    envs = _envelopes(run_dir / "run.mcap")
+    setup = next(e.payload for _, _, e in envs if e.kind == "control" and e.payload["cmd"] == "setup")
+    plan = plan_config_from_dict(setup["config"])
+    starts = circle_swap(plan.scenario, seed=plan.seed).x0[:, :2]
+    with open(run_dir / "run.mcap", "rb") as fh:
+        scenes = [(m.log_time, d) for _, _, m, d in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=[SCENE_TOPIC])]
+    assert scenes
+    robots, links = {}, None
+    for t, upd in scenes:
+        for e in upd.entities:
+            if e.id.startswith("robot/"):
+                robots[int(e.id.split("/")[1])] = e
+            if e.id == "links":
+                links = (t, e)
+    assert sorted(robots) == [0, 1, 2]
+    for i, e in robots.items():  # trajectory optimisation: a robot stands at its start while the swarm plans
+        c = e.cylinders[0]
+        np.testing.assert_allclose([c.pose.position.x, c.pose.position.y], starts[i], atol=1e-9)
+        assert c.size.x == pytest.approx(plan.scenario.r_min)
+    # the last link lines carry the staleness of the last metrics logged before that scene update
+    t_links, ent = links
+    last: dict = {}
+    for _, lt, e in envs:
+        if e.kind == "metrics" and lt <= t_links:
+            for j, d in zip(e.payload["stale_gl_src"], e.payload["stale_gl"]):
+                last[(e.src, j)] = d
+    assert len(ent.lines) == len(last) == 6
+    want = sorted(staleness_color(d) for d in last.values())
+    got = sorted((round(ln.color.r, 6), round(ln.color.g, 6), round(ln.color.b, 6)) for ln in ent.lines)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def test_inspect_plots_and_gif(run_dir, capsys, tmp_path):
+    assert cli_main(["inspect", str(run_dir / "run.mcap"), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    live = json.loads((run_dir / "summary.json").read_text())
+    assert r["run"] == RUN and r["seed"] == 3 and r["config"]["method"] == "da" and r["config"]["n_agents"] == 3
+    assert r["success"] == live["success"]
+    assert r["kinds"]["final"] == 3 and r["kinds"]["metrics"] == 15
+    assert r["raw_messages"] == live["messages"]["recorded_total"] and r["viz_messages"] > 0
+    assert cli_main(["replay", str(run_dir / "run.mcap"), "--plot", str(tmp_path / "plots"), "--render", str(tmp_path / "run.gif")]) == 0
+    names = sorted(p.name for p in (tmp_path / "plots").iterdir())
+    assert names == sorted(f"{n}.png" for n in ("trajectories", "separation", "residuals", "rho", "staleness", "solve_time"))
+    from PIL import Image
+
+    with Image.open(tmp_path / "run.gif") as im:
+        assert im.n_frames == 13  # K + 1 knots of the exported plan
+
+
+def test_republish_puts_every_envelope_back(run_dir, capsys):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    got: Counter = Counter()
+    lock = threading.Lock()
+
+    def on(sample):
+        with lock:
+            got[str(sample.key_expr)] += 1
+
+    want = Counter(m.topic for m in iter_recording(run_dir / "run.mcap") if m.fmt == "envelope")
+    with zenoh.open(router_config(ep)) as s:
+        sub = s.declare_subscriber(f"swarm/{RUN}/**", on)
+        assert cli_main(["replay", str(run_dir / "run.mcap"), "--republish", "--connect", ep, "--speed", "50"]) == 0
+        wait_for(lambda: sum(got.values()) >= sum(want.values()), 10, "the republished messages")
+        sub.undeclare()
+    assert got == want
+    assert f"republished {sum(want.values())} messages" in capsys.readouterr().out
