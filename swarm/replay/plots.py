@@ -163,7 +163,7 @@ def write_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
     ax.set_ylabel("distance between robot centres [m]")
     ax.set_ylim(0, max(float(np.nanmax(nearest[np.isfinite(nearest)])) * 1.05, v.r_min * 1.5))
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=8, loc="lower right")
     ax.set_title(_title(v, f"Separation over time ({v.source}, knots every {v.dt:g} s)"), fontsize=9)
     save(fig, "separation")
 
@@ -184,26 +184,33 @@ def write_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
     ax.set_title(_title(v, "Primal and dual residuals per iteration"), fontsize=9)
     save(fig, "residuals")
 
-    # ---- rho per link ---------------------------------------------------------------------------
+    # ---- rho per link: mean over links on top, every link as a heat-map row below -----------------
     links = v.rho_links()
-    fig, ax = plt.subplots(figsize=(7.0, 4.0))
-    by_t: dict[int, list[float]] = {}
-    for (i, j), (ts, rs) in links.items():
-        ax.step(ts, rs, where="post", color=cols[i], lw=0.7, alpha=0.5)
-        for t, r in zip(ts, rs):
-            by_t.setdefault(t, []).append(r)
-    if by_t:
-        tt = sorted(by_t)
-        ax.step(tt, [np.mean(by_t[t]) for t in tt], where="post", color="k", lw=2.0, label="mean over links")
+    keys = sorted(links)
+    T_all = sorted({t for ts, _ in links.values() for t in ts})
+    fig, (ax, axh) = plt.subplots(2, 1, figsize=(7.0, 6.0), sharex=True, gridspec_kw={"height_ratios": [1, 2.2]})
     rb = v.log.plan.admm.rho_x
-    ax.axhline(rb, color="grey", ls="--", lw=1.0, label=f"ρ_base = {rb:g}")
-    ax.plot([], [], color="grey", lw=0.7, label=f"ρ^i_j, one line per link i→j ({len(links)} links, colour = i)")
-    ax.set_xlabel("ADMM iteration")
-    ax.set_ylabel("state penalty ρ^i_j (dimensionless weight)")
-    ax.set_ylim(bottom=0)
+    if keys:
+        M = np.full((len(keys), len(T_all)), np.nan)
+        col = {t: k for k, t in enumerate(T_all)}
+        for r, key in enumerate(keys):
+            for t, val in zip(*links[key]):
+                M[r, col[t]] = val
+        ax.plot(T_all, np.nanmean(M, axis=0), color="k", lw=2.0, marker="o", ms=3, label="mean over links")
+        ax.fill_between(T_all, np.nanmin(M, axis=0), np.nanmax(M, axis=0), color="tab:blue", alpha=0.2, label="min .. max over links")
+        im = axh.imshow(M, aspect="auto", interpolation="nearest", cmap="viridis", vmin=0, vmax=rb, extent=(T_all[0] - 0.5, T_all[-1] + 0.5, len(keys) - 0.5, -0.5))
+        cb = fig.colorbar(im, ax=axh, pad=0.01)
+        cb.set_label(r"$\rho^i_j$")
+        firsts = [r for r, key in enumerate(keys) if r == 0 or keys[r - 1][0] != key[0]]
+        axh.set_yticks(firsts, [f"agent {keys[r][0]}" for r in firsts], fontsize=7)
+        axh.set_ylabel(r"link i$\to$j (rows grouped by receiving agent i)", fontsize=8)
+    ax.axhline(rb, color="grey", ls="--", lw=1.0, label=rf"$\rho_{{base}}$ = {rb:g}")
+    ax.set_ylabel(r"$\rho^i_j$ (weight, no unit)")
+    ax.set_ylim(0, rb * 1.1)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
-    ax.set_title(_title(v, "Penalty per link (DA-ADMM: ρ_base/(1+staleness))"), fontsize=9)
+    ax.legend(fontsize=7, loc="lower right", ncol=3)
+    axh.set_xlabel("ADMM iteration")
+    ax.set_title(_title(v, r"State penalty per link (DA-ADMM: $\rho_{base}/(1+d)$, d = staleness of $z_j$ at i)"), fontsize=9)
     save(fig, "rho")
 
     # ---- staleness histogram -------------------------------------------------------------------

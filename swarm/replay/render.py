@@ -12,7 +12,7 @@ from swarm.replay.plots import RunView, _agent_colors, _title
 __all__ = ["render_gif"]
 
 
-def render_gif(log: RunLog, out: Path, max_frames: int = 120, dpi: int = 80) -> tuple[Path, int]:
+def render_gif(log: RunLog, out: Path, max_frames: int = 120, dpi: int = 100) -> tuple[Path, int]:
     """Write the animation; returns the path and the number of frames."""
     import matplotlib
 
@@ -37,7 +37,7 @@ def render_gif(log: RunLog, out: Path, max_frames: int = 120, dpi: int = 80) -> 
     ax.grid(alpha=0.3)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(_title(v, "Execution"), fontsize=8)
+    ax.set_title(_title(v, "Execution of the final plans"), fontsize=9)
     for i in range(v.n):
         ax.plot(*v.goals[i, :2], marker="x", color=cols[i], ms=7)
         ax.plot(*p[i].T, color=cols[i], lw=0.6, alpha=0.25)
