@@ -19,7 +19,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from sim.scenarios.trajopt import circle_swap
 from swarm.cli import main as cli_main
 from swarm.envelope import decode
-from swarm.foxglove import SCENE_TOPIC, staleness_color
+from swarm.foxglove import SCENE_TOPIC, SceneBuilder, staleness_color
 from swarm.procs import router_config
 from swarm.recorder import iter_recording
 from swarm.runconfig import plan_config_from_dict
@@ -95,6 +95,13 @@ def test_scene_channels_match_the_raw_messages(run_dir):
     want = sorted(staleness_color(d) for d in last.values())
     got = sorted((round(ln.color.r, 6), round(ln.color.g, 6), round(ln.color.b, 6)) for ln in ent.lines)
     np.testing.assert_allclose(got, want, atol=1e-6)
+    # rebuilding the channels offline from the raw ones gives what the recorder wrote live
+    # (the recorder flushes a last scene at its own shutdown time if entities were still pending)
+    b = SceneBuilder(RUN)
+    rebuilt = [(v.topic, v.log_time, v.data) for m in iter_recording(run_dir / "run.mcap") if m.fmt != "viz" for v in b.feed(m.topic, m.data, m.log_time, m.fmt)]
+    live = [(m.topic, m.log_time, m.data) for m in iter_recording(run_dir / "run.mcap") if m.fmt == "viz"]
+    pending = bool(b.dirty)
+    assert len(rebuilt) > 20 and sorted(rebuilt) == sorted(live[:-1] if pending else live)
 
 
 def test_inspect_plots_and_gif(run_dir, capsys, tmp_path):
