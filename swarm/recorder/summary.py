@@ -151,8 +151,8 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
         parts = m.topic.split("/")
         if not inside and parts[2] != "control":
             continue
-        if parts[2] == "in" or (parts[2] == "out" and parts[3] != parts[4]):
-            continue  # copies and consensus between agents: counted, not needed decoded
+        if parts[2] == "in" or (parts[2] == "out" and parts[5] != ("lg" if plan is not None and plan.admm.method == "fc" else "gl")):
+            continue  # what agents receive, and copies of others' trajectories: counted, not decoded
         try:
             env = decode(m.data, run=run, key=m.topic)
         except MessageError:
@@ -179,8 +179,8 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
             dropped += int(env.payload["dropped"])
         elif k == "state":
             states.setdefault(int(env.dst), []).append((m.log_time, env.payload["x"]))
-        elif k in ("copy", "plan") and parts[2] == "out" and env.src == env.dst:
-            plans[int(env.src)] = env.payload["x"]
+        elif parts[2] == "out" and k in ("consensus", "plan"):  # what i plans for itself: z_i, or FC's plan
+            plans[int(env.src)] = env.payload["z"] if k == "consensus" else env.payload["x"]
         elif k == "cmd" and "x" in env.payload:
             plans[int(env.src)] = env.payload["x"]
     if plan is None:

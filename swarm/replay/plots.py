@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.errors import RecordingError
 from swarm.recorder.summary import RunLog
 
 __all__ = ["RunView", "write_plots", "PLOTS"]
@@ -42,6 +43,8 @@ class RunView:
             xs = {i: log.finals[i]["x"] for i in log.finals} or log.plans
             if len(xs) < self.n:
                 xs = {**log.plans, **xs}
+            if len(xs) < self.n:
+                raise RecordingError(f"plans of {len(xs)}/{self.n} agents in the chosen window: nothing to draw for the others (widen --from/--to)")
             ids = sorted(xs)
             self.source = "final plans" if len(log.finals) == self.n else "latest plans"
             self.p = np.stack([xs[i][:, self.pos_idx] for i in ids])
