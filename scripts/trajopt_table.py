@@ -29,13 +29,18 @@ ADMM = ("da", "lb", "fp", "rb")
 
 
 def trials(seeds: int):
-    for p in DELAYS:
-        for seed in range(seeds):
-            d = DelayConfig(p, 2, 0.0, seed)
-            for rule in ("full", "avg"):
-                for m in ADMM:
-                    yield Trial("shared", SHARED.scenario, replace(SHARED.admm, method=m, global_update=rule), d)
-            yield Trial("shared", SHARED.scenario, replace(SHARED.admm, method="fc"), d)
+    # blocks of 10 seeds; within a block the `full` update and FC first, then `avg`: an
+    # interrupted run leaves every condition of a kind with about as many trials
+    for lo in range(0, seeds, 10):
+        block = range(lo, min(lo + 10, seeds))
+        for rule in ("full", "avg"):
+            for seed in block:
+                for p in DELAYS:
+                    d = DelayConfig(p, 2, 0.0, seed)
+                    for m in ADMM:
+                        yield Trial("shared", SHARED.scenario, replace(SHARED.admm, method=m, global_update=rule), d)
+                    if rule == "full":
+                        yield Trial("shared", SHARED.scenario, replace(SHARED.admm, method="fc"), d)
 
 
 def table(rows: list[dict]) -> str:
@@ -73,15 +78,17 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--report-only", action="store_true", help="write table.md from the trials already run")
     args = ap.parse_args()
     path = ROOT / "docs" / "trajopt" / "trials.csv"
     t0 = time.time()
-    run_trials(list(trials(args.seeds)), path, workers=args.workers, progress=lambda n, t, r: print(f"{n}/{t} {r['key']} success={r['success']}", flush=True))
+    if not args.report_only:
+        run_trials(list(trials(args.seeds)), path, workers=args.workers, progress=lambda n, t, r: print(f"{n}/{t} {r['key']} success={r['success']}", flush=True))
     rows = read_rows(path)
     md = table(rows)
     (path.parent / "table.md").write_text(
         "# Circle swap, trajectory optimisation: issue #2 table\n\n"
-        "N=8, max delay 2, 30 ADMM x 5 SQP, shared configuration (swarm/shared_params.py), seeds 0-19.\n"
+        f"N=8, max delay 2, 30 ADMM x 5 SQP, shared configuration (swarm/shared_params.py), seeds 0-{args.seeds - 1}.\n"
         "Fisher's exact test (two-sided) of each baseline's success count against DA-ADMM with the same global update.\n\n"
         + md
         + f"\n\n{len(rows)} trials; this invocation took {time.time() - t0:.0f} s.\n"

@@ -28,8 +28,9 @@ class SharedParams:
         return {f: getattr(self.admm, f) for f in self.admm.__dataclass_fields__}
 
 
-# cost scale 0.1 of (q_pos=1, r=0.1, qf=100) and margin 0.1 m: see docs/sweeps
+# cost scale 0.3 of (q_pos=1, r=0.1, qf=100) and margin 0.05 m: the sweep's choice
+# (every method succeeds at P=0; most successes at P=0.6, 12/12), docs/sweeps
 SHARED = SharedParams(
-    scenario=CircleSwapConfig(cost=CostWeights(q_pos=0.1, q_vel=0.0, r=0.01, qf_pos=10.0, qf_vel=10.0)),
-    admm=ADMMConfig(margin=0.1, osqp=OsqpSettings()),
+    scenario=CircleSwapConfig(cost=CostWeights(q_pos=0.3, q_vel=0.0, r=0.03, qf_pos=30.0, qf_vel=30.0)),
+    admm=ADMMConfig(margin=0.05, osqp=OsqpSettings()),
 )

@@ -13,7 +13,7 @@ pytest.importorskip("cvxpy")
 
 
 def test_cvxpy_replay_solves_the_same_local_problems():
-    _, agents, eng = _engine(8, 4, DelayConfig(0.4, 2, 0.0, 0), OsqpSettings(eps_abs=1e-6, eps_rel=1e-6))
+    _, agents, eng = _engine(8, 4, DelayConfig(0.4, 2, 0.0, 0), OsqpSettings(eps_abs=1e-8, eps_rel=1e-8))
     rec = _Recorder(agents[0].qp)
     eng.run(1)
     sols: list = []
