@@ -37,6 +37,7 @@ class ADMMConfig:
     margin: float = 0.1
     fc_activation: float = 3.0  # FC-Opt: prediction rows where closer than this many r_min
     relin_tol: float = 1e-2  # skip a re-linearisation (and its refactorisation) that moves no normal more
+    soft_collisions: float | None = None  # None: hard collision rows; w: exact-L1 soft rows (MPC)
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
     def __post_init__(self) -> None:
@@ -56,6 +57,8 @@ class ADMMConfig:
             raise ConfigError("r_min", self.r_min, "> 0")
         if self.margin < 0:
             raise ConfigError("margin", self.margin, ">= 0")
+        if self.soft_collisions is not None and not self.soft_collisions > 0:
+            raise ConfigError("soft_collisions", self.soft_collisions, "a weight > 0, or None for hard rows")
 
     @property
     def rhs(self) -> float:
@@ -165,7 +168,7 @@ class ADMMAgent(_Base):
             raise ConfigError("holders", holders, f"a list containing the agent itself ({agent_id})")
         self.policy = policy or make_policy(cfg.method, cfg.rho_x, cfg.rho_u, cfg.d_max)
         m = len(self.nbrs)
-        self.qp = LocalQP(model, K, m, {0: cost}, _pairs(m), settings=cfg.osqp, relin_tol=cfg.relin_tol, x_bounds=x_bounds)
+        self.qp = LocalQP(model, K, m, {0: cost}, _pairs(m), settings=cfg.osqp, relin_tol=cfg.relin_tol, x_bounds=x_bounds, soft_collisions=cfg.soft_collisions)
         if model.linear:
             self._set_dynamics(self.qp, self.X, self.U, range(m))
         for c in range(m):
@@ -230,7 +233,9 @@ class ADMMAgent(_Base):
             X[c], U[c] = _shift(self.X[o]), _shift(self.U[o])
             Y[c], L[c] = _shift(self.Y[o]), _shift(self.L[o])
             Z[c], W[c], zst[c] = _shift(self.Z[o]), _shift(self.W[o]), self.z_stamp[o]
-        X[:, 0] = x0
+        for c in range(m):
+            X[c], U[c] = self.model.reanchor(x0[c], X[c], U[c])
+        x0 = X[:, 0]
         self.nbrs, self.index = list(neighbours), {j: c for c, j in enumerate(neighbours)}
         self.x0 = np.array(x0, float)
         self.X, self.U, self.Y, self.L, self.Z, self.W, self.z_stamp = X, U, Y, L, Z, W, zst
@@ -366,7 +371,7 @@ class FCAgent(_Base):
         x_bounds: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         super().__init__(agent_id, model, K, cost, neighbours, x0, x_init, u_init, cfg)
-        self.qp = LocalQP(model, K, 1, {0: cost}, [], n_fixed=len(self.nbrs) - 1, settings=cfg.osqp, x_bounds=x_bounds)
+        self.qp = LocalQP(model, K, 1, {0: cost}, [], n_fixed=len(self.nbrs) - 1, settings=cfg.osqp, x_bounds=x_bounds, soft_collisions=cfg.soft_collisions)
         if model.linear:
             self._set_dynamics(self.qp, self.X, self.U, range(1))
         self.qp.set_initial_state(0, self.x0[0])
@@ -394,7 +399,9 @@ class FCAgent(_Base):
             o = old.get(j)
             if o is not None:
                 X[c], U[c], st[c] = _shift(self.X[o]), _shift(self.U[o]), self.pred_stamp[o]
-        X[:, 0] = x0
+        for c in range(m):
+            X[c], U[c] = self.model.reanchor(x0[c], X[c], U[c])
+        x0 = X[:, 0]
         self.nbrs, self.index = list(neighbours), {j: c for c, j in enumerate(neighbours)}
         self.x0, self.X, self.U, self.pred_stamp = np.array(x0, float), X, U, st
         self.qp.set_initial_state(0, self.x0[0])

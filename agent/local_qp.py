@@ -74,6 +74,7 @@ class QPResult:
     solve_ms: float
     x: np.ndarray = field(repr=False)  # (m, K+1, nx)
     u: np.ndarray = field(repr=False)  # (m, K, nu)
+    slack: float = 0.0  # largest collision-row violation the solution accepted (soft rows only)
 
 
 def collision_normals(pa: np.ndarray, pb: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -103,7 +104,11 @@ class LocalQP:
         settings: OsqpSettings = OsqpSettings(),
         relin_tol: float = 0.0,
         x_bounds: tuple[np.ndarray, np.ndarray] | None = None,
+        soft_collisions: float | None = None,
     ) -> None:
+        """soft_collisions: None keeps collision rows hard; a weight w makes them exact-L1
+        soft rows n.(p_a - p_b) + s >= rhs, s >= 0, cost w*s + s^2/2: identical to the hard
+        rows whenever their multipliers stay below w, and never infeasible (MPC)."""
         if K < 1:
             raise ConfigError("K", K, ">= 1")
         if m < 1:
@@ -117,7 +122,12 @@ class LocalQP:
         nx, nu = model.nx, model.nu
         self.nx, self.nu = nx, nu
         self.nblk = (K + 1) * nx + K * nu
-        self.n = m * self.nblk
+        self.n_main = m * self.nblk
+        if soft_collisions is not None and not soft_collisions > 0:
+            raise ConfigError("soft_collisions", soft_collisions, "a weight > 0, or None for hard rows")
+        self.soft = soft_collisions
+        self.n_slack = (len(self.pairs) + n_fixed) * K if soft_collisions is not None else 0
+        self.n = self.n_main + self.n_slack
         self.pdim = len(model.pos_idx)
         self._pos = np.array(model.pos_idx)
 
@@ -126,6 +136,9 @@ class LocalQP:
         self._q_cost = np.zeros(self.n)
         for c, cost in costs.items():
             self._write_cost(c, cost)
+        if self.n_slack:
+            self._p_cost[self.n_main :] = 1.0
+            self._q_cost[self.n_main :] = soft_collisions
         self._rho = np.zeros(m)
         self._mu = np.zeros(m)
         self._pen_diag = np.zeros(self.n)
@@ -201,6 +214,15 @@ class LocalQP:
                 cols.append(self._x_index(0, k)[self._pos])
                 r0 += 1
         self._fix_slice = slice(fix_start, sum(len(r) for r in rows))
+        # slacks: +s in every collision / fixed row, and rows s >= 0
+        sl_start = sum(len(r) for r in rows)
+        if self.n_slack:
+            ns = self.n_slack
+            rows += [self._row_col + np.arange(ns), r0 + np.arange(ns)]
+            cols += [self.n_main + np.arange(ns)] * 2
+            self._row_slack = r0
+            r0 += ns
+        self._slack_slice = slice(sl_start, sum(len(r) for r in rows))
         self.n_rows = r0
 
         R = np.concatenate(rows)
@@ -232,6 +254,9 @@ class LocalQP:
         ncol = (len(self.pairs) + n_fixed) * K
         self.l[self._row_col : self._row_col + ncol] = -np.inf
         self.u[self._row_col : self._row_col + ncol] = np.inf
+        if self.n_slack:
+            self.l[self._row_slack : self._row_slack + self.n_slack] = 0.0
+            self.u[self._row_slack : self._row_slack + self.n_slack] = np.inf
 
         self._solver: osqp.OSQP | None = None
         self._q = self._q_cost.copy()
@@ -272,6 +297,7 @@ class LocalQP:
                 v[s : s + nx] = 1.0
         # input + state-bound identities sit between dynamics and collision entries
         v[self._dyn_slice.stop : self._col_slice.start] = 1.0
+        v[self._slack_slice] = 1.0
 
     def _write_cost(self, c: int, cost: StageCost) -> bool:
         xs, us = self._xsl(c), self._usl(c)
@@ -371,7 +397,7 @@ class LocalQP:
         d = np.empty((self.m, self.nblk))
         d[:, :nxk] = rho[:, None]
         d[:, nxk:] = mu[:, None]
-        self._pen_diag = d.ravel()
+        self._pen_diag[: self.n_main] = d.ravel()
         self._dirty_P = True
 
     def set_linear_terms(self, zt: np.ndarray, wt: np.ndarray, y: np.ndarray, lam: np.ndarray) -> None:
@@ -380,7 +406,8 @@ class LocalQP:
         qc = np.empty((self.m, self.nblk))
         qc[:, :nxk] = (y - self._rho[:, None, None] * zt).reshape(self.m, -1)
         qc[:, nxk:] = (lam - self._mu[:, None, None] * wt).reshape(self.m, -1)
-        self._q = self._q_cost + qc.ravel()
+        self._q = self._q_cost.copy()
+        self._q[: self.n_main] += qc.ravel()
 
     # ---- solve -------------------------------------------------------------------------
     def _csc(self, diag: np.ndarray) -> tuple[sp.csc_matrix, sp.csc_matrix]:
@@ -414,6 +441,7 @@ class LocalQP:
         if ok:
             self.last_x = v.copy()
         xs, us = self.unpack(v)
+        slack = float(v[self.n_main :].max()) if self.n_slack and ok else 0.0
         return QPResult(
             ok=bool(ok),
             status=str(res.info.status),
@@ -421,15 +449,17 @@ class LocalQP:
             solve_ms=1e3 * (time.perf_counter() - t0),
             x=xs,
             u=us,
+            slack=slack,
         )
 
     def unpack(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        b = v.reshape(self.m, self.nblk)
+        b = v[: self.n_main].reshape(self.m, self.nblk)
         nxk = (self.K + 1) * self.nx
         return b[:, :nxk].reshape(self.m, self.K + 1, self.nx), b[:, nxk:].reshape(self.m, self.K, self.nu)
 
     def pack(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return np.concatenate([x.reshape(self.m, -1), u.reshape(self.m, -1)], axis=1).ravel()
+        v = np.concatenate([x.reshape(self.m, -1), u.reshape(self.m, -1)], axis=1).ravel()
+        return np.concatenate([v, np.zeros(self.n_slack)]) if self.n_slack else v
 
     def warm_start_primal(self, x: np.ndarray, u: np.ndarray) -> None:
         if self._solver is not None:

@@ -56,6 +56,10 @@ class DynamicsModel(Protocol):
         """The safety input applied when the robot has no feasible plan."""
         ...
 
+    def reanchor(self, x0: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A reference (x, u) for the next MPC step that starts at the observed state x0."""
+        ...
+
 
 def _check_dt(dt: float) -> None:
     if not (np.isfinite(dt) and dt > 0):
@@ -76,6 +80,12 @@ class _LinearModel:
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return self.A @ x + self.B @ u
+
+    def reanchor(self, x0: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Linear dynamics need no consistent reference: only the first knot moves to x0."""
+        X = np.array(x_ref, float)
+        X[0] = x0
+        return X, np.array(u_ref, float)
 
 
 class DoubleIntegrator2D(_LinearModel):
@@ -202,6 +212,28 @@ class DubinsCar:
     def fallback(self, x: np.ndarray) -> np.ndarray:
         """The paper's safety manoeuvre: maximum deceleration, zero turn rate."""
         return np.array([-self.a_max if x[3] > 0 else 0.0, 0.0])
+
+    def reanchor(self, x0: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A reference that starts at the observed x0 and obeys the dynamics and limits.
+
+        The shifted plan of the last step is rolled out again from x0 (inputs clipped so
+        the speed stays in bounds); the heading of x0 is unwrapped next to the plan's. The
+        linearisation about this reference is exact at the reference, so the reference
+        itself satisfies the linearised dynamics and the trust region: a QP that starts
+        from it is never infeasible for want of a consistent warm start.
+        """
+        x0 = np.array(x0, float)
+        x0[2] = x_ref[0, 2] + np.arctan2(np.sin(x0[2] - x_ref[0, 2]), np.cos(x0[2] - x_ref[0, 2]))
+        K = len(u_ref)
+        X = np.empty((K + 1, 4))
+        U = np.clip(np.array(u_ref, float), self.u_min, self.u_max)
+        X[0] = x0
+        for k in range(K):
+            v = np.clip(X[k, 3], self.v_min, self.v_max)
+            U[k, 0] = np.clip(U[k, 0], (self.v_min - v) / self.dt, (self.v_max - v) / self.dt)
+            X[k + 1] = self.step(X[k], U[k])
+            X[k + 1, 3] = np.clip(X[k + 1, 3], self.v_min, self.v_max)
+        return X, U
 
     @property
     def u_min(self) -> np.ndarray:

@@ -43,6 +43,9 @@ class MPCConfig:
     rho_u: float = 0.001
     backend: str = "pybullet"
     time_limit: float | None = None
+    # exact-L1 weight of the soft collision rows: a local MPC problem is never infeasible
+    # because stale copies' plans collide; the sim's separation check stays the judge
+    soft_collisions: float | None = 100.0
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -57,7 +60,7 @@ class MPCConfig:
     def admm(self, sc: MPCScenario) -> ADMMConfig:
         return ADMMConfig(
             method=self.method, rho_x=self.rho_x, rho_u=self.rho_u, d_max=self.delay.d_max, sqp_steps=self.sqp_steps,
-            global_update=self.global_update, r_min=sc.r_min, margin=sc.margin,
+            global_update=self.global_update, r_min=sc.r_min, margin=sc.margin, soft_collisions=self.soft_collisions,
         )
 
     @property
