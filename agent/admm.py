@@ -38,6 +38,7 @@ class ADMMConfig:
     fc_activation: float = 3.0  # FC-Opt: prediction rows where closer than this many r_min
     relin_tol: float = 1e-2  # skip a re-linearisation (and its refactorisation) that moves no normal more
     soft_collisions: float | None = None  # None: hard collision rows; w: exact-L1 soft rows (MPC)
+    warm_shift: bool = False  # MPC: warm-start the solver at each new step from the shifted plan
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
 
     def __post_init__(self) -> None:
@@ -266,6 +267,8 @@ class ADMMAgent(_Base):
         self.c_rho, self.c_mu, self.c_stamp = c_rho, c_mu, c_stamp
         self.z_own, self.w_own = _shift(self.z_own), _shift(self.w_own)
         self.step_failed = False
+        if self.cfg.warm_shift:
+            self.qp.warm_start_primal(self.X, self.U)
 
     # ---- phase 1: local update ------------------------------------------------------------
     def local_update(self, t: int) -> list[CopyMsg]:
@@ -409,6 +412,8 @@ class FCAgent(_Base):
             self.cost = cost
             self.qp.set_cost(0, cost)
         self.step_failed = False
+        if self.cfg.warm_shift:
+            self.qp.warm_start_primal(self.X[:1], self.U[:1])
 
     def local_update(self, t: int) -> list[PlanMsg]:
         qp, cfg = self.qp, self.cfg

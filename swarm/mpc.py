@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent.admm import ADMMConfig, make_agent
+from agent.local_qp import OsqpSettings
 from bridge.delay import DelayConfig, DelayModel
 from sim.backend import KinematicBackend
 from sim.scenarios.mpc import MPCScenario, make_scenario
@@ -24,7 +25,7 @@ from swarm.errors import ConfigError
 from swarm.metrics import staleness_stats
 from swarm.plan import to_jsonable
 
-__all__ = ["MPCConfig", "MPCResult", "run_mpc", "neighbourhoods", "holders_of", "rollout_guess", "BACKENDS"]
+__all__ = ["MPCConfig", "MPCResult", "run_mpc", "neighbourhoods", "holders_of", "rollout_guess", "build_agent", "rebase_agent", "separation", "make_backend", "BACKENDS"]
 
 BACKENDS = ("pybullet", "kinematic")
 
@@ -46,6 +47,11 @@ class MPCConfig:
     # exact-L1 weight of the soft collision rows: a local MPC problem is never infeasible
     # because stale copies' plans collide; the sim's separation check stays the judge
     soft_collisions: float | None = 100.0
+    # solver settings shared by every method in MPC: Ruiz scaling on (the drone QP is badly
+    # scaled: jerk and force inputs), an iteration cap that bounds a control step (a capped
+    # solve counts as a failure: fallback), warm start from the shifted plan at each step
+    osqp: OsqpSettings = field(default_factory=lambda: OsqpSettings(scaling=10, max_iter=4000))
+    warm_shift: bool = True
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -61,6 +67,7 @@ class MPCConfig:
         return ADMMConfig(
             method=self.method, rho_x=self.rho_x, rho_u=self.rho_u, d_max=self.delay.d_max, sqp_steps=self.sqp_steps,
             global_update=self.global_update, r_min=sc.r_min, margin=sc.margin, soft_collisions=self.soft_collisions,
+            osqp=self.osqp, warm_shift=self.warm_shift,
         )
 
     @property
@@ -105,14 +112,39 @@ def _guesses(sc: MPCScenario, states: np.ndarray, nb: list[int]):
     return np.stack(gx), np.stack(gu)
 
 
-def _make_backend(cfg: MPCConfig, sc: MPCScenario):
-    if cfg.backend == "pybullet":
+def build_agent(i: int, sc: MPCScenario, admm: ADMMConfig, states: np.ndarray, nbrs: list[list[int]], hold: list[list[int]], goal: np.ndarray):
+    """Agent i before the first step, as both runtimes build it (then `rebase_agent` at t=0)."""
+    gx, gu = _guesses(sc, states, nbrs[i])
+    return make_agent(i, sc.model, sc.K, sc.cost(goal), nbrs[i], hold[i], states[nbrs[i]], gx, gu, admm, x_bounds=sc.x_bounds)
+
+
+def rebase_agent(a, sc: MPCScenario, t: int, states: np.ndarray, nb: list[int], hold: list[int], goal: np.ndarray) -> None:
+    """The start of an MPC step for one agent: observed states, this step's neighbourhood, goal."""
+    gx, gu = _guesses(sc, states, nb)
+    a.rebase(t, nb, hold, states[nb], gx, gu, sc.cost(goal))
+
+
+def separation(states: np.ndarray, pos, r_min: float) -> tuple[float, set[tuple[int, int]]]:
+    """Smallest centre distance and the pairs closer than r_min (a collision either way)."""
+    n = len(states)
+    pos = list(pos)
+    d = np.linalg.norm(states[:, None, pos] - states[None, :, pos], axis=-1)
+    d[np.arange(n), np.arange(n)] = np.inf
+    return float(d.min()), {(int(a), int(b)) for a, b in zip(*np.nonzero(d < r_min)) if a < b}
+
+
+def make_backend(backend: str, sc: MPCScenario, gui: bool = False):
+    if backend == "pybullet":
         from sim.world import PyBulletWorld
 
-        return PyBulletWorld(sc)
+        return PyBulletWorld(sc, gui=gui)
     b = KinematicBackend(sc.model, sc.model.dt)
     b.reset(sc.x0)
     return b
+
+
+def _make_backend(cfg: MPCConfig, sc: MPCScenario):
+    return make_backend(cfg.backend, sc)
 
 
 def run_mpc(cfg: MPCConfig, seed: int | None = None, on_step=None) -> MPCResult:
@@ -128,10 +160,7 @@ def run_mpc(cfg: MPCConfig, seed: int | None = None, on_step=None) -> MPCResult:
     states = sim.states()
     nbrs = neighbourhoods(states, pos, cfg.k_neighbours)
     hold = holders_of(nbrs)
-    agents = []
-    for i in range(N):
-        gx, gu = _guesses(sc, states, nbrs[i])
-        agents.append(make_agent(i, model, K, sc.cost(task.goals[i]), nbrs[i], hold[i], states[nbrs[i]], gx, gu, admm, x_bounds=sc.x_bounds))
+    agents = [build_agent(i, sc, admm, states, nbrs, hold, task.goals[i]) for i in range(N)]
     engine = Engine(agents, DelayModel(cfg.delay, record=False))
     xs, us, plans, goals = [states.copy()], [], [], []
     step_ms, primal, dual, disagreement = [], [], [], []
@@ -147,8 +176,7 @@ def run_mpc(cfg: MPCConfig, seed: int | None = None, on_step=None) -> MPCResult:
             nbrs = neighbourhoods(states, pos, cfg.k_neighbours)
             hold = holders_of(nbrs)
             for i, a in enumerate(agents):
-                gx, gu = _guesses(sc, states, nbrs[i])
-                a.rebase(t, nbrs[i], hold[i], states[nbrs[i]], gx, gu, sc.cost(task.goals[i]))
+                rebase_agent(a, sc, t, states, nbrs[i], hold[i], task.goals[i])
             w0 = time.perf_counter()
             for _ in range(cfg.iters_per_step):
                 rec = engine.step(t)
@@ -159,8 +187,8 @@ def run_mpc(cfg: MPCConfig, seed: int | None = None, on_step=None) -> MPCResult:
             disagreement.append(rec.disagreement)
             u = np.empty((N, model.nu))
             for i, a in enumerate(agents):
-                if a.last_ok:
-                    u[i] = a.plan()[1][0]
+                if a.last_ok:  # the QP meets the input box to solver tolerance: clip what is sent
+                    u[i] = np.clip(a.plan()[1][0], model.u_min, model.u_max)
                 else:
                     u[i] = model.fallback(states[i])
                     fallbacks += 1
@@ -171,10 +199,8 @@ def run_mpc(cfg: MPCConfig, seed: int | None = None, on_step=None) -> MPCResult:
             us.append(u)
             xs.append(states.copy())
             # a collision: bodies touching, or centres closer than r_min
-            d = np.linalg.norm(states[:, None, pos] - states[None, :, pos], axis=-1)
-            d[np.arange(N), np.arange(N)] = np.inf
-            min_sep = min(min_sep, float(d.min()))
-            close = {(int(a), int(b)) for a, b in zip(*np.nonzero(d < sc.r_min)) if a < b}
+            d_min, close = separation(states, pos, sc.r_min)
+            min_sep = min(min_sep, d_min)
             touch = sim.contacts()
             contacts_total += len(touch)
             collisions |= close | touch

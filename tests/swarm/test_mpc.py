@@ -1,0 +1,128 @@
+"""Receding-horizon runs in one process: the circle reaches its goals, the fallback path,
+task logic, the PyBullet world against the true model, references re-anchored."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import swarm.mpc as mpc
+from agent.models import DubinsCar
+from bridge.delay import DelayConfig
+from sim.backend import KinematicBackend, integrate
+from sim.scenarios.mpc import WarehouseTasks, circle, make_scenario, warehouse
+from swarm.errors import ConfigError
+
+
+def _small_circle(n: int, x0_patch=None):
+    def make(name, n_agents, seed):
+        sc = circle(n, seed, radius=2.0)
+        if x0_patch is not None:
+            x0_patch(sc)
+        return sc
+
+    return make
+
+
+def test_four_car_circle_reaches_goals_without_collision(monkeypatch):
+    monkeypatch.setattr(mpc, "make_scenario", _small_circle(4))
+    cfg = mpc.MPCConfig(scenario="circle", method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=12.0)
+    r = mpc.run_mpc(cfg)
+    s = r.summary
+    assert s["success"] and s["collisions"] == 0 and s["fallbacks"] == 0
+    # independent checks from the executed trajectories, not from the summary
+    sc, x, u = r.scenario, r.x, r.u
+    gaps = np.linalg.norm(x[:, None, :, :2] - x[None, :, :, :2], axis=-1)
+    gaps[np.arange(4), np.arange(4)] = np.inf
+    assert gaps.min() >= sc.r_min
+    assert np.linalg.norm(x[:, -1, :2] - sc.goals[:, :2], axis=1).max() <= sc.goal_tol
+    assert s["makespan_s"] == pytest.approx(u.shape[1] * sc.model.dt)
+    # what the sim did is the true model under the applied inputs (within the limits)
+    for t in range(u.shape[1]):
+        assert np.allclose(x[:, t + 1], integrate(sc.model, x[:, t], np.clip(u[:, t], sc.model.u_min, sc.model.u_max), sc.model.dt), atol=1e-9)
+    assert np.all(np.abs(u) <= sc.model.u_max + 1e-12)  # commands are clipped to the limits
+
+
+def test_infeasible_local_problem_applies_the_fallback(monkeypatch):
+    # robot 0 starts at 3 m/s, far above v_max = 1.5: its local QP (speed bounds from knot 1)
+    # is infeasible until the fallback has braked it back into the reachable range
+    def fast(sc):
+        sc.x0[0, 3] = 3.0
+
+    monkeypatch.setattr(mpc, "make_scenario", _small_circle(3, fast))
+    cfg = mpc.MPCConfig(scenario="circle", method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=1.2)
+    r = mpc.run_mpc(cfg)
+    model = r.scenario.model
+    assert r.summary["fallbacks"] >= 1
+    assert r.summary["solver_failures"] >= r.summary["fallbacks"]
+    np.testing.assert_allclose(r.u[0, 0], [-model.a_max, 0.0])  # maximum deceleration, zero turn rate
+    x1 = integrate(model, r.x[:, 0], r.u[:, 0], model.dt)
+    np.testing.assert_allclose(r.x[0, 1], x1[0], atol=1e-12)
+    assert r.x[0, 1, 3] < 3.0
+    # once braked into range, robot 0 plans again (its later inputs are not the fallback)
+    assert np.any(np.abs(r.u[0, 1:] - [-model.a_max, 0.0]).max(axis=1) > 1e-6)
+
+
+def test_warehouse_hands_out_the_opposite_belt_on_arrival_and_detects_deadlock():
+    sc = warehouse(4, seed=1)
+    task = WarehouseTasks(sc, deliveries_target=2, deadlock_s=1.0)
+    states = sc.x0.copy()
+    i = 0
+    side = task.side[i]
+    states[i, :2] = task.goals[i, :2]  # robot 0 arrives
+    task.update(states, 0.5)
+    assert task.deliveries[i] == 1 and task.side[i] == 1 - side
+    assert task.goals[i, 0] == pytest.approx(sc.geometry["belt_x"][1 - side])
+    assert task.goals[i, 1] in sc.geometry["slots_y"]
+    # the others, still, are deadlocked once deadlock_s passes without progress
+    task.update(states, 1.0)
+    task.update(states, 2.6)
+    assert task.deadlocks == 3 and not task.deadlocked[i] or task.deadlocks == 4
+
+
+def test_pybullet_world_follows_the_model_and_reports_contacts():
+    from sim.world import PyBulletWorld
+
+    sc = circle(2, 0, radius=2.0)
+    world = PyBulletWorld(sc)
+    kin = KinematicBackend(sc.model, sc.model.dt)
+    kin.reset(sc.x0)
+    u = np.array([[1.0, 0.0], [1.0, 0.0]])  # head-on, full acceleration
+    touched = set()
+    try:
+        for _ in range(8):  # apart: PyBullet poses = the true model
+            world.step(u)
+            kin.step(u)
+        assert np.abs(world.states() - kin.states()).max() < 1e-3
+        for _ in range(80):
+            world.step(u)
+            touched |= world.contacts()
+    finally:
+        world.shutdown()
+    assert touched == {(0, 1)}
+
+
+def test_reanchored_reference_starts_at_the_state_and_obeys_the_model():
+    car = DubinsCar(0.075)
+    K = 20
+    rng = np.random.default_rng(0)
+    u_ref = rng.uniform(-3, 3, size=(K, 2))  # partly outside the limits
+    x_ref = np.zeros((K + 1, 4))
+    x_ref[:, 2] = 3.0
+    x0 = np.array([0.1, -0.2, 3.0 - 2 * np.pi + 0.05, 1.4])  # heading wrapped by 2 pi
+    X, U = car.reanchor(x0, x_ref, u_ref)
+    assert X[0, 2] == pytest.approx(3.05)
+    np.testing.assert_allclose(X[0, [0, 1, 3]], x0[[0, 1, 3]])
+    assert np.all(U >= car.u_min - 1e-12) and np.all(U <= car.u_max + 1e-12)
+    assert np.all(X[:, 3] >= car.v_min - 1e-12) and np.all(X[:, 3] <= car.v_max + 1e-12)
+    for k in range(K):
+        np.testing.assert_allclose(X[k + 1], car.step(X[k], U[k]), atol=1e-12)
+
+
+def test_mpc_options_are_validated():
+    with pytest.raises(ConfigError, match="backend"):
+        mpc.MPCConfig(backend="unity")
+    with pytest.raises(ConfigError, match="admm_iters"):
+        mpc.MPCConfig(admm_iters=0)
+    with pytest.raises(ConfigError, match="scenario"):
+        make_scenario("maze")
