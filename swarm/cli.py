@@ -119,7 +119,7 @@ def bench(
 
 def _register_optional() -> None:
     """Commands that live in other modules register themselves here."""
-    for mod in ("swarm.cli_deploy", "swarm.cli_record"):
+    for mod in ("swarm.cli_deploy", "swarm.cli_record", "swarm.cli_experiment"):
         try:
             m = __import__(mod, fromlist=["register"])
         except ModuleNotFoundError as e:

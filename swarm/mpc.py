@@ -44,6 +44,7 @@ class MPCConfig:
     rho_u: float = 0.001
     backend: str = "pybullet"
     time_limit: float | None = None
+    margin: float | None = None  # collision margin over r_min; None: the scenario's
     # exact-L1 weight of the soft collision rows: a local MPC problem is never infeasible
     # because stale copies' plans collide; the sim's separation check stays the judge
     soft_collisions: float | None = 100.0
@@ -152,6 +153,8 @@ def run_mpc(cfg: MPCConfig, seed: int | None = None, on_step=None) -> MPCResult:
     sc = make_scenario(cfg.scenario, cfg.n_agents, seed)
     if cfg.time_limit is not None:
         sc.time_limit = cfg.time_limit
+    if cfg.margin is not None:
+        sc.margin = cfg.margin
     admm = cfg.admm(sc)
     model, K, N = sc.model, sc.K, sc.n
     pos = list(model.pos_idx)

@@ -78,25 +78,26 @@ def _done_keys(path: Path) -> set[str]:
 
 
 def run_trials(
-    trials: Iterable[Trial], path: Path, workers: int | None = None, progress: Callable[[int, int, dict], None] | None = None
+    trials: Iterable, path: Path, workers: int | None = None, progress: Callable[[int, int, dict], None] | None = None,
+    fn: Callable[[object], dict] = run_trial, fields: list[str] = FIELDS,
 ) -> int:
-    """Run the trials not yet in `path`; returns how many ran."""
+    """Run the trials (anything with a unique `.key`; `fn(trial)` gives its row) not yet in `path`."""
     path.parent.mkdir(parents=True, exist_ok=True)
     done = _done_keys(path)
     todo = [t for t in trials if t.key not in done]
     new = not path.exists()
     with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=FIELDS)
+        w = csv.DictWriter(f, fieldnames=fields)
         if new:
             w.writeheader()
             f.flush()
         workers = workers or os.cpu_count() or 1
         if workers == 1:
-            it = map(run_trial, todo)
+            it = map(fn, todo)
             pool = None
         else:
             pool = mp.get_context("spawn").Pool(workers)
-            it = pool.imap_unordered(run_trial, todo)
+            it = pool.imap_unordered(fn, todo)
         try:
             for n, row in enumerate(it, 1):
                 w.writerow(row)

@@ -1,0 +1,39 @@
+"""Render one MPC run (PyBullet backend) to docs/mpc/: an animated GIF and a PNG strip.
+
+    python scripts/render_mpc.py [--scenario circle] [--method da] [--delay-prob 0.4] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bridge.delay import DelayConfig  # noqa: E402
+from sim.render import render_mpc, strip_mpc  # noqa: E402
+from swarm.mpc import MPCConfig, run_mpc  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenario", default="circle")
+    ap.add_argument("--method", default="da")
+    ap.add_argument("--delay-prob", type=float, default=0.4)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--backend", default="pybullet")
+    a = ap.parse_args()
+    r = run_mpc(MPCConfig(scenario=a.scenario, method=a.method, delay=DelayConfig(a.delay_prob, 2, 0.0, a.seed), backend=a.backend))
+    out = ROOT / "docs" / "mpc"
+    stem = f"{a.scenario}_{a.method}_p{a.delay_prob}_s{a.seed}"
+    g, n = render_mpc(r, out / f"{stem}.gif")
+    p = strip_mpc(r, out / f"{stem}.png")
+    s = r.summary
+    print(json.dumps({"gif": str(g.relative_to(ROOT)), "frames": n, "png": str(p.relative_to(ROOT)), "success": s["success"], "makespan_s": s["makespan_s"], "collisions": s["collisions"], "min_separation": s["min_separation"], "fallbacks": s["fallbacks"]}))
+
+
+if __name__ == "__main__":
+    main()

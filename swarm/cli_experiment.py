@@ -1,0 +1,96 @@
+"""`swarm experiment`: the paper's experiments as one command each (registered into swarm/cli.py)."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from swarm.errors import ConfigError
+
+__all__ = ["experiment", "run_experiment", "register"]
+
+
+def run_experiment(spec, out: Path, workers: int, report_only: bool = False, progress=None) -> dict:
+    """Run what is missing from out/trials.csv, then write report.md and figures. Returns facts."""
+    from swarm.experiments.report import write_report
+    from swarm.experiments.runner import FIELDS, read_rows, run_trial, run_trials
+    from swarm.experiments.spec import build_trials
+
+    path = out / "trials.csv"
+    trials = build_trials(spec)
+    t0 = time.time()
+    ran = 0
+    if not report_only:
+        if spec.kind == "mpc":
+            from swarm.experiments.mpc_trials import MPC_FIELDS, run_mpc_trial
+
+            ran = run_trials(trials, path, workers=workers, progress=progress, fn=run_mpc_trial, fields=MPC_FIELDS)
+        else:
+            ran = run_trials(trials, path, workers=workers, progress=progress, fn=run_trial, fields=FIELDS)
+    wall = time.time() - t0
+    if not path.exists():
+        raise ConfigError("trials.csv", str(path), "an existing results file (run without --report-only first)")
+    if spec.kind == "mpc":
+        from swarm.experiments.mpc_trials import read_mpc_rows
+
+        rows = read_mpc_rows(path)
+    else:
+        rows = read_rows(path)
+    keys = {t.key for t in trials}
+    rows = [r for r in rows if r["key"] in keys]
+    report = write_report(rows, spec, out, wall_s=None if report_only else wall)
+    return {"ran": ran, "rows": len(rows), "expected": len(trials), "wall_s": wall, "report": report, "csv": path}
+
+
+def experiment(
+    name: Optional[str] = typer.Argument(None, help="trajopt, mpc-circle, warehouse or drones (built-in configs), or omit with --config."),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="A TOML experiment file (copy one from swarm/experiments/configs/)."),
+    workers: int = typer.Option(os.cpu_count() or 1, "--workers", "-w", help="Parallel worker processes (>= 1; default: the cores)."),
+    trials: Optional[int] = typer.Option(None, "--trials", help="Override the number of seeds per condition (>= 1)."),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output folder (default recordings/<experiment>)."),
+    report_only: bool = typer.Option(False, "--report-only", help="Write report.md and figures from the trials already run."),
+) -> None:
+    """Run an experiment: every method x condition x seed, resumable, with a report and figures.
+
+    Rows land in OUT/trials.csv as each trial ends; an interrupted run continues where it
+    stopped. OUT/report.md has the paper's tables with Fisher / Mann-Whitney tests against
+    DA-ADMM; box_*.png and trend.png are its figures.
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from swarm.experiments.spec import build_trials, load_spec
+
+    if name is None and config is None:
+        raise ConfigError("experiment", None, "a name (trajopt, mpc-circle, warehouse, drones) or --config FILE")
+    if workers < 1:
+        raise ConfigError("--workers", workers, ">= 1")
+    spec = load_spec(name, config)
+    if trials is not None:
+        if trials < 1:
+            raise ConfigError("--trials", trials, ">= 1")
+        spec = replace(spec, trials=trials)
+    out = out or Path("recordings") / spec.name
+    total = len(build_trials(spec))
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.fields[last]}")) as bar:
+        task = bar.add_task(spec.name, total=total, last="")
+        done_before = [None]
+
+        def progress(n: int, todo: int, row: dict) -> None:
+            if done_before[0] is None:
+                done_before[0] = total - todo
+                bar.update(task, completed=done_before[0])
+            bar.update(task, completed=done_before[0] + n, last=f"{row['key']} success={row['success']}")
+
+        facts = run_experiment(spec, out, workers, report_only, progress)
+    typer.echo(f"{facts['rows']}/{facts['expected']} trials ({facts['ran']} run now in {facts['wall_s']:.0f} s)")
+    typer.echo(f"trials:  {facts['csv']}")
+    typer.echo(f"report:  {facts['report']}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("experiment")(experiment)

@@ -1,0 +1,63 @@
+"""One receding-horizon trial per row: scenario x method x delay condition x seed (in-process)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bridge.delay import DelayConfig
+from swarm.mpc import MPCConfig, run_mpc
+
+__all__ = ["MPCTrial", "run_mpc_trial", "MPC_FIELDS", "read_mpc_rows"]
+
+MPC_FIELDS = [
+    "key", "scenario", "method", "delay_prob", "max_delay", "seed", "success", "collisions", "min_separation",
+    "makespan_s", "sim_time_s", "fallbacks", "solver_failures", "deliveries", "deadlocks", "mean_primal", "mean_dual",
+    "staleness_mean", "solve_ms_median", "mpc_step_ms_mean", "wall_s",
+]
+
+
+@dataclass(frozen=True)
+class MPCTrial:
+    scenario: str
+    method: str
+    delay: DelayConfig
+    backend: str = "kinematic"
+    margin: float | None = None  # None: the scenario's (the shared value)
+
+    @property
+    def key(self) -> str:
+        k = f"{self.scenario}|{self.method}|{self.delay.delay_prob}|{self.delay.max_delay}|{self.delay.seed}|{self.backend}"
+        return k if self.margin is None else f"{k}|margin={self.margin}"
+
+
+def run_mpc_trial(t: MPCTrial) -> dict:
+    s = run_mpc(MPCConfig(scenario=t.scenario, method=t.method, delay=t.delay, backend=t.backend, margin=t.margin)).summary
+    tm = s["timings"]
+    return {
+        "key": t.key, "scenario": t.scenario, "method": t.method, "delay_prob": t.delay.delay_prob,
+        "max_delay": t.delay.max_delay, "seed": t.delay.seed, "success": int(s["success"]), "collisions": s["collisions"],
+        "min_separation": s["min_separation"], "makespan_s": s["makespan_s"], "sim_time_s": s["sim_time_s"],
+        "fallbacks": s["fallbacks"], "solver_failures": s["solver_failures"], "deliveries": s.get("deliveries"),
+        "deadlocks": s.get("deadlocks"), "mean_primal": s["mean_primal_residual"], "mean_dual": s["mean_dual_residual"],
+        "staleness_mean": (s.get("staleness") or {}).get("mean"), "solve_ms_median": tm["solve_ms_median"],
+        "mpc_step_ms_mean": tm["mpc_step_ms_mean"], "wall_s": tm["wall_s"],
+    }
+
+
+def _num(v: str):
+    if v in ("", "None", "nan"):
+        return np.nan
+    try:
+        return json.loads(v)
+    except ValueError:
+        return v
+
+
+def read_mpc_rows(path: Path) -> list[dict]:
+    with Path(path).open() as f:
+        return [{k: (_num(v) if k not in ("key", "scenario", "method") else v) for k, v in r.items()} for r in csv.DictReader(f)]

@@ -1,0 +1,230 @@
+"""An experiment's report from its trials.csv alone: the paper's table layout, stated tests,
+box plots with significance marks, and the delay-trend plots of the paper's Fig. 3."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from swarm.experiments.spec import ExperimentSpec
+from swarm.experiments.stats import fisher_p, mannwhitney_p, stars
+
+__all__ = ["write_report", "label_of", "METRICS"]
+
+# (column, label, unit) per kind: the quality metric first
+METRICS = {
+    "trajopt": [("cost", "cost of successful trials", ""), ("final_primal", "final primal residual", "m"), ("final_dual", "final dual residual", ""), ("final_disagreement", "final disagreement", "m")],
+    "mpc": [("makespan_s", "makespan of successful trials", "s"), ("mean_primal", "mean primal residual per step", "m"), ("mean_dual", "mean dual residual per step", ""), ("fallbacks", "fallback steps", "")],
+}
+
+
+def label_of(row: dict, spec: ExperimentSpec) -> str:
+    m = row["method"]
+    if spec.kind == "trajopt" and len(spec.global_update) > 1 and m not in ("fc", "central"):
+        return f"{m}/{row['global_update']}"
+    return m
+
+
+def _labels(spec: ExperimentSpec) -> list[str]:
+    out = []
+    for m in spec.methods:
+        if spec.kind == "trajopt" and len(spec.global_update) > 1 and m not in ("fc", "central"):
+            out += [f"{m}/{g}" for g in spec.global_update]
+        else:
+            out.append(m)
+    return out
+
+
+def _ref(label: str) -> str:
+    """The DA-ADMM entry a baseline is tested against (same global update)."""
+    return "da/" + label.split("/", 1)[1] if "/" in label else "da"
+
+
+def _vals(rows, col, success_only):
+    return [float(r[col]) for r in rows if (r["success"] or not success_only) and r.get(col) not in (None, "") and float(r[col]) == float(r[col])]
+
+
+def _cell(rows: list[dict], spec: ExperimentSpec):
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault((int(r["max_delay"]), float(r["delay_prob"]), label_of(r, spec)), []).append(r)
+    return groups
+
+
+def tables(rows: list[dict], spec: ExperimentSpec) -> str:
+    g = _cell(rows, spec)
+    qual, qlabel, qunit = METRICS[spec.kind][0]
+    out = []
+    for d in spec.max_delay:
+        out.append(f"\n### max delay {d}\n")
+        head = "| method | " + " | ".join(f"P={p}" for p in spec.delay_prob) + " |"
+        out += ["**Success** (x/n; Fisher's exact two-sided p vs DA-ADMM, * p<0.05)\n", head, "|---" * (len(spec.delay_prob) + 1) + "|"]
+        for lab in _labels(spec):
+            cells = []
+            for p in spec.delay_prob:
+                c = g.get((d, p, lab), [])
+                if not c:
+                    cells.append("—")
+                    continue
+                s = sum(int(r["success"]) for r in c)
+                ref = g.get((d, p, _ref(lab)), [])
+                if lab != _ref(lab) and ref:
+                    pv = fisher_p(s, len(c), sum(int(r["success"]) for r in ref), len(ref))
+                    cells.append(f"{s}/{len(c)} (p={pv:.2g}){stars(pv)}")
+                else:
+                    cells.append(f"{s}/{len(c)}")
+            out.append(f"| {lab.upper()} | " + " | ".join(cells) + " |")
+        zero = 0.0 in spec.delay_prob
+        out += [f"\n**{qlabel}** ({qunit or 'no unit'}; mean ± sd of successes" + ("; % change vs the method's P=0" if zero else "") + "; Mann-Whitney U two-sided vs DA-ADMM, * p<0.05)\n", head, "|---" * (len(spec.delay_prob) + 1) + "|"]
+        for lab in _labels(spec):
+            base = _vals(g.get((d, 0.0, lab), []), qual, True)
+            cells = []
+            for p in spec.delay_prob:
+                v = _vals(g.get((d, p, lab), []), qual, True)
+                if not v:
+                    cells.append("—")
+                    continue
+                txt = f"{np.mean(v):.2f} ± {np.std(v):.2f}"
+                if zero and p != 0.0 and base:
+                    txt += f" ({100 * (np.mean(v) / np.mean(base) - 1):+.1f}%)"
+                ref = _vals(g.get((d, p, _ref(lab)), []), qual, True)
+                if lab != _ref(lab) and ref:
+                    txt += stars(mannwhitney_p(v, ref))
+                cells.append(txt)
+            out.append(f"| {lab.upper()} | " + " | ".join(cells) + " |")
+        for col, name, unit in METRICS[spec.kind][1:3]:
+            out += [f"\n**{name}** (median over all trials{', ' + unit if unit else ''})\n", head, "|---" * (len(spec.delay_prob) + 1) + "|"]
+            for lab in _labels(spec):
+                cells = []
+                for p in spec.delay_prob:
+                    v = _vals(g.get((d, p, lab), []), col, False)
+                    cells.append(f"{np.median(v):.3g}" if v else "—")
+                out.append(f"| {lab.upper()} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def _colors(labels):
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10"]
+    return {lab: cmap(i % 10) for i, lab in enumerate(labels)}
+
+
+def box_plots(rows: list[dict], spec: ExperimentSpec, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = _cell(rows, spec)
+    labels = _labels(spec)
+    cols = _colors(labels)
+    paths = []
+    for col, name, unit in METRICS[spec.kind]:
+        success_only = col in ("cost", "makespan_s")
+        fig, axes = plt.subplots(1, len(spec.max_delay), figsize=(max(6, 1.2 * len(spec.delay_prob) * len(labels) / 2) * len(spec.max_delay) / 1.5, 4.2), squeeze=False)
+        for ax, d in zip(axes[0], spec.max_delay):
+            w = 0.8 / len(labels)
+            top = []
+            for gi, p in enumerate(spec.delay_prob):
+                for li, lab in enumerate(labels):
+                    v = _vals(g.get((d, p, lab), []), col, success_only)
+                    if not v:
+                        continue
+                    x = gi + (li - (len(labels) - 1) / 2) * w
+                    bp = ax.boxplot([v], positions=[x], widths=w * 0.9, patch_artist=True, showfliers=True, manage_ticks=False)
+                    for b in bp["boxes"]:
+                        b.set_facecolor(cols[lab])
+                        b.set_alpha(0.7)
+                    for m in bp["medians"]:
+                        m.set_color("black")
+                    ref = _vals(g.get((d, p, _ref(lab)), []), col, success_only)
+                    if lab != _ref(lab) and ref:
+                        s = stars(mannwhitney_p(v, ref))
+                        if s:
+                            top.append((x, max(v), s))
+            if top:
+                span = ax.get_ylim()[1] - ax.get_ylim()[0]
+                for x, y, s in top:
+                    ax.text(x, y + 0.02 * span, s, ha="center", va="bottom", fontsize=9, color="black")
+            ax.set_xticks(range(len(spec.delay_prob)), [f"{p:g}" for p in spec.delay_prob])
+            ax.set_xlabel("delay probability P_delay")
+            ax.set_ylabel(f"{name}" + (f" [{unit}]" if unit else ""))
+            ax.set_title(f"max delay {d} iterations", fontsize=9)
+            ax.grid(axis="y", alpha=0.3)
+        handles = [plt.Rectangle((0, 0), 1, 1, color=cols[lab], alpha=0.7) for lab in labels]
+        axes[0][-1].legend(handles, [lab.upper() for lab in labels], fontsize=7, loc="upper left", title="* p<0.05 vs DA (Mann-Whitney U)", title_fontsize=7)
+        fig.suptitle(f"{spec.name}: {name}", fontsize=10)
+        fig.tight_layout()
+        p = out / f"box_{col}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def trend_plot(rows: list[dict], spec: ExperimentSpec, out: Path) -> Path:
+    """The paper's Fig. 3: (a) success rate and (b) quality of successes against P_delay."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = _cell(rows, spec)
+    labels = _labels(spec)
+    cols = _colors(labels)
+    qual, qlabel, qunit = METRICS[spec.kind][0]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    styles = ["-", "--", ":", "-."]
+    for di, d in enumerate(spec.max_delay):
+        for lab in labels:
+            ps, rate, q = [], [], []
+            for p in spec.delay_prob:
+                c = g.get((d, p, lab), [])
+                if not c:
+                    continue
+                ps.append(p)
+                rate.append(100 * np.mean([int(r["success"]) for r in c]))
+                v = _vals(c, qual, True)
+                q.append(np.mean(v) if v else np.nan)
+            if ps:
+                a.plot(ps, rate, styles[di % 4], marker="o", color=cols[lab], label=f"{lab.upper()}, d_max={d}")
+                b.plot(ps, q, styles[di % 4], marker="o", color=cols[lab], label=f"{lab.upper()}, d_max={d}")
+    a.set_xlabel("delay probability P_delay")
+    a.set_ylabel("success rate [%]")
+    a.set_ylim(-5, 105)
+    a.set_title("(a) success rate", fontsize=9)
+    b.set_xlabel("delay probability P_delay")
+    b.set_ylabel(qlabel + (f" [{qunit}]" if qunit else ""))
+    b.set_title(f"(b) {qlabel}", fontsize=9)
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+    b.legend(fontsize=7, ncol=2)
+    fig.suptitle(f"{spec.name}: trends with delay", fontsize=10)
+    fig.tight_layout()
+    p = out / "trend.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+def write_report(rows: list[dict], spec: ExperimentSpec, out: Path, wall_s: float | None = None) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    figs = box_plots(rows, spec, out) + [trend_plot(rows, spec, out)] if rows else []
+    n_expected = None
+    from swarm.experiments.spec import build_trials
+
+    n_expected = len(build_trials(spec))
+    text = [
+        f"# Experiment `{spec.name}`\n",
+        f"{len(rows)} of {n_expected} trials in trials.csv" + (f"; this invocation took {wall_s:.0f} s" if wall_s is not None else "") + ".",
+        f"Kind {spec.kind}" + (f", scenario {spec.scenario}" if spec.kind == "mpc" else f", N={spec.agents}, {spec.iterations} ADMM iterations") + f", seeds {spec.seed0}..{spec.seed0 + spec.trials - 1}.",
+        "Tests: Fisher's exact test (two-sided) for success counts, Mann-Whitney U (two-sided) for continuous metrics, each baseline against DA-ADMM in the same condition; * p<0.05, ** p<0.01, *** p<0.001.",
+        tables(rows, spec) if rows else "\n(no trials yet)",
+        "\n## Figures\n",
+        *[f"![{f.stem}]({f.name})" for f in figs],
+    ]
+    p = out / "report.md"
+    p.write_text("\n".join(text) + "\n")
+    return p

@@ -1,0 +1,128 @@
+"""Declarative experiment configurations (TOML): what to run, read and validated in one place."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, fields, replace
+from importlib import resources
+from pathlib import Path
+
+from bridge.delay import DelayConfig
+from swarm.errors import ConfigError
+
+__all__ = ["ExperimentSpec", "load_spec", "builtin_names", "build_trials"]
+
+KINDS = ("trajopt", "mpc")
+MPC_SCENARIOS = ("circle", "warehouse", "drones")
+TRAJOPT_METHODS = ("da", "lb", "fp", "rb", "fc", "central")
+MPC_METHODS = ("da", "lb", "fp", "rb", "fc")
+
+
+@dataclass(frozen=True)
+class ExperimentSpec:
+    name: str
+    kind: str
+    methods: tuple[str, ...]
+    delay_prob: tuple[float, ...]
+    max_delay: tuple[int, ...] = (2,)
+    trials: int = 10
+    seed0: int = 0
+    scenario: str = "circle"
+    global_update: tuple[str, ...] = ("full",)
+    agents: int = 8
+    iterations: int = 30
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ConfigError("kind", self.kind, f"one of {', '.join(KINDS)}")
+        allowed = TRAJOPT_METHODS if self.kind == "trajopt" else MPC_METHODS
+        for m in self.methods:
+            if m not in allowed:
+                raise ConfigError("methods", m, f"one of {', '.join(allowed)}")
+        if not self.methods:
+            raise ConfigError("methods", list(self.methods), "at least one method")
+        if self.kind == "mpc" and self.scenario not in MPC_SCENARIOS:
+            raise ConfigError("scenario", self.scenario, f"one of {', '.join(MPC_SCENARIOS)} for kind = 'mpc'")
+        for p in self.delay_prob:
+            if not 0.0 <= p <= 1.0:
+                raise ConfigError("delay_prob", p, "[0, 1]")
+        for d in self.max_delay:
+            if not (isinstance(d, int) and d >= 1):
+                raise ConfigError("max_delay", d, "an integer >= 1")
+        for g in self.global_update:
+            if g not in ("full", "avg"):
+                raise ConfigError("global_update", g, "'full' or 'avg'")
+        if self.trials < 1:
+            raise ConfigError("trials", self.trials, ">= 1")
+        if self.seed0 < 0:
+            raise ConfigError("seed0", self.seed0, ">= 0")
+        if self.agents < 2:
+            raise ConfigError("agents", self.agents, ">= 2")
+        if self.iterations < 1:
+            raise ConfigError("iterations", self.iterations, ">= 1")
+
+    @property
+    def seeds(self) -> range:
+        return range(self.seed0, self.seed0 + self.trials)
+
+
+def builtin_names() -> list[str]:
+    d = resources.files("swarm.experiments") / "configs"
+    return sorted(p.name[: -len(".toml")] for p in d.iterdir() if p.name.endswith(".toml"))
+
+
+def _from_dict(d: dict, where: str) -> ExperimentSpec:
+    known = {f.name for f in fields(ExperimentSpec)}
+    for k in d:
+        if k not in known:
+            raise ConfigError(f"{where}: key", k, f"one of {', '.join(sorted(known))}")
+    for req in ("name", "kind", "methods", "delay_prob"):
+        if req not in d:
+            raise ConfigError(f"{where}: key", req, "present (it is required)")
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+    return ExperimentSpec(**kw)
+
+
+def load_spec(name: str | None = None, config: Path | None = None) -> ExperimentSpec:
+    """A built-in experiment by name, or a TOML file (`config`)."""
+    if config is not None:
+        path = Path(config)
+        if not path.is_file():
+            raise ConfigError("--config", str(path), "an existing TOML file")
+        try:
+            d = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError("--config", str(path), f"valid TOML ({e})") from None
+        spec = _from_dict(d, str(path))
+        return spec if name is None else replace(spec, name=name)
+    names = builtin_names()
+    if name not in names:
+        raise ConfigError("experiment", name, f"one of {', '.join(names)}, or --config FILE")
+    text = (resources.files("swarm.experiments") / "configs" / f"{name}.toml").read_text()
+    return _from_dict(tomllib.loads(text), f"{name}.toml")
+
+
+def build_trials(spec: ExperimentSpec) -> list:
+    """Every trial of the experiment, seed-major (an interrupted run has balanced conditions)."""
+    out: list = []
+    if spec.kind == "mpc":
+        from swarm.experiments.mpc_trials import MPCTrial
+
+        for s in spec.seeds:
+            for d in spec.max_delay:
+                for p in spec.delay_prob:
+                    for m in spec.methods:
+                        out.append(MPCTrial(spec.scenario, m, DelayConfig(p, d, 0.0, s)))
+        return out
+    from swarm.experiments.runner import Trial
+    from swarm.shared_params import SHARED
+
+    sc = replace(SHARED.scenario, n_agents=spec.agents)
+    for s in spec.seeds:
+        for d in spec.max_delay:
+            for p in spec.delay_prob:
+                for m in spec.methods:
+                    rules = spec.global_update if m not in ("fc", "central") else spec.global_update[:1]
+                    for g in rules:
+                        out.append(Trial("shared", sc, replace(SHARED.admm, method=m, global_update=g), DelayConfig(p, d, 0.0, s), spec.iterations))
+    return out

@@ -1,0 +1,131 @@
+"""`swarm experiment`: configs, the stated tests against independent computations, reports, resume."""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm.cli import main
+from swarm.errors import ConfigError
+from swarm.experiments.report import tables
+from swarm.experiments.spec import ExperimentSpec, build_trials, builtin_names, load_spec
+from swarm.experiments.stats import fisher_p, mannwhitney_p, stars
+
+
+def _fisher_two_sided(a: int, b: int, c: int, d: int) -> float:
+    """Sum of the hypergeometric probabilities of the tables no more likely than the observed one."""
+    r1, c1, n = a + b, a + c, a + b + c + d
+    prob = lambda x: math.comb(r1, x) * math.comb(n - r1, c1 - x) / math.comb(n, c1)  # noqa: E731
+    p0 = prob(a)
+    lo, hi = max(0, c1 - (n - r1)), min(r1, c1)
+    return sum(prob(x) for x in range(lo, hi + 1) if prob(x) <= p0 * (1 + 1e-7))
+
+
+def _mwu_exact(x, y) -> float:
+    """Exact two-sided p of U by enumerating every split of the pooled sample (no ties)."""
+    pooled = list(x) + list(y)
+    u_obs = sum(a > b for a in x for b in y)
+    us = []
+    for idx in itertools.combinations(range(len(pooled)), len(x)):
+        xs = [pooled[i] for i in idx]
+        ys = [pooled[i] for i in range(len(pooled)) if i not in idx]
+        us.append(sum(a > b for a in xs for b in ys))
+    us = np.array(us)
+    return min(1.0, 2 * min(np.mean(us <= u_obs), np.mean(us >= u_obs)))
+
+
+@pytest.mark.parametrize("table", [(3, 1, 1, 3), (7, 17, 15, 5), (20, 0, 12, 8), (10, 10, 10, 10)])
+def test_fisher_matches_the_hypergeometric_sum(table):
+    a, b, c, d = table
+    assert fisher_p(a, a + b, c, c + d) == pytest.approx(_fisher_two_sided(a, b, c, d), rel=1e-9)
+    assert fisher_p(3, 4, 1, 4) == pytest.approx(0.4857142857, rel=1e-8)  # the tea-tasting lady
+
+
+def test_mann_whitney_matches_exact_enumeration():
+    rng = np.random.default_rng(3)
+    for shift in (0.0, 0.8, 3.0):
+        x = rng.normal(size=5) + shift
+        y = rng.normal(size=6)
+        assert mannwhitney_p(x, y) == pytest.approx(_mwu_exact(x, y), rel=1e-9)
+    assert math.isnan(mannwhitney_p([], [1.0]))
+    assert stars(0.04) == "*" and stars(0.004) == "**" and stars(0.0004) == "***" and stars(0.2) == ""
+
+
+def test_builtin_configs_give_the_paper_grids():
+    assert builtin_names() == ["drones", "mpc-circle", "trajopt", "warehouse"]
+    t = load_spec("trajopt")
+    assert t.delay_prob == (0.0, 0.2, 0.4, 0.6, 0.8) and t.max_delay == (1, 2) and t.trials == 20
+    assert len(build_trials(t)) == 5 * 5 * 2 * 20
+    assert len(build_trials(load_spec("mpc-circle"))) == 5 * 3 * 10
+    assert len({tr.key for tr in build_trials(t)}) == len(build_trials(t))
+
+
+def test_bad_configs_name_the_value(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name="x"\nkind="trajopt"\nmethods=["da","zz"]\ndelay_prob=[0.0]\n')
+    with pytest.raises(ConfigError, match="zz"):
+        load_spec(config=bad)
+    bad.write_text('name="x"\nkind="trajopt"\nmethods=["da"]\ndelay_prob=[1.5]\n')
+    with pytest.raises(ConfigError, match="1.5"):
+        load_spec(config=bad)
+    bad.write_text('name="x"\nkind="trajopt"\nmethods=["da"]\ndelay_prob=[0.0]\ncolour="red"\n')
+    with pytest.raises(ConfigError, match="colour"):
+        load_spec(config=bad)
+    with pytest.raises(ConfigError, match="experiment"):
+        load_spec("nope")
+    assert main(["experiment", "nope"]) == 2
+
+
+def test_report_marks_a_significant_difference():
+    spec = ExperimentSpec("t", "trajopt", ("da", "fp"), (0.0,), (2,), trials=10)
+    rows = []
+    for s in range(10):
+        rows.append({"method": "da", "global_update": "full", "delay_prob": 0.0, "max_delay": 2, "success": 1, "cost": 10.0 + 0.01 * s, "final_primal": 0.1, "final_dual": 0.1, "final_disagreement": 0.0})
+        rows.append({"method": "fp", "global_update": "full", "delay_prob": 0.0, "max_delay": 2, "success": int(s < 2), "cost": 20.0 + 0.01 * s, "final_primal": 0.1, "final_dual": 0.1, "final_disagreement": 0.0})
+    md = tables(rows, spec)
+    p = _fisher_two_sided(10, 0, 2, 8)
+    assert f"2/10 (p={p:.2g})**" in md
+    # Mann-Whitney on 10 vs 2 successful costs, all DA lower: p < 0.05
+    assert "20.00 ± 0.00*" in md or "20.01 ± 0.01*" in md or "20.00 ± 0.01*" in md
+
+
+def _rows(path: Path) -> list[dict]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def test_an_interrupted_sweep_resumes_where_it_stopped(tmp_path):
+    cfg = tmp_path / "small.toml"
+    cfg.write_text('name="small"\nkind="trajopt"\nmethods=["da","fp"]\ndelay_prob=[0.0,0.5]\nmax_delay=[1]\ntrials=4\nagents=4\niterations=8\n')
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "swarm.cli", "experiment", "--config", str(cfg), "--workers", "1", "--out", str(out)]
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True)
+    csv_path = out / "trials.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if csv_path.exists() and len(_rows(csv_path)) >= 3:
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    first = _rows(csv_path)
+    assert 3 <= len(first) < 16, "the run must be cut before its end"
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    rows = _rows(csv_path)
+    keys = [row["key"] for row in rows]
+    assert len(rows) == 16 and len(set(keys)) == 16
+    assert rows[: len(first)] == first  # what was done is kept, not redone
+    assert f"{16 - len(first)} run now" in r.stdout
+    assert (out / "report.md").exists() and (out / "trend.png").exists()
