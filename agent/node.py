@@ -24,10 +24,10 @@ import zenoh
 
 from agent.admm import ADMMAgent, FCAgent, make_agent
 from agent.messages import Message
-from swarm.envelope import SUPERVISOR, RejectCounter, Shapes, Stamper, control_key, decode, metrics_key, out_key, roster_key, to_message
+from swarm.envelope import SUPERVISOR, RejectCounter, Shapes, Stamper, cmd_key, control_key, decode, metrics_key, out_key, roster_key, sim_state_key, to_message
 from swarm.errors import ConfigError, MessageError
 from swarm.procs import ShutdownFlag, check_run_id, client_config, parent_alive
-from swarm.runconfig import Phases, plan_config_from_dict
+from swarm.runconfig import Phases, is_mpc_setup, mpc_setup_from_dict, plan_config_from_dict
 
 __all__ = ["Clock", "AgentNode", "run_node", "build_one", "main"]
 
@@ -80,12 +80,20 @@ class AgentNode:
         self._token = None
         self._last_arrival: dict[str, tuple[int, int]] = {}  # round -> (recv ns, sent ns) of the newest fresh message
         self.stop_cmd = False
+        self.sent_cmds = 0
+        # MPC: agent messages of a step this agent has not re-based for yet wait here (a faster
+        # peer may start step s+1 first); trajopt has one step, so nothing ever waits
+        self._it_end = math.inf
+        self._held: list[Message] = []
+        self.states: dict[int, dict] = {}  # MPC: sim states not consumed yet, by step
+        self.mpc = None
 
     # ---- transport ------------------------------------------------------------------------
     def open(self) -> None:
         # subscriptions first, token last: whoever sees the token can already reach us
         self._subs.append(self.session.declare_subscriber(f"swarm/{self.run}/in/{self.id}/**", self._on_in))
         self._subs.append(self.session.declare_subscriber(control_key(self.run), self._on_control))
+        self._subs.append(self.session.declare_subscriber(sim_state_key(self.run), self._on_state))
         self._token = self.session.liveliness().declare_token(roster_key(self.run, self.id))
 
     def close(self) -> None:
@@ -113,6 +121,22 @@ class AgentNode:
             self.rejected.add(e)
             return
         self.inbox.put(("msg", now, env.sent, msg))
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        shapes = self.shapes
+        if shapes is None or shapes.n is None:
+            self.rejected.add(MessageError("early", "sim state before an MPC setup"))
+            return
+        try:
+            env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr), shapes=shapes)
+            p = env.payload
+            missing = [k for k in ("step", "goals", "done", "epoch_ns") if k not in p]
+            if missing:
+                raise MessageError("schema", f"sim state lacks {missing}")
+        except MessageError as e:
+            self.rejected.add(e)
+            return
+        self.inbox.put(("state", time.time_ns(), env.sent, p))
 
     def _on_control(self, sample: zenoh.Sample) -> None:
         try:
@@ -155,9 +179,15 @@ class AgentNode:
             elif control is not None:
                 control.append(body)
             return
+        if kind == "state":
+            self.states[body["step"]] = body
+            return
         if self.agent is None:
             return
         self.received += 1
+        if body.it >= self._it_end:
+            self._held.append(body)
+            return
         t = getattr(self, "_t", None)
         if t is not None and body.it >= t:
             self._last_arrival[body.round] = (recv, sent)
@@ -201,6 +231,8 @@ class AgentNode:
 
     # ---- the run ------------------------------------------------------------------------------
     def setup(self, body: dict) -> None:
+        if is_mpc_setup(body.get("config")):
+            return self.setup_mpc(body)
         from sim.scenarios.trajopt import circle_swap
 
         cfg = plan_config_from_dict(body.get("config", {}))
@@ -232,12 +264,73 @@ class AgentNode:
             return 0.0
         return (v[0] - max(v[1], wait_start_ns)) / 1e6
 
-    def iterate(self, clock: Clock, iterations: int) -> int:
+    def setup_mpc(self, body: dict) -> None:
+        """An MPC run: the scenario from the config, this agent as run_mpc builds it."""
+        from sim.scenarios.mpc import make_scenario
+        from swarm.mpc import build_agent, holders_of, neighbourhoods
+
+        mpc, opts = mpc_setup_from_dict(body["config"])
+        n = body.get("n_agents", mpc.n_agents)
+        sc = make_scenario(mpc.scenario, n, mpc.delay.seed)
+        if not (0 <= self.id < sc.n):
+            raise ConfigError("agent id", self.id, f"0..{sc.n - 1} for a run of {sc.n} agents")
+        if mpc.time_limit is not None:
+            sc.time_limit = mpc.time_limit
+        self.mpc, self.sc, self.sim_opts = mpc, sc, opts
+        self.admm_cfg = mpc.admm(sc)
+        nbrs = neighbourhoods(sc.x0, sc.model.pos_idx, mpc.k_neighbours)
+        self.agent = build_agent(self.id, sc, self.admm_cfg, sc.x0, nbrs, holders_of(nbrs), sc.goals[self.id])
+        self.shapes = Shapes(sc.K, sc.model.nx, sc.model.nu, n=sc.n)
+        self._it_end = 0
+
+    def wait_state(self, after: int, timeout_s: float) -> dict:
+        """The newest sim state of a step after `after` (older ones are history in realtime)."""
+        deadline = time.time_ns() + int(timeout_s * 1e9)
+        ok = self.pump(deadline, lambda: any(k > after for k in self.states))
+        if not ok:
+            raise Stopped(f"no sim state after step {after} within {timeout_s:.0f} s")
+        s = max(self.states)
+        body = self.states[s]
+        self.states = {k: v for k, v in self.states.items() if k > s}
+        return body
+
+    def mpc_steps(self, period_ns: int, phases: Phases) -> int:
+        """Every sim state: re-choose the neighbourhood from the observed states (every agent
+        computes the same), re-base, run the step's ADMM iterations on the wall clock, send
+        the command. Ends on the sim's `done` state. Returns the iterations completed."""
+        from swarm.mpc import holders_of, neighbourhoods, rebase_agent
+
+        a, sc, I = self.agent, self.sc, self.mpc.iters_per_step
+        timeout = max(60.0, 3 * self.sim_opts.cmd_timeout_s + 2 * I * period_ns / 1e9)
+        last, done = -1, 0
+        while True:
+            st = self.wait_state(last, timeout)
+            if st["done"]:
+                return done
+            s = int(st["step"])
+            it0 = s * I
+            nbrs = neighbourhoods(st["x"], sc.model.pos_idx, self.mpc.k_neighbours)
+            rebase_agent(a, sc, it0, st["x"], nbrs[self.id], holders_of(nbrs)[self.id], st["goals"][self.id])
+            self._it_end = it0 + I
+            held, self._held = self._held, []
+            for m in held:
+                if m.it < self._it_end:
+                    a.receive(m)
+                else:
+                    self._held.append(m)
+            clock = Clock(int(st["epoch_ns"]) - it0 * period_ns, period_ns, phases)
+            done += self.iterate(clock, it0 + I, t_first=it0)
+            x, u = a.plan()
+            self._pub(cmd_key(self.run, self.id)).put(self.stamper.make("cmd", "sim", self._it_end - 1, {"u": u[0], "x": x, "t": float(st["t"]), "step": s, "ok": bool(a.last_ok)}))
+            self.sent_cmds += 1
+            last = s
+
+    def iterate(self, clock: Clock, iterations: int, t_first: int = 0) -> int:
         """Run iterations until the budget is spent; returns how many this agent completed."""
         a = self.agent
         holders_src = [j for j in getattr(a, "holders", []) if j != self.id]
         nbr_src = list(a.nbrs[1:])
-        t = max(0, clock.counter())
+        t = max(t_first, clock.counter())
         done = 0
         ph = clock.phases
         while t < iterations:
@@ -343,8 +436,11 @@ def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: in
             node.setup(setup)
             node.publish("status", {"state": "ready", "detail": f"neighbours {node.agent.nbrs}"})
             start = node.wait_control("start", 60.0)
-            clock = Clock(int(start["epoch_ns"]), int(start["period_ns"]), Phases(*start.get("phases", Phases().as_list())))
-            done = node.iterate(clock, int(start["iterations"]))
+            phases = Phases(*start.get("phases", Phases().as_list()))
+            if node.mpc is not None:
+                done = node.mpc_steps(int(start["period_ns"]), phases)
+            else:
+                done = node.iterate(Clock(int(start["epoch_ns"]), int(start["period_ns"]), phases), int(start["iterations"]))
             node.final(done)
             node.publish("status", {"state": "finished", "detail": f"{done} iterations, {node.late} late"})
             try:

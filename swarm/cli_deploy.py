@@ -10,12 +10,16 @@ import typer
 
 from swarm.errors import ConfigError
 
-__all__ = ["up", "agent", "register", "DEFAULT_PERIOD_MS"]
+__all__ = ["up", "agent", "register", "DEFAULT_PERIOD_MS", "DEFAULT_MPC_PERIOD_MS", "UP_SCENARIOS"]
 
 # 8 agents on 2 cores: an iteration of all agents costs ~0.3-1 s of CPU early in the
 # run (SQP steps over 8 copies, many OSQP iterations), ~0.2 s later; see docs/deploy.md
 DEFAULT_PERIOD_MS = 1000.0
+# MPC: one ADMM iteration of one agent (k=3, K=40) is a ~5-15 ms OSQP solve; 8 agents on 2
+# cores need ~60 ms per iteration on this machine (docs/deploy.md, "MPC")
+DEFAULT_MPC_PERIOD_MS = 60.0
 DISTRIBUTED = ("da", "lb", "fp", "rb", "fc")
+UP_SCENARIOS = ("circle", "warehouse", "drones", "trajopt")
 
 
 def _check(name: str, ok: bool, value, allowed: str) -> None:
@@ -24,14 +28,15 @@ def _check(name: str, ok: bool, value, allowed: str) -> None:
 
 
 def up(
-    agents: int = typer.Option(8, "--agents", "-n", help="Agent processes to spawn here (ids 0..n-1)."),
+    scenario: Optional[str] = typer.Option(None, "--scenario", "-s", help="circle (default; Dubins cars, MPC), warehouse, drones (MPC) or trajopt (circle-swap trajectory optimisation; implied by --iterations / --horizon)."),
+    agents: Optional[int] = typer.Option(None, "--agents", "-n", help="Agent processes to spawn here (ids 0..n-1); default: the scenario's (8, drones 10)."),
     method: str = typer.Option("da", "--method", "-m", help="da, lb, fp, rb or fc (distributed methods only)."),
     delay_prob: float = typer.Option(0.0, "--delay-prob", help="Probability in [0, 1] that the proxy delays a message."),
     max_delay: int = typer.Option(2, "--max-delay", help="Largest delay in iterations (1 <= d_max < K when delaying)."),
     drop_prob: float = typer.Option(0.0, "--drop-prob", help="Probability in [0, 1] that the proxy drops a message."),
     seed: int = typer.Option(0, "--seed", help="Seed (>= 0) of the delay realisation and the start jitter."),
-    period_ms: float = typer.Option(DEFAULT_PERIOD_MS, "--period-ms", help="Iteration period T in ms, [10, 600000]."),
-    iterations: int = typer.Option(30, "--iterations", help="ADMM iterations (>= 1); the run lasts iterations x T."),
+    period_ms: Optional[float] = typer.Option(None, "--period-ms", help=f"Iteration period T in ms: trajopt [10, 600000] (default {DEFAULT_PERIOD_MS:.0f}), MPC [1, 60000] (default {DEFAULT_MPC_PERIOD_MS:.0f})."),
+    iterations: Optional[int] = typer.Option(None, "--iterations", help="trajopt: ADMM iterations (>= 1, default 30); the run lasts iterations x T."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output folder (default recordings/<run>)."),
     listen: str = typer.Option("tcp/127.0.0.1:7447", "--listen", help="Endpoint of the embedded router, tcp/HOST:PORT."),
     wait_for: Optional[int] = typer.Option(None, "--wait-for", help="Start the clock once this many agents (local + joined) are on the roster (>= --agents)."),
@@ -39,8 +44,25 @@ def up(
     horizon: Optional[int] = typer.Option(None, "--horizon", help="Planning horizon K in knots (>= 2; default: the shared configuration)."),
     wait_timeout: float = typer.Option(120.0, "--wait-timeout", help="Seconds to wait for the roster and for readiness (> 0)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No live progress; only the result lines."),
+    admm_iters: int = typer.Option(10, "--admm-iters", help="MPC: ADMM iterations per control step (>= 1)."),
+    k_neighbours: int = typer.Option(3, "--k-neighbours", help="MPC: neighbours per robot, re-chosen every step (>= 1)."),
+    realtime: bool = typer.Option(False, "--realtime", help="MPC: a step every dt = 75 ms of wall time; late commands are late (default: lock-step)."),
+    cmd_timeout: float = typer.Option(5.0, "--cmd-timeout", help="MPC lock-step: seconds past a step's last iteration to wait for a command before the fallback (> 0)."),
+    backend: str = typer.Option("pybullet", "--backend", help="MPC sim backend: pybullet or kinematic."),
+    time_limit: Optional[float] = typer.Option(None, "--time-limit", help="MPC: sim seconds before the run ends (> 0; default: the scenario's)."),
+    gui: bool = typer.Option(False, "--gui", help="MPC: open the PyBullet window (needs a display)."),
+    render: Optional[Path] = typer.Option(None, "--render", help="MPC: write a GIF of the run (robots, goals, planned horizons) here, e.g. out.gif."),
 ) -> None:
-    """Run the circle swap as a real distributed system: router, proxy, recorder, one process per agent."""
+    """Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."""
+    if scenario is None:
+        scenario = "trajopt" if (iterations is not None or horizon is not None) else "circle"
+    _check("--scenario", scenario in UP_SCENARIOS, scenario, f"one of {', '.join(UP_SCENARIOS)}")
+    if scenario != "trajopt":
+        return _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
+                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon)
+    agents = 8 if agents is None else agents
+    period_ms = DEFAULT_PERIOD_MS if period_ms is None else period_ms
+    iterations = 30 if iterations is None else iterations
     from agent.admm import ADMMConfig
     from bridge.delay import DelayConfig
     from sim.scenarios.trajopt import CircleSwapConfig
@@ -85,6 +107,74 @@ def up(
             f"staleness mean={s['staleness']['mean']:.2f} max={s['staleness']['max']}  "
             f"messages sent={m['sent']} recorded={m['recorded']} dropped={m['dropped_by_proxy']} rejected={m['rejected']}  "
             f"late={s['timings']['late_iterations']}  wall={s['timings']['wall_s']:.1f}s"
+        )
+    else:
+        typer.echo(f"FAILED: {res.reason}", err=True)
+    if res.pids:
+        typer.echo("pids: " + " ".join(f"{r}={p}" for r, p in res.pids.items()))
+    for p in res.paths:
+        typer.echo(f"wrote {p}")
+    if res.code != EXIT_OK and s is not None:
+        typer.echo(res.reason, err=True)
+    raise typer.Exit(res.code)
+
+
+def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
+            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon) -> None:
+    from bridge.delay import DelayConfig
+    from swarm.mpc import BACKENDS, MPCConfig
+    from swarm.procs import check_endpoint, check_run_id
+    from swarm.runconfig import SimOptions
+    from swarm.up import EXIT_OK, UpConfig, run_up
+
+    agents = (10 if scenario == "drones" else 8) if agents is None else agents
+    period_ms = DEFAULT_MPC_PERIOD_MS if period_ms is None else period_ms
+    _check("--iterations", iterations is None, iterations, "only with --scenario trajopt (MPC: --admm-iters per step)")
+    _check("--horizon", horizon is None, horizon, "only with --scenario trajopt (the MPC horizon is the scenario's)")
+    _check("--method", method in DISTRIBUTED, method, f"one of {', '.join(DISTRIBUTED)}")
+    _check("--wait-for", wait_for is None or wait_for >= max(2, agents), wait_for, f">= max(2, --agents={agents})")
+    _check("--agents", agents >= (0 if wait_for is not None else 2), agents, ">= 2 (>= 0 with --wait-for)")
+    _check("--delay-prob", 0.0 <= delay_prob <= 1.0, delay_prob, "[0, 1]")
+    _check("--drop-prob", 0.0 <= drop_prob <= 1.0, drop_prob, "[0, 1]")
+    _check("--seed", seed >= 0, seed, "an integer >= 0")
+    _check("--period-ms", 1.0 <= period_ms <= 60_000.0, period_ms, "[1, 60000] ms for MPC")
+    _check("--admm-iters", admm_iters >= 1, admm_iters, ">= 1")
+    _check("--k-neighbours", k_neighbours >= 1, k_neighbours, ">= 1")
+    _check("--cmd-timeout", cmd_timeout > 0, cmd_timeout, "> 0 s")
+    _check("--backend", backend in BACKENDS, backend, f"one of {', '.join(BACKENDS)}")
+    _check("--time-limit", time_limit is None or time_limit > 0, time_limit, "> 0 s")
+    _check("--wait-timeout", wait_timeout > 0, wait_timeout, "> 0 s")
+    _check("--render", render is None or render.suffix.lower() == ".gif", render, "a path ending in .gif")
+    lo = 1 if delay_prob > 0 else 0
+    _check("--max-delay", lo <= max_delay < 40, max_delay, f"{lo} <= max_delay < K=40")
+    check_endpoint("--listen", listen)
+    run = run or time.strftime("run-%Y%m%d-%H%M%S")
+    check_run_id(run)
+    n = wait_for if wait_for is not None else agents
+    mpc = MPCConfig(scenario=scenario, n_agents=n, method=method, delay=DelayConfig(delay_prob, max_delay, drop_prob, seed), admm_iters=admm_iters, k_neighbours=k_neighbours, backend=backend, time_limit=time_limit)
+    out = out or Path("recordings") / run
+    cfg = UpConfig(
+        plan=None, mpc=mpc, sim=SimOptions(realtime=realtime, cmd_timeout_s=cmd_timeout), gui=gui, render=render,
+        run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, wait_timeout_s=wait_timeout, progress=not quiet,
+    )
+    if realtime and mpc.iters_per_step * period_ms > 75.0:
+        typer.echo(f"note: {mpc.iters_per_step} iterations x {period_ms:g} ms exceed the 75 ms control period: every step's command will be late", err=True)
+    if not quiet:
+        typer.echo(f"swarm up: {scenario} MPC, run {run}, router on {listen}, output {out}")
+    res = run_up(cfg)
+    s = res.summary
+    if s is not None:
+        m, tm = s["messages"], s["timings"]
+        status = "SUCCESS" if s["success"] else "FAILURE"
+        mk = s["makespan_s"]
+        extra = f"deliveries={s['deliveries']} deadlocks={s['deadlocks']}  " if "deliveries" in s else f"reached={s.get('reached')}/{len(s['goal_errors'])}  "
+        typer.echo(
+            f"{status}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:g}ms {'realtime' if realtime else 'lock-step'}  "
+            f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {extra}"
+            f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  max_goal_err={max(s['goal_errors']):.3f}  fallbacks={s['fallbacks']}  "
+            f"staleness mean={s['staleness']['mean']:.2f} max={s['staleness']['max']}  "
+            f"messages sent={m['sent']} recorded={m['recorded']} dropped={m['dropped_by_proxy']} rejected={m['rejected']}  "
+            f"step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}  wall={tm['wall_s']:.1f}s"
         )
     else:
         typer.echo(f"FAILED: {res.reason}", err=True)

@@ -41,6 +41,8 @@ __all__ = [
     "roster_key",
     "state_key",
     "cmd_key",
+    "sim_state_key",
+    "SIM",
     "AGENT_KINDS",
     "SUPERVISOR",
     "PROXY",
@@ -52,6 +54,7 @@ MAX_BYTES = 1 << 20  # 1 MiB: a copy message of K=40 double integrators is ~4 Ki
 SUPERVISOR = "up"
 PROXY = "proxy"
 RECORDER = "recorder"
+SIM = "sim"
 
 # field type codes: f float (finite), i int, s str, b bool, A float ndarray (finite),
 # li list of int, lf list of finite float, m map with str keys, mi map str -> int
@@ -59,9 +62,23 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
     "copy": {"x": ("A", True), "u": ("A", True), "y": ("A", True), "lam": ("A", True), "rho": ("f", True), "mu": ("f", True)},
     "consensus": {"z": ("A", True), "w": ("A", True)},
     "plan": {"x": ("A", True), "u": ("A", True)},
-    # sim -> agent: observed state and sim time; agent -> sim: control to apply and the plan
-    "state": {"x": ("A", True), "t": ("f", True)},
-    "cmd": {"u": ("A", True), "x": ("A", False), "t": ("f", True)},
+    # sim -> agent: observed state and sim time (per robot on state/<id>, or every robot's on
+    # sim/state with the MPC step, goals, the step's iteration epoch and the run's progress);
+    # agent -> sim: control to apply, the plan (horizon states) and whether the local solve was ok
+    "state": {
+        "x": ("A", True),
+        "t": ("f", True),
+        "step": ("i", False),
+        "goals": ("A", False),
+        "done": ("b", False),
+        "epoch_ns": ("i", False),  # wall time at which this step's first ADMM iteration starts
+        "reached": ("i", False),
+        "fallbacks": ("i", False),
+        "reason": ("s", False),
+    },
+    "cmd": {"u": ("A", True), "x": ("A", False), "t": ("f", True), "step": ("i", False), "ok": ("b", False)},
+    # sim -> supervisor at the end of an MPC run: executed trajectories and the sim's metrics
+    "sim_final": {"x": ("A", True), "u": ("A", True), "goals": ("A", True), "metrics": ("m", True), "rejected": ("mi", True)},
     "metrics": {
         "t": ("i", True),
         "primal": ("f", True),
@@ -107,25 +124,29 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
 }
 
 AGENT_KINDS = {"copy": ROUND_LG, "plan": ROUND_LG, "consensus": ROUND_GL}
-_METRIC_KINDS = {"metrics", "status", "final", "proxy_stats"}
+_METRIC_KINDS = {"metrics", "status", "final", "proxy_stats", "sim_final"}
 _ARRAY_DTYPES = {"<f8", "<f4"}
 _HEADER = ("v", "run", "src", "dst", "it", "seq", "sent", "kind", "payload")
 
 
 @dataclass(frozen=True)
 class Shapes:
-    """Expected array shapes of the agent messages of one problem (horizon K, state nx, input nu)."""
+    """Expected array shapes of the agent messages of one problem (horizon K, state nx, input nu);
+    `n` (robots) pins the shapes of the sim's all-robot state message."""
 
     K: int
     nx: int
     nu: int
+    n: int | None = None
 
     def of(self, kind: str, name: str) -> tuple[int, ...] | None:
         traj = {"x": (self.K + 1, self.nx), "y": (self.K + 1, self.nx), "z": (self.K + 1, self.nx), "u": (self.K, self.nu), "lam": (self.K, self.nu), "w": (self.K, self.nu)}
         if kind in ("copy", "consensus", "plan", "final"):
             return traj.get(name)
         if kind == "state":
-            return (self.nx,) if name == "x" else None
+            if name in ("x", "goals"):
+                return (self.nx,) if self.n is None else (self.n, self.nx)
+            return None
         if kind == "cmd":
             return {"u": (self.nu,), "x": (self.K + 1, self.nx)}.get(name)
         return None
@@ -177,6 +198,10 @@ def state_key(run: str, who: int) -> str:
 
 def cmd_key(run: str, who: int) -> str:
     return f"swarm/{run}/cmd/{who}"
+
+
+def sim_state_key(run: str) -> str:
+    return f"swarm/{run}/sim/state"
 
 
 # ---- encoding ---------------------------------------------------------------------------------
@@ -402,7 +427,10 @@ def _check_key(env: Envelope, key: str, run: str) -> None:
             raise MessageError("key", f"{env.kind!r} on {key!r}")
     elif section == "cmd":
         if len(rest) != 1 or env.kind != "cmd" or not same(env.src, rest[0]):
-            raise MessageError("key", f"{env.kind!r} on {key!r}")
+            raise MessageError("key", f"{env.kind!r} from {env.src!r} on {key!r}")
+    elif section == "sim":
+        if rest != ["state"] or env.kind != "state" or env.src != SIM:
+            raise MessageError("key", f"{env.kind!r} from {env.src!r} on {key!r}")
     else:
         raise MessageError("key", f"unknown section {section!r} in {key!r}")
 

@@ -15,7 +15,7 @@ from sim.scenarios.trajopt import CircleSwapConfig, CostWeights
 from swarm.errors import ConfigError
 from swarm.plan import PlanConfig, to_jsonable
 
-__all__ = ["Phases", "plan_config_to_dict", "plan_config_from_dict"]
+__all__ = ["Phases", "SimOptions", "plan_config_to_dict", "plan_config_from_dict", "mpc_setup_to_dict", "mpc_setup_from_dict", "is_mpc_setup"]
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,47 @@ class Phases:
 
     def as_list(self) -> list[float]:
         return [self.global_at, self.dual_at]
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """How the sim process paces an MPC run (carried to the sim and the agents on setup).
+
+    Lock-step (default): a step ends when every live agent's command is in, at the latest
+    `cmd_timeout_s` after the step's last iteration should have ended; a robot without a
+    command then gets its fallback. Realtime: a step every dt of wall time; whatever command
+    is newest is applied, a robot without a new one gets its fallback (counted as late).
+    `lead_ms`: from publishing a step's state to the start of its first ADMM iteration
+    (delivery and re-basing must fit)."""
+
+    realtime: bool = False
+    cmd_timeout_s: float = 5.0
+    lead_ms: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not self.cmd_timeout_s > 0:
+            raise ConfigError("cmd_timeout", self.cmd_timeout_s, "> 0 s")
+        if not 0 <= self.lead_ms <= 10_000:
+            raise ConfigError("lead_ms", self.lead_ms, "[0, 10000] ms")
+
+
+def is_mpc_setup(d: dict) -> bool:
+    return isinstance(d, dict) and "mpc" in d
+
+
+def mpc_setup_to_dict(cfg, sim: SimOptions) -> dict:
+    """The setup of an MPC run: swarm.mpc.MPCConfig and the sim's pacing."""
+    return to_jsonable({"mpc": cfg, "sim": sim})
+
+
+def mpc_setup_from_dict(d: dict):
+    """Inverse of `mpc_setup_to_dict`: (MPCConfig, SimOptions), validated on construction."""
+    from swarm.mpc import MPCConfig
+
+    if not is_mpc_setup(d):
+        raise ConfigError("config", d, "a map with an 'mpc' entry")
+    mpc = _build(MPCConfig, d["mpc"], "mpc", {"delay": DelayConfig, "osqp": OsqpSettings})
+    return mpc, _build(SimOptions, d.get("sim", {}), "sim")
 
 
 def plan_config_to_dict(cfg: PlanConfig) -> dict:

@@ -1,10 +1,10 @@
 """`swarm up`: the supervisor that owns a whole deployed run (DESIGN §4).
 
 It opens the embedded Zenoh router (this process's session, router mode), spawns the
-recorder, the proxy and N agent processes (fresh interpreters, never a fork after
+recorder, the proxy, for MPC runs the sim process (sim/node.py), and N agent processes (fresh interpreters, never a fork after
 zenoh.open), waits for the roster, sends setup and start on the control key, shows live
-progress, collects the agents' final plans and writes summary.json + trajectories.npz
-beside run.mcap. The tree ends on completion, on SIGINT / SIGTERM and when any child or
+progress, collects the agents' final plans (trajectory optimisation) or the sim's executed
+trajectories (MPC) and writes summary.json + trajectories.npz beside run.mcap. The tree ends on completion, on SIGINT / SIGTERM and when any child or
 agent dies; every wait has a deadline and stubborn children are killed.
 """
 
@@ -24,13 +24,13 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from swarm.envelope import PROXY, RECORDER, SUPERVISOR, Stamper, control_key, decode
+from swarm.envelope import PROXY, RECORDER, SIM, SUPERVISOR, Stamper, control_key, decode, sim_state_key
 from swarm.errors import ConfigError, MessageError
 from swarm.metrics import staleness_stats
 from swarm.plan import PlanConfig, to_jsonable, write_outputs
 from swarm.procs import ShutdownFlag, check_endpoint, check_run_id, router_config
 from swarm.recorder.reader import channel_counts, summary_counts
-from swarm.runconfig import Phases, plan_config_to_dict
+from swarm.runconfig import Phases, SimOptions, mpc_setup_to_dict, plan_config_to_dict
 
 __all__ = ["UpConfig", "UpResult", "Supervisor", "run_up", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "EXIT_INTERRUPTED"]
 
@@ -44,7 +44,7 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 
 @dataclass(frozen=True)
 class UpConfig:
-    plan: PlanConfig
+    plan: PlanConfig | None  # trajectory optimisation (circle swap); None for an MPC run
     run: str
     out: Path
     agents: int = 8  # agent processes spawned here (ids 0..agents-1)
@@ -55,8 +55,14 @@ class UpConfig:
     wait_timeout_s: float = 120.0  # for the roster (joiners) and for readiness
     start_lead_s: float = 0.5  # epoch = start message + this, so every agent has it in time
     progress: bool = True
+    mpc: object | None = None  # swarm.mpc.MPCConfig: receding-horizon run with a sim process
+    sim: SimOptions = field(default_factory=SimOptions)
+    gui: bool = False  # the sim opens a PyBullet window
+    render: Path | None = None  # the sim writes a GIF of the run here
 
     def __post_init__(self) -> None:
+        if (self.plan is None) == (self.mpc is None):
+            raise ConfigError("plan/mpc", (self.plan, self.mpc), "exactly one of a trajopt plan or an MPC config")
         check_run_id(self.run)
         check_endpoint("listen", self.listen)
         if self.agents < 0:
@@ -148,6 +154,11 @@ class Supervisor:
         self.live = None  # rich Live display when on a terminal
         self._printed = 0
         self.wall_s: float | None = None  # set when the run is over (sent on `finish`)
+        self.mpc = cfg.mpc
+        self.sim_state: dict | None = None  # MPC: the newest sim state
+        self.sim_final: dict | None = None
+        self.state_msgs = 0
+        self._printed_step = -1
 
     # ---- zenoh ---------------------------------------------------------------------------------
     def _on_metrics(self, sample: zenoh.Sample) -> None:
@@ -166,6 +177,14 @@ class Supervisor:
             self.events.put(("rejected", e.reason, None))
             return
         self.events.put(("decision", env.src, env.payload["dropped"]))
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            env = decode(sample.payload.to_bytes(), run=self.cfg.run, key=str(sample.key_expr))
+        except MessageError as e:
+            self.events.put(("rejected", e.reason, None))
+            return
+        self.events.put(("state", SIM, env.payload))
 
     def _on_roster(self, sample: zenoh.Sample) -> None:
         who = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -223,6 +242,15 @@ class Supervisor:
                 self.ever.add(who)
             else:
                 self.roster.discard(who)
+                if who == SIM and who in self.expected_roster and self.sim_final is None and self.status.get(SIM) not in ("finished", "stopped"):
+                    c = self.children.get(SIM)
+                    if c is not None:
+                        try:
+                            c.proc.wait(timeout=1.0)
+                        except subprocess.TimeoutExpired:
+                            pass
+                        self._check_children()
+                    raise TreeFailure("the sim left the roster before the run ended (liveliness token gone)")
                 if who.isdigit() and int(who) not in self.finals and self.status.get(who) not in ("finished", "stopped"):
                     if who in self.expected_roster:
                         # the token often goes before the exit status is in: name the cause if it is local
@@ -236,6 +264,10 @@ class Supervisor:
                         raise TreeFailure(f"agent {who} left the roster before finishing (liveliness token gone)")
         elif kind == "rejected":
             self.rejected[who] += 1
+        elif kind == "state":
+            self.state_msgs += 1
+            self.sim_state = body
+            self.on_progress()
         elif kind == "decision":
             self.decisions += 1
             self.dropped_decisions += int(body)
@@ -244,7 +276,7 @@ class Supervisor:
             if env.kind == "status":
                 self.status[str(who)] = env.payload["state"]
                 if env.payload["state"] == "error":
-                    raise TreeFailure(f"agent {who} reported an error: {env.payload.get('detail', '')}")
+                    raise TreeFailure(f"{'agent ' if str(who).isdigit() else ''}{who} reported an error: {env.payload.get('detail', '')}")
             elif env.kind == "metrics":
                 self.metrics[int(who)][env.payload["t"]] = env.payload
                 self.on_progress()
@@ -252,6 +284,8 @@ class Supervisor:
                 self.finals[int(who)] = env.payload
             elif env.kind == "proxy_stats":
                 self.proxy_stats = env.payload
+            elif env.kind == "sim_final":
+                self.sim_final = env.payload
 
     def wait_until(self, cond, timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s
@@ -267,6 +301,11 @@ class Supervisor:
     def on_progress(self) -> None:
         if self.live is not None:
             self.live.update(self.render())
+        elif self.cfg.progress and self.mpc is not None:
+            st = self.sim_state
+            if st is not None and "step" in st and (st["step"] // 10 > self._printed_step // 10 or st.get("done")) and st["step"] != self._printed_step:
+                self._printed_step = st["step"]
+                print(f"step {st['step']}  t={st['t']:.2f}s  reached {st.get('reached', 0)}/{self.n}  fallbacks {st.get('fallbacks', 0)}", flush=True)
         elif self.cfg.progress:
             t_done = self.iteration_done()
             if t_done > self._printed:
@@ -287,7 +326,14 @@ class Supervisor:
         from rich.table import Table
 
         t_done = self.iteration_done()
-        title = f"swarm up  run={self.cfg.run}  {self.plan.admm.method}  N={self.n}  iteration {t_done}/{self.plan.iterations}  primal {self.residual_at(t_done - 1):.3g}"
+        if self.mpc is not None:
+            st = self.sim_state or {}
+            title = (
+                f"swarm up  run={self.cfg.run}  {self.mpc.scenario}  {self.mpc.method}  N={self.n}  step {st.get('step', '-')}  "
+                f"t={st.get('t', 0.0):.2f}s  reached {st.get('reached', 0)}/{self.n}  fallbacks {st.get('fallbacks', 0)}"
+            )
+        else:
+            title = f"swarm up  run={self.cfg.run}  {self.plan.admm.method}  N={self.n}  iteration {t_done}/{self.plan.iterations}  primal {self.residual_at(t_done - 1):.3g}"
         tab = Table(title=title)
         for col in ("agent", "pid", "state", "it", "primal", "dual", "stale mean", "solve ms", "late", "sent"):
             tab.add_column(col, justify="right")
@@ -343,7 +389,13 @@ class Supervisor:
             except Exception:
                 pass
         summary, paths = None, []
-        if self.finals and len(self.finals) == self.n and code in (EXIT_OK,):
+        if self.mpc is not None and self.sim_final is not None and code in (EXIT_OK,):
+            summary, paths = self.write_mpc_outputs()
+            if not summary["success"]:
+                code, reason = EXIT_PLAN_FAILED, "run failed: " + self._mpc_verdict(summary)
+        elif self.mpc is not None and code == EXIT_OK:
+            code, reason = EXIT_TREE_FAILED, "the sim reported no final result"
+        elif self.finals and len(self.finals) == self.n and code in (EXIT_OK,):
             summary, paths = self.write_outputs()
             if not summary["success"]:
                 code, reason = EXIT_PLAN_FAILED, "plan failed: " + self._verdict(summary)
@@ -357,6 +409,8 @@ class Supervisor:
         return UpResult(code, reason or "completed", summary, paths, {r: c.proc.pid for r, c in self.children.items()})
 
     def _run_phases(self) -> tuple[int, str]:
+        if self.mpc is not None:
+            return self._run_mpc_phases()
         cfg, plan = self.cfg, self.cfg.plan
         pd = plan.delay
         self.spawn(RECORDER, "swarm.recorder.node", ["--out", str(cfg.out / "run.mcap")])
@@ -398,6 +452,67 @@ class Supervisor:
             if time.time() > end + max(10.0, 5 * cfg.period_s):
                 missing = [i for i in ids if i not in self.finals]
                 raise TreeFailure(f"no final plan from agents {missing} {max(10.0, 5 * cfg.period_s):.0f} s after the last iteration")
+        return EXIT_OK, ""
+
+    def _spawn_agents(self) -> list[int]:
+        cfg = self.cfg
+        for i in range(cfg.agents):
+            self.spawn(f"agent-{i}", "agent.node", ["--id", str(i)])
+        self.say("pids: " + ", ".join(f"{r}={c.proc.pid}" for r, c in self.children.items()) + f"  (supervisor/router {os.getpid()})")
+        self.wait_until(lambda: len(self.agents_present()) >= cfg.n_expected, cfg.wait_timeout_s, f"{cfg.n_expected} agents on the roster")
+        ids = self.agents_present()
+        if ids != list(range(len(ids))):
+            raise TreeFailure(f"agent ids {ids} are not 0..{len(ids) - 1}")
+        self.n = len(ids)
+        self.expected_roster = {str(i) for i in ids}
+        return ids
+
+    def _run_mpc_phases(self) -> tuple[int, str]:
+        """Receding horizon: the sim publishes every step's state, agents plan and command."""
+        cfg = self.cfg
+        pd = cfg.mpc.delay
+        self.session.declare_subscriber(sim_state_key(cfg.run), self._on_state)
+        self.spawn(RECORDER, "swarm.recorder.node", ["--out", str(cfg.out / "run.mcap")])
+        self.spawn(
+            PROXY,
+            "bridge.proxy",
+            ["--delay-prob", repr(pd.delay_prob), "--max-delay", str(pd.max_delay), "--drop-prob", repr(pd.drop_prob), "--seed", str(pd.seed), "--period-ms", repr(cfg.period_s * 1e3)],
+        )
+        sim_args = (["--gui"] if cfg.gui else []) + (["--render", str(Path(cfg.render).resolve())] if cfg.render is not None else [])
+        self.spawn(SIM, "sim.node", sim_args)
+        self.wait_until(lambda: {RECORDER, PROXY, SIM} <= self.roster, 30.0, "the recorder, the proxy and the sim")
+        ids = self._spawn_agents()
+        self.expected_roster.add(SIM)
+        self.mpc = mpc = replace(cfg.mpc, n_agents=self.n)
+        conf = mpc_setup_to_dict(mpc, cfg.sim)
+        ready = lambda: self.status.get(SIM) == "ready" and all(self.status.get(str(i)) == "ready" for i in ids)  # noqa: E731
+        deadline = time.monotonic() + cfg.wait_timeout_s
+        while not ready():
+            self.control("setup", config=conf, n_agents=self.n)
+            if time.monotonic() >= deadline:
+                late = [w for w in [SIM, *map(str, ids)] if self.status.get(w) != "ready"]
+                raise TreeFailure(f"not ready within {cfg.wait_timeout_s:.0f} s: {late}")
+            self.pump(1.0)
+        period_ns = int(round(cfg.period_s * 1e9))
+        start = dict(epoch_ns=time.time_ns(), period_ns=period_ns, iterations=mpc.iters_per_step, phases=cfg.phases.as_list(), n_agents=self.n)
+        self.control("start", **start)
+        mode = "realtime" if cfg.sim.realtime else "lock-step"
+        self.say(f"started: {mpc.scenario} MPC, {self.n} agents, {mpc.method}, {mpc.iters_per_step} iterations per step, period {cfg.period_s * 1e3:.1f} ms, {mode}, {mpc.backend}")
+        self._start_live()
+        # a lock-step is bounded by its iterations plus the command timeout; anything longer is a hang
+        stall_s = 30.0 + cfg.sim.cmd_timeout_s + 2 * mpc.iters_per_step * cfg.period_s
+        last_seen, last_t = -1, time.monotonic()
+        while self.sim_final is None:
+            self.pump(0.2)
+            step = (self.sim_state or {}).get("step", -1)
+            if step != last_seen:
+                last_seen, last_t = step, time.monotonic()
+            elif time.monotonic() - last_t > stall_s:
+                raise TreeFailure(f"the sim made no progress for {stall_s:.0f} s (last step {step})")
+        # the agents send their finals once they see the last (done) state
+        deadline = time.monotonic() + 10.0
+        while len(self.finals) < self.n and time.monotonic() < deadline:
+            self.pump(0.1)
         return EXIT_OK, ""
 
     def _start_live(self) -> None:
@@ -478,11 +593,20 @@ class Supervisor:
         allm = [p for m in self.metrics.values() for p in m.values()]
         mcap = cfg.out / "run.mcap"
         counts = (summary_counts(mcap) or channel_counts(mcap)) if mcap.exists() else {}
+        if self.mpc is not None:
+            mpc = self.mpc
+            head = {"method": mpc.method, "seed": mpc.delay.seed, "scenario": mpc.scenario, "config": to_jsonable({"mpc": mpc, "sim": cfg.sim, "deploy": {"run": cfg.run, "period_ms": cfg.period_s * 1e3}})}
+            st = self.sim_state or {}
+            head["progress"] = {"step": st.get("step"), "sim_time_s": st.get("t"), "reached": st.get("reached"), "fallbacks": st.get("fallbacks")}
+        else:
+            head = {
+                "method": plan.admm.method,
+                "seed": plan.seed,
+                "scenario": "circle_swap",
+                "config": to_jsonable({"scenario": plan.scenario, "admm": plan.admm, "delay": plan.delay, "iterations": plan.iterations, "deploy": {"run": cfg.run, "period_ms": cfg.period_s * 1e3}}),
+            }
         summary = {
-            "method": plan.admm.method,
-            "seed": plan.seed,
-            "scenario": "circle_swap",
-            "config": to_jsonable({"scenario": plan.scenario, "admm": plan.admm, "delay": plan.delay, "iterations": plan.iterations, "deploy": {"run": cfg.run, "period_ms": cfg.period_s * 1e3}}),
+            **head,
             "success": False,
             "failure": reason,
             "staleness": staleness_stats([v for p in allm for v in p["stale_gl"] + p["stale_lg"]]),
@@ -498,6 +622,94 @@ class Supervisor:
         sp = cfg.out / "summary.json"
         sp.write_text(json.dumps(to_jsonable(summary), indent=2))
         return sp
+
+    @staticmethod
+    def _mpc_verdict(s: dict) -> str:
+        return f"end={s.get('end')} collisions={s['collisions']} min_sep={s['min_separation']:.3f} reached={s.get('reached', '-')} fallbacks={s['fallbacks']}"
+
+    def mpc_summary(self) -> dict:
+        """summary.json of an MPC run: the sim's verdict and metrics, the agents' residuals,
+        staleness and message counts (the keys of swarm/mpc.py::run_mpc's summary)."""
+        fin, mpc = self.sim_final, self.mpc
+        I = mpc.iters_per_step
+        steps = fin["metrics"]["steps"]
+        allm = [p for i in sorted(self.metrics) for _, p in sorted(self.metrics[i].items())]
+
+        def per_step(key: str) -> list:
+            out = []
+            for s in range(steps):
+                vals = [m[s * I + I - 1][key] for m in self.metrics.values() if s * I + I - 1 in m]
+                out.append(float(np.sqrt(np.sum(np.square(vals)))) if vals else None)
+            return out
+
+        primal, dual = per_step("primal"), per_step("dual")
+        mcap = self.cfg.out / "run.mcap"
+        counts = (summary_counts(mcap) or channel_counts(mcap)) if mcap.exists() else {}
+        run = self.cfg.run
+        rec = lambda sec: int(sum(n for k, n in counts.items() if k.startswith(f"swarm/{run}/{sec}")))  # noqa: E731
+        finals = self.finals
+        ps = self.proxy_stats
+        rejected = dict(fin.get("rejected", {}))
+        for f in finals.values():
+            for k, v in f["rejected"].items():
+                rejected[k] = rejected.get(k, 0) + v
+        solve = [v for p in allm for v in p["solve_ms"]]
+        m = dict(fin["metrics"])
+        sim_t = m.pop("timings", {})
+        summary = {
+            **m,
+            "primal_residual": primal,
+            "dual_residual": dual,
+            "mean_primal_residual": float(np.mean([v for v in primal if v is not None])) if any(v is not None for v in primal) else None,
+            "mean_dual_residual": float(np.mean([v for v in dual if v is not None])) if any(v is not None for v in dual) else None,
+            "solver_failures": int(sum(f["failures"] for f in finals.values())),
+            "staleness": staleness_stats([v for p in allm for v in p["stale_gl"] + p["stale_lg"]]),
+            "messages": {
+                "sent": int(sum(f["sent"] for f in finals.values())),
+                "received": int(sum(f["received"] for f in finals.values())),
+                "dropped_by_proxy": int(ps.get("dropped", 0)),
+                "rejected": int(sum(rejected.values())),
+                "rejected_by_reason": rejected,
+                "recorded": rec("out/"),
+                "recorded_total": int(sum(n for k, n in counts.items() if k.startswith("swarm/"))),
+                "commands_received_by_sim": m["sim_messages"]["received_cmds"],
+                "commands_recorded": rec("cmd/"),
+                "states_sent": m["sim_messages"]["sent_states"],
+                "states_recorded": rec("sim/state"),
+                "decisions": self.decisions,
+            },
+            "timings": {
+                **sim_t,
+                "wall_s": self.wall_s if self.wall_s is not None else time.monotonic() - self.t_start,
+                "period_ms": self.cfg.period_s * 1e3,
+                "late_iterations": int(sum(f["late"] for f in finals.values())),
+                "iterations_done": {str(i): f["iterations"] for i, f in sorted(finals.items())},
+                "solve_ms_median": float(np.median(solve)) if solve else None,
+            },
+            "deploy": self.deploy_facts(),
+            "pids": {r: c.proc.pid for r, c in self.children.items()} | {"supervisor": os.getpid()},
+        }
+        summary["config"] = {**summary["config"], "sim": to_jsonable(self.cfg.sim), "deploy": {"run": run, "period_ms": self.cfg.period_s * 1e3, "phases": self.cfg.phases.as_list()}}
+        return to_jsonable(summary)
+
+    def write_mpc_outputs(self) -> tuple[dict, list[Path]]:
+        from sim.scenarios.mpc import make_scenario
+
+        fin = self.sim_final
+        summary = self.mpc_summary()
+        sc = make_scenario(self.mpc.scenario, self.n, self.mpc.delay.seed)
+        out = self.cfg.out
+        sp, tp = out / "summary.json", out / "trajectories.npz"
+        sp.write_text(json.dumps(summary, indent=2))
+        goals = fin["goals"]
+        np.savez(
+            tp, x=fin["x"], u=fin["u"], dt=sc.model.dt, r_min=sc.r_min, u_max=sc.model.u_max, model=sc.model.name,
+            goals=goals[-1], goals_per_step=goals,
+        )
+        paths = [out / "run.mcap", sp, tp]
+        if self.cfg.render is not None and Path(self.cfg.render).exists():
+            paths.append(Path(self.cfg.render))
+        return summary, paths
 
     def deploy_facts(self) -> dict:
         """What summary.json says about the deployment; sent on `finish` so the recording has it too."""

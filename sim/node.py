@@ -1,0 +1,502 @@
+"""The simulation as its own OS process: one world, the MPC steps, the run's verdict (DESIGN §5).
+
+Every control step the sim publishes the observation on `swarm/<run>/sim/state` (step, sim
+time, every robot's state, goals, the wall time at which the step's first ADMM iteration
+starts, progress), collects each robot's command from `swarm/<run>/cmd/<id>`, applies it
+(or the robot's fallback when the command is missing or its local solve failed; counted),
+steps the world, detects collisions, runs the scenario's task logic, and ends the run on
+done / collision / time limit with a last state (`done`) and a `sim_final` message that
+carries the executed trajectories and the metrics (the supervisor writes summary.json and
+trajectories.npz from it). Lock-step by default; `realtime` paces the steps to the wall clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import queue
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from swarm.envelope import SIM, SUPERVISOR, RejectCounter, Shapes, Stamper, control_key, decode, metrics_key, roster_key, sim_state_key
+from swarm.errors import ConfigError, MessageError
+from swarm.procs import ShutdownFlag, check_run_id, client_config, parent_alive
+from swarm.runconfig import SimOptions, mpc_setup_from_dict
+
+__all__ = ["SimStepper", "SimNode", "run_sim", "main", "frame"]
+
+_POLL_S = 0.2
+
+
+class Stopped(Exception):
+    pass
+
+
+class SimStepper:
+    """The sim side of an MPC step, transport-free: apply inputs, step, judge, run the task.
+
+    Mirrors swarm/mpc.py::run_mpc step for step (same backend, same collision test, same task
+    logic), so a lock-step deployed run with every command on time executes what run_mpc does.
+    """
+
+    def __init__(self, mpc, n: int | None, gui: bool = False) -> None:
+        from sim.scenarios.mpc import make_scenario
+        from swarm.mpc import make_backend
+
+        self.cfg = mpc
+        self.seed = mpc.delay.seed
+        sc = make_scenario(mpc.scenario, n if n is not None else mpc.n_agents, self.seed)
+        if mpc.time_limit is not None:
+            sc.time_limit = mpc.time_limit
+        self.sc, self.model = sc, sc.model
+        self.pos = list(sc.model.pos_idx)
+        self.sim = make_backend(mpc.backend, sc, gui=gui)
+        self.task = sc.task_logic()
+        self.states = self.sim.states()
+        self.xs, self.us, self.goals = [self.states.copy()], [], []
+        self.fallbacks = 0
+        self.missing = 0
+        self.collisions: set[tuple[int, int]] = set()
+        self.contacts = 0
+        self.min_sep = math.inf
+        self.steps = int(np.ceil(sc.time_limit / sc.model.dt - 1e-9))
+        self.step = 0
+
+    @property
+    def n(self) -> int:
+        return self.sc.n
+
+    @property
+    def over(self) -> bool:
+        return bool(self.task.done or self.collisions or self.step >= self.steps)
+
+    @property
+    def reason(self) -> str:
+        if self.collisions:
+            return "collision"
+        if self.task.done:
+            return "done"
+        return "time limit" if self.step >= self.steps else ""
+
+    def reached(self) -> int:
+        r = getattr(self.task, "reached", None)
+        if r is not None:
+            return int(np.sum(r))
+        return int(self.task.metrics().get("deliveries", 0))
+
+    def apply(self, cmds: list) -> np.ndarray:
+        """cmds[i]: (u, ok) or None (no command in time). Returns the inputs applied."""
+        from swarm.mpc import separation
+
+        u = np.empty((self.n, self.model.nu))
+        for i, c in enumerate(cmds):
+            if c is not None and c[1]:  # the QP meets the input box to solver tolerance: clip (as run_mpc)
+                u[i] = np.clip(c[0], self.model.u_min, self.model.u_max)
+            else:
+                u[i] = self.model.fallback(self.states[i])
+                self.fallbacks += 1
+                self.missing += int(c is None)
+        self.goals.append(self.task.goals.copy())
+        self.sim.step(u)
+        self.states = self.sim.states()
+        self.us.append(u)
+        self.xs.append(self.states.copy())
+        d_min, close = separation(self.states, self.pos, self.sc.r_min)
+        self.min_sep = min(self.min_sep, d_min)
+        touch = self.sim.contacts()
+        self.contacts += len(touch)
+        self.collisions |= close | touch
+        self.task.update(self.states, self.sim.time)
+        if hasattr(self.sim, "show_goals"):
+            self.sim.show_goals(self.task.goals)
+        self.step += 1
+        return u
+
+    def trajectories(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x = np.stack(self.xs, axis=1)
+        u = np.stack(self.us, 1) if self.us else np.zeros((self.n, 0, self.model.nu))
+        g = np.stack(self.goals) if self.goals else np.zeros((0, self.n, self.model.nx))
+        return x, u, g
+
+    def metrics(self) -> dict:
+        """The sim's part of summary.json: the keys of run_mpc's summary that the sim can judge."""
+        from swarm.plan import to_jsonable
+
+        sc, model, cfg = self.sc, self.model, self.cfg
+        x, u, _ = self.trajectories()
+        tm = self.task.metrics()
+        admm = cfg.admm(sc)
+        success = bool(self.task.done and not self.collisions and tm.get("deadlocks", 0) == 0)
+        out = {
+            "method": cfg.method,
+            "seed": self.seed,
+            "scenario": sc.name,
+            "config": to_jsonable({"mpc": cfg, "admm": admm, "scenario": {"n": sc.n, "K": sc.K, "dt": model.dt, "r_min": sc.r_min, "margin": sc.margin, "time_limit": sc.time_limit, "goal_tol": sc.goal_tol, "k_neighbours": cfg.k_neighbours, "q": sc.q, "r": sc.r, "qf": sc.qf, "geometry": sc.geometry, "model": model.name}}),
+            "success": success,
+            "end": self.reason,
+            "collisions": len(self.collisions),
+            "collision_pairs": sorted(self.collisions),
+            "contacts": self.contacts,
+            "min_separation": self.min_sep,
+            "makespan_s": self.task.makespan,
+            "sim_time_s": float(self.sim.time),
+            "steps": self.step,
+            "goal_errors": np.linalg.norm(self.states[:, self.pos] - self.task.goals[:, self.pos], axis=1).tolist(),
+            "cost": float(sum(sc.cost(self.task.goals[i]).value(x[i], u[i]) for i in range(sc.n))) if self.us else None,
+            "fallbacks": self.fallbacks,
+            "missing_commands": self.missing,
+            **tm,
+        }
+        return to_jsonable(out)
+
+    def shutdown(self) -> None:
+        self.sim.shutdown()
+
+
+def frame(sc, states: np.ndarray, goals: np.ndarray, plans: dict, step: int, t: float, size: int = 420):
+    """A top-down picture of one step (robots, headings, goals, planned horizons) as a PIL image."""
+    from PIL import Image, ImageDraw
+
+    from sim.world import _colour
+
+    pos = list(sc.model.pos_idx)[:2]
+    ext = float(max(np.abs(sc.x0[:, pos]).max(), np.abs(sc.goals[:, pos]).max())) + 1.0
+    s = size / (2 * ext)
+
+    def px(p) -> tuple[float, float]:
+        return ((p[0] + ext) * s, (ext - p[1]) * s)
+
+    img = Image.new("RGB", (size, size + 18), (250, 250, 250))
+    d = ImageDraw.Draw(img)
+    for b in sc.boxes:
+        (x0, y0), (x1, y1) = px((b.center[0] - b.half[0], b.center[1] + b.half[1])), px((b.center[0] + b.half[0], b.center[1] - b.half[1]))
+        d.rectangle([x0, y0, x1, y1], fill=(90, 90, 110))
+    r = 0.5 * sc.r_min * s
+    for i in range(sc.n):
+        c = tuple(int(255 * v) for v in _colour(i, sc.n)[:3])
+        g = px(goals[i, pos])
+        d.line([g[0] - 5, g[1] - 5, g[0] + 5, g[1] + 5], fill=c, width=2)
+        d.line([g[0] - 5, g[1] + 5, g[0] + 5, g[1] - 5], fill=c, width=2)
+        if i in plans:
+            d.line([px(p) for p in plans[i][:, pos]], fill=c, width=1)
+        p = px(states[i, pos])
+        d.ellipse([p[0] - r, p[1] - r, p[0] + r, p[1] + r], outline=c, width=2)
+        if sc.model.name == "dubins":
+            h = states[i, 2]
+            d.line([p, (p[0] + r * math.cos(h), p[1] - r * math.sin(h))], fill=(20, 20, 20), width=2)
+    d.text((4, size + 3), f"{sc.name}  step {step}  t = {t:.2f} s", fill=(0, 0, 0))
+    return img
+
+
+class SimNode:
+    """The loop of the sim process. Zenoh callbacks only enqueue; the world lives on one thread."""
+
+    def __init__(self, session: zenoh.Session, run: str, stop: ShutdownFlag, parent_pid: int | None = None, gui: bool = False, render: Path | None = None) -> None:
+        self.session, self.run, self.stop, self.parent_pid = session, run, stop, parent_pid
+        self.gui, self.render_path = gui, render
+        self.inbox: queue.Queue = queue.Queue()
+        self.rejected = RejectCounter()
+        self.stamper = Stamper(run, SIM)
+        self.shapes: Shapes | None = None
+        self.n = 0
+        self.live: set[int] = set()
+        self.cmds: dict[int, dict[int, dict]] = {}  # robot -> step -> payload (newest per step)
+        self.plans: dict[int, np.ndarray] = {}  # latest planned horizon per robot (for pictures)
+        self.received = 0
+        self.late_cmds = 0
+        self.stepper: SimStepper | None = None
+        self.frames: list = []
+        self.step_ms: list[float] = []
+        self._subs: list = []
+        self._token = None
+        self._state_pub = None
+        self._debug_lines: dict[int, list[int]] = {}
+        self.stop_cmd = False
+
+    # ---- transport -------------------------------------------------------------------------------
+    def open(self) -> None:
+        s = self.session
+        self._subs.append(s.declare_subscriber(f"swarm/{self.run}/cmd/*", self._on_cmd))
+        self._subs.append(s.declare_subscriber(control_key(self.run), self._on_control))
+        self._subs.append(s.liveliness().declare_subscriber(f"swarm/{self.run}/roster/*", self._on_roster, history=True))
+        self._state_pub = s.declare_publisher(sim_state_key(self.run), congestion_control=zenoh.CongestionControl.BLOCK)
+        self._metrics_pub = s.declare_publisher(metrics_key(self.run, SIM), congestion_control=zenoh.CongestionControl.BLOCK)
+        self._token = s.liveliness().declare_token(roster_key(self.run, SIM))
+
+    def close(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        for x in self._subs:
+            x.undeclare()
+        self._subs.clear()
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        shapes = self.shapes
+        if shapes is None:
+            self.rejected.add(MessageError("early", "cmd before setup"))
+            return
+        try:
+            env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr), shapes=shapes)
+            if isinstance(env.src, str) or not (0 <= env.src < self.n):
+                raise MessageError("src", f"cmd from {env.src!r}, robots are 0..{self.n - 1}")
+            if "step" not in env.payload or "ok" not in env.payload:
+                raise MessageError("schema", "an MPC cmd needs step and ok")
+        except MessageError as e:
+            self.rejected.add(e)
+            return
+        self.inbox.put(("cmd", env))
+
+    def _on_control(self, sample: zenoh.Sample) -> None:
+        try:
+            env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr))
+        except MessageError as e:
+            self.rejected.add(e)
+            return
+        self.inbox.put(("control", env.payload))
+
+    def _on_roster(self, sample: zenoh.Sample) -> None:
+        who = str(sample.key_expr).rsplit("/", 1)[-1]
+        if who.isdigit():
+            self.inbox.put(("roster", (int(who), sample.kind == zenoh.SampleKind.PUT)))
+
+    def publish(self, kind: str, payload: dict) -> None:
+        self._metrics_pub.put(self.stamper.make(kind, SUPERVISOR, -1, payload))
+
+    def publish_state(self, done: bool, epoch_ns: int, reason: str = "") -> None:
+        st = self.stepper
+        p = {
+            "x": st.states,
+            "t": float(st.sim.time),
+            "step": st.step,
+            "goals": st.task.goals,
+            "done": done,
+            "epoch_ns": int(epoch_ns),
+            "reached": st.reached(),
+            "fallbacks": st.fallbacks,
+        }
+        if reason:
+            p["reason"] = reason
+        self._state_pub.put(self.stamper.make("state", "all", st.step, p))
+
+    # ---- waiting ---------------------------------------------------------------------------------
+    def _check_alive(self) -> None:
+        if self.stop.is_set() or self.stop_cmd:
+            raise Stopped("stop requested")
+        if not parent_alive(self.parent_pid):
+            raise Stopped("parent process gone")
+
+    def _handle(self, item, control: list | None) -> None:
+        kind, body = item
+        if kind == "cmd":
+            self.received += 1
+            i, p = int(body.src), body.payload
+            self.cmds.setdefault(i, {})[p["step"]] = p
+            if "x" in p:
+                self.plans[i] = p["x"]
+        elif kind == "roster":
+            i, alive = body
+            (self.live.add if alive else self.live.discard)(i)
+        elif kind == "control":
+            if body.get("cmd") in ("stop", "finish"):
+                self.stop_cmd = True
+            elif control is not None:
+                control.append(body)
+
+    def pump(self, deadline_ns: int, cond=None, control: list | None = None) -> bool:
+        while True:
+            while True:
+                try:
+                    self._handle(self.inbox.get_nowait(), control)
+                except queue.Empty:
+                    break
+            if cond is not None and cond():
+                return True
+            self._check_alive()
+            now = time.time_ns()
+            if now >= deadline_ns:
+                return cond() if cond is not None else True
+            try:
+                item = self.inbox.get(timeout=min((deadline_ns - now) / 1e9, _POLL_S))
+            except queue.Empty:
+                continue
+            self._handle(item, control)
+
+    def wait_control(self, cmd: str, timeout_s: float) -> dict:
+        got: list[dict] = []
+        deadline = time.time_ns() + int(timeout_s * 1e9)
+        while True:
+            self.pump(min(deadline, time.time_ns() + int(_POLL_S * 1e9)), control=got)
+            for body in got:
+                if body.get("cmd") == cmd:
+                    return body
+            got.clear()
+            if time.time_ns() >= deadline:
+                raise Stopped(f"no control {cmd!r} within {timeout_s:.0f} s")
+
+    # ---- the run ---------------------------------------------------------------------------------
+    def setup(self, body: dict) -> None:
+        mpc, opts = mpc_setup_from_dict(body.get("config", {}))
+        self.opts: SimOptions = opts
+        self.stepper = SimStepper(mpc, body.get("n_agents"), gui=self.gui)
+        sc = self.stepper.sc
+        self.n = sc.n
+        self.iters = mpc.iters_per_step
+        self.shapes = Shapes(sc.K, sc.model.nx, sc.model.nu, n=sc.n)
+
+    def _cmd_for(self, i: int, s: int, last_applied: dict[int, int]):
+        """Lock-step: this step's command. Realtime: the newest command not applied yet.
+        Commands for this or earlier steps that are not applied now never will be (late)."""
+        by = self.cmds.get(i, {})
+        cand = [k for k in by if k <= s]
+        if self.opts.realtime:
+            newer = [k for k in cand if k > last_applied.get(i, -1)]
+            pick = max(newer) if newer else None
+        else:
+            pick = s if s in by else None
+        p = by.get(pick) if pick is not None else None
+        for k in cand:
+            self.late_cmds += int(k != pick)
+            del by[k]
+        if p is None:
+            return None
+        last_applied[i] = pick
+        return p["u"], bool(p["ok"])
+
+    def loop(self, period_ns: int) -> None:
+        st, opts = self.stepper, self.opts
+        lead = int(opts.lead_ms * 1e6)
+        dt_ns = int(round(st.model.dt * 1e9))
+        window = self.iters * period_ns
+        last_applied: dict[int, int] = {}
+        t0 = time.time_ns() + lead
+        while not st.over:
+            s = st.step
+            now = time.time_ns()
+            tick = t0 + s * dt_ns if opts.realtime else now
+            if opts.realtime and now < tick:
+                self.pump(tick)
+            pub = time.time_ns()
+            # the first step waits one more period: first solves and imports are cold
+            self.publish_state(False, max(pub, tick) + lead + (period_ns if s == 0 else 0))
+            if opts.realtime:
+                self.pump(tick + dt_ns)
+            else:
+                deadline = pub + lead + window + (period_ns if s == 0 else 0) + int(opts.cmd_timeout_s * 1e9)
+                self.pump(deadline, lambda: all(s in self.cmds.get(i, {}) for i in range(self.n) if i in self.live))
+            self.step_ms.append((time.time_ns() - pub) / 1e6)
+            cmds = [self._cmd_for(i, s, last_applied) for i in range(self.n)]
+            st.apply(cmds)
+            self._picture()
+        self.publish_state(True, time.time_ns(), st.reason)
+
+    def _picture(self) -> None:
+        st = self.stepper
+        if self.render_path is not None:
+            self.frames.append(frame(st.sc, st.states, st.task.goals, dict(self.plans), st.step, float(st.sim.time)))
+        if self.gui and hasattr(st.sim, "p"):
+            try:
+                self._draw_plans()
+            except Exception as e:  # a drawing problem in the window must not end the run
+                print(f"plan drawing failed: {e}", file=sys.stderr)
+
+    def _draw_plans(self) -> None:
+        """Each robot's planned horizon as debug lines in the PyBullet window."""
+        from sim.world import Z_CAR, _colour
+
+        st = self.stepper
+        p, cid = st.sim.p, st.sim.cid
+        for i, x in self.plans.items():
+            q = x[:, list(st.sc.model.pos_idx)]
+            pts = [[float(a[0]), float(a[1]), float(a[2]) if len(a) == 3 else Z_CAR] for a in q]
+            old = self._debug_lines.get(i, [])
+            c = _colour(i, st.n)[:3]
+            self._debug_lines[i] = [
+                p.addUserDebugLine(a, b, c, 2, replaceItemUniqueId=old[k] if k < len(old) else -1, physicsClientId=cid) for k, (a, b) in enumerate(zip(pts[:-1], pts[1:]))
+            ]
+
+    def final(self) -> None:
+        st = self.stepper
+        x, u, g = st.trajectories()
+        m = st.metrics()
+        sm = self.step_ms
+        m["late_commands"] = self.late_cmds
+        m["sim_messages"] = {"received_cmds": self.received, "sent_states": st.step + 1}
+        m["timings"] = {
+            "mpc_step_ms_mean": float(np.mean(sm)) if sm else None,
+            "mpc_step_ms_median": float(np.median(sm)) if sm else None,
+            "mpc_step_ms_p95": float(np.percentile(sm, 95)) if sm else None,
+            "realtime": self.opts.realtime,
+        }
+        if self.render_path is not None and self.frames:
+            self.render_path.parent.mkdir(parents=True, exist_ok=True)
+            ms = int(round(st.model.dt * 1e3))
+            self.frames[0].save(self.render_path, save_all=True, append_images=self.frames[1:], duration=ms, loop=0, optimize=False)
+            m["render"] = {"path": str(self.render_path), "frames": len(self.frames)}
+        self.publish("sim_final", {"x": x, "u": u, "goals": g if len(g) else st.task.goals[None], "metrics": m, "rejected": self.rejected.as_dict()})
+
+
+def run_sim(connect: str, run: str, parent_pid: int | None = None, gui: bool = False, render: Path | None = None, setup_timeout_s: float = 600.0, stop: ShutdownFlag | None = None) -> int:
+    """Join run `run` as its simulation and step it until the run ends. Exit code."""
+    stop = stop or ShutdownFlag()
+    with zenoh.open(client_config(connect)) as session:
+        node = SimNode(session, run, stop, parent_pid, gui, render)
+        node.open()
+        code = 0
+        try:
+            node.publish("status", {"state": "joined", "detail": "sim"})
+            node.setup(node.wait_control("setup", setup_timeout_s))
+            node.publish("status", {"state": "ready", "detail": f"{node.stepper.sc.name}, {node.n} robots, {node.stepper.cfg.backend}"})
+            start = node.wait_control("start", 60.0)
+            node.loop(int(start["period_ns"]))
+            node.final()
+            node.publish("status", {"state": "finished", "detail": f"{node.stepper.step} steps, {node.stepper.reason}"})
+            try:
+                node.wait_control("stop", 60.0)
+            except Stopped:
+                pass
+        except Stopped as e:
+            try:
+                node.publish("status", {"state": "stopped", "detail": str(e)})
+            except Exception:  # the session may already be gone
+                pass
+            code = 0 if (stop.is_set() or node.stop_cmd) else 1
+        except Exception as e:
+            try:
+                node.publish("status", {"state": "error", "detail": f"{type(e).__name__}: {e}"})
+            except Exception:
+                pass
+            traceback.print_exc()
+            code = 1
+        finally:
+            if node.stepper is not None:
+                node.stepper.shutdown()
+            node.close()
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="swarm-sim", description=__doc__)
+    ap.add_argument("--connect", required=True)
+    ap.add_argument("--run", required=True)
+    ap.add_argument("--parent-pid", type=int, default=None)
+    ap.add_argument("--gui", action="store_true")
+    ap.add_argument("--render", type=Path, default=None)
+    ap.add_argument("--setup-timeout", type=float, default=600.0)
+    a = ap.parse_args(argv)
+    zenoh.init_log_from_env_or("error")
+    try:
+        check_run_id(a.run)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return run_sim(a.connect, a.run, a.parent_pid, a.gui, a.render, a.setup_timeout)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
