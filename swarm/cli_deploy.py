@@ -16,8 +16,8 @@ __all__ = ["up", "agent", "register", "DEFAULT_PERIOD_MS", "DEFAULT_MPC_PERIOD_M
 # run (SQP steps over 8 copies, many OSQP iterations), ~0.2 s later; see docs/deploy.md
 DEFAULT_PERIOD_MS = 1000.0
 # MPC: one ADMM iteration of one agent (k=3, K=40) is a ~5-15 ms OSQP solve; 8 agents on 2
-# cores need ~60 ms per iteration on this machine (docs/deploy.md, "MPC")
-DEFAULT_MPC_PERIOD_MS = 60.0
+# cores, each solve slowed by the others, need 70-175 ms per iteration (docs/deploy.md, "MPC")
+DEFAULT_MPC_PERIOD_MS = 150.0
 DISTRIBUTED = ("da", "lb", "fp", "rb", "fc")
 UP_SCENARIOS = ("circle", "warehouse", "drones", "trajopt")
 

@@ -1,0 +1,61 @@
+"""`swarm up --scenario circle` end to end: the MPC tree (sim, agents, proxy, recorder) runs,
+writes run.mcap + summary.json + trajectories.npz (+ the GIF), and leaves no process behind."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+from PIL import Image
+
+from swarm.recorder.reader import summary_counts
+from tests.deploy_util import Proc, free_port, parse_pids, pid_alive, wait_for
+
+
+def _up(tmp_path, run: str, *args: str) -> tuple[Proc, str]:
+    out = tmp_path / run
+    return Proc(["-m", "swarm.cli", "up", "--listen", f"tcp/127.0.0.1:{free_port()}", "--run", run, "--out", str(out), *args]), str(out)
+
+
+def _finish(p: Proc, timeout: float) -> int:
+    try:
+        return p.wait(timeout)
+    except Exception:
+        p.kill_tree()
+        raise
+
+
+def test_circle_end_to_end_with_render(tmp_path):
+    gif = tmp_path / "run.gif"
+    p, out = _up(tmp_path, "e2e", "--scenario", "circle", "--agents", "4", "--time-limit", "0.45", "--admm-iters", "3", "--period-ms", "120", "--render", str(gif), "--delay-prob", "0.3", "--seed", "1")
+    rc = _finish(p, 120)
+    assert rc == 1, p.text  # six steps do not reach the antipodes: completed, goal not reached
+    assert any(ln.startswith("FAILURE: circle da N=4") and "end: time limit" in ln for ln in p.lines), p.text
+    pids = parse_pids(next(ln for ln in p.lines if ln.startswith("pids:")))
+    assert {"sim", "proxy", "recorder", "agent-0", "agent-3"} <= set(pids)
+    wait_for(lambda: not any(pid_alive(v) for v in pids.values()), 5, "every child gone")
+    s = json.loads(open(os.path.join(out, "summary.json")).read())
+    for k in ("method", "seed", "scenario", "config", "success", "collisions", "min_separation", "makespan_s", "goal_errors", "cost", "primal_residual", "dual_residual", "staleness", "messages", "timings", "fallbacks", "reached"):
+        assert k in s, k
+    assert s["scenario"] == "circle" and s["steps"] == 6 and s["collisions"] == 0 and len(s["primal_residual"]) == 6
+    assert s["staleness"]["max"] > 0  # the proxy delays agent messages (P=0.3)
+    tr = np.load(os.path.join(out, "trajectories.npz"))
+    assert tr["x"].shape == (4, 7, 4) and tr["u"].shape == (4, 6, 2) and str(tr["model"]) == "dubins"
+    np.testing.assert_allclose(np.linalg.norm(tr["x"][:, -1, :2] - tr["goals"][:, :2], axis=1), s["goal_errors"], atol=1e-9)
+    counts = summary_counts(os.path.join(out, "run.mcap"))
+    assert sum(v for k, v in counts.items() if "/cmd/" in k) == 24 and counts["swarm/e2e/sim/state"] == 7
+    assert s["messages"]["recorded"] == s["messages"]["sent"]
+    with Image.open(gif) as im:
+        assert im.n_frames == 6
+
+
+def test_realtime_paces_to_the_control_period(tmp_path):
+    p, out = _up(tmp_path, "rt", "--agents", "4", "--time-limit", "0.45", "--admm-iters", "2", "--period-ms", "15", "--realtime", "--backend", "kinematic", "-q")
+    rc = _finish(p, 120)
+    assert rc == 1, p.text
+    s = json.loads(open(os.path.join(out, "summary.json")).read())
+    assert s["steps"] == 6 and s["timings"]["realtime"] is True
+    # a step is never shorter than dt of wall time (lock-step would take ~2 x 15 ms + lead)
+    assert s["timings"]["mpc_step_ms_mean"] >= 74.0, s["timings"]
+    assert s["missing_commands"] <= s["fallbacks"] <= 24
