@@ -19,6 +19,10 @@ from swarm.errors import ConfigError
 __all__ = ["Box", "MPCScenario", "TaskLogic", "GoalReaching", "WarehouseTasks", "make_scenario", "SCENARIOS"]
 
 SCENARIOS = ("circle", "warehouse", "drones")
+# collision margin over r_min planned by every method in every MPC scenario, chosen once by
+# scripts/sweep_mpc_margin.py (docs/sweeps/mpc_margin.md: 0.1 -> 4/8, 0.2 -> 6/8, 0.3 -> 6/8
+# successes at P_delay 0.6 over DA/FP/RB/FC; ties to the smaller margin)
+MARGIN = 0.2
 
 
 @dataclass(frozen=True)
@@ -174,7 +178,7 @@ def circle(n: int = 8, seed: int = 0, radius: float | None = None) -> MPCScenari
     goals = np.column_stack([-p, heading, np.zeros(n)])
     q, r, qf = _dubins_costs()
     return MPCScenario(
-        "circle", model, x0, goals, r_min, 0.1, 20.0, 0.2, q, r, qf, seed=seed,
+        "circle", model, x0, goals, r_min, MARGIN, 20.0, 0.2, q, r, qf, seed=seed,
         geometry={"radius": R, "starts": p.tolist(), "goals": (-p).tolist()},
     )
 
@@ -202,7 +206,7 @@ def warehouse(n: int = 8, seed: int = 0) -> MPCScenario:
     ]
     q, r, qf = _dubins_costs()
     return MPCScenario(
-        "warehouse", model, x0, goals, r_min, 0.1, 60.0, 0.25, q, r, qf, x_bounds=(lo, hi), boxes=boxes, seed=seed,
+        "warehouse", model, x0, goals, r_min, MARGIN, 60.0, 0.25, q, r, qf, x_bounds=(lo, hi), boxes=boxes, seed=seed,
         geometry={"belt_x": belt_x, "slots_y": slots.tolist(), "goal_side": goal_side.tolist(), "belt_half_length": half_len},
     )
 
@@ -225,7 +229,7 @@ def drones(n: int = 10, seed: int = 0) -> MPCScenario:
     lo = np.array([-np.inf, -np.inf, 0.3] + [-model.v_max] * 3 + [-model.a_max] * 3)
     hi = np.array([np.inf, np.inf, 4.0] + [model.v_max] * 3 + [model.a_max] * 3)
     return MPCScenario(
-        "drones", model, x0, goals, r_min, 0.1, 19.9, 0.2, q, r, qf, x_bounds=(lo, hi), seed=seed,
+        "drones", model, x0, goals, r_min, MARGIN, 19.9, 0.2, q, r, qf, x_bounds=(lo, hi), seed=seed,
         geometry={"radius": R, "starts": p.tolist(), "goals": g.tolist()},
     )
 
