@@ -389,7 +389,8 @@ class SimNode:
             else:
                 deadline = pub + lead + window + (period_ns if s == 0 else 0) + int(opts.cmd_timeout_s * 1e9)
                 self.pump(deadline, lambda: all(s in self.cmds.get(i, {}) for i in range(self.n) if i in self.live))
-            self.step_ms.append((time.time_ns() - pub) / 1e6)
+            # lock-step: state out -> last command in; realtime: tick to tick (the pacing)
+            self.step_ms.append((time.time_ns() - (tick if opts.realtime else pub)) / 1e6)
             cmds = [self._cmd_for(i, s, last_applied) for i in range(self.n)]
             st.apply(cmds)
             self._picture()

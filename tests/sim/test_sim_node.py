@@ -44,15 +44,17 @@ def _finish(p: Proc, timeout: float) -> int:
 @pytest.mark.parametrize("backend", ["kinematic", "pybullet"])
 def test_lock_step_zero_delay_equals_run_mpc(tmp_path, backend):
     run = f"mpceq-{backend}"
-    p, out = _up(tmp_path, run, "--agents", "4", "--time-limit", "0.3", "--admm-iters", "4", "--period-ms", "400", "--backend", backend, "--seed", "2", "-q")
+    p, out = _up(tmp_path, run, "--agents", "4", "--time-limit", "0.3", "--admm-iters", "2", "--period-ms", "1000", "--backend", backend, "--seed", "2", "-q")
     rc = _finish(p, 120)
     assert rc in (0, 1), p.text  # 1: four steps do not reach the goals; the run completed
     s = json.loads(open(os.path.join(out, "summary.json")).read())
-    assert s["timings"]["late_iterations"] == 0, "an iteration overran its period: the comparison needs a longer --period-ms"
-    ref = run_mpc(MPCConfig(scenario="circle", n_agents=4, method="da", delay=DelayConfig(0.0, 2, 0.0, 2), admm_iters=4, backend=backend, time_limit=0.3))
+    # at zero delay any staleness is a missed phase deadline: the machine was too loaded to compare
+    assert s["timings"]["late_iterations"] == 0 and s["staleness"]["max"] == 0, (s["timings"], s["staleness"])
+    ref = run_mpc(MPCConfig(scenario="circle", n_agents=4, method="da", delay=DelayConfig(0.0, 2, 0.0, 2), admm_iters=2, backend=backend, time_limit=0.3))
     tr = np.load(os.path.join(out, "trajectories.npz"))
     assert tr["x"].shape == ref.x.shape == (4, 5, 4)
     err = max(np.abs(tr["x"] - ref.x).max(), np.abs(tr["u"] - ref.u).max())
+    print(f"multi-process vs run_mpc ({backend}): max |dx|, |du| = {err:.3g}")
     assert err <= 1e-6, err
     assert np.abs(ref.u).max() > 0.1  # the cars do move: the comparison is not of zeros
     assert s["fallbacks"] == ref.summary["fallbacks"] == 0
@@ -61,6 +63,7 @@ def test_lock_step_zero_delay_equals_run_mpc(tmp_path, backend):
     assert s["messages"]["commands_recorded"] == 16 and s["messages"]["states_recorded"] == 5
     cmds = [decode(m.data, run=run, key=m.topic) for m in iter_recording(os.path.join(out, "run.mcap")) if "/cmd/" in m.topic]
     assert sorted((int(e.src), e.payload["step"]) for e in cmds) == [(i, k) for i in range(4) for k in range(4)]
+    assert all(e.it == 2 * e.payload["step"] + 1 for e in cmds)  # the step's last global iteration
     assert all(e.payload["x"].shape == (41, 4) for e in cmds)
 
 

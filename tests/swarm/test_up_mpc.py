@@ -57,5 +57,5 @@ def test_realtime_paces_to_the_control_period(tmp_path):
     s = json.loads(open(os.path.join(out, "summary.json")).read())
     assert s["steps"] == 6 and s["timings"]["realtime"] is True
     # a step is never shorter than dt of wall time (lock-step would take ~2 x 15 ms + lead)
-    assert s["timings"]["mpc_step_ms_mean"] >= 74.0, s["timings"]
+    assert s["timings"]["mpc_step_ms_mean"] >= 74.9, s["timings"]
     assert s["missing_commands"] <= s["fallbacks"] <= 24
