@@ -54,6 +54,11 @@ def _differences(a, b, path: str = "") -> list[str]:
     return [] if json.dumps(a) == json.dumps(b) else [path]
 
 
+def _say_skipped(skipped) -> None:
+    if skipped:
+        typer.echo(f"skipped {sum(skipped.values())} recorded messages that do not decode or make no sense for the run: " + ", ".join(f"{k} {v}" for k, v in sorted(skipped.items())), err=True)
+
+
 def replay(
     file: Path = typer.Argument(..., help="A recording (run.mcap)."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Write the figures (PNG) into this folder."),
@@ -69,6 +74,7 @@ def replay(
     """Re-plot, re-render, re-publish or re-summarise a recording."""
     from swarm.procs import ShutdownFlag, check_endpoint
     from swarm.recorder.reader import open_recording
+    from swarm.recorder.mpc_summary import is_mpc_recording, mpc_summary, mpclog_from_recording
     from swarm.recorder.summary import deployed_summary, runlog_from_recording
 
     rec = open_recording(file)
@@ -81,8 +87,14 @@ def replay(
         check_endpoint("--connect", connect)
         if not speed > 0:
             raise ConfigError("--speed", speed, "> 0")
+    mpc = is_mpc_recording(rec)
     if summary or summary_out:
-        s = deployed_summary(runlog_from_recording(file)).summary
+        if mpc:
+            mlog = mpclog_from_recording(file)
+            _say_skipped(mlog.skipped)
+            s = mpc_summary(mlog)
+        else:
+            s = deployed_summary(runlog_from_recording(file)).summary
         text = json.dumps(s, indent=2)
         if summary_out:
             summary_out.parent.mkdir(parents=True, exist_ok=True)
@@ -94,7 +106,19 @@ def replay(
         if live.exists():
             diff = _differences(s, json.loads(live.read_text()))
             typer.echo(f"recomputed summary {'equals' if not diff else 'differs from'} {live}" + (f" in {', '.join(diff)}" if diff else ""), err=True)
-    if plot or render:
+    if (plot or render) and mpc:
+        from swarm.replay.mpc_plots import render_mpc_gif, write_mpc_plots
+
+        mlog = mpclog_from_recording(file, lo, hi)
+        if not (summary or summary_out):
+            _say_skipped(mlog.skipped)
+        if plot:
+            for p in write_mpc_plots(mlog, plot):
+                typer.echo(f"wrote {p}")
+        if render:
+            p, n = render_mpc_gif(mlog, render)
+            typer.echo(f"wrote {p} ({n} frames)")
+    elif plot or render:
         log = runlog_from_recording(file, lo, hi)
         if plot:
             from swarm.replay.plots import write_plots

@@ -10,7 +10,9 @@ from a file) and returns the messages to add beside them:
   line per link coloured by the staleness of the latest message on it. Poses come from the
   simulator's `state` messages when the run has them, otherwise from the first knot of the
   agent's own plan (trajectory optimisation: the robots do not move while they plan).
-  Only entities that changed are re-sent, at most every `scene_period_ns`.
+  Only entities that changed are re-sent, at most every `scene_period_ns`. MPC runs (sim
+  process): every robot's pose and the current goals from `sim/state`, the horizon from the
+  robot's latest `cmd`, the scenery boxes; links and received predictions restart every step.
 * `/viz/agent/<i>`, `/viz/link/<i>/<j>`, `/viz/residuals` — JSON (with a JSON schema) for
   Foxglove's Plot panel: residuals, solve time, ρ and staleness per link.
 
@@ -26,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
 from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
 from foxglove_schemas_protobuf.CylinderPrimitive_pb2 import CylinderPrimitive
 from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
 from foxglove_schemas_protobuf.Point3_pb2 import Point3
@@ -116,6 +119,8 @@ class _Geometry:
     heading_idx: int | None = None  # state index of the heading angle (dubins)
     vel_idx: tuple[int, ...] | None = None  # state indices of the velocity (double integrator, drone)
     goals: np.ndarray | None = None
+    mpc: bool = False  # a receding-horizon run: poses from sim/state, horizons from cmd
+    boxes: list = None  # static scenery (sim.scenarios.mpc.Box)
 
     def infer(self, nx: int) -> None:
         """For runs whose setup we cannot parse: guess positions from the state size."""
@@ -124,7 +129,31 @@ class _Geometry:
             self.vel_idx = (3, 4, 5) if nx == 9 else ((2, 3) if nx == 4 else None)
 
 
+def _geometry_from_mpc(config: dict, n_agents: int | None) -> _Geometry:
+    """An MPC run's geometry: the scenario as the sim builds it (robots, r_min, goals, scenery)."""
+    from sim.scenarios.mpc import make_scenario
+    from swarm.runconfig import mpc_setup_from_dict
+
+    mpc, _ = mpc_setup_from_dict(config)
+    sc = make_scenario(mpc.scenario, n_agents if isinstance(n_agents, int) and n_agents > 0 else mpc.n_agents, mpc.delay.seed)
+    m = sc.model
+    g = _Geometry(n=sc.n, r_min=float(sc.r_min), pos_idx=tuple(m.pos_idx), goals=np.asarray(sc.goals), mpc=True, boxes=list(sc.boxes))
+    if m.name == "dubins":
+        g.heading_idx = 2
+    else:
+        d = len(m.pos_idx)
+        g.vel_idx = tuple(range(d, 2 * d))
+    return g
+
+
 def _geometry_from_config(config: dict, n_agents: int | None) -> _Geometry:
+    from swarm.runconfig import is_mpc_setup
+
+    if is_mpc_setup(config):
+        try:
+            return _geometry_from_mpc(config, n_agents)
+        except Exception:  # an MPC setup this build cannot read: positions are guessed from the state size
+            return _Geometry(n=n_agents, mpc=True)
     g = _Geometry(n=n_agents)
     admm = config.get("admm", {}) if isinstance(config, dict) else {}
     sc = config.get("scenario", {}) if isinstance(config, dict) else {}
@@ -171,6 +200,7 @@ class SceneBuilder:
         self.last_scene = None
         self.scenes = 0
         self.ignored = 0
+        self.step: int | None = None  # MPC: the step of the latest sim state
 
     # ---- input ----------------------------------------------------------------------------------
     def feed(self, topic: str, data: bytes, log_time: int, fmt: str = "envelope") -> list[VizMessage]:
@@ -183,25 +213,32 @@ class SceneBuilder:
                 except MessageError:
                     self.ignored += 1
                 else:
-                    self._apply(parts[2:], env, log_time, out)
+                    try:
+                        self._apply(parts[2:], env, log_time, out)
+                    except (KeyError, ValueError, TypeError, IndexError, AttributeError):
+                        self.ignored += 1  # decodes, but makes no sense for this run: skipped, counted
         out.extend(self.poll(log_time))
         return out
 
     def _wanted(self, rest: list[str]) -> bool:
         sec = rest[0]
-        if sec == "out":  # what agent i sends about itself: z_i (ADMM) or its own plan (FC)
-            return len(rest) == 4 and rest[3] == ("lg" if self.method == "fc" else "gl")
+        if sec == "out":  # what agent i sends about itself: z_i (ADMM) or its own plan (FC); MPC: the cmd's plan instead
+            return not self.geo.mpc and len(rest) == 4 and rest[3] == ("lg" if self.method == "fc" else "gl")
         if sec == "in":  # what an agent received from others (z, or plans for FC)
             return len(rest) == 4 and rest[1] != rest[2] and rest[3] == ("lg" if self.method == "fc" else "gl")
-        return sec in ("metrics", "state", "cmd", "control")
+        return sec in ("metrics", "state", "cmd", "control") or rest == ["sim", "state"]
 
     def _apply(self, rest: list[str], env, t: int, out: list[VizMessage]) -> None:
         k, p = env.kind, env.payload
         if k == "control" and p["cmd"] == "setup" and "config" in p:
             self.geo = _geometry_from_config(p["config"], p.get("n_agents"))
-            admm = p["config"].get("admm", {})
+            admm = p["config"].get("admm", p["config"].get("mpc", {}))
             self.method = admm.get("method", self.method) if isinstance(admm, dict) else self.method
             self.dirty.add("goals")
+            if self.geo.boxes:
+                self.dirty.add("scenery")
+        elif k == "state" and rest == ["sim", "state"]:
+            self._sim_state(p)
         elif rest[0] == "out" and k in ("consensus", "plan"):
             i = int(env.src)
             if env.it > self.plan_it.get(i, -2):  # z_i goes to every holder: take each iteration's once
@@ -222,6 +259,30 @@ class SceneBuilder:
             self.dirty.add(f"received/{i}")
         elif k == "metrics":
             self._metrics(int(env.src), p, t, out)
+
+    def _sim_state(self, p: dict) -> None:
+        """Every robot's observed state (MPC sim), the goals as they are now, a new step."""
+        x = p["x"]
+        n = self.geo.n if self.geo.n is not None else len(x)
+        if x.ndim != 2 or len(x) != n:
+            raise ValueError(f"sim state of shape {x.shape} for {n} robots")
+        self.geo.infer(x.shape[-1])
+        step = p.get("step")
+        if step is not None and step != self.step:
+            # neighbourhoods are re-chosen every step: last step's links and predictions are gone
+            self.step = step
+            self.dirty.update(f"received/{i}" for i in self.received)
+            self.received.clear()
+            self.link_stale.clear()
+        for i in range(n):
+            self.pose[i] = x[i]
+            self.has_state.add(i)
+            self.dirty.add(f"robot/{i}")
+        self.dirty.add("links")
+        g = p.get("goals")
+        if g is not None and g.shape == x.shape and (self.geo.goals is None or self.geo.goals.shape != g.shape or not np.array_equal(self.geo.goals, g)):
+            self.geo.goals = g
+            self.dirty.add("goals")
 
     def _set_plan(self, i: int, x: np.ndarray) -> None:
         self.geo.infer(x.shape[-1])
@@ -328,6 +389,9 @@ class SceneBuilder:
                 return None
             spheres = [SpherePrimitive(pose=Pose(position=_v3(gl[list(g.pos_idx)]), orientation=Quaternion(w=1.0)), size=Vector3(x=0.15, y=0.15, z=0.15), color=_color(PALETTE[i % 10], 0.9)) for i, gl in enumerate(g.goals)]
             return SceneEntity(timestamp=ts, frame_id=FRAME, id="goals", spheres=spheres)
+        if kind == "scenery":
+            cubes = [CubePrimitive(pose=Pose(position=Vector3(x=float(b.center[0]), y=float(b.center[1]), z=float(b.center[2])), orientation=Quaternion(w=1.0)), size=Vector3(x=2 * b.half[0], y=2 * b.half[1], z=2 * b.half[2]), color=_color(b.color[:3], 0.5)) for b in (g.boxes or [])]
+            return SceneEntity(timestamp=ts, frame_id=FRAME, id="scenery", cubes=cubes)
         if kind == "robot":
             i = int(rest)
             p = self.position(i)

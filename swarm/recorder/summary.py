@@ -35,6 +35,7 @@ class RunLog:
     plans: dict[int, np.ndarray] = field(default_factory=dict)
     start_ns: int = 0
     end_ns: int = 0
+    skipped: int = 0  # messages that decode but make no sense for the run (counted, not used)
 
     @property
     def n(self) -> int:
@@ -124,9 +125,9 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
     With a window, only metrics, states and plans logged in [start_ns, end_ns) count; the
     run's configuration is read wherever it is."""
     from swarm.envelope import PROXY, SUPERVISOR, decode
-    from swarm.errors import MessageError
+    from swarm.errors import ConfigError, MessageError
     from swarm.recorder.reader import open_recording
-    from swarm.runconfig import plan_config_from_dict
+    from swarm.runconfig import is_mpc_setup
 
     rec = open_recording(path)
     run = rec.run
@@ -139,6 +140,7 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
     counts: Counter = Counter()
     states: dict[int, list] = {}
     plans: dict[int, np.ndarray] = {}
+    skipped = 0
     lo = start_ns if start_ns is not None else -1
     hi = end_ns if end_ns is not None else 1 << 63
     for m in rec.messages():
@@ -149,40 +151,56 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
             continue
         inside = lo <= m.log_time < hi
         parts = m.topic.split("/")
-        if not inside and parts[2] != "control":
+        if len(parts) < 3 or (not inside and parts[2] != "control"):
             continue
-        if parts[2] == "in" or (parts[2] == "out" and parts[5] != ("lg" if plan is not None and plan.admm.method == "fc" else "gl")):
+        if parts[2] == "in" or (parts[2] == "out" and (len(parts) != 6 or parts[5] != ("lg" if plan is not None and plan.admm.method == "fc" else "gl"))):
             continue  # what agents receive, and copies of others' trajectories: counted, not decoded
         try:
             env = decode(m.data, run=run, key=m.topic)
         except MessageError:
             continue  # recorded as sent; the live receivers dropped it too
         k = env.kind
-        if k == "control":
-            p = env.payload
-            if p["cmd"] == "setup" and "config" in p:
-                plan = plan_config_from_dict(p["config"])
-            elif p["cmd"] == "start":
-                deploy.setdefault("period_ms", p.get("period_ns", 0) / 1e6)
-                deploy.setdefault("phases", p.get("phases"))
-                deploy.setdefault("wait_for", p.get("n_agents"))
-            elif p["cmd"] == "finish" and "deploy" in p:
-                deploy.update(p["deploy"])
-        elif k == "metrics":
-            log_metrics.setdefault(int(env.src), {})[env.payload["t"]] = env.payload
-        elif k == "final":
-            finals[int(env.src)] = env.payload
-        elif k == "proxy_stats" and env.src == PROXY:
+        if k == "control" and env.payload["cmd"] == "setup" and is_mpc_setup(env.payload.get("config")):
+            raise RecordingError(f"{path}: an MPC run (sim process); its log is read by swarm.recorder.mpc_summary.mpclog_from_recording")
+        try:
+            plan = _apply(env, parts, m.log_time, plan, deploy, log_metrics, finals, states, plans)
+        except (KeyError, ValueError, TypeError, IndexError, AttributeError, ConfigError):
+            skipped += 1  # decodes, but makes no sense for this run (a hostile or buggy sender): skipped, never a crash
+            continue
+        if k == "proxy_stats" and env.src == PROXY:
             proxy_stats = env.payload
         elif k == "decision":
             decisions += 1
             dropped += int(env.payload["dropped"])
-        elif k == "state":
-            states.setdefault(int(env.dst), []).append((m.log_time, env.payload["x"]))
-        elif parts[2] == "out" and k in ("consensus", "plan"):  # what i plans for itself: z_i, or FC's plan
-            plans[int(env.src)] = env.payload["z"] if k == "consensus" else env.payload["x"]
-        elif k == "cmd" and "x" in env.payload:
-            plans[int(env.src)] = env.payload["x"]
     if plan is None:
         raise RecordingError(f"{path}: no setup message from {SUPERVISOR!r} in the recording, so no run configuration")
-    return RunLog(plan, deploy, log_metrics, finals, proxy_stats, decisions, dropped, counts, states, plans, max(lo, rec.start_ns), min(hi, rec.end_ns))
+    return RunLog(plan, deploy, log_metrics, finals, proxy_stats, decisions, dropped, counts, states, plans, max(lo, rec.start_ns), min(hi, rec.end_ns), skipped)
+
+
+def _apply(env, parts: list[str], log_time: int, plan, deploy: dict, log_metrics: dict, finals: dict, states: dict, plans: dict):
+    """One decoded message of a trajopt run into the log being built; returns the (maybe new) plan.
+    Raises KeyError / ValueError / ConfigError ... for a message that decodes but makes no sense."""
+    from swarm.runconfig import plan_config_from_dict
+
+    k = env.kind
+    if k == "control":
+        p = env.payload
+        if p["cmd"] == "setup" and "config" in p:
+            plan = plan_config_from_dict(p["config"])
+        elif p["cmd"] == "start":
+            deploy.setdefault("period_ms", p.get("period_ns", 0) / 1e6)
+            deploy.setdefault("phases", p.get("phases"))
+            deploy.setdefault("wait_for", p.get("n_agents"))
+        elif p["cmd"] == "finish" and "deploy" in p:
+            deploy.update(p["deploy"])
+    elif k == "metrics":
+        log_metrics.setdefault(int(env.src), {})[env.payload["t"]] = env.payload
+    elif k == "final":
+        finals[int(env.src)] = env.payload
+    elif k == "state":
+        states.setdefault(int(env.dst), []).append((log_time, env.payload["x"]))
+    elif parts[2] == "out" and k in ("consensus", "plan"):  # what i plans for itself: z_i, or FC's plan
+        plans[int(env.src)] = env.payload["z"] if k == "consensus" else env.payload["x"]
+    elif k == "cmd" and "x" in env.payload:
+        plans[int(env.src)] = env.payload["x"]
+    return plan

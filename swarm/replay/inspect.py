@@ -24,6 +24,7 @@ def _kind(data: bytes) -> str:
 
 def inspect_recording(path: Path) -> dict:
     """A JSON-able report; raises RecordingError for a file that is not a finished MCAP."""
+    from swarm.recorder.mpc_summary import is_mpc_recording
     from swarm.recorder.summary import deployed_summary, runlog_from_recording
 
     rec = open_recording(path)
@@ -58,6 +59,8 @@ def inspect_recording(path: Path) -> dict:
         "seed": None,
         "success": None,
     }
+    if is_mpc_recording(rec):
+        return _inspect_mpc(report, path)
     try:
         log = runlog_from_recording(path)
     except SwarmError as e:
@@ -90,6 +93,81 @@ def inspect_recording(path: Path) -> dict:
     return report
 
 
+def _inspect_mpc(report: dict, path: Path) -> dict:
+    """The MPC part of the report: the run's setup, and the sim's verdict when the run completed."""
+    from swarm.recorder.mpc_summary import mpc_summary, mpclog_from_recording
+
+    try:
+        log = mpclog_from_recording(path)
+    except SwarmError as e:
+        report["note"] = str(e)
+        return report
+    mpc, sim, sc = log.mpc, log.sim, log.scenario
+    de = mpc.delay
+    report["mpc"] = True
+    report["config"] = {
+        "scenario": mpc.scenario,
+        "method": mpc.method,
+        "n_agents": log.n,
+        "model": sc.model.name,
+        "K": sc.K,
+        "dt": sc.model.dt,
+        "r_min": sc.r_min,
+        "delay_prob": de.delay_prob,
+        "max_delay": de.max_delay,
+        "drop_prob": de.drop_prob,
+        "admm_iters": mpc.iters_per_step,
+        "k_neighbours": mpc.k_neighbours,
+        "period_ms": log.deploy.get("period_ms"),
+        "backend": mpc.backend,
+        "pacing": "realtime" if sim.realtime else "lock-step",
+        "time_limit": sc.time_limit,
+    }
+    report["seed"] = de.seed
+    report["states"] = len(log.states)
+    report["commands"] = len(log.cmds)
+    report["finals"] = f"{len(log.finals)}/{log.n}"
+    if log.skipped:
+        report["skipped"] = dict(sorted(log.skipped.items()))
+    try:
+        s = mpc_summary(log)
+    except SwarmError as e:
+        report["note"] = str(e)
+        last = log.states[-1][1] if log.states else {}
+        report["progress"] = {"step": last.get("step"), "sim_time_s": last.get("t"), "reached": last.get("reached"), "fallbacks": last.get("fallbacks")}
+        return report
+    report["success"] = s["success"]
+    report["outcome"] = {k: s.get(k) for k in ("end", "steps", "collisions", "min_separation", "makespan_s", "sim_time_s", "cost", "fallbacks", "missing_commands", "reached", "deliveries", "deadlocks")}
+    report["outcome"] = {k: v for k, v in report["outcome"].items() if v is not None or k == "makespan_s"}
+    report["outcome"]["max_goal_error"] = max(s["goal_errors"]) if s["goal_errors"] else None
+    return report
+
+
+def _format_mpc(r: dict, lines: list[str]) -> None:
+    c = r.get("config")
+    if c:
+        lines.append(
+            f"config    {c['scenario']} MPC  {c['method']}  N={c['n_agents']}  {c['model']}  K={c['K']}  dt={c['dt']:g} s  r_min={c['r_min']:g} m  P_delay={c['delay_prob']:g}  "
+            f"d_max={c['max_delay']}  drop={c['drop_prob']:g}  {c['admm_iters']} iterations/step  period={c['period_ms'] if c['period_ms'] is None else format(c['period_ms'], 'g')} ms  "
+            f"{c['pacing']}  {c['backend']}  time limit {c['time_limit']:g} s"
+        )
+        lines.append(f"seed      {r['seed']}")
+        lines.append(f"recorded  {r['states']} sim states, {r['commands']} commands, agent finals {r['finals']}")
+    if r.get("success") is not None:
+        o = r["outcome"]
+        ms = "never" if o.get("makespan_s") is None else f"{o['makespan_s']:.2f} s"
+        extra = "".join(f", {k} {o[k]}" for k in ("reached", "deliveries", "deadlocks") if k in o)
+        lines.append(
+            f"success   {r['success']}  (end: {o.get('end')}, makespan {ms}, {o.get('steps')} steps, sim time {o.get('sim_time_s', 0):.2f} s, collisions {o.get('collisions')}, "
+            f"min separation {o['min_separation']:.3f} m, max goal error {o['max_goal_error']:.3f} m, fallbacks {o.get('fallbacks')}{extra})"
+        )
+    else:
+        p = r.get("progress")
+        lines.append(f"success   unknown  ({r.get('note', 'no sim_final')})" + (f"; last state: step {p['step']}, t {p['sim_time_s']}, reached {p['reached']}, fallbacks {p['fallbacks']}" if p and p.get("step") is not None else ""))
+    if r.get("skipped"):
+        lines.append("skipped   " + "  ".join(f"{k} {n}" for k, n in r["skipped"].items()) + "  (recorded messages that do not decode or make no sense; not used)")
+
+
 def format_report(r: dict, all_channels: bool = False) -> str:
     mb = r["bytes"] / 1e6
     lines = [
@@ -97,13 +175,17 @@ def format_report(r: dict, all_channels: bool = False) -> str:
         f"run       {r['run'] or '?'}  duration {r['duration_s']:.2f} s  messages {r['messages']} ({r['raw_messages']} raw, {r['viz_messages']} visualisation)",
     ]
     c = r.get("config")
-    if c:
+    if r.get("mpc"):
+        _format_mpc(r, lines)
+    elif c:
         lines.append(
             f"config    {c['method']}  N={c['n_agents']}  K={c['K']}  dt={c['dt']:g} s  r_min={c['r_min']:g} m  P_delay={c['delay_prob']:g}  d_max={c['max_delay']}  "
             f"drop={c['drop_prob']:g}  iterations={c['iterations']}  period={c['period_ms']:g} ms  global_update={c['global_update']}"
         )
         lines.append(f"seed      {r['seed']}")
-    if r.get("success") is not None:
+    if r.get("mpc"):
+        pass
+    elif r.get("success") is not None:
         o = r["outcome"]
         ms = "never" if o["makespan_s"] is None else f"{o['makespan_s']:.2f} s"
         lines.append(

@@ -9,7 +9,7 @@ import numpy as np
 from swarm.errors import RecordingError
 from swarm.recorder.summary import RunLog
 
-__all__ = ["RunView", "write_plots", "PLOTS"]
+__all__ = ["RunView", "write_plots", "PLOTS", "staleness_hist", "solve_time_hist"]
 
 PLOTS = ("trajectories", "separation", "residuals", "rho", "staleness", "solve_time")
 
@@ -99,6 +99,36 @@ def _agent_colors(n: int):
 def _title(v: RunView, what: str) -> str:
     d = v.log.plan.delay
     return f"{what}\n{v.method.upper()}-ADMM, N={v.n}, P_delay={d.delay_prob:g}, d_max={d.max_delay}, seed={d.seed}  (run {v.log.deploy.get('run', '')})"
+
+
+def staleness_hist(ax, gl: list[int], lg: list[int]) -> None:
+    """Stacked histogram of the staleness of consumed consensus (z) and copy messages."""
+    hi = max([0, *gl, *lg])
+    bins = np.arange(-0.5, hi + 1.5, 1.0)
+    ax.hist([gl, lg], bins=bins, label=[f"consensus z at the agent ({len(gl)})", f"copies at the owner ({len(lg)})"], color=["tab:green", "tab:purple"], rwidth=0.85, stacked=True)
+    ax.set_xticks(range(hi + 1))
+    ax.set_xlabel("staleness of the consumed message [iterations]")
+    ax.set_ylabel("messages consumed")
+    allv = gl + lg
+    if allv:
+        ax.axvline(np.mean(allv), color="k", ls="--", lw=1.2, label=f"mean {np.mean(allv):.2f}")
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=8)
+
+
+def solve_time_hist(ax, sm: np.ndarray) -> None:
+    """Log-binned histogram of the local QP solve times with median and p95."""
+    if sm.size:
+        lo, hi_ = max(sm.min(), 1e-3), max(sm.max(), 1e-2)
+        ax.hist(sm, bins=np.logspace(np.log10(lo), np.log10(hi_ * 1.01), 40), color="tab:blue", alpha=0.8, label=f"QP solves ({sm.size})")
+        ax.set_xscale("log")
+        med, p95 = np.median(sm), np.percentile(sm, 95)
+        ax.axvline(med, color="k", ls="--", lw=1.2, label=f"median {med:.2f} ms")
+        ax.axvline(p95, color="red", ls=":", lw=1.5, label=f"p95 {p95:.2f} ms")
+    ax.set_xlabel("OSQP solve time per local QP [ms] (log scale)")
+    ax.set_ylabel("solves")
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=8)
 
 
 def write_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
@@ -219,34 +249,13 @@ def write_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
     # ---- staleness histogram -------------------------------------------------------------------
     gl, lg = v.staleness()
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    hi = max([0, *gl, *lg])
-    bins = np.arange(-0.5, hi + 1.5, 1.0)
-    ax.hist([gl, lg], bins=bins, label=[f"consensus z at the agent ({len(gl)})", f"copies at the owner ({len(lg)})"], color=["tab:green", "tab:purple"], rwidth=0.85, stacked=True)
-    ax.set_xticks(range(hi + 1))
-    ax.set_xlabel("staleness of the consumed message [iterations]")
-    ax.set_ylabel("messages consumed")
-    allv = gl + lg
-    if allv:
-        ax.axvline(np.mean(allv), color="k", ls="--", lw=1.2, label=f"mean {np.mean(allv):.2f}")
-    ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize=8)
+    staleness_hist(ax, gl, lg)
     ax.set_title(_title(v, "Staleness of consumed messages"), fontsize=9)
     save(fig, "staleness")
 
     # ---- solve time -----------------------------------------------------------------------------
-    sm = np.asarray(v.solve_ms())
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    if sm.size:
-        lo, hi_ = max(sm.min(), 1e-3), max(sm.max(), 1e-2)
-        ax.hist(sm, bins=np.logspace(np.log10(lo), np.log10(hi_ * 1.01), 40), color="tab:blue", alpha=0.8, label=f"QP solves ({sm.size})")
-        ax.set_xscale("log")
-        med, p95 = np.median(sm), np.percentile(sm, 95)
-        ax.axvline(med, color="k", ls="--", lw=1.2, label=f"median {med:.2f} ms")
-        ax.axvline(p95, color="red", ls=":", lw=1.5, label=f"p95 {p95:.2f} ms")
-    ax.set_xlabel("OSQP solve time per local QP [ms] (log scale)")
-    ax.set_ylabel("solves")
-    ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize=8)
+    solve_time_hist(ax, np.asarray(v.solve_ms()))
     ax.set_title(_title(v, "Local solve time distribution"), fontsize=9)
     save(fig, "solve_time")
     return paths
