@@ -47,7 +47,7 @@ class MPCConfig:
     margin: float | None = None  # collision margin over r_min; None: the scenario's
     # exact-L1 weight of the soft collision rows: a local MPC problem is never infeasible
     # because stale copies' plans collide; the sim's separation check stays the judge
-    soft_collisions: float | None = 100.0
+    soft_collisions: float | None = 1000.0  # docs/sweeps/mpc_soft_weight.md
     # solver settings shared by every method in MPC: Ruiz scaling on (the drone QP is badly
     # scaled: jerk and force inputs), an iteration cap that bounds a control step (a capped
     # solve counts as a failure: fallback), warm start from the shifted plan at each step
