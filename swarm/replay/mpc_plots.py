@@ -207,7 +207,7 @@ def write_mpc_plots(log: MpcLog, out_dir: Path, dpi: int = 110) -> list[Path]:
     ax.axhline(v.r_min + v.margin, color="red", ls=":", lw=1.0, label=f"r_min + planning margin = {v.r_min + v.margin:g} m")
     ax.plot([], [], color="grey", lw=0.8, alpha=0.6, label="each robot's nearest neighbour")
     k = int(np.argmin(dmin))
-    ax.annotate(f"min {dmin[k]:.3f} m at {v.t[k]:.2f} s", (v.t[k], dmin[k]), textcoords="offset points", xytext=(10, -14), fontsize=8)
+    ax.annotate(f"min {dmin[k]:.3f} m at {v.t[k]:.2f} s", (v.t[k], dmin[k]), textcoords="offset points", xytext=(8, -30), fontsize=8, arrowprops=dict(arrowstyle="-", lw=0.6))
     ax.set_xlabel("sim time [s]")
     ax.set_ylabel("distance between robot centres [m]")
     fin = nearest[np.isfinite(nearest)]
@@ -280,7 +280,7 @@ def write_mpc_plots(log: MpcLog, out_dir: Path, dpi: int = 110) -> list[Path]:
     ax.grid(alpha=0.3)
     axr = ax.twinx()
     axr.plot(v.t, v.reached, color="tab:green", lw=1.4, label="robots at their goal" if v.sc.name != "warehouse" else "deliveries so far")
-    axr.set_ylabel("robots at goal / deliveries", color="tab:green")
+    axr.set_ylabel("deliveries so far" if v.sc.name == "warehouse" else "robots at their goal", color="tab:green")
     axr.set_ylim(-0.3, max(v.n, int(v.reached.max()) if v.reached.size else 0) + 0.5)
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = axr.get_legend_handles_labels()
