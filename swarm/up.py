@@ -638,7 +638,7 @@ class Supervisor:
         def per_step(key: str) -> list:
             out = []
             for s in range(steps):
-                vals = [m[s * I + I - 1][key] for m in self.metrics.values() if s * I + I - 1 in m]
+                vals = [self.metrics[a][s * I + I - 1][key] for a in sorted(self.metrics) if s * I + I - 1 in self.metrics[a]]  # agent order: sums are exact across runtimes
                 out.append(float(np.sqrt(np.sum(np.square(vals)))) if vals else None)
             return out
 

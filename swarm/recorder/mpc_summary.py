@@ -180,7 +180,7 @@ def mpc_summary(log: MpcLog) -> dict:
     def per_step(key: str) -> list:
         out = []
         for s in range(steps):
-            vals = [m[s * I + I - 1][key] for m in log.metrics.values() if s * I + I - 1 in m]
+            vals = [log.metrics[a][s * I + I - 1][key] for a in sorted(log.metrics) if s * I + I - 1 in log.metrics[a]]  # agent order: sums are exact across runtimes
             out.append(float(np.sqrt(np.sum(np.square(vals)))) if vals else None)
         return out
 
