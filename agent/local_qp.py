@@ -107,7 +107,7 @@ class LocalQP:
         soft_collisions: float | None = None,
     ) -> None:
         """soft_collisions: None keeps collision rows hard; a weight w makes them exact-L1
-        soft rows n.(p_a - p_b) + s >= rhs, s >= 0, cost w*s + s^2/2: identical to the hard
+        soft rows n.(p_a - p_b) + s >= rhs, s >= 0, cost w*(s + s^2/2): identical to the hard
         rows whenever their multipliers stay below w, and never infeasible (MPC)."""
         if K < 1:
             raise ConfigError("K", K, ">= 1")
@@ -137,7 +137,7 @@ class LocalQP:
         for c, cost in costs.items():
             self._write_cost(c, cost)
         if self.n_slack:
-            self._p_cost[self.n_main :] = 1.0
+            self._p_cost[self.n_main :] = soft_collisions
             self._q_cost[self.n_main :] = soft_collisions
         self._rho = np.zeros(m)
         self._mu = np.zeros(m)
