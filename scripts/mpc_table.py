@@ -30,7 +30,7 @@ CIRCLE = ((0.0, 0.2, 0.6), ("da", "lb", "fp", "rb", "fc"))
 WAREHOUSE = ((0.3, 0.6), ("da", "fp"))
 DRONES = ((0.0, 0.3, 0.6), ("da", "lb", "fp", "fc"))
 PAPER = {  # success counts transcribed in issue #4 (../shared/paper-results.toml)
-    ("circle", "da"): "10/10/9", ("circle", "fp"): "10/9/4", ("circle", "rb"): "10/8/0", ("circle", "fc"): "10/6/0",
+    ("circle", "da"): "10/10/9", ("circle", "lb"): "10/10/6", ("circle", "fp"): "10/9/4", ("circle", "rb"): "10/8/0", ("circle", "fc"): "10/6/0",
     ("warehouse", "da"): "5/4", ("warehouse", "fp"): "5/3",
     ("drones", "da"): "5/5/3", ("drones", "lb"): "5/4/2", ("drones", "fp"): "5/2/0", ("drones", "fc"): "0/0/0",
 }
