@@ -26,17 +26,10 @@ from agent.admm import ADMMAgent, FCAgent, make_agent
 from agent.messages import Message
 from swarm.envelope import SUPERVISOR, RejectCounter, Shapes, Stamper, cmd_key, control_key, decode, metrics_key, out_key, roster_key, sim_state_key, to_message
 from swarm.errors import ConfigError, MessageError
-from swarm.procs import ShutdownFlag, check_run_id, client_config, parent_alive
+from swarm.procs import InboxLoop, ShutdownFlag, Stopped, check_run_id, client_config
 from swarm.runconfig import Phases, is_mpc_setup, mpc_setup_from_dict, plan_config_from_dict
 
 __all__ = ["Clock", "AgentNode", "run_node", "build_one", "main"]
-
-_POLL_S = 0.2  # longest wait between checks of the shutdown flag and the parent
-
-
-class Stopped(Exception):
-    """The run was stopped (control stop, signal, parent gone) before this node finished."""
-
 
 @dataclass(frozen=True)
 class Clock:
@@ -61,7 +54,7 @@ def build_one(problem, admm_cfg, i: int):
     return make_agent(i, problem.model, problem.K, problem.costs[i], nb, holders[i], problem.x0[nb], problem.x_init[nb], problem.u_init[nb], admm_cfg)
 
 
-class AgentNode:
+class AgentNode(InboxLoop):
     """The loop around one Agent. Zenoh callbacks only enqueue; all agent calls are on one thread."""
 
     def __init__(self, session: zenoh.Session, run: str, agent_id: int, stop: ShutdownFlag, parent_pid: int | None = None) -> None:
@@ -165,12 +158,6 @@ class AgentNode:
             self.sent += 1
 
     # ---- waiting ------------------------------------------------------------------------------
-    def _check_alive(self) -> None:
-        if self.stop.is_set() or self.stop_cmd:
-            raise Stopped("stop requested")
-        if not parent_alive(self.parent_pid):
-            raise Stopped("parent process gone")
-
     def _handle(self, item, control: list | None) -> None:
         kind, recv, sent, body = item
         if kind == "control":
@@ -192,42 +179,6 @@ class AgentNode:
         if t is not None and body.it >= t:
             self._last_arrival[body.round] = (recv, sent)
         self.agent.receive(body)
-
-    def pump(self, deadline_ns: int, cond=None, control: list | None = None) -> bool:
-        """Deliver arriving messages until `cond()` holds or the deadline passes; returns cond()."""
-        while True:
-            self._drain(control)  # a late agent still takes in everything that has arrived
-            if cond is not None and cond():
-                return True
-            self._check_alive()
-            now = time.time_ns()
-            if now >= deadline_ns:
-                return cond() if cond is not None else True
-            try:
-                item = self.inbox.get(timeout=min((deadline_ns - now) / 1e9, _POLL_S))
-            except queue.Empty:
-                continue
-            self._handle(item, control)
-
-    def _drain(self, control: list | None) -> None:
-        while True:
-            try:
-                item = self.inbox.get_nowait()
-            except queue.Empty:
-                return
-            self._handle(item, control)
-
-    def wait_control(self, cmd: str, timeout_s: float) -> dict:
-        got: list[dict] = []
-        deadline = time.time_ns() + int(timeout_s * 1e9)
-        while True:
-            self.pump(min(deadline, time.time_ns() + int(_POLL_S * 1e9)), control=got)
-            for body in got:
-                if body.get("cmd") == cmd:
-                    return body
-            got.clear()
-            if time.time_ns() >= deadline:
-                raise Stopped(f"no control {cmd!r} within {timeout_s:.0f} s")
 
     # ---- the run ------------------------------------------------------------------------------
     def setup(self, body: dict) -> None:

@@ -25,17 +25,10 @@ import zenoh
 
 from swarm.envelope import SIM, SUPERVISOR, RejectCounter, Shapes, Stamper, control_key, decode, metrics_key, roster_key, sim_state_key
 from swarm.errors import ConfigError, MessageError
-from swarm.procs import ShutdownFlag, check_run_id, client_config, parent_alive
+from swarm.procs import InboxLoop, ShutdownFlag, Stopped, check_run_id, client_config
 from swarm.runconfig import SimOptions, mpc_setup_from_dict
 
 __all__ = ["SimStepper", "SimNode", "run_sim", "main", "frame"]
-
-_POLL_S = 0.2
-
-
-class Stopped(Exception):
-    pass
-
 
 class SimStepper:
     """The sim side of an MPC step, transport-free: apply inputs, step, judge, run the task.
@@ -193,7 +186,7 @@ def frame(sc, states: np.ndarray, goals: np.ndarray, plans: dict, step: int, t: 
     return img
 
 
-class SimNode:
+class SimNode(InboxLoop):
     """The loop of the sim process. Zenoh callbacks only enqueue; the world lives on one thread."""
 
     def __init__(self, session: zenoh.Session, run: str, stop: ShutdownFlag, parent_pid: int | None = None, gui: bool = False, render: Path | None = None) -> None:
@@ -285,12 +278,6 @@ class SimNode:
         self._state_pub.put(self.stamper.make("state", "all", st.step, p))
 
     # ---- waiting ---------------------------------------------------------------------------------
-    def _check_alive(self) -> None:
-        if self.stop.is_set() or self.stop_cmd:
-            raise Stopped("stop requested")
-        if not parent_alive(self.parent_pid):
-            raise Stopped("parent process gone")
-
     def _handle(self, item, control: list | None) -> None:
         kind, body = item
         if kind == "cmd":
@@ -307,37 +294,6 @@ class SimNode:
                 self.stop_cmd = True
             elif control is not None:
                 control.append(body)
-
-    def pump(self, deadline_ns: int, cond=None, control: list | None = None) -> bool:
-        while True:
-            while True:
-                try:
-                    self._handle(self.inbox.get_nowait(), control)
-                except queue.Empty:
-                    break
-            if cond is not None and cond():
-                return True
-            self._check_alive()
-            now = time.time_ns()
-            if now >= deadline_ns:
-                return cond() if cond is not None else True
-            try:
-                item = self.inbox.get(timeout=min((deadline_ns - now) / 1e9, _POLL_S))
-            except queue.Empty:
-                continue
-            self._handle(item, control)
-
-    def wait_control(self, cmd: str, timeout_s: float) -> dict:
-        got: list[dict] = []
-        deadline = time.time_ns() + int(timeout_s * 1e9)
-        while True:
-            self.pump(min(deadline, time.time_ns() + int(_POLL_S * 1e9)), control=got)
-            for body in got:
-                if body.get("cmd") == cmd:
-                    return body
-            got.clear()
-            if time.time_ns() >= deadline:
-                raise Stopped(f"no control {cmd!r} within {timeout_s:.0f} s")
 
     # ---- the run ---------------------------------------------------------------------------------
     def setup(self, body: dict) -> None:

@@ -11,13 +11,15 @@ import json
 import os
 import re
 import signal
+import queue
 import threading
+import time
 
 import zenoh
 
 from swarm.errors import ConfigError
 
-__all__ = ["router_config", "client_config", "ShutdownFlag", "check_endpoint", "check_run_id", "parent_alive"]
+__all__ = ["router_config", "client_config", "ShutdownFlag", "check_endpoint", "check_run_id", "parent_alive", "Stopped", "InboxLoop", "POLL_S"]
 
 _ENDPOINT = re.compile(r"^tcp/([A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(\d{1,5})$")
 _RUN = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
@@ -87,3 +89,66 @@ class ShutdownFlag:
 def parent_alive(ppid: int | None) -> bool:
     """False once the process that spawned us is gone (we were re-parented): no orphans."""
     return ppid is None or os.getppid() == ppid
+
+
+POLL_S = 0.2  # longest wait between checks of the shutdown flag and the parent
+
+
+class Stopped(Exception):
+    """The run was stopped (control stop, signal, parent gone) before this node finished."""
+
+
+class InboxLoop:
+    """The waiting loop of a node process: Zenoh callbacks only enqueue on `inbox`; the node's
+    thread takes items off it with `_handle(item, control)` (the subclass's) until a condition
+    holds, a deadline passes, or the run stops (shutdown flag, control stop, parent gone)."""
+
+    inbox: queue.Queue
+    stop: ShutdownFlag
+    stop_cmd: bool
+    parent_pid: int | None
+
+    def _handle(self, item, control: list | None) -> None:
+        raise NotImplementedError
+
+    def _check_alive(self) -> None:
+        if self.stop.is_set() or self.stop_cmd:
+            raise Stopped("stop requested")
+        if not parent_alive(self.parent_pid):
+            raise Stopped("parent process gone")
+
+    def _drain(self, control: list | None) -> None:
+        while True:
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            self._handle(item, control)
+
+    def pump(self, deadline_ns: int, cond=None, control: list | None = None) -> bool:
+        """Deliver arriving messages until `cond()` holds or the deadline passes; returns cond()."""
+        while True:
+            self._drain(control)  # a late node still takes in everything that has arrived
+            if cond is not None and cond():
+                return True
+            self._check_alive()
+            now = time.time_ns()
+            if now >= deadline_ns:
+                return cond() if cond is not None else True
+            try:
+                item = self.inbox.get(timeout=min((deadline_ns - now) / 1e9, POLL_S))
+            except queue.Empty:
+                continue
+            self._handle(item, control)
+
+    def wait_control(self, cmd: str, timeout_s: float) -> dict:
+        got: list[dict] = []
+        deadline = time.time_ns() + int(timeout_s * 1e9)
+        while True:
+            self.pump(min(deadline, time.time_ns() + int(POLL_S * 1e9)), control=got)
+            for body in got:
+                if body.get("cmd") == cmd:
+                    return body
+            got.clear()
+            if time.time_ns() >= deadline:
+                raise Stopped(f"no control {cmd!r} within {timeout_s:.0f} s")
