@@ -145,6 +145,26 @@ class _Base:
         self.stats = IterationStats()
         return s
 
+    # ---- shared by the receding-horizon rebase of every agent kind -----------------------
+    def _check_step_neighbours(self, neighbours: list[int]) -> int:
+        """A new step keeps the neighbourhood size and the agent first; returns that size."""
+        m = len(self.nbrs)
+        if len(neighbours) != m or neighbours[0] != self.id:
+            raise ConfigError("neighbours", neighbours, f"{m} ids starting with {self.id}")
+        return m
+
+    def _reanchor(self, x0: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Re-anchor every copy's reference (in place) at its observed state; returns the
+        initial states as the references start (headings unwrapped next to the plans)."""
+        for c in range(len(X)):
+            X[c], U[c] = self.model.reanchor(x0[c], X[c], U[c])
+        return X[:, 0]
+
+    def _set_own_cost(self, cost: StageCost | None) -> None:
+        if cost is not None:
+            self.cost = cost
+            self.qp.set_cost(0, cost)
+
 
 class ADMMAgent(_Base):
     """Consensus-ADMM agent for DA, LB, FP and RB (the policy is the only difference)."""
@@ -217,9 +237,7 @@ class ADMMAgent(_Base):
         values, shifted one knot forward (warm start), and their stamps, so staleness keeps
         counting across steps. New neighbours start from the guess with stamp t0 - 1.
         """
-        m = len(self.nbrs)
-        if len(neighbours) != m or neighbours[0] != self.id:
-            raise ConfigError("neighbours", neighbours, f"{m} ids starting with {self.id}")
+        m = self._check_step_neighbours(neighbours)
         if self.id not in holders:
             raise ConfigError("holders", holders, f"a list containing {self.id}")
         old = {j: c for c, j in enumerate(self.nbrs)}
@@ -234,9 +252,7 @@ class ADMMAgent(_Base):
             X[c], U[c] = _shift(self.X[o]), _shift(self.U[o])
             Y[c], L[c] = _shift(self.Y[o]), _shift(self.L[o])
             Z[c], W[c], zst[c] = _shift(self.Z[o]), _shift(self.W[o]), self.z_stamp[o]
-        for c in range(m):
-            X[c], U[c] = self.model.reanchor(x0[c], X[c], U[c])
-        x0 = X[:, 0]
+        x0 = self._reanchor(x0, X, U)
         self.nbrs, self.index = list(neighbours), {j: c for c, j in enumerate(neighbours)}
         self.x0 = np.array(x0, float)
         self.X, self.U, self.Y, self.L, self.Z, self.W, self.z_stamp = X, U, Y, L, Z, W, zst
@@ -244,9 +260,7 @@ class ADMMAgent(_Base):
         self.rho, self.mu = self.policy.local(np.maximum((t0 - 1) - zst, 0))
         for c in range(m):
             self.qp.set_initial_state(c, self.x0[c])
-        if cost is not None:
-            self.cost = cost
-            self.qp.set_cost(0, cost)
+        self._set_own_cost(cost)
         # owner side
         oldh = {j: h for h, j in enumerate(self.holders)}
         h = len(holders)
@@ -392,9 +406,7 @@ class FCAgent(_Base):
         cost: StageCost | None = None,
     ) -> None:
         """New MPC step: own plan shifted, kept neighbours' predictions shifted, new ones guessed."""
-        m = len(self.nbrs)
-        if len(neighbours) != m or neighbours[0] != self.id:
-            raise ConfigError("neighbours", neighbours, f"{m} ids starting with {self.id}")
+        m = self._check_step_neighbours(neighbours)
         old = {j: c for c, j in enumerate(self.nbrs)}
         X, U = np.array(x_guess, float), np.array(u_guess, float)
         st = np.full(m, t0 - 1, dtype=int)
@@ -402,15 +414,11 @@ class FCAgent(_Base):
             o = old.get(j)
             if o is not None:
                 X[c], U[c], st[c] = _shift(self.X[o]), _shift(self.U[o]), self.pred_stamp[o]
-        for c in range(m):
-            X[c], U[c] = self.model.reanchor(x0[c], X[c], U[c])
-        x0 = X[:, 0]
+        x0 = self._reanchor(x0, X, U)
         self.nbrs, self.index = list(neighbours), {j: c for c, j in enumerate(neighbours)}
         self.x0, self.X, self.U, self.pred_stamp = np.array(x0, float), X, U, st
         self.qp.set_initial_state(0, self.x0[0])
-        if cost is not None:
-            self.cost = cost
-            self.qp.set_cost(0, cost)
+        self._set_own_cost(cost)
         self.step_failed = False
         if self.cfg.warm_shift:
             self.qp.warm_start_primal(self.X[:1], self.U[:1])
