@@ -628,69 +628,20 @@ class Supervisor:
         return f"end={s.get('end')} collisions={s['collisions']} min_sep={s['min_separation']:.3f} reached={s.get('reached', '-')} fallbacks={s['fallbacks']}"
 
     def mpc_summary(self) -> dict:
-        """summary.json of an MPC run: the sim's verdict and metrics, the agents' residuals,
-        staleness and message counts (the keys of swarm/mpc.py::run_mpc's summary)."""
-        fin, mpc = self.sim_final, self.mpc
-        I = mpc.iters_per_step
-        steps = fin["metrics"]["steps"]
-        allm = [p for i in sorted(self.metrics) for _, p in sorted(self.metrics[i].items())]
+        """summary.json of an MPC run, computed by the function that recomputes it from the
+        recording (swarm replay --summary), fed with what this supervisor received live."""
+        from collections import Counter
 
-        def per_step(key: str) -> list:
-            out = []
-            for s in range(steps):
-                vals = [self.metrics[a][s * I + I - 1][key] for a in sorted(self.metrics) if s * I + I - 1 in self.metrics[a]]  # agent order: sums are exact across runtimes
-                out.append(float(np.sqrt(np.sum(np.square(vals)))) if vals else None)
-            return out
+        from swarm.recorder.mpc_summary import MpcLog, mpc_summary
 
-        primal, dual = per_step("primal"), per_step("dual")
         mcap = self.cfg.out / "run.mcap"
         counts = (summary_counts(mcap) or channel_counts(mcap)) if mcap.exists() else {}
-        run = self.cfg.run
-        rec = lambda sec: int(sum(n for k, n in counts.items() if k.startswith(f"swarm/{run}/{sec}")))  # noqa: E731
-        finals = self.finals
-        ps = self.proxy_stats
-        rejected = dict(fin.get("rejected", {}))
-        for f in finals.values():
-            for k, v in f["rejected"].items():
-                rejected[k] = rejected.get(k, 0) + v
-        solve = [v for p in allm for v in p["solve_ms"]]
-        m = dict(fin["metrics"])
-        sim_t = m.pop("timings", {})
-        summary = {
-            **m,
-            "primal_residual": primal,
-            "dual_residual": dual,
-            "mean_primal_residual": float(np.mean([v for v in primal if v is not None])) if any(v is not None for v in primal) else None,
-            "mean_dual_residual": float(np.mean([v for v in dual if v is not None])) if any(v is not None for v in dual) else None,
-            "solver_failures": int(sum(f["failures"] for f in finals.values())),
-            "staleness": staleness_stats([v for p in allm for v in p["stale_gl"] + p["stale_lg"]]),
-            "messages": {
-                "sent": int(sum(f["sent"] for f in finals.values())),
-                "received": int(sum(f["received"] for f in finals.values())),
-                "dropped_by_proxy": int(ps.get("dropped", 0)),
-                "rejected": int(sum(rejected.values())),
-                "rejected_by_reason": rejected,
-                "recorded": rec("out/"),
-                "recorded_total": int(sum(n for k, n in counts.items() if k.startswith("swarm/"))),
-                "commands_received_by_sim": m["sim_messages"]["received_cmds"],
-                "commands_recorded": rec("cmd/"),
-                "states_sent": m["sim_messages"]["sent_states"],
-                "states_recorded": rec("sim/state"),
-                "decisions": self.decisions,
-            },
-            "timings": {
-                **sim_t,
-                "wall_s": self.wall_s if self.wall_s is not None else time.monotonic() - self.t_start,
-                "period_ms": self.cfg.period_s * 1e3,
-                "late_iterations": int(sum(f["late"] for f in finals.values())),
-                "iterations_done": {str(i): f["iterations"] for i, f in sorted(finals.items())},
-                "solve_ms_median": float(np.median(solve)) if solve else None,
-            },
-            "deploy": self.deploy_facts(),
-            "pids": {r: c.proc.pid for r, c in self.children.items()} | {"supervisor": os.getpid()},
-        }
-        summary["config"] = {**summary["config"], "sim": to_jsonable(self.cfg.sim), "deploy": {"run": run, "period_ms": self.cfg.period_s * 1e3, "phases": self.cfg.phases.as_list()}}
-        return to_jsonable(summary)
+        log = MpcLog(
+            mpc=self.mpc, sim=self.cfg.sim, n=self.n, run=self.cfg.run, deploy=self.deploy_facts(),
+            metrics=self.metrics, finals=self.finals, proxy_stats=self.proxy_stats, decisions=self.decisions,
+            sim_final=self.sim_final, counts=Counter(counts),
+        )
+        return mpc_summary(log)
 
     def write_mpc_outputs(self) -> tuple[dict, list[Path]]:
         from sim.scenarios.mpc import make_scenario
