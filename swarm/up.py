@@ -550,9 +550,11 @@ class Supervisor:
             self.control("finish", reason="run over", deploy=self.deploy_facts())
         except Exception:
             pass
-        # let the last messages (finals, proxy stats) reach us before the router goes
-        t_end = time.monotonic() + 0.3
-        while time.monotonic() < t_end:
+        # let the last messages (finals, proxy stats) reach us before the router goes: every agent
+        # that joined sends one final (also when stopped), the proxy its stats; the recorder gets
+        # the same messages, so the live summary must wait for them to equal the recorded one
+        t_min, t_end = time.monotonic() + 0.3, time.monotonic() + 3.0
+        while time.monotonic() < t_end and (time.monotonic() < t_min or not self._last_words_in()):
             try:
                 ev = self.events.get(timeout=0.05)
             except queue.Empty:
@@ -563,6 +565,11 @@ class Supervisor:
                 pass
         if rec is not None:
             self._reap([rec], grace_s=1.5)
+
+    def _last_words_in(self) -> bool:
+        joined = {int(w) for w in self.ever if w.isdigit()}
+        proxy_ok = PROXY not in self.children or bool(self.proxy_stats)
+        return proxy_ok and joined <= set(self.finals)
 
     def _reap(self, children: list[_Child], grace_s: float) -> None:
         deadline = time.monotonic() + grace_s
