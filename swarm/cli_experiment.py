@@ -15,14 +15,15 @@ from swarm.errors import ConfigError
 __all__ = ["experiment", "run_experiment", "register"]
 
 
-def run_experiment(spec, out: Path, workers: int, report_only: bool = False, progress=None) -> dict:
-    """Run what is missing from out/trials.csv, then write report.md and figures. Returns facts."""
+def run_experiment(spec, out: Path, workers: int, report_only: bool = False, progress=None, zenoh=None) -> dict:
+    """Run what is missing from out/trials.csv, then write report.md and figures. Returns facts.
+    `zenoh` (a ZenohOptions): every trial through the real multi-process system."""
     from swarm.experiments.report import write_report
     from swarm.experiments.runner import FIELDS, read_rows, run_trial, run_trials
     from swarm.experiments.spec import build_trials
 
     path = out / "trials.csv"
-    trials = build_trials(spec)
+    trials = build_trials(spec, zenoh)
     t0 = time.time()
     ran = 0
     if not report_only:
@@ -50,10 +51,13 @@ def run_experiment(spec, out: Path, workers: int, report_only: bool = False, pro
 def experiment(
     name: Optional[str] = typer.Argument(None, help="trajopt, mpc-circle, warehouse or drones (built-in configs), or omit with --config."),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="A TOML experiment file (copy one from swarm/experiments/configs/)."),
-    workers: int = typer.Option(os.cpu_count() or 1, "--workers", "-w", help="Parallel worker processes (>= 1; default: the cores)."),
+    workers: Optional[int] = typer.Option(None, "--workers", "-w", help="Parallel worker processes (>= 1; default: the cores, 1 with --transport zenoh)."),
     trials: Optional[int] = typer.Option(None, "--trials", help="Override the number of seeds per condition (>= 1)."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output folder (default recordings/<experiment>)."),
     report_only: bool = typer.Option(False, "--report-only", help="Write report.md and figures from the trials already run."),
+    transport: str = typer.Option("inproc", "--transport", help="inproc (the in-process engine, fast) or zenoh (each trial a real `swarm up` tree: processes, proxy, recorder, sockets)."),
+    period_ms: Optional[float] = typer.Option(None, "--period-ms", help="zenoh: iteration period in ms (default swarm up's: trajopt 1000, MPC 150)."),
+    keep_recordings: bool = typer.Option(True, "--keep-recordings/--no-keep-recordings", help="zenoh: keep each trial's run.mcap in OUT/runs/ (summary.json is always kept)."),
 ) -> None:
     """Run an experiment: every method x condition x seed, resumable, with a report and figures.
 
@@ -67,6 +71,15 @@ def experiment(
 
     if name is None and config is None:
         raise ConfigError("experiment", None, "a name (trajopt, mpc-circle, warehouse, drones) or --config FILE")
+    from swarm.experiments.zenoh_trials import TRANSPORTS, ZenohOptions
+
+    if transport not in TRANSPORTS:
+        raise ConfigError("--transport", transport, f"one of {', '.join(TRANSPORTS)}")
+    if transport == "inproc" and period_ms is not None:
+        raise ConfigError("--period-ms", period_ms, "only with --transport zenoh (the in-process engine has a virtual clock)")
+    if workers is None:
+        # a zenoh trial is already N + 4 processes: one tree at a time unless asked
+        workers = 1 if transport == "zenoh" else (os.cpu_count() or 1)
     if workers < 1:
         raise ConfigError("--workers", workers, ">= 1")
     spec = load_spec(name, config)
@@ -74,8 +87,9 @@ def experiment(
         if trials < 1:
             raise ConfigError("--trials", trials, ">= 1")
         spec = replace(spec, trials=trials)
-    out = out or Path("recordings") / spec.name
-    total = len(build_trials(spec))
+    out = out or Path("recordings") / (spec.name if transport == "inproc" else f"{spec.name}-zenoh")
+    zenoh = ZenohOptions(out.resolve(), period_ms, keep_recordings) if transport == "zenoh" else None
+    total = len(build_trials(spec, zenoh))
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.fields[last]}")) as bar:
         task = bar.add_task(spec.name, total=total, last="")
         done_before = [None]
@@ -86,7 +100,7 @@ def experiment(
                 bar.update(task, completed=done_before[0])
             bar.update(task, completed=done_before[0] + n, last=f"{row['key']} success={row['success']}")
 
-        facts = run_experiment(spec, out, workers, report_only, progress)
+        facts = run_experiment(spec, out, workers, report_only, progress, zenoh)
     typer.echo(f"{facts['rows']}/{facts['expected']} trials ({facts['ran']} run now in {facts['wall_s']:.0f} s)")
     typer.echo(f"trials:  {facts['csv']}")
     typer.echo(f"report:  {facts['report']}")

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from bridge.delay import DelayConfig
+from swarm.experiments.zenoh_trials import ZenohOptions, up_trial_summary
 from swarm.mpc import MPCConfig, run_mpc
 
 __all__ = ["MPCTrial", "run_mpc_trial", "MPC_FIELDS", "read_mpc_rows"]
@@ -28,15 +29,20 @@ class MPCTrial:
     delay: DelayConfig
     backend: str = "kinematic"
     margin: float | None = None  # None: the scenario's (the shared value)
+    zenoh: ZenohOptions | None = None  # None: the in-process engine and sim; else a `swarm up` tree
 
     @property
     def key(self) -> str:
         k = f"{self.scenario}|{self.method}|{self.delay.delay_prob}|{self.delay.max_delay}|{self.delay.seed}|{self.backend}"
-        return k if self.margin is None else f"{k}|margin={self.margin}"
+        k = k if self.margin is None else f"{k}|margin={self.margin}"
+        return k if self.zenoh is None else f"{k}|zenoh"
 
 
 def run_mpc_trial(t: MPCTrial) -> dict:
-    s = run_mpc(MPCConfig(scenario=t.scenario, method=t.method, delay=t.delay, backend=t.backend, margin=t.margin)).summary
+    if t.zenoh is not None:
+        s = up_trial_summary(t, t.zenoh)
+    else:
+        s = run_mpc(MPCConfig(scenario=t.scenario, method=t.method, delay=t.delay, backend=t.backend, margin=t.margin)).summary
     tm = s["timings"]
     return {
         "key": t.key, "scenario": t.scenario, "method": t.method, "delay_prob": t.delay.delay_prob,

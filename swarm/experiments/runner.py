@@ -18,6 +18,7 @@ import numpy as np
 from agent.admm import ADMMConfig
 from bridge.delay import DelayConfig
 from sim.scenarios.trajopt import CircleSwapConfig
+from swarm.experiments.zenoh_trials import ZenohOptions, up_trial_summary
 from swarm.plan import PlanConfig, run_plan
 
 __all__ = ["Trial", "run_trial", "run_trials", "FIELDS"]
@@ -36,15 +37,20 @@ class Trial:
     admm: ADMMConfig
     delay: DelayConfig
     iterations: int = 30
+    zenoh: ZenohOptions | None = None  # None: the in-process engine; else a `swarm up` tree per trial
 
     @property
     def key(self) -> str:
-        return f"{self.tag}|{self.admm.method}|{self.admm.global_update}|{self.delay.delay_prob}|{self.delay.max_delay}|{self.delay.seed}"
+        k = f"{self.tag}|{self.admm.method}|{self.admm.global_update}|{self.delay.delay_prob}|{self.delay.max_delay}|{self.delay.seed}"
+        return k if self.zenoh is None else f"{k}|zenoh"
 
 
 def run_trial(trial: Trial) -> dict:
     admm = replace(trial.admm, d_max=trial.delay.d_max, r_min=trial.scenario.r_min)
-    s = run_plan(PlanConfig(scenario=trial.scenario, admm=admm, delay=trial.delay, iterations=trial.iterations)).summary
+    if trial.zenoh is not None:
+        s = up_trial_summary(trial, trial.zenoh)
+    else:
+        s = run_plan(PlanConfig(scenario=trial.scenario, admm=admm, delay=trial.delay, iterations=trial.iterations)).summary
     last = lambda v: v[-1] if v else float("nan")  # noqa: E731
     return {
         "key": trial.key,
@@ -61,8 +67,9 @@ def run_trial(trial: Trial) -> dict:
         "cost": s["cost"],
         "final_primal": last(s["primal_residual"]),
         "final_dual": last(s["dual_residual"]),
-        "final_primal_owner": last(s["primal_residual_owner"]),
-        "final_disagreement": last(s["disagreement"]),
+        # the deployed summary has no owner-residual / disagreement series (agents do not share them)
+        "final_primal_owner": last(s.get("primal_residual_owner", [])),
+        "final_disagreement": last(s.get("disagreement", [])),
         "solver_failures": s["solver_failures"],
         "staleness_mean": s["staleness"]["mean"],
         "solve_ms_median": s["timings"]["solve_ms_median"],

@@ -102,9 +102,12 @@ def load_spec(name: str | None = None, config: Path | None = None) -> Experiment
     return _from_dict(tomllib.loads(text), f"{name}.toml")
 
 
-def build_trials(spec: ExperimentSpec) -> list:
-    """Every trial of the experiment, seed-major (an interrupted run has balanced conditions)."""
+def build_trials(spec: ExperimentSpec, zenoh=None) -> list:
+    """Every trial of the experiment, seed-major (an interrupted run has balanced conditions).
+    `zenoh` (a ZenohOptions) runs each through a `swarm up` tree instead of in-process."""
     out: list = []
+    if zenoh is not None and "central" in spec.methods:
+        raise ConfigError("methods", "central", "distributed methods only with --transport zenoh (the centralised reference has no network)")
     if spec.kind == "mpc":
         from swarm.experiments.mpc_trials import MPCTrial
 
@@ -112,7 +115,7 @@ def build_trials(spec: ExperimentSpec) -> list:
             for d in spec.max_delay:
                 for p in spec.delay_prob:
                     for m in spec.methods:
-                        out.append(MPCTrial(spec.scenario, m, DelayConfig(p, d, 0.0, s)))
+                        out.append(MPCTrial(spec.scenario, m, DelayConfig(p, d, 0.0, s), zenoh=zenoh))
         return out
     from swarm.experiments.runner import Trial
     from swarm.shared_params import SHARED
@@ -124,5 +127,5 @@ def build_trials(spec: ExperimentSpec) -> list:
                 for m in spec.methods:
                     rules = spec.global_update if m not in ("fc", "central") else spec.global_update[:1]
                     for g in rules:
-                        out.append(Trial("shared", sc, replace(SHARED.admm, method=m, global_update=g), DelayConfig(p, d, 0.0, s), spec.iterations))
+                        out.append(Trial("shared", sc, replace(SHARED.admm, method=m, global_update=g), DelayConfig(p, d, 0.0, s), spec.iterations, zenoh=zenoh))
     return out

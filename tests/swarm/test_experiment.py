@@ -129,3 +129,26 @@ def test_an_interrupted_sweep_resumes_where_it_stopped(tmp_path):
     assert rows[: len(first)] == first  # what was done is kept, not redone
     assert f"{16 - len(first)} run now" in r.stdout
     assert (out / "report.md").exists() and (out / "trend.png").exists()
+
+
+def test_zenoh_transport_reproduces_the_in_process_trials(tmp_path):
+    """`--transport zenoh`: each trial a real `swarm up` tree (processes, proxy, recorder); with every
+    deadline met the delayed multi-process results are the engine's, trial by trial."""
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text('name = "tiny"\nkind = "trajopt"\nmethods = ["da", "lb"]\ndelay_prob = [0.4]\nmax_delay = [2]\ntrials = 1\nseed0 = 3\nagents = 3\niterations = 4\n')
+    zo, io = tmp_path / "z", tmp_path / "i"
+    assert main(["experiment", "--config", str(cfg), "--out", str(io), "--workers", "1"]) == 0
+    assert main(["experiment", "--config", str(cfg), "--out", str(zo), "--transport", "zenoh", "--period-ms", "700"]) == 0
+    read = lambda d: {r["key"]: r for r in csv.DictReader((d / "trials.csv").open())}  # noqa: E731
+    zr, ir = read(zo), read(io)
+    assert sorted(zr) == sorted(k + "|zenoh" for k in ir)
+    for k, r in ir.items():
+        z = zr[k + "|zenoh"]
+        assert z["success"] == r["success"]
+        for f in ("cost", "final_primal", "final_dual", "min_separation", "staleness_mean"):
+            assert float(z[f]) == pytest.approx(float(r[f]), abs=1e-6), f
+        run = zo / "runs" / (k + "|zenoh").replace("|", "_").replace(".", "_")
+        assert (run / "run.mcap").stat().st_size > 0 and (run / "summary.json").exists()
+    with pytest.raises(ConfigError, match="central"):
+        build_trials(ExperimentSpec("x", "trajopt", ("central",), (0.0,)), zenoh=object())
+    assert main(["experiment", "--config", str(cfg), "--out", str(zo), "--period-ms", "700"]) == 2  # a clock for the engine: refused
