@@ -18,9 +18,10 @@ import scipy.sparse as sp
 from agent.models import DynamicsModel
 from swarm.errors import ConfigError
 
-__all__ = ["OsqpSettings", "StageCost", "LocalQP", "QPResult", "collision_normals"]
+__all__ = ["OsqpSettings", "StageCost", "LocalQP", "QPResult", "collision_normals", "NON_FINITE"]
 
 _OK = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
+NON_FINITE = "non_finite_input"  # QPResult.status of a solve refused at the boundary
 
 
 @dataclass(frozen=True)
@@ -239,6 +240,7 @@ class LocalQP:
         self._fill_constant_values()
 
         # bounds
+        self.refused = 0  # solves refused because their data was not finite
         self.l = np.zeros(self.n_rows)
         self.u = np.zeros(self.n_rows)
         ni = K * nu
@@ -417,10 +419,26 @@ class LocalQP:
         )
         return P, A
 
+    def finite_input(self, pdiag: np.ndarray) -> bool:
+        """The data handed to OSQP is usable: P, q, A finite; bounds not NaN, l < +inf, u > -inf
+        (infinite bounds on the open side are how a row says "unbounded")."""
+        vals = self._vals[self._order]
+        return bool(
+            np.all(np.isfinite(pdiag)) and np.all(np.isfinite(self._q)) and np.all(np.isfinite(vals))
+            and not np.any(np.isnan(self.l)) and not np.any(np.isnan(self.u)) and not np.any(self.l == np.inf) and not np.any(self.u == -np.inf)
+        )
+
     def solve(self, warm: tuple[np.ndarray, np.ndarray] | None = None) -> QPResult:
-        """Update what changed, solve warm-started; solve_ms is the wall time of this call."""
+        """Update what changed, solve warm-started; solve_ms is the wall time of this call.
+
+        Non-finite data never reaches the solver: the call is refused (status
+        ``non_finite_input``, counted in `refused`), the solver keeps its last good data."""
         t0 = time.perf_counter()
         pdiag = self._p_cost + self._pen_diag
+        if not self.finite_input(pdiag):
+            self.refused += 1
+            xs, us = self.unpack(np.full(self.n, np.nan))
+            return QPResult(ok=False, status=NON_FINITE, iterations=0, solve_ms=1e3 * (time.perf_counter() - t0), x=xs, u=us)
         if self._solver is None:
             P, A = self._csc(pdiag)
             self._solver = osqp.OSQP()

@@ -29,7 +29,16 @@ from swarm.errors import ConfigError, MessageError
 from swarm.procs import InboxLoop, ShutdownFlag, Stopped, check_run_id, client_config
 from swarm.runconfig import Phases, is_mpc_setup, mpc_setup_from_dict, plan_config_from_dict
 
-__all__ = ["Clock", "AgentNode", "run_node", "build_one", "main"]
+__all__ = ["Clock", "AgentNode", "run_node", "build_one", "main", "FUTURE_SLACK", "MAX_AGE"]
+
+# Iteration-counter policy for messages that decode (DESIGN §4): a peer's counter may run at
+# most FUTURE_SLACK iterations ahead of this agent's wall-clock counter (clock skew, a faster
+# peer; MPC: one whole step ahead, it waits in _held) and at most MAX_AGE behind it (the proxy
+# delays by a few periods). Outside that window a message is dropped and counted as "future" /
+# "stale": a counter far ahead would otherwise become the link's stamp and hide every genuine
+# message after it, one far behind carries nothing the agent could use.
+FUTURE_SLACK = 2
+MAX_AGE = 32
 
 @dataclass(frozen=True)
 class Clock:
@@ -79,7 +88,9 @@ class AgentNode(InboxLoop):
         self._it_end = math.inf
         self._held: list[Message] = []
         self.states: dict[int, dict] = {}  # MPC: sim states not consumed yet, by step
+        self._state_max = -1  # MPC: newest sim step seen
         self.mpc = None
+        self.clock: Clock | None = None  # trajopt: set at start
 
     # ---- transport ------------------------------------------------------------------------
     def open(self) -> None:
@@ -167,9 +178,18 @@ class AgentNode(InboxLoop):
                 control.append(body)
             return
         if kind == "state":
-            self.states[body["step"]] = body
+            s = body["step"]
+            if s > self._state_max + FUTURE_SLACK or s < self._state_max - MAX_AGE:
+                self.rejected.add(MessageError("future" if s > self._state_max else "stale", f"sim step {s}, newest seen {self._state_max}"))
+                return
+            self._state_max = max(self._state_max, s)
+            self.states[s] = body
             return
         if self.agent is None:
+            return
+        lo, hi = self._it_window()
+        if not lo <= body.it <= hi:
+            self.rejected.add(MessageError("future" if body.it > hi else "stale", f"{body.kind} from {body.src} at it={body.it}, accepted {lo}..{hi}"))
             return
         self.received += 1
         if body.it >= self._it_end:
@@ -179,6 +199,15 @@ class AgentNode(InboxLoop):
         if t is not None and body.it >= t:
             self._last_arrival[body.round] = (recv, sent)
         self.agent.receive(body)
+
+    def _it_window(self) -> tuple[int, int]:
+        """The iteration counters this agent accepts now (see FUTURE_SLACK / MAX_AGE)."""
+        if self.mpc is not None:
+            I = self.mpc.iters_per_step
+            now = max(0, self._it_end - I)
+            return now - MAX_AGE, self._it_end - 1 + I
+        now = self.clock.counter() if self.clock is not None else 0
+        return now - MAX_AGE, max(now, 0) + FUTURE_SLACK
 
     # ---- the run ------------------------------------------------------------------------------
     def setup(self, body: dict) -> None:
@@ -341,6 +370,10 @@ class AgentNode(InboxLoop):
 
     def final(self, iterations_done: int) -> None:
         x, u = self.agent.plan()
+        rejected = self.rejected.as_dict()
+        refused = int(getattr(self.agent.qp, "refused", 0))
+        if refused:  # local solves refused at the QP boundary because their data was not finite
+            rejected["qp_non_finite"] = refused
         self.publish(
             "final",
             {
@@ -348,7 +381,7 @@ class AgentNode(InboxLoop):
                 "u": u,
                 "sent": self.sent,
                 "received": self.received,
-                "rejected": self.rejected.as_dict(),
+                "rejected": rejected,
                 "iterations": iterations_done,
                 "late": self.late,
                 "failures": int(self.agent.failures),
@@ -391,7 +424,8 @@ def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: in
             if node.mpc is not None:
                 done = node.mpc_steps(int(start["period_ns"]), phases)
             else:
-                done = node.iterate(Clock(int(start["epoch_ns"]), int(start["period_ns"]), phases), int(start["iterations"]))
+                node.clock = Clock(int(start["epoch_ns"]), int(start["period_ns"]), phases)
+                done = node.iterate(node.clock, int(start["iterations"]))
             node.final(done)
             node.publish("status", {"state": "finished", "detail": f"{done} iterations, {node.late} late"})
             try:

@@ -26,6 +26,9 @@ import zenoh
 from swarm.envelope import SIM, SUPERVISOR, RejectCounter, Shapes, Stamper, control_key, decode, metrics_key, roster_key, sim_state_key
 from swarm.errors import ConfigError, MessageError
 from swarm.procs import InboxLoop, ShutdownFlag, Stopped, check_run_id, client_config
+
+FUTURE_SLACK = 1  # a command may be for the next step at most (an agent that saw the state early)
+MAX_AGE = 32  # steps; older commands are counted as "stale" and dropped
 from swarm.runconfig import SimOptions, mpc_setup_from_dict
 
 __all__ = ["SimStepper", "SimNode", "run_sim", "main", "frame"]
@@ -281,8 +284,14 @@ class SimNode(InboxLoop):
     def _handle(self, item, control: list | None) -> None:
         kind, body = item
         if kind == "cmd":
-            self.received += 1
             i, p = int(body.src), body.payload
+            now = self.stepper.step if self.stepper is not None else 0
+            # a command is for the step being planned (or, realtime, a recent one): one far
+            # ahead would wait in self.cmds forever, one far behind is never applied
+            if not now - MAX_AGE <= p["step"] <= now + FUTURE_SLACK:
+                self.rejected.add(MessageError("future" if p["step"] > now else "stale", f"cmd of robot {i} for step {p['step']}, sim at step {now}"))
+                return
+            self.received += 1
             self.cmds.setdefault(i, {})[p["step"]] = p
             if "x" in p:
                 self.plans[i] = p["x"]

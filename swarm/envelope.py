@@ -327,14 +327,14 @@ def _decode_array(v: Any, kind: str, name: str, shapes: Shapes | None) -> np.nda
     if not isinstance(v, dict) or set(v) != {"dtype", "shape", "data"}:
         raise MessageError("schema", f"{kind}.{name} must be an array map {{dtype, shape, data}}")
     dt, shape, data = v["dtype"], v["shape"], v["data"]
-    if dt not in _ARRAY_DTYPES:
+    if not isinstance(dt, str) or dt not in _ARRAY_DTYPES:
         raise MessageError("dtype", f"{kind}.{name} dtype {dt!r} not in {sorted(_ARRAY_DTYPES)}")
     if not isinstance(shape, list) or len(shape) > 4 or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in shape):
         raise MessageError("shape", f"{kind}.{name} shape {shape!r} is not a list of <= 4 non-negative ints")
     if not isinstance(data, bytes):
         raise MessageError("schema", f"{kind}.{name} data must be bytes")
     dtype = np.dtype(dt)
-    n = int(np.prod(shape)) if shape else 1
+    n = math.prod(shape)  # exact on Python ints: np.prod overflows int64 on a hostile shape
     if len(data) != n * dtype.itemsize:
         raise MessageError("shape", f"{kind}.{name}: {len(data)} bytes for shape {shape} of {dt}")
     want = shapes.of(kind, name) if shapes is not None else None
@@ -451,14 +451,15 @@ def decode(data: bytes, *, run: str, key: str | None = None, shapes: Shapes | No
         raise MessageError("malformed", f"not msgpack: {e}") from None
     if not isinstance(raw, dict):
         raise MessageError("malformed", "envelope is not a map")
-    if raw.get("v") != VERSION:
-        raise MessageError("version", f"v={raw.get('v')!r}, this build reads v={VERSION}")
+    v = raw.get("v")
+    if type(v) is not int or v != VERSION:  # not True, not 1.0: exactly the int this build reads
+        raise MessageError("version", f"v={v!r}, this build reads v={VERSION}")
     if set(raw) != set(_HEADER):
         raise MessageError("schema", f"envelope keys {sorted(map(str, raw))}, expected {sorted(_HEADER)}")
-    if raw["run"] != run:
+    if not isinstance(raw["run"], str) or raw["run"] != run:
         raise MessageError("run", f"run {raw['run']!r}, expected {run!r}")
     kind = raw["kind"]
-    if kind not in _SCHEMAS:
+    if not isinstance(kind, str) or kind not in _SCHEMAS:
         raise MessageError("kind", f"unknown kind {kind!r}")
     for name in ("src", "dst"):
         v = raw[name]
