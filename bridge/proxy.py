@@ -44,13 +44,13 @@ class ProxyStats:
 class Proxy:
     """Decides, holds and forwards. Zenoh callbacks only enqueue; one thread publishes."""
 
-    def __init__(self, session: zenoh.Session, run: str, delay: DelayConfig, period_s: float) -> None:
+    def __init__(self, session: zenoh.Session, run: str, delay: DelayConfig, period_s: float, incarnation: int = 0) -> None:
         if not period_s > 0:
             raise ConfigError("period", period_s, "> 0 seconds")
         self.session, self.run, self.period_s = session, run, period_s
         self.model = DelayModel(delay, record=False)
         self.stats = ProxyStats()
-        self.stamper = Stamper(run, PROXY)
+        self.stamper = Stamper(run, PROXY, incarnation)
         self._in: queue.Queue = queue.Queue()
         self._heap: list[tuple[float, int, str, bytes]] = []
         self._pubs: dict[str, zenoh.Publisher] = {}
@@ -138,10 +138,10 @@ class Proxy:
         self._pubs.clear()
 
 
-def run_proxy(connect: str, run: str, delay: DelayConfig, period_s: float, parent_pid: int | None = None, stop: ShutdownFlag | None = None) -> ProxyStats:
+def run_proxy(connect: str, run: str, delay: DelayConfig, period_s: float, parent_pid: int | None = None, stop: ShutdownFlag | None = None, incarnation: int = 0) -> ProxyStats:
     stop = stop or ShutdownFlag()
     with zenoh.open(client_config(connect)) as session:
-        proxy = Proxy(session, run, delay, period_s)
+        proxy = Proxy(session, run, delay, period_s, incarnation)
         proxy.start()
         token = session.liveliness().declare_token(roster_key(run, PROXY))
         last_stats = time.monotonic()
@@ -168,11 +168,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--period-ms", type=float, required=True)
     ap.add_argument("--parent-pid", type=int, default=None)
+    ap.add_argument("--incarnation", type=int, default=0, help="restarts before this one (swarm up restarts a dead proxy)")
     a = ap.parse_args(argv)
     zenoh.init_log_from_env_or("error")
     try:
         delay = DelayConfig(a.delay_prob, a.max_delay, a.drop_prob, a.seed)
-        stats = run_proxy(a.connect, check_run_id(a.run), delay, a.period_ms / 1e3, a.parent_pid)
+        if a.incarnation < 0:
+            raise ConfigError("incarnation", a.incarnation, ">= 0")
+        stats = run_proxy(a.connect, check_run_id(a.run), delay, a.period_ms / 1e3, a.parent_pid, incarnation=a.incarnation)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -268,11 +268,14 @@ def to_message(env: Envelope) -> Message:
 
 
 class Stamper:
-    """Stamps the messages of one sender: run id, source, a monotonically increasing seq."""
+    """Stamps the messages of one sender: run id, source, a monotonically increasing seq.
 
-    def __init__(self, run: str, src: int | str) -> None:
+    A sender restarted mid-run passes its incarnation k: its seqs are k << 32 | 1, 2, ...,
+    so the recorder's gap count (swarm/recorder/seqs.py) tells the incarnations apart."""
+
+    def __init__(self, run: str, src: int | str, incarnation: int = 0) -> None:
         self.run, self.src = run, src
-        self.seq = 0
+        self.seq = int(incarnation) << 32
         self._lock = threading.Lock()
 
     def _next(self) -> int:

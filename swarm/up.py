@@ -30,6 +30,8 @@ from swarm.metrics import staleness_stats
 from swarm.plan import PlanConfig, to_jsonable, write_outputs
 from swarm.procs import ShutdownFlag, check_endpoint, check_run_id, router_config
 from swarm.recorder.reader import channel_counts, summary_counts
+from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
+from swarm.recorder.summary import merge_proxy_stats
 from swarm.runconfig import Phases, SimOptions, mpc_setup_to_dict, plan_config_to_dict
 
 __all__ = ["UpConfig", "UpResult", "Supervisor", "run_up", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "EXIT_INTERRUPTED"]
@@ -101,6 +103,11 @@ class _Child:
     proc: subprocess.Popen
     log: Path
     expected_exit: bool = False
+    module: str = ""
+    args: list[str] = field(default_factory=list)
+
+
+MAX_RESTARTS = 3  # of the proxy in one run; a proxy that keeps dying is a tree failure
 
 
 def _describe_exit(code: int) -> str:
@@ -139,7 +146,9 @@ class Supervisor:
         self.status: dict[str, str] = {}
         self.metrics: dict[int, dict[int, dict]] = defaultdict(dict)  # agent -> t -> payload
         self.finals: dict[int, dict] = {}
-        self.proxy_stats: dict = {}
+        self.proxy_stats: dict = {}  # merged over the proxy's incarnations
+        self.proxy_stats_by_inc: dict[int, dict] = {}
+        self.restarts: dict[str, int] = {}
         self.decisions = 0
         self.dropped_decisions = 0
         self.rejected: dict[str, int] = defaultdict(int)
@@ -194,9 +203,9 @@ class Supervisor:
         self.session.put(control_key(self.cfg.run), self.stamper.make("control", "all", -1, {"cmd": cmd, **payload}), congestion_control=zenoh.CongestionControl.BLOCK)
 
     # ---- children -------------------------------------------------------------------------------
-    def spawn(self, role: str, module: str, args: list[str]) -> _Child:
+    def spawn(self, role: str, module: str, args: list[str], log_name: str | None = None) -> _Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        log = self.log_dir / f"{role}.log"
+        log = self.log_dir / f"{log_name or role}.log"
         env = dict(os.environ)
         # one BLAS thread per process: N agents already share the cores, and idle OpenBLAS
         # workers spin-wait, which costs the solves several times their CPU time
@@ -206,17 +215,31 @@ class Supervisor:
         cmd = [sys.executable, "-m", module, "--connect", self.cfg.connect, "--run", self.cfg.run, "--parent-pid", str(os.getpid()), *args]
         with open(log, "wb") as fh:
             proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, cwd=str(REPO_ROOT))
-        c = _Child(role, proc, log)
+        c = _Child(role, proc, log, module=module, args=list(args))
         self.children[role] = c
         return c
 
     def _check_children(self) -> None:
-        for c in self.children.values():
+        for c in list(self.children.values()):
             rc = c.proc.poll()
             if rc is not None and not c.expected_exit:
                 why = _describe_exit(rc)
                 tail = _tail(c.log)
+                if c.role == PROXY and self.restarts.get(PROXY, 0) < MAX_RESTARTS:
+                    self._restart_proxy(c, why)
+                    continue
                 raise TreeFailure(f"{c.role} (pid {c.proc.pid}) {why}" + (f": {tail}" if tail and rc > 0 else ""))
+
+    def _restart_proxy(self, c: _Child, why: str) -> None:
+        """A dead proxy is replaced, not fatal: agents keep iterating on stale data meanwhile. The
+        messages it held or that were sent while it was down are lost; the recording counts them
+        (messages.unforwarded_by_proxy). The new one stamps a new incarnation (seq upper bits)
+        and, with the same seed, takes the same delay decisions per message."""
+        k = self.restarts.get(PROXY, 0) + 1
+        self.restarts[PROXY] = k
+        args = [a for i, a in enumerate(c.args) if a != "--incarnation" and (i == 0 or c.args[i - 1] != "--incarnation")]
+        n = self.spawn(PROXY, c.module, [*args, "--incarnation", str(k)], log_name=f"{PROXY}.{k}")
+        self.say(f"restarted proxy: pid {c.proc.pid} {why}; new pid {n.proc.pid} (restart {k})")
 
     def pump(self, timeout_s: float) -> None:
         """Handle events for up to `timeout_s`; raises on child death, agent error or a signal."""
@@ -283,7 +306,8 @@ class Supervisor:
             elif env.kind == "final":
                 self.finals[int(who)] = env.payload
             elif env.kind == "proxy_stats":
-                self.proxy_stats = env.payload
+                self.proxy_stats_by_inc[env.seq >> INCARNATION_SHIFT] = env.payload
+                self.proxy_stats = merge_proxy_stats(self.proxy_stats_by_inc)
             elif env.kind == "sim_final":
                 self.sim_final = env.payload
 
@@ -413,7 +437,7 @@ class Supervisor:
             return self._run_mpc_phases()
         cfg, plan = self.cfg, self.cfg.plan
         pd = plan.delay
-        self.spawn(RECORDER, "swarm.recorder.node", ["--out", str(cfg.out / "run.mcap")])
+        self._spawn_recorder()
         self.spawn(
             PROXY,
             "bridge.proxy",
@@ -454,6 +478,12 @@ class Supervisor:
                 raise TreeFailure(f"no final plan from agents {missing} {max(10.0, 5 * cfg.period_s):.0f} s after the last iteration")
         return EXIT_OK, ""
 
+    def _spawn_recorder(self) -> None:
+        # the recorder first: every other process's first message (seq 1) must reach the recording,
+        # or the seq tally would count it as lost
+        self.spawn(RECORDER, "swarm.recorder.node", ["--out", str(self.cfg.out / "run.mcap")])
+        self.wait_until(lambda: RECORDER in self.roster, 30.0, "the recorder")
+
     def _spawn_agents(self) -> list[int]:
         cfg = self.cfg
         for i in range(cfg.agents):
@@ -472,7 +502,7 @@ class Supervisor:
         cfg = self.cfg
         pd = cfg.mpc.delay
         self.session.declare_subscriber(sim_state_key(cfg.run), self._on_state)
-        self.spawn(RECORDER, "swarm.recorder.node", ["--out", str(cfg.out / "run.mcap")])
+        self._spawn_recorder()
         self.spawn(
             PROXY,
             "bridge.proxy",
@@ -622,7 +652,9 @@ class Supervisor:
                 "recorded": int(sum(n for k, n in counts.items() if k.startswith(f"swarm/{cfg.run}/out/"))),
                 "recorded_total": int(sum(counts.values())),
                 "decisions": self.decisions,
+                "seq": seq_report(mcap, cfg.run) if mcap.exists() else {},
             },
+            "restarts": dict(self.restarts),
             "iterations_reported": {str(i): len(m) for i, m in sorted(self.metrics.items())},
             "pids": {r: c.proc.pid for r, c in self.children.items()} | {"supervisor": os.getpid()},
         }
@@ -646,7 +678,7 @@ class Supervisor:
         log = MpcLog(
             mpc=self.mpc, sim=self.cfg.sim, n=self.n, run=self.cfg.run, deploy=self.deploy_facts(),
             metrics=self.metrics, finals=self.finals, proxy_stats=self.proxy_stats, decisions=self.decisions,
-            sim_final=self.sim_final, counts=Counter(counts),
+            dropped_decisions=self.dropped_decisions, sim_final=self.sim_final, counts=Counter(counts), seq=seq_report(mcap, self.cfg.run),
         )
         return mpc_summary(log)
 
@@ -681,6 +713,7 @@ class Supervisor:
             "wait_for": cfg.n_expected,
             "pids": {r: c.proc.pid for r, c in self.children.items()} | {"supervisor": os.getpid()},
             "wall_s": self.wall_s if self.wall_s is not None else time.monotonic() - self.t_start,
+            "restarts": dict(self.restarts),
         }
 
     def write_outputs(self) -> tuple[dict, list[Path]]:
@@ -689,7 +722,7 @@ class Supervisor:
 
         mcap = self.cfg.out / "run.mcap"
         counts = summary_counts(mcap) or channel_counts(mcap)
-        log = RunLog(self.plan, self.deploy_facts(), dict(self.metrics), self.finals, self.proxy_stats, self.decisions, self.dropped_decisions, counts)
+        log = RunLog(self.plan, self.deploy_facts(), dict(self.metrics), self.finals, self.proxy_stats, self.decisions, self.dropped_decisions, counts, seq=seq_report(mcap, self.cfg.run))
         result = deployed_summary(log)
         sp, tp = write_outputs(self.cfg.out, result)
         return result.summary, [mcap, sp, tp]

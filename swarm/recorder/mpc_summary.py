@@ -34,11 +34,13 @@ class MpcLog:
     finals: dict[int, dict] = field(default_factory=dict)
     proxy_stats: dict = field(default_factory=dict)
     decisions: int = 0
+    dropped_decisions: int = 0
     sim_final: dict | None = None
     states: list[tuple[int, dict]] = field(default_factory=list)  # (log ns, sim/state payload) in log order
     cmds: list[tuple[int, int, dict]] = field(default_factory=list)  # (log ns, robot, cmd payload)
     counts: Counter = field(default_factory=Counter)  # recorded messages per raw topic (whole file)
     skipped: Counter = field(default_factory=Counter)  # messages not used, by reason (bad / hostile ones)
+    seq: dict = field(default_factory=dict)  # swarm.recorder.seqs.seq_report of the recording
     start_ns: int = 0
     end_ns: int = 0
 
@@ -90,6 +92,8 @@ def mpclog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
     from swarm.envelope import PROXY, SIM, decode
     from swarm.errors import ConfigError, MessageError
     from swarm.recorder.reader import open_recording
+    from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
+    from swarm.recorder.summary import merge_proxy_stats
     from swarm.runconfig import mpc_setup_from_dict
 
     rec = open_recording(path)
@@ -111,6 +115,7 @@ def mpclog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
     lo = start_ns if start_ns is not None else -1
     hi = end_ns if end_ns is not None else 1 << 63
     topics = [c.topic for c in rec.channels if c.fmt == "envelope" and _wanted(c.topic.split("/"))]
+    proxy_by_inc: dict[int, dict] = {}
     for m in rec.messages(topics=topics):
         parts = m.topic.split("/")
         try:
@@ -129,6 +134,7 @@ def mpclog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
                     log.deploy.update(p["deploy"])
             elif k == "decision":
                 log.decisions += 1
+                log.dropped_decisions += int(p["dropped"])
             elif k == "state" and parts[2] == "sim":
                 if env.src != SIM or p["x"].ndim != 2 or p["x"].shape[0] != n:
                     raise ValueError(f"state x of shape {p['x'].shape}, {n} robots")
@@ -147,7 +153,7 @@ def mpclog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
             elif k == "final":
                 log.finals[int(env.src)] = p
             elif k == "proxy_stats" and env.src == PROXY:
-                log.proxy_stats = p
+                proxy_by_inc[env.seq >> INCARNATION_SHIFT] = p
             elif k == "sim_final" and env.src == SIM:
                 m_ = p["metrics"]
                 if not isinstance(m_.get("steps"), int) or not isinstance(m_.get("config"), dict):
@@ -157,6 +163,8 @@ def mpclog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
             log.skipped[f"bad_{k}"] += 1  # decodes, but does not make sense for this run
             continue
     log.start_ns, log.end_ns = max(lo, rec.start_ns), min(hi, rec.end_ns)
+    log.proxy_stats = merge_proxy_stats(proxy_by_inc)
+    log.seq = seq_report(path, run)
     return log
 
 
@@ -169,6 +177,7 @@ def mpc_summary(log: MpcLog) -> dict:
     """summary.json of a completed MPC run: the sim's verdict and metrics, the agents' residuals,
     staleness and message counts, exactly as the supervisor writes it."""
     from swarm.plan import to_jsonable
+    from swarm.recorder.summary import rejections, unforwarded
 
     fin = log.sim_final
     if fin is None:
@@ -190,10 +199,7 @@ def mpc_summary(log: MpcLog) -> dict:
     rec = lambda sec: int(sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/{sec}")))  # noqa: E731
     finals = log.finals
     ps = log.proxy_stats
-    rejected = dict(fin.get("rejected", {}))
-    for f in finals.values():
-        for k, v in f["rejected"].items():
-            rejected[k] = rejected.get(k, 0) + v
+    rej = rejections(finals, ps, dict(fin.get("rejected", {})), log.seq)
     solve = [v for p in allm for v in p["solve_ms"]]
     m = dict(fin["metrics"])
     sim_t = m.pop("timings", {})
@@ -211,8 +217,9 @@ def mpc_summary(log: MpcLog) -> dict:
             "sent": int(sum(f["sent"] for f in finals.values())),
             "received": int(sum(f["received"] for f in finals.values())),
             "dropped_by_proxy": int(ps.get("dropped", 0)),
-            "rejected": int(sum(rejected.values())),
-            "rejected_by_reason": rejected,
+            **rej,
+            "unforwarded_by_proxy": unforwarded(counts, run, log.dropped_decisions),
+            "seq": log.seq,
             "recorded": rec("out/"),
             "recorded_total": int(sum(c for k, c in counts.items() if k.startswith("swarm/"))),
             "commands_received_by_sim": sm.get("received_cmds"),
@@ -231,6 +238,7 @@ def mpc_summary(log: MpcLog) -> dict:
         },
         "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "phases", "agents_local", "wait_for", "pids", "wall_s")},
         "pids": dict(d.get("pids") or {}),
+        "restarts": dict(d.get("restarts") or {}),
     }
     summary["config"] = {**summary["config"], "sim": to_jsonable(log.sim), "deploy": {"run": run, "period_ms": d.get("period_ms"), "phases": d.get("phases")}}
     return to_jsonable(summary)

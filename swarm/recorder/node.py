@@ -24,6 +24,7 @@ from swarm.envelope import RECORDER, SUPERVISOR, control_key, decode, roster_key
 from swarm.errors import MessageError
 from swarm.foxglove import SceneBuilder
 from swarm.procs import ShutdownFlag, check_run_id, client_config, parent_alive
+from swarm.recorder.seqs import TALLY_METADATA, SeqTally
 from swarm.recorder.writer import McapRecorder
 
 __all__ = ["run_recorder", "main"]
@@ -40,9 +41,13 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
     backlog = 0
     viz_errors: list[str] = []
 
+    tally = SeqTally(run)
+
     def write(item) -> None:
         key, data, t, fmt = item
         rec.add(key, data, t, fmt=fmt)
+        if fmt == "envelope":
+            tally.add(key, data)  # every publisher's seq numbers: the gaps are lost messages
         if scene is not None:
             try:
                 viz = scene.feed(key, data, t, fmt)
@@ -110,6 +115,7 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
             if scene is not None:
                 for v in scene.flush(time.time_ns()):
                     rec.add_viz(v.topic, v.encoding, v.schema_name, v.schema_encoding, v.schema_data, v.data, v.log_time)
+            rec.add_metadata(TALLY_METADATA, {"tally": tally.to_json()})
             rec.finish()
             stats = {
                 "recorded": rec.count,
@@ -124,6 +130,7 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
                 "max_backlog": backlog,  # most samples waiting in the queue at once
                 "cpu_s": time.process_time() - cpu0,
                 "finish_seen": finish_seen.is_set(),
+                "seq": tally.report(),
             }
     return stats
 

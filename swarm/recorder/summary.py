@@ -15,7 +15,7 @@ import numpy as np
 from swarm.errors import RecordingError
 from swarm.metrics import evaluate_trajectories, staleness_stats
 
-__all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "raw_counts"]
+__all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "raw_counts", "merge_proxy_stats", "rejections", "unforwarded"]
 
 
 @dataclass
@@ -36,6 +36,7 @@ class RunLog:
     start_ns: int = 0
     end_ns: int = 0
     skipped: int = 0  # messages that decode but make no sense for the run (counted, not used)
+    seq: dict = field(default_factory=dict)  # swarm.recorder.seqs.seq_report of the recording
 
     @property
     def n(self) -> int:
@@ -45,6 +46,45 @@ class RunLog:
 def raw_counts(counts: Counter | dict) -> Counter:
     """Only the recorded Zenoh traffic (swarm/...), not the visualisation channels derived from it."""
     return Counter({k: v for k, v in counts.items() if k.startswith("swarm/")})
+
+
+def merge_proxy_stats(by_incarnation: dict[int, dict]) -> dict:
+    """The proxy's counts over all its incarnations (swarm up restarts a dead proxy; each one
+    counts from zero and is told apart by its seq's upper bits)."""
+    if not by_incarnation:
+        return {}
+    out: dict = {k: 0 for k in ("received", "forwarded", "dropped", "delayed")}
+    rej: Counter = Counter()
+    for _, p in sorted(by_incarnation.items()):
+        for k in out:
+            out[k] += int(p.get(k, 0))
+        rej.update(p.get("rejected", {}))
+    out["rejected"] = dict(sorted(rej.items()))
+    out["incarnations"] = len(by_incarnation)
+    return out
+
+
+def rejections(finals: dict[int, dict], proxy_stats: dict, sim_rejected: dict | None, seq: dict) -> dict:
+    """Every process's dropped messages by reason: agents (their finals), the proxy, the sim, and
+    the recorder (what it recorded but could not decode: the seq tally's undecodable)."""
+    by: dict[str, dict] = {f"agent-{i}": dict(sorted(f["rejected"].items())) for i, f in sorted(finals.items())}
+    by["proxy"] = dict(sorted(proxy_stats.get("rejected", {}).items()))
+    if sim_rejected is not None:
+        by["sim"] = dict(sorted(sim_rejected.items()))
+    by["recorder"] = dict(seq.get("undecodable_by_reason", {}))
+    total: Counter = Counter()
+    for who, d in by.items():
+        if who != "recorder":  # the recorder keeps what it cannot decode; the receivers dropped it
+            total.update(d)
+    return {"rejected": int(sum(total.values())), "rejected_by_reason": dict(sorted(total.items())), "rejected_by_process": by}
+
+
+def unforwarded(counts: Counter | dict, run: str, dropped_decisions: int) -> int:
+    """Agent messages the proxy neither dropped by decision nor forwarded: held at the stop, or
+    lost with a dead proxy (sent while it was down, or held in it when it died)."""
+    out = sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/out/"))
+    got = sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/in/"))
+    return int(out - dropped_decisions - got)
 
 
 def deployed_summary(log: RunLog):
@@ -95,7 +135,9 @@ def deployed_summary(log: RunLog):
             "dropped_by_proxy": ps.get("dropped", log.dropped_decisions),
             "delayed_by_proxy": ps.get("delayed"),
             "forwarded_by_proxy": ps.get("forwarded"),
-            "rejected": sum(sum(f["rejected"].values()) for f in log.finals.values()) + sum(ps.get("rejected", {}).values()),
+            **rejections(log.finals, ps, None, log.seq),
+            "unforwarded_by_proxy": unforwarded(counts, run, log.dropped_decisions),
+            "seq": log.seq,
             "recorded": sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/out/")),
             "recorded_in": sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/in/")),
             "recorded_total": int(sum(counts.values())),
@@ -115,6 +157,7 @@ def deployed_summary(log: RunLog):
             "iterations_per_agent": [log.finals[i]["iterations"] for i in range(n)],
         },
         "pids": dict(d.get("pids") or {}),
+        "restarts": dict(d.get("restarts") or {}),
     }
     return PlanResult(to_jsonable(summary), x, u, problem)
 
@@ -127,6 +170,7 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
     from swarm.envelope import PROXY, SUPERVISOR, decode
     from swarm.errors import ConfigError, MessageError
     from swarm.recorder.reader import open_recording
+    from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
     from swarm.runconfig import is_mpc_setup
 
     rec = open_recording(path)
@@ -135,7 +179,7 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
     deploy: dict = {"run": run, "listen": rec.metadata.get("connect")}
     log_metrics: dict[int, dict[int, dict]] = {}
     finals: dict[int, dict] = {}
-    proxy_stats: dict = {}
+    proxy_by_inc: dict[int, dict] = {}
     decisions = dropped = 0
     counts: Counter = Counter()
     states: dict[int, list] = {}
@@ -168,13 +212,14 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
             skipped += 1  # decodes, but makes no sense for this run (a hostile or buggy sender): skipped, never a crash
             continue
         if k == "proxy_stats" and env.src == PROXY:
-            proxy_stats = env.payload
+            proxy_by_inc[env.seq >> INCARNATION_SHIFT] = env.payload
         elif k == "decision":
             decisions += 1
             dropped += int(env.payload["dropped"])
     if plan is None:
         raise RecordingError(f"{path}: no setup message from {SUPERVISOR!r} in the recording, so no run configuration")
-    return RunLog(plan, deploy, log_metrics, finals, proxy_stats, decisions, dropped, counts, states, plans, max(lo, rec.start_ns), min(hi, rec.end_ns), skipped)
+    seq = seq_report(path, run)
+    return RunLog(plan, deploy, log_metrics, finals, merge_proxy_stats(proxy_by_inc), decisions, dropped, counts, states, plans, max(lo, rec.start_ns), min(hi, rec.end_ns), skipped, seq)
 
 
 def _apply(env, parts: list[str], log_time: int, plan, deploy: dict, log_metrics: dict, finals: dict, states: dict, plans: dict):

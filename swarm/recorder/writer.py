@@ -77,6 +77,10 @@ class McapRecorder:
         self.viz_bytes += len(data)
         self._w.add_message(cid, log_time=log_time_ns, data=data, publish_time=log_time_ns, sequence=self.viz_count)
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        if not self._closed:
+            self._w.add_metadata(name, data)
+
     def flush(self) -> None:
         if not self._closed:
             self._w.flush()
