@@ -69,7 +69,8 @@ class Proxy:
     def _on_control(self, sample: zenoh.Sample) -> None:
         try:
             env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr))
-        except MessageError:
+        except MessageError as e:
+            self.stats.rejected.add(e)
             return
         if env.src == SUPERVISOR and env.payload.get("cmd") in ("stop", "finish"):
             self.stop_seen.set()

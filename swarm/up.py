@@ -233,7 +233,7 @@ class Supervisor:
     def _restart_proxy(self, c: _Child, why: str) -> None:
         """A dead proxy is replaced, not fatal: agents keep iterating on stale data meanwhile. The
         messages it held or that were sent while it was down are lost; the recording counts them
-        (messages.unforwarded_by_proxy). The new one stamps a new incarnation (seq upper bits)
+        (messages.not_delivered, and the seq gaps of a restarted recorder). The new one stamps a new incarnation (seq upper bits)
         and, with the same seed, takes the same delay decisions per message."""
         k = self.restarts.get(PROXY, 0) + 1
         self.restarts[PROXY] = k
@@ -714,6 +714,7 @@ class Supervisor:
             "pids": {r: c.proc.pid for r, c in self.children.items()} | {"supervisor": os.getpid()},
             "wall_s": self.wall_s if self.wall_s is not None else time.monotonic() - self.t_start,
             "restarts": dict(self.restarts),
+            "rejected": dict(sorted(self.rejected.items())),  # what this supervisor dropped (metrics, decisions, states)
         }
 
     def write_outputs(self) -> tuple[dict, list[Path]]:

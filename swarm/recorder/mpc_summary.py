@@ -177,7 +177,7 @@ def mpc_summary(log: MpcLog) -> dict:
     """summary.json of a completed MPC run: the sim's verdict and metrics, the agents' residuals,
     staleness and message counts, exactly as the supervisor writes it."""
     from swarm.plan import to_jsonable
-    from swarm.recorder.summary import rejections, unforwarded
+    from swarm.recorder.summary import not_delivered, rejections
 
     fin = log.sim_final
     if fin is None:
@@ -199,7 +199,7 @@ def mpc_summary(log: MpcLog) -> dict:
     rec = lambda sec: int(sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/{sec}")))  # noqa: E731
     finals = log.finals
     ps = log.proxy_stats
-    rej = rejections(finals, ps, dict(fin.get("rejected", {})), log.seq)
+    rej = rejections(finals, ps, dict(fin.get("rejected", {})), log.seq, log.deploy.get("rejected"))
     solve = [v for p in allm for v in p["solve_ms"]]
     m = dict(fin["metrics"])
     sim_t = m.pop("timings", {})
@@ -218,7 +218,7 @@ def mpc_summary(log: MpcLog) -> dict:
             "received": int(sum(f["received"] for f in finals.values())),
             "dropped_by_proxy": int(ps.get("dropped", 0)),
             **rej,
-            "unforwarded_by_proxy": unforwarded(counts, run, log.dropped_decisions),
+            "not_delivered": not_delivered(finals, log.dropped_decisions),
             "seq": log.seq,
             "recorded": rec("out/"),
             "recorded_total": int(sum(c for k, c in counts.items() if k.startswith("swarm/"))),

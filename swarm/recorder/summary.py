@@ -15,7 +15,7 @@ import numpy as np
 from swarm.errors import RecordingError
 from swarm.metrics import evaluate_trajectories, staleness_stats
 
-__all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "raw_counts", "merge_proxy_stats", "rejections", "unforwarded"]
+__all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "raw_counts", "merge_proxy_stats", "rejections", "not_delivered"]
 
 
 @dataclass
@@ -64,13 +64,14 @@ def merge_proxy_stats(by_incarnation: dict[int, dict]) -> dict:
     return out
 
 
-def rejections(finals: dict[int, dict], proxy_stats: dict, sim_rejected: dict | None, seq: dict) -> dict:
+def rejections(finals: dict[int, dict], proxy_stats: dict, sim_rejected: dict | None, seq: dict, supervisor: dict | None = None) -> dict:
     """Every process's dropped messages by reason: agents (their finals), the proxy, the sim, and
     the recorder (what it recorded but could not decode: the seq tally's undecodable)."""
     by: dict[str, dict] = {f"agent-{i}": dict(sorted(f["rejected"].items())) for i, f in sorted(finals.items())}
     by["proxy"] = dict(sorted(proxy_stats.get("rejected", {}).items()))
     if sim_rejected is not None:
         by["sim"] = dict(sorted(sim_rejected.items()))
+    by["up"] = dict(sorted((supervisor or {}).items()))
     by["recorder"] = dict(seq.get("undecodable_by_reason", {}))
     total: Counter = Counter()
     for who, d in by.items():
@@ -79,12 +80,11 @@ def rejections(finals: dict[int, dict], proxy_stats: dict, sim_rejected: dict | 
     return {"rejected": int(sum(total.values())), "rejected_by_reason": dict(sorted(total.items())), "rejected_by_process": by}
 
 
-def unforwarded(counts: Counter | dict, run: str, dropped_decisions: int) -> int:
-    """Agent messages the proxy neither dropped by decision nor forwarded: held at the stop, or
-    lost with a dead proxy (sent while it was down, or held in it when it died)."""
-    out = sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/out/"))
-    got = sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/in/"))
-    return int(out - dropped_decisions - got)
+def not_delivered(finals: dict[int, dict], dropped_decisions: int) -> int:
+    """Agent messages sent but neither dropped by the delay model nor taken in by their receiver:
+    in flight when the run ended, or lost with a dead proxy (sent while it was down, or held in
+    it when it died). Hostile messages count in neither `sent` nor `received`."""
+    return int(sum(f["sent"] for f in finals.values()) - sum(f["received"] for f in finals.values()) - dropped_decisions)
 
 
 def deployed_summary(log: RunLog):
@@ -135,8 +135,8 @@ def deployed_summary(log: RunLog):
             "dropped_by_proxy": ps.get("dropped", log.dropped_decisions),
             "delayed_by_proxy": ps.get("delayed"),
             "forwarded_by_proxy": ps.get("forwarded"),
-            **rejections(log.finals, ps, None, log.seq),
-            "unforwarded_by_proxy": unforwarded(counts, run, log.dropped_decisions),
+            **rejections(log.finals, ps, None, log.seq, d.get("rejected")),
+            "not_delivered": not_delivered(log.finals, log.dropped_decisions),
             "seq": log.seq,
             "recorded": sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/out/")),
             "recorded_in": sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/in/")),

@@ -1,0 +1,212 @@
+"""Hostile input on a running `swarm up`: an attacker Zenoh session publishes bad messages of every
+class on the real keys of the agents (in/, control, sim/state), the proxy (out/), the sim (cmd/) and
+the supervisor (metrics/, decision/); everything also reaches the recorder. Each message is dropped
+with the reason this file predicts, counted in summary.json per process; no process crashes, no
+solve is refused for non-finite data, and the run's result equals the in-process engine's.
+
+Both runs are at zero delay, lock-step, with periods long enough that no deadline is missed on a
+loaded machine (a missed deadline would change the result without any attack).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+from collections import Counter, defaultdict
+
+import msgpack
+import numpy as np
+import zenoh
+
+from agent.messages import CopyMsg
+from swarm.envelope import MAX_BYTES, Stamper, decode, encode, in_key, out_key
+from swarm.errors import MessageError
+from swarm.plan import run_plan
+from swarm.procs import client_config
+from swarm.recorder import iter_recording
+from swarm.runconfig import plan_config_from_dict
+from tests.deploy_util import Proc, free_port, wait_for
+
+
+class Attack:
+    """The hostile messages, each with the process(es) that must drop it and the reason."""
+
+    def __init__(self, run: str, seed: int) -> None:
+        self.run = run
+        self.rng = np.random.default_rng(seed)
+        self.msgs: list[tuple[str, bytes]] = []
+        self.expect: dict[str, Counter] = defaultdict(Counter)  # process -> reason -> count
+        self.sent: Counter = Counter()  # class -> count
+
+    def add(self, cls: str, key: str, data: bytes, **who: str) -> None:
+        self.msgs.append((key, data))
+        self.sent[cls] += 1
+        for proc, reason in who.items():
+            self.expect[proc.replace("_", "-")][reason] += 1
+
+    def garbage(self) -> bytes:
+        # 0xc1 is the one byte msgpack never uses: not msgpack, whatever follows
+        return b"\xc1" + self.rng.bytes(int(self.rng.integers(0, 200)))
+
+    def publish(self, session: zenoh.Session) -> None:
+        pubs: dict[str, zenoh.Publisher] = {}
+        for key, data in self.msgs:
+            p = pubs.get(key) or pubs.setdefault(key, session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK))
+            p.put(data)
+
+
+def _env(data: bytes) -> dict:
+    return msgpack.unpackb(data, raw=False)
+
+
+def _pack(env: dict) -> bytes:
+    return msgpack.packb(env, use_bin_type=True)
+
+
+def _arr(a: np.ndarray, dtype: str = "<f8") -> dict:
+    a = np.ascontiguousarray(a, dtype=dtype)
+    return {"dtype": dtype, "shape": list(a.shape), "data": a.tobytes()}
+
+
+def copy_variants(run: str, src: int, dst: int, K: int, rng) -> dict[str, tuple[bytes, str]]:
+    """One copy message src -> dst broken in each way, with the reason a receiver that pins the
+    shapes gives; `future` and `shape` decode without shapes (the proxy passes them on)."""
+    st = Stamper(run, src)  # seq 1: a forged message duplicates the real sender's first seq
+    good = CopyMsg(src, dst, 1, rng.normal(size=(K + 1, 4)), rng.normal(size=(K, 2)), rng.normal(size=(K + 1, 4)), rng.normal(size=(K, 2)), 0.1, 0.001)
+    base = _env(st.message(good))
+
+    def mod(f) -> bytes:
+        e = _env(_pack(base))
+        f(e)
+        return _pack(e)
+
+    nan_x = base["payload"]["x"] | {"data": np.where(np.arange((K + 1) * 4) == 5, np.nan, 0.0).tobytes()}
+    return {
+        "wrong version": (mod(lambda e: e.update(v=2)), "version"),
+        "missing field": (mod(lambda e: e["payload"].pop("lam")), "schema"),
+        "missing header": (mod(lambda e: e.pop("seq")), "schema"),
+        "wrong dtype": (mod(lambda e: e["payload"].update(x=_arr(np.zeros((K + 1, 4)), "<i8"))), "dtype"),
+        "wrong type": (mod(lambda e: e["payload"].update(rho="0.1")), "schema"),
+        "NaN array": (mod(lambda e: e["payload"].update(x=nan_x)), "non_finite"),
+        "Inf scalar": (mod(lambda e: e["payload"].update(rho=float("inf"))), "non_finite"),
+        "huge array": (mod(lambda e: e["payload"].update(x=_arr(np.zeros((MAX_BYTES // 8 + 64, 1))))), "too_large"),
+        "spoofed src": (mod(lambda e: e.update(src=dst + 1 if dst + 1 != src else dst + 2)), "key"),
+        "wrong run": (mod(lambda e: e.update(run=run + "x")), "run"),
+        "kind not of the round": (encode("consensus", run, src, dst, 1, 1, {"z": good.x, "w": good.u}), "key"),
+        "wrong shape": (mod(lambda e: e["payload"].update(x=_arr(np.zeros((K - 2, 4))))), "shape"),
+        "future it": (mod(lambda e: e.update(it=10**6)), "future"),
+    }
+
+
+def control_attacks(a: Attack, run: str, receivers: list[str]) -> None:
+    key = f"swarm/{run}/control"
+    up = Stamper(run, "up")
+    wrong_run = Stamper(run + "x", "up").make("control", "all", -1, {"cmd": "stop", "reason": "attack"})
+    spoofed = Stamper(run, 1).make("control", "all", -1, {"cmd": "stop", "reason": "attack"})  # a stop from an agent, not the supervisor
+    old = _env(up.make("control", "all", -1, {"cmd": "stop"}))
+    old["v"] = 0
+    for _ in range(5):
+        a.add("not msgpack", key, a.garbage(), **{r: "malformed" for r in receivers})
+    for _ in range(3):
+        a.add("wrong run", key, wrong_run, **{r: "run" for r in receivers})
+        a.add("spoofed src", key, spoofed, **{r: "key" for r in receivers})
+        a.add("wrong version", key, _pack(old), **{r: "version" for r in receivers})
+
+
+def agent_and_proxy_attacks(a: Attack, run: str, K: int) -> None:
+    """To agent 0 directly (in/0/1/lg) and through the proxy (out/1/0/lg)."""
+    for _ in range(20):
+        a.add("not msgpack", in_key(run, 0, 1, "lg"), a.garbage(), agent_0="malformed")
+        a.add("not msgpack", out_key(run, 1, 0, "lg"), a.garbage(), proxy="malformed", recorder="malformed")
+    for cls, (data, reason) in copy_variants(run, 1, 0, K, a.rng).items():
+        for _ in range(3):
+            a.add(cls, in_key(run, 0, 1, "lg"), data, agent_0=reason)
+            if reason in ("shape", "future"):  # valid without pinned shapes: the proxy forwards, the agent drops
+                a.add(cls, out_key(run, 1, 0, "lg"), data, agent_0=reason)
+            else:
+                a.add(cls, out_key(run, 1, 0, "lg"), data, proxy=reason, recorder=reason)
+
+
+def _up(tmp_path, run: str, *args: str) -> tuple[Proc, str, str]:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / run
+    return Proc(["-m", "swarm.cli", "up", "--listen", ep, "--run", run, "--out", str(out), *args]), ep, str(out)
+
+
+def _attack_when(ep: str, run: str, p: Proc, ready_key: str, ready, attack: Attack) -> None:
+    """Connect to the run's router, wait until `ready(envelope)` on `ready_key`, publish everything."""
+    seen = threading.Event()
+
+    def on(sample) -> None:
+        try:
+            env = decode(sample.payload.to_bytes(), run=run, key=str(sample.key_expr))
+        except MessageError:
+            return
+        if ready(env):
+            seen.set()
+
+    p.wait_line("pids:", 60)  # the router is listening
+    with zenoh.open(client_config(ep)) as s:
+        sub = s.declare_subscriber(ready_key, on)
+        wait_for(seen.is_set, 60, f"the run to reach the attack point ({ready_key})")
+        attack.publish(s)
+        sub.undeclare()
+
+
+def _check_rejections(s: dict, attack: Attack) -> None:
+    by = s["messages"]["rejected_by_process"]
+    for proc, want in attack.expect.items():
+        got = Counter(by.get(proc, {}))
+        # Zenoh itself may lose a fragmented >1 MiB message under a burst (eclipse-zenoh/zenoh#1494,
+        # #2258): what arrives is dropped as too_large, but not every one need arrive
+        big_got, big_want = got.pop("too_large", 0), want.get("too_large", 0)
+        assert (big_want == 0 and big_got == 0) or 1 <= big_got <= big_want, (proc, big_got, big_want)
+        assert got == want - Counter({"too_large": big_want}), (proc, dict(got), dict(want))
+    for proc, got in by.items():  # nobody else dropped anything, and no solve was refused
+        if proc not in attack.expect:
+            assert got == {}, (proc, got)
+    total = sum(sum(c.values()) for p, c in attack.expect.items() if p != "recorder")
+    assert total - sum(c["too_large"] for c in attack.expect.values()) <= s["messages"]["rejected"] <= total
+
+
+def _check_recorded(out: str, attack: Attack) -> None:
+    """Every hostile message reached the recorder (the oversized ones are counted, not stored)."""
+    rec = Counter((m.topic, m.data) for m in iter_recording(os.path.join(out, "run.mcap")) if m.fmt == "envelope")
+    want = Counter((k, d) for k, d in attack.msgs if len(d) <= MAX_BYTES)
+    assert not want - rec, "hostile messages missing from the recording"
+
+
+def test_trajopt_run_under_attack_drops_and_counts_everything_result_unchanged(tmp_path):
+    run, K = "fuzztraj", 12
+    p, ep, out = _up(tmp_path, run, "--agents", "3", "--iterations", "5", "--horizon", str(K), "--period-ms", "700")
+    a = Attack(run, seed=7)
+    agents = ["agent_0", "agent_1", "agent_2"]
+    agent_and_proxy_attacks(a, run, K)
+    control_attacks(a, run, agents + ["proxy", "recorder"])
+    for _ in range(5):
+        a.add("not msgpack", f"swarm/{run}/metrics/0", a.garbage(), up="malformed", recorder="malformed")
+    spoof_dec = Stamper(run, 0).make("decision", 1, 1, {"round": "lg", "src": 0, "dst": 1, "it": 1, "delay": 0, "dropped": True})
+    for _ in range(3):
+        a.add("spoofed src", f"swarm/{run}/decision/0/1/lg", spoof_dec, up="key", recorder="key")
+    try:
+        _attack_when(ep, run, p, f"swarm/{run}/metrics/*", lambda e: e.kind == "metrics" and e.payload["t"] >= 0, a)
+        rc = p.wait(90)
+    finally:
+        p.kill_tree()
+    assert rc in (0, 1), p.text  # completed (1: the short plan misses its goals)
+    s = json.loads(open(os.path.join(out, "summary.json")).read())
+    _check_rejections(s, a)
+    _check_recorded(out, a)
+    # forged-but-valid messages on out/ carry the real sender's first seq: duplicates, never gaps
+    seq = s["messages"]["seq"]
+    assert seq["missing"] == 0 and seq["per_source"]["1"]["duplicates"] == 6, seq
+    assert s["timings"]["late_iterations"] == 0, "an agent overran its period: too loaded to compare results"
+    c = s["config"]
+    plan = plan_config_from_dict({k: c[k] for k in ("scenario", "admm", "delay", "iterations", "goal_tol")})
+    assert plan.delay.delay_prob == 0 and plan.delay.drop_prob == 0  # zero delay: the engine is the reference
+    ref = run_plan(plan)
+    tr = np.load(os.path.join(out, "trajectories.npz"))
+    np.testing.assert_allclose(tr["x"], ref.x, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(tr["u"], ref.u, atol=1e-6, rtol=0)
+    print("trajopt attack:", dict(a.sent), "->", {k: dict(v) for k, v in a.expect.items()})
