@@ -1,0 +1,54 @@
+"""A proxy killed with SIGKILL mid-run is restarted by `swarm up`: the run completes, and the
+messages lost with it are counted (messages.not_delivered) and equal what the recording shows
+was sent but never forwarded; the recorder's seq tally tells the two proxy incarnations apart."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+
+from swarm.cli import main as cli_main
+from swarm.envelope import decode
+from swarm.recorder import iter_recording
+from tests.deploy_util import Proc, free_port, parse_pids
+
+
+def test_proxy_killed_mid_run_is_restarted_and_the_loss_counted(tmp_path, capsys):
+    run = "proxykill"
+    out = tmp_path / run
+    p = Proc(["-m", "swarm.cli", "up", "--listen", f"tcp/127.0.0.1:{free_port()}", "--run", run, "--out", str(out), "--agents", "3", "--iterations", "12", "--horizon", "12", "--period-ms", "250"])
+    try:
+        pids = parse_pids(p.wait_line("pids:", 60))
+        p.wait_line("iteration 2/", 60)
+        os.kill(pids["proxy"], signal.SIGKILL)
+        line = p.wait_line("restarted proxy:", 30)
+        rc = p.wait(90)
+    finally:
+        p.kill_tree()
+    assert rc in (0, 1), p.text  # completed (1: the plan itself misses its goals)
+    assert f"pid {pids['proxy']} killed by SIGKILL" in line
+    s = json.loads((out / "summary.json").read_text())
+    m = s["messages"]
+    assert s["restarts"] == {"proxy": 1}
+    # from the recording alone: agent messages sent on out/ that never came back on in/
+    outs, ins = set(), set()
+    for r in iter_recording(out / "run.mcap"):
+        if r.fmt != "envelope" or ("/out/" not in r.topic and "/in/" not in r.topic):
+            continue
+        e = decode(r.data, run=run, key=r.topic)
+        (outs if "/out/" in r.topic else ins).add((r.topic.rsplit("/", 1)[-1], e.src, e.dst, e.it))
+    lost = outs - ins
+    assert len(outs) == m["sent"] and ins <= outs
+    assert m["dropped_by_proxy"] == 0 and len(lost) == m["not_delivered"] > 0, (len(lost), m)
+    assert m["received"] == len(ins)  # what was forwarded, the agents took in
+    # the recorder lost nothing; each proxy incarnation counted its own seq from 1
+    seq = m["seq"]
+    assert seq["missing"] == 0 and {"proxy", "proxy#1"} <= set(seq["per_source"]), seq
+    # a new proxy takes longer to start than one period: some iteration's messages fell in the gap
+    assert s["staleness"]["max"] >= 1
+    # the summary recomputed from the MCAP equals the live one, restart and loss included
+    again = tmp_path / "again.json"
+    assert cli_main(["replay", str(out / "run.mcap"), "--summary-out", str(again)]) == 0
+    assert json.loads(again.read_text()) == s
+    print(f"proxy kill -9: {len(lost)} of {len(outs)} agent messages lost, counted {m['not_delivered']}")
