@@ -7,21 +7,37 @@ from __future__ import annotations
 import json
 import os
 import signal
+import threading
+
+import zenoh
 
 from swarm.cli import main as cli_main
 from swarm.envelope import decode
+from swarm.procs import client_config
 from swarm.recorder import iter_recording
-from tests.deploy_util import Proc, free_port, parse_pids
+from tests.deploy_util import Proc, free_port, parse_pids, wait_for
 
 
 def test_proxy_killed_mid_run_is_restarted_and_the_loss_counted(tmp_path, capsys):
     run = "proxykill"
     out = tmp_path / run
-    p = Proc(["-m", "swarm.cli", "up", "--listen", f"tcp/127.0.0.1:{free_port()}", "--run", run, "--out", str(out), "--agents", "3", "--iterations", "12", "--horizon", "12", "--period-ms", "250"])
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    p = Proc(["-m", "swarm.cli", "up", "--listen", ep, "--run", run, "--out", str(out), "--agents", "3", "--iterations", "10", "--horizon", "12", "--period-ms", "400"])
+    killed = threading.Event()
     try:
         pids = parse_pids(p.wait_line("pids:", 60))
-        p.wait_line("iteration 2/", 60)
-        os.kill(pids["proxy"], signal.SIGKILL)
+
+        def on_copy(sample) -> None:
+            # kill while an iteration's messages are on their way: the copies sent now and the
+            # consensus messages that follow within the period find no proxy
+            if not killed.is_set() and decode(sample.payload.to_bytes(), run=run, key=str(sample.key_expr)).it >= 2:
+                killed.set()
+                os.kill(pids["proxy"], signal.SIGKILL)
+
+        with zenoh.open(client_config(ep)) as s:
+            sub = s.declare_subscriber(f"swarm/{run}/out/*/*/lg", on_copy)
+            wait_for(killed.is_set, 60, "iteration 2's copies")
+            sub.undeclare()
         line = p.wait_line("restarted proxy:", 30)
         rc = p.wait(90)
     finally:

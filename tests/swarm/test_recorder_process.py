@@ -85,7 +85,7 @@ def test_kill_9_then_recover_keeps_every_completed_chunk(tmp_path, capsys):
                 pubs[d].put(data)
                 sent.append(data)
                 if k == 250:  # mid-run: once chunks are on disk, kill while messages still flow
-                    wait_for(lambda: complete_chunk_messages(path)[1] >= 3, 20, "three completed chunks")
+                    wait_for(lambda: path.stat().st_size >= len(MAGIC) and complete_chunk_messages(path)[1] >= 3, 20, "three completed chunks")
                 if k == 300:
                     os.kill(rec.p.pid, signal.SIGKILL)
             assert rec.wait(10) == -signal.SIGKILL
