@@ -18,9 +18,11 @@ from agent.models import DynamicsModel
 from agent.policies import ADMM_METHODS, PenaltyPolicy, make_policy
 from swarm.errors import ConfigError
 
-__all__ = ["ADMMConfig", "ADMMAgent", "FCAgent", "IterationStats", "make_agent", "GLOBAL_UPDATES"]
+__all__ = ["ADMMConfig", "ADMMAgent", "FCAgent", "IterationStats", "make_agent", "GLOBAL_UPDATES", "PIN_STAMP"]
 
 GLOBAL_UPDATES = ("full", "avg")
+# stamp of a pinned neighbour's data: always fresh (staleness 0), newer than any message
+PIN_STAMP = np.iinfo(np.int64).max // 4
 
 
 @dataclass(frozen=True)
@@ -121,6 +123,22 @@ class _Base:
         self.failures = 0
         self.step_failed = False  # a local solve of the current planning step failed
         self.last_ok = True  # the latest local solve succeeded: the plan is feasible
+        # MPC: neighbours whose agent is gone (or not yet back): their robot still moves in the
+        # world, so it stays in the neighbourhood for collision avoidance, its trajectory fixed
+        # to the prediction given at the re-base; no message goes to or is awaited from it
+        self.pinned: frozenset[int] = frozenset()
+
+    def _pinned_mask(self) -> np.ndarray:
+        return np.array([j in self.pinned for j in self.nbrs], dtype=bool)
+
+    def restart_at(self, t0: int) -> None:
+        """An agent that starts planning at iteration t0 > 0 (it joined a running MPC run late):
+        its initial guesses stand in with stamp t0 - 1, as a new neighbour's do at a re-base,
+        not -1, which would count every iteration it missed as staleness."""
+        for name in ("z_stamp", "c_stamp", "pred_stamp"):
+            st = getattr(self, name, None)
+            if st is not None:
+                st[st < t0 - 1] = t0 - 1
 
     def _fallback_normals(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         pos = np.array(self.model.pos_idx)
@@ -230,14 +248,20 @@ class ADMMAgent(_Base):
         x_guess: np.ndarray,
         u_guess: np.ndarray,
         cost: StageCost | None = None,
+        pinned: frozenset[int] = frozenset(),
     ) -> None:
         """Start a new MPC step at global iteration t0 from observed states x0 (m, nx).
 
         Neighbours kept from the last step keep their copies, duals and held consensus
         values, shifted one knot forward (warm start), and their stamps, so staleness keeps
         counting across steps. New neighbours start from the guess with stamp t0 - 1.
+        `pinned` neighbours (their agent is gone) are the guess, held fixed: inputs boxed to
+        it, consensus value equal to it and always fresh, no copies to them; a pinned
+        neighbour that comes back starts afresh, like a new one.
         """
         m = self._check_step_neighbours(neighbours)
+        pinned = frozenset(pinned) & frozenset(neighbours[1:])
+        was_pinned = self.pinned
         if self.id not in holders:
             raise ConfigError("holders", holders, f"a list containing {self.id}")
         old = {j: c for c, j in enumerate(self.nbrs)}
@@ -247,19 +271,27 @@ class ADMMAgent(_Base):
         zst = np.full(m, t0 - 1, dtype=int)
         for c, j in enumerate(neighbours):
             o = old.get(j)
-            if o is None:
+            if o is None or j in pinned or j in was_pinned:
                 continue
             X[c], U[c] = _shift(self.X[o]), _shift(self.U[o])
             Y[c], L[c] = _shift(self.Y[o]), _shift(self.L[o])
             Z[c], W[c], zst[c] = _shift(self.Z[o]), _shift(self.W[o]), self.z_stamp[o]
         x0 = self._reanchor(x0, X, U)
         self.nbrs, self.index = list(neighbours), {j: c for c, j in enumerate(neighbours)}
+        self.pinned = pinned
+        for c, j in enumerate(neighbours):
+            if j in pinned:
+                Z[c], W[c], zst[c] = X[c], U[c], PIN_STAMP
         self.x0 = np.array(x0, float)
         self.X, self.U, self.Y, self.L, self.Z, self.W, self.z_stamp = X, U, Y, L, Z, W, zst
         self.Zs, self.Ws = Z.copy(), W.copy()
         self.rho, self.mu = self.policy.local(np.maximum((t0 - 1) - zst, 0))
-        for c in range(m):
+        for c, j in enumerate(neighbours):
             self.qp.set_initial_state(c, self.x0[c])
+            if j in pinned:
+                self.qp.set_input_box(c, U[c], U[c])
+            elif pinned or was_pinned:  # boxes belong to copy slots: free every other slot
+                self.qp.set_input_box(c)
         self._set_own_cost(cost)
         # owner side
         oldh = {j: h for h, j in enumerate(self.holders)}
@@ -315,6 +347,7 @@ class ADMMAgent(_Base):
         return [
             CopyMsg(self.id, j, t, self.X[c], self.U[c], self.Y[c].copy(), self.L[c].copy(), float(self.rho[c]), float(self.mu[c]))
             for c, j in enumerate(self.nbrs)
+            if j not in self.pinned
         ]
 
     # ---- receiving --------------------------------------------------------------------------
@@ -361,7 +394,8 @@ class ADMMAgent(_Base):
         dual = float(np.linalg.norm(rho[:, None, None] * dz) + np.linalg.norm(mu[:, None, None] * dw))
         st = self.stats
         st.primal, st.dual = primal, dual
-        st.stale_gl.extend(int(v) for v in d[1:])
+        pin = self._pinned_mask()
+        st.stale_gl.extend(int(v) for v, p in zip(d[1:], pin[1:]) if not p)
         fresh = d == 0
         rf = float(np.linalg.norm(rx[fresh]) + np.linalg.norm(ru[fresh]))
         sf = float(np.linalg.norm(rho[fresh, None, None] * dz[fresh]) + np.linalg.norm(mu[fresh, None, None] * dw[fresh]))
@@ -404,17 +438,24 @@ class FCAgent(_Base):
         x_guess: np.ndarray,
         u_guess: np.ndarray,
         cost: StageCost | None = None,
+        pinned: frozenset[int] = frozenset(),
     ) -> None:
-        """New MPC step: own plan shifted, kept neighbours' predictions shifted, new ones guessed."""
+        """New MPC step: own plan shifted, kept neighbours' predictions shifted, new ones guessed;
+        `pinned` neighbours (agent gone) keep the guess for the whole step, no plans exchanged."""
         m = self._check_step_neighbours(neighbours)
+        pinned = frozenset(pinned) & frozenset(neighbours[1:])
         old = {j: c for c, j in enumerate(self.nbrs)}
         X, U = np.array(x_guess, float), np.array(u_guess, float)
         st = np.full(m, t0 - 1, dtype=int)
         for c, j in enumerate(neighbours):
             o = old.get(j)
-            if o is not None:
+            if o is not None and j not in pinned and j not in self.pinned:
                 X[c], U[c], st[c] = _shift(self.X[o]), _shift(self.U[o]), self.pred_stamp[o]
         x0 = self._reanchor(x0, X, U)
+        for c, j in enumerate(neighbours):
+            if j in pinned:
+                st[c] = PIN_STAMP
+        self.pinned = pinned
         self.nbrs, self.index = list(neighbours), {j: c for c, j in enumerate(neighbours)}
         self.x0, self.X, self.U, self.pred_stamp = np.array(x0, float), X, U, st
         self.qp.set_initial_state(0, self.x0[0])
@@ -429,7 +470,7 @@ class FCAgent(_Base):
         Xr, Ur = self.X[:1], self.U[:1]
         others = np.arange(1, len(self.nbrs))
         d = np.maximum(t - 1 - self.pred_stamp[1:], 0)
-        self.stats.stale_gl.extend(int(v) for v in d)
+        self.stats.stale_gl.extend(int(v) for v, p in zip(d, self._pinned_mask()[1:]) if not p)
         for _ in range(cfg.sqp_steps):
             if not self.model.linear:
                 self._set_dynamics(qp, Xr, Ur, range(1))
@@ -454,7 +495,7 @@ class FCAgent(_Base):
             Xr, Ur = res.x, res.u
         self.last_ok = res.ok
         self.X[0], self.U[0] = Xr[0], Ur[0]
-        return [PlanMsg(self.id, j, t, self.X[0].copy(), self.U[0].copy()) for j in self.nbrs[1:]]
+        return [PlanMsg(self.id, j, t, self.X[0].copy(), self.U[0].copy()) for j in self.nbrs[1:] if j not in self.pinned]
 
     def receive(self, msg: Message) -> None:
         if isinstance(msg, PlanMsg) and msg.dst == self.id:

@@ -352,6 +352,15 @@ class LocalQP:
         self.l[s : s + self.m * K * ns] = lo.ravel()
         self.u[s : s + self.m * K * ns] = hi.ravel()
 
+    def set_input_box(self, copy: int, lo: np.ndarray | None = None, hi: np.ndarray | None = None) -> None:
+        """Per-knot input bounds (K, nu) of one copy; None restores the model's box. lo = hi pins
+        the copy's inputs, and with its fixed initial state its whole trajectory (a robot whose
+        agent is gone, predicted as it will move: its fallback)."""
+        K, nu = self.K, self.nu
+        s = self._row_inp + copy * K * nu
+        self.l[s : s + K * nu] = np.tile(self.model.u_min, K) if lo is None else np.asarray(lo, float).reshape(K * nu)
+        self.u[s : s + K * nu] = np.tile(self.model.u_max, K) if hi is None else np.asarray(hi, float).reshape(K * nu)
+
     def set_initial_state(self, copy: int, x0: np.ndarray) -> None:
         r = self._row_init + copy * self.nx
         self.l[r : r + self.nx] = x0

@@ -80,6 +80,8 @@ class AgentNode(InboxLoop):
         self._held: list[Message] = []
         self.states: dict[int, dict] = {}  # MPC: sim states not consumed yet, by step
         self.mpc = None
+        self.dead: set[int] = set()  # agents whose roster token went: never waited for
+        self.join_cmds = 0  # MPC: steps this agent joined (or rejoined) without planning
 
     # ---- transport ------------------------------------------------------------------------
     def open(self) -> None:
@@ -87,6 +89,7 @@ class AgentNode(InboxLoop):
         self._subs.append(self.session.declare_subscriber(f"swarm/{self.run}/in/{self.id}/**", self._on_in))
         self._subs.append(self.session.declare_subscriber(control_key(self.run), self._on_control))
         self._subs.append(self.session.declare_subscriber(sim_state_key(self.run), self._on_state))
+        self._subs.append(self.session.liveliness().declare_subscriber(f"swarm/{self.run}/roster/*", self._on_roster))
         self._token = self.session.liveliness().declare_token(roster_key(self.run, self.id))
 
     def close(self) -> None:
@@ -131,6 +134,11 @@ class AgentNode(InboxLoop):
             return
         self.inbox.put(("state", time.time_ns(), env.sent, p))
 
+    def _on_roster(self, sample: zenoh.Sample) -> None:
+        who = str(sample.key_expr).rsplit("/", 1)[-1]
+        if who.isdigit() and int(who) != self.id:
+            self.inbox.put(("roster", time.time_ns(), 0, (int(who), sample.kind == zenoh.SampleKind.PUT)))
+
     def _on_control(self, sample: zenoh.Sample) -> None:
         try:
             env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr))
@@ -163,8 +171,12 @@ class AgentNode(InboxLoop):
         if kind == "control":
             if body.get("cmd") in ("stop", "finish"):
                 self.stop_cmd = True
-            elif control is not None:
+            elif control is not None and body.get("to", self.id) == self.id:
                 control.append(body)
+            return
+        if kind == "roster":
+            who, alive = body
+            (self.dead.discard if alive else self.dead.add)(who)
             return
         if kind == "state":
             self.states[body["step"]] = body
@@ -196,16 +208,17 @@ class AgentNode(InboxLoop):
         self.shapes = Shapes(problem.K, problem.model.nx, problem.model.nu)
 
     def _fresh_lg(self, t: int) -> bool:
-        a = self.agent
+        """Every fresh message of the round is in; a peer whose token went is not waited for."""
+        a, dead = self.agent, self.dead
         if isinstance(a, FCAgent):
-            return bool(np.all(a.pred_stamp[1:] >= t))
-        return bool(np.all(a.c_stamp >= t))
+            return all(s >= t or j in dead for j, s in zip(a.nbrs[1:], a.pred_stamp[1:]))
+        return all(s >= t or j in dead for j, s in zip(a.holders, a.c_stamp))
 
     def _fresh_gl(self, t: int) -> bool:
-        a = self.agent
+        a, dead = self.agent, self.dead
         if isinstance(a, FCAgent):
             return True
-        return bool(np.all(a.z_stamp >= t))
+        return all(s >= t or j in dead for j, s in zip(a.nbrs, a.z_stamp))
 
     def _lat(self, rnd: str, wait_start_ns: int) -> float:
         """Transport time this agent waited on: from max(sent, wait start) to the arrival of the
@@ -249,19 +262,36 @@ class AgentNode(InboxLoop):
         """Every sim state: re-choose the neighbourhood from the observed states (every agent
         computes the same), re-base, run the step's ADMM iterations on the wall clock, send
         the command. Ends on the sim's `done` state. Returns the iterations completed."""
-        from swarm.mpc import holders_of, neighbourhoods, rebase_agent
+        from swarm.mpc import fallback_rollout, holders_of, neighbourhoods, rebase_agent
 
         a, sc, I = self.agent, self.sc, self.mpc.iters_per_step
         timeout = max(60.0, 3 * self.sim_opts.cmd_timeout_s + 2 * I * period_ns / 1e9)
         last, done = -1, 0
+        planned = False
         while True:
             st = self.wait_state(last, timeout)
             if st["done"]:
                 return done
             s = int(st["step"])
             it0 = s * I
+            # robots whose agents plan this step, as the sim saw it when it published the state
+            # (every agent reads the same list), less the peers this agent has seen leave since
+            active = set(st.get("active", range(sc.n))) - self.dead
+            if self.id not in active:
+                # (re)joining mid-run: the others hold this robot to its fallback this step and
+                # expect nothing from it; tell the sim to count it in from the next step
+                xf, uf = fallback_rollout(sc.model, st["x"][self.id], sc.K)
+                self._pub(cmd_key(self.run, self.id)).put(self.stamper.make("cmd", "sim", it0, {"u": uf[0], "x": xf, "t": float(st["t"]), "step": s, "ok": False, "join": True}))
+                self.sent_cmds += 1
+                self.join_cmds += 1
+                last = s
+                continue
+            if not planned and it0 > 0:
+                a.restart_at(it0)  # a late joiner's initial guesses are not messages of iteration -1
+            planned = True
             nbrs = neighbourhoods(st["x"], sc.model.pos_idx, self.mpc.k_neighbours)
-            rebase_agent(a, sc, it0, st["x"], nbrs[self.id], holders_of(nbrs)[self.id], st["goals"][self.id])
+            pinned = frozenset(j for j in nbrs[self.id][1:] if j not in active)
+            rebase_agent(a, sc, it0, st["x"], nbrs[self.id], holders_of(nbrs, active)[self.id], st["goals"][self.id], pinned)
             self._it_end = it0 + I
             held, self._held = self._held, []
             for m in held:

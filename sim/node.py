@@ -53,6 +53,7 @@ class SimStepper:
         self.states = self.sim.states()
         self.xs, self.us, self.goals = [self.states.copy()], [], []
         self.fallbacks = 0
+        self.fallbacks_by_robot = np.zeros(sc.n, dtype=int)
         self.missing = 0
         self.collisions: set[tuple[int, int]] = set()
         self.contacts = 0
@@ -93,6 +94,7 @@ class SimStepper:
             else:
                 u[i] = self.model.fallback(self.states[i])
                 self.fallbacks += 1
+                self.fallbacks_by_robot[i] += 1
                 self.missing += int(c is None)
         self.goals.append(self.task.goals.copy())
         self.sim.step(u)
@@ -142,6 +144,7 @@ class SimStepper:
             "goal_errors": np.linalg.norm(self.states[:, self.pos] - self.task.goals[:, self.pos], axis=1).tolist(),
             "cost": float(sum(sc.cost(self.task.goals[i]).value(x[i], u[i]) for i in range(sc.n))) if self.us else None,
             "fallbacks": self.fallbacks,
+            "fallbacks_by_robot": self.fallbacks_by_robot.tolist(),
             "missing_commands": self.missing,
             **tm,
         }
@@ -210,6 +213,13 @@ class SimNode(InboxLoop):
         self._state_pub = None
         self._debug_lines: dict[int, list[int]] = {}
         self.stop_cmd = False
+        # agent loss (swarm up --on-agent-loss continue): a robot whose agent's token went during
+        # the run is held in fallback and not waited for until that agent (re)joins with a
+        # `join` command; every loss / token back / rejoin is an event, steps held are counted
+        self.running = False
+        self.gone: set[int] = set()
+        self.loss_events: list[dict] = []
+        self.steps_held: dict[int, int] = {}
 
     # ---- transport -------------------------------------------------------------------------------
     def open(self) -> None:
@@ -272,6 +282,7 @@ class SimNode(InboxLoop):
             "epoch_ns": int(epoch_ns),
             "reached": st.reached(),
             "fallbacks": st.fallbacks,
+            "active": self.awaited(),
         }
         if reason:
             p["reason"] = reason
@@ -286,14 +297,32 @@ class SimNode(InboxLoop):
             self.cmds.setdefault(i, {})[p["step"]] = p
             if "x" in p:
                 self.plans[i] = p["x"]
+            if p.get("join") and i in self.gone and i in self.live:
+                self.gone.discard(i)
+                self._loss_event(i, "rejoined")
         elif kind == "roster":
             i, alive = body
             (self.live.add if alive else self.live.discard)(i)
+            if self.running and 0 <= i < self.n:
+                if not alive and i not in self.gone:
+                    self.gone.add(i)
+                    self._loss_event(i, "lost")
+                elif alive and i in self.gone:
+                    self._loss_event(i, "token_back")
         elif kind == "control":
             if body.get("cmd") in ("stop", "finish"):
                 self.stop_cmd = True
-            elif control is not None:
+            elif control is not None and "to" not in body:  # `to`: for one rejoining agent
                 control.append(body)
+
+    def _loss_event(self, i: int, what: str) -> None:
+        st = self.stepper
+        self.loss_events.append({"robot": i, "event": what, "step": st.step, "sim_t": float(st.sim.time), "wall_ns": time.time_ns()})
+        print(f"robot {i}: {what} at step {st.step}", flush=True)
+
+    def awaited(self) -> list[int]:
+        """Robots whose command this step waits for: token present, not lost (or rejoined since)."""
+        return [i for i in range(self.n) if i in self.live and i not in self.gone]
 
     # ---- the run ---------------------------------------------------------------------------------
     def setup(self, body: dict) -> None:
@@ -331,6 +360,7 @@ class SimNode(InboxLoop):
         window = self.iters * period_ns
         last_applied: dict[int, int] = {}
         t0 = time.time_ns() + lead
+        self.running = True
         while not st.over:
             s = st.step
             now = time.time_ns()
@@ -344,10 +374,12 @@ class SimNode(InboxLoop):
                 self.pump(tick + dt_ns)
             else:
                 deadline = pub + lead + window + (period_ns if s == 0 else 0) + int(opts.cmd_timeout_s * 1e9)
-                self.pump(deadline, lambda: all(s in self.cmds.get(i, {}) for i in range(self.n) if i in self.live))
+                self.pump(deadline, lambda: all(s in self.cmds.get(i, {}) for i in self.awaited()))
             # lock-step: state out -> last command in; realtime: tick to tick (the pacing)
             self.step_ms.append((time.time_ns() - (tick if opts.realtime else pub)) / 1e6)
             cmds = [self._cmd_for(i, s, last_applied) for i in range(self.n)]
+            for i in self.gone:
+                self.steps_held[i] = self.steps_held.get(i, 0) + 1
             st.apply(cmds)
             self._picture()
         self.publish_state(True, time.time_ns(), st.reason)
@@ -383,6 +415,12 @@ class SimNode(InboxLoop):
         m = st.metrics()
         sm = self.step_ms
         m["late_commands"] = self.late_cmds
+        m["agent_loss"] = {
+            "events": self.loss_events,
+            "robots_lost": sorted({e["robot"] for e in self.loss_events if e["event"] == "lost"}),
+            "steps_held_in_fallback": {str(i): n for i, n in sorted(self.steps_held.items())},
+            "not_rejoined": sorted(self.gone),
+        }
         m["sim_messages"] = {"received_cmds": self.received, "sent_states": st.step + 1}
         m["timings"] = {
             "mpc_step_ms_mean": float(np.mean(sm)) if sm else None,

@@ -52,14 +52,17 @@ def up(
     time_limit: Optional[float] = typer.Option(None, "--time-limit", help="MPC: sim seconds before the run ends (> 0; default: the scenario's)."),
     gui: bool = typer.Option(False, "--gui", help="MPC: open the PyBullet window (needs a display)."),
     render: Optional[Path] = typer.Option(None, "--render", help="MPC: write a GIF of the run (robots, goals, planned horizons) here, e.g. out.gif."),
+    on_agent_loss: str = typer.Option("abort", "--on-agent-loss", help="abort (default): an agent that dies ends the run; continue (MPC only): the run goes on, its robot held in fallback, and `swarm agent --id K` may rejoin it."),
 ) -> None:
     """Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."""
     if scenario is None:
         scenario = "trajopt" if (iterations is not None or horizon is not None) else "circle"
     _check("--scenario", scenario in UP_SCENARIOS, scenario, f"one of {', '.join(UP_SCENARIOS)}")
+    _check("--on-agent-loss", on_agent_loss in ("abort", "continue"), on_agent_loss, "abort or continue")
     if scenario != "trajopt":
         return _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon)
+                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss)
+    _check("--on-agent-loss", on_agent_loss == "abort", on_agent_loss, "abort for --scenario trajopt (continue needs an MPC scenario: a trajopt result is every agent's final plan, one lost agent leaves none)")
     agents = 8 if agents is None else agents
     period_ms = DEFAULT_PERIOD_MS if period_ms is None else period_ms
     iterations = 30 if iterations is None else iterations
@@ -120,7 +123,7 @@ def up(
 
 
 def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon) -> None:
+            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort") -> None:
     from bridge.delay import DelayConfig
     from swarm.mpc import BACKENDS, MPCConfig
     from swarm.procs import check_endpoint, check_run_id
@@ -156,6 +159,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     cfg = UpConfig(
         plan=None, mpc=mpc, sim=SimOptions(realtime=realtime, cmd_timeout_s=cmd_timeout), gui=gui, render=render,
         run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, wait_timeout_s=wait_timeout, progress=not quiet,
+        on_agent_loss=on_agent_loss,
     )
     if realtime and mpc.iters_per_step * period_ms > 75.0:
         typer.echo(f"note: {mpc.iters_per_step} iterations x {period_ms:g} ms exceed the 75 ms control period: every step's command will be late", err=True)
@@ -176,6 +180,10 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
             f"messages sent={m['sent']} recorded={m['recorded']} dropped={m['dropped_by_proxy']} rejected={m['rejected']}  "
             f"step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}  wall={tm['wall_s']:.1f}s"
         )
+        al = s.get("agent_loss") or {}
+        if al.get("events"):
+            held = al.get("steps_held_in_fallback", {})
+            typer.echo(f"agent loss: robots lost {al['robots_lost']}, steps held in fallback {held}, not rejoined {al['not_rejoined']}, events {len(al['events'])}")
     else:
         typer.echo(f"FAILED: {res.reason}", err=True)
     if res.pids:

@@ -75,8 +75,10 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "reached": ("i", False),
         "fallbacks": ("i", False),
         "reason": ("s", False),
+        "active": ("li", False),  # robots whose agents plan this step (the others are held in fallback)
     },
-    "cmd": {"u": ("A", True), "x": ("A", False), "t": ("f", True), "step": ("i", False), "ok": ("b", False)},
+    # join: the first command of an agent that (re)joins mid-run (ok false: fallback this step)
+    "cmd": {"u": ("A", True), "x": ("A", False), "t": ("f", True), "step": ("i", False), "ok": ("b", False), "join": ("b", False)},
     # sim -> supervisor at the end of an MPC run: executed trajectories and the sim's metrics
     "sim_final": {"x": ("A", True), "u": ("A", True), "goals": ("A", True), "metrics": ("m", True), "rejected": ("mi", True)},
     "metrics": {
@@ -118,6 +120,7 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "phases": ("lf", False),
         "reason": ("s", False),
         "deploy": ("m", False),  # on finish: the supervisor's facts the recording cannot see otherwise
+        "to": ("i", False),  # setup / start for one agent only: one that rejoins a running run
     },
     "decision": {"round": ("s", True), "src": ("i", True), "dst": ("i", True), "it": ("i", True), "delay": ("i", True), "dropped": ("b", True)},
     "proxy_stats": {"received": ("i", True), "forwarded": ("i", True), "dropped": ("i", True), "delayed": ("i", True), "rejected": ("mi", True)},

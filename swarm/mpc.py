@@ -25,7 +25,7 @@ from swarm.errors import ConfigError
 from swarm.metrics import staleness_stats
 from swarm.plan import to_jsonable
 
-__all__ = ["MPCConfig", "MPCResult", "run_mpc", "neighbourhoods", "holders_of", "rollout_guess", "build_agent", "rebase_agent", "separation", "make_backend", "BACKENDS"]
+__all__ = ["MPCConfig", "MPCResult", "run_mpc", "neighbourhoods", "holders_of", "rollout_guess", "build_agent", "rebase_agent", "fallback_rollout", "separation", "make_backend", "BACKENDS"]
 
 BACKENDS = ("pybullet", "kinematic")
 
@@ -90,12 +90,29 @@ def neighbourhoods(states: np.ndarray, pos_idx, k: int) -> list[list[int]]:
     return nearest_neighbourhoods(states[:, list(pos_idx)], min(k + 1, len(states)))
 
 
-def holders_of(nbrs: list[list[int]]) -> list[list[int]]:
+def holders_of(nbrs: list[list[int]], active=None) -> list[list[int]]:
+    """P_j = {i : j in N_i}. With `active` (ids whose agents plan this step), only links between
+    two active agents count: a robot without an agent holds no copies and is held by nobody."""
     P: list[list[int]] = [[i] for i in range(len(nbrs))]
     for i, nb in enumerate(nbrs):
+        if active is not None and i not in active:
+            continue
         for j in nb[1:]:
-            P[j].append(i)
+            if active is None or j in active:
+                P[j].append(i)
     return P
+
+
+def fallback_rollout(model, x0: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """A robot without an agent: the sim applies its fallback every step, so predict exactly that
+    (rolled out, then re-anchored so the last braking input keeps the speed in bounds)."""
+    u = np.zeros((K, model.nu))
+    x = np.empty((K + 1, model.nx))
+    x[0] = x0
+    for k in range(K):
+        u[k] = model.fallback(x[k])
+        x[k + 1] = model.step(x[k], u[k])
+    return model.reanchor(x0, x, u)
 
 
 def rollout_guess(model, x0: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
@@ -108,8 +125,8 @@ def rollout_guess(model, x0: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray
     return x, u
 
 
-def _guesses(sc: MPCScenario, states: np.ndarray, nb: list[int]):
-    gx, gu = zip(*(rollout_guess(sc.model, states[j], sc.K) for j in nb))
+def _guesses(sc: MPCScenario, states: np.ndarray, nb: list[int], pinned=frozenset()):
+    gx, gu = zip(*((fallback_rollout if j in pinned else rollout_guess)(sc.model, states[j], sc.K) for j in nb))
     return np.stack(gx), np.stack(gu)
 
 
@@ -119,10 +136,11 @@ def build_agent(i: int, sc: MPCScenario, admm: ADMMConfig, states: np.ndarray, n
     return make_agent(i, sc.model, sc.K, sc.cost(goal), nbrs[i], hold[i], states[nbrs[i]], gx, gu, admm, x_bounds=sc.x_bounds)
 
 
-def rebase_agent(a, sc: MPCScenario, t: int, states: np.ndarray, nb: list[int], hold: list[int], goal: np.ndarray) -> None:
-    """The start of an MPC step for one agent: observed states, this step's neighbourhood, goal."""
-    gx, gu = _guesses(sc, states, nb)
-    a.rebase(t, nb, hold, states[nb], gx, gu, sc.cost(goal))
+def rebase_agent(a, sc: MPCScenario, t: int, states: np.ndarray, nb: list[int], hold: list[int], goal: np.ndarray, pinned=frozenset()) -> None:
+    """The start of an MPC step for one agent: observed states, this step's neighbourhood, goal;
+    `pinned` neighbours (agent gone) are held to their fallback rollout."""
+    gx, gu = _guesses(sc, states, nb, pinned)
+    a.rebase(t, nb, hold, states[nb], gx, gu, sc.cost(goal), pinned=frozenset(pinned))
 
 
 def separation(states: np.ndarray, pos, r_min: float) -> tuple[float, set[tuple[int, int]]]:

@@ -32,7 +32,7 @@ from swarm.procs import ShutdownFlag, check_endpoint, check_run_id, router_confi
 from swarm.recorder.reader import channel_counts, summary_counts
 from swarm.runconfig import Phases, SimOptions, mpc_setup_to_dict, plan_config_to_dict
 
-__all__ = ["UpConfig", "UpResult", "Supervisor", "run_up", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "EXIT_INTERRUPTED"]
+__all__ = ["UpConfig", "UpResult", "Supervisor", "run_up", "AGENT_LOSS", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "EXIT_INTERRUPTED"]
 
 EXIT_OK = 0  # run completed, plan successful
 EXIT_PLAN_FAILED = 1  # run completed, but the plan collides or misses a goal
@@ -40,6 +40,7 @@ EXIT_TREE_FAILED = 3  # a process died, a wait timed out, the router could not l
 EXIT_INTERRUPTED = 130
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+AGENT_LOSS = ("abort", "continue")
 
 
 @dataclass(frozen=True)
@@ -59,10 +60,16 @@ class UpConfig:
     sim: SimOptions = field(default_factory=SimOptions)
     gui: bool = False  # the sim opens a PyBullet window
     render: Path | None = None  # the sim writes a GIF of the run here
+    on_agent_loss: str = "abort"  # abort: an agent that dies ends the tree; continue (MPC): held in fallback, may rejoin
 
     def __post_init__(self) -> None:
         if (self.plan is None) == (self.mpc is None):
             raise ConfigError("plan/mpc", (self.plan, self.mpc), "exactly one of a trajopt plan or an MPC config")
+        if self.on_agent_loss not in AGENT_LOSS:
+            raise ConfigError("on_agent_loss", self.on_agent_loss, f"one of {', '.join(AGENT_LOSS)}")
+        if self.on_agent_loss == "continue" and self.mpc is None:
+            # one plan, fixed neighbourhoods, every agent's final is the result: a hole in it is no result
+            raise ConfigError("on_agent_loss", self.on_agent_loss, "abort for trajectory optimisation (continue needs an MPC scenario: circle, warehouse, drones)")
         check_run_id(self.run)
         check_endpoint("listen", self.listen)
         if self.agents < 0:
@@ -159,6 +166,14 @@ class Supervisor:
         self.sim_final: dict | None = None
         self.state_msgs = 0
         self._printed_step = -1
+        # --on-agent-loss continue: agents lost after the start (by id), every loss / rejoin in
+        # order, and the setup / start that a rejoining agent is served until the sim counts it in
+        self.started = False
+        self.lost: dict[str, dict] = {}
+        self.loss_log: list[dict] = []
+        self.rejoining: dict[str, dict] = {}
+        self._setup_msg: dict | None = None
+        self._start_msg: dict | None = None
 
     # ---- zenoh ---------------------------------------------------------------------------------
     def _on_metrics(self, sample: zenoh.Sample) -> None:
@@ -216,7 +231,70 @@ class Supervisor:
             if rc is not None and not c.expected_exit:
                 why = _describe_exit(rc)
                 tail = _tail(c.log)
-                raise TreeFailure(f"{c.role} (pid {c.proc.pid}) {why}" + (f": {tail}" if tail and rc > 0 else ""))
+                what = f"{c.role} (pid {c.proc.pid}) {why}" + (f": {tail}" if tail and rc > 0 else "")
+                if self._continues(c.role.removeprefix("agent-")) and c.role.startswith("agent-"):
+                    c.expected_exit = True
+                    self._agent_lost(c.role.removeprefix("agent-"), what)
+                    continue
+                raise TreeFailure(what)
+
+    # ---- agent loss and rejoin (--on-agent-loss continue) ------------------------------------------
+    def _continues(self, who: str) -> bool:
+        """An agent of the running MPC run that is lost does not end the tree."""
+        return self.cfg.on_agent_loss == "continue" and self.started and who in self.expected_roster and who.isdigit()
+
+    def _step(self) -> int | None:
+        return (self.sim_state or {}).get("step")
+
+    def _agent_lost(self, who: str, cause: str) -> None:
+        if who in self.lost:  # token gone and exit status: one loss, both causes (or a rejoiner that died)
+            if cause not in self.lost[who]["cause"]:
+                self.lost[who]["cause"] += f"; {cause}"
+            if self.rejoining.pop(who, None) is not None:
+                self.status[who] = "lost"
+                print(f"agent {who} failed to rejoin: {cause}", flush=True)
+            return
+        m = self.metrics.get(int(who), {})
+        ev = {
+            "agent": int(who), "event": "lost", "step": self._step(), "wall_s": round(time.monotonic() - self.t_start, 3), "cause": cause,
+            # what this life of the agent sent up to its last reported iteration; its final never comes
+            "sent_reported": int(max((p["sent"] for p in m.values()), default=0)), "last_iteration": max(m) if m else None,
+        }
+        self.lost[who] = ev
+        self.loss_log.append(ev)
+        self.rejoining.pop(who, None)
+        self.status[who] = "lost"
+        self.finals.pop(int(who), None)
+        print(f"agent {who} lost at step {ev['step']}: {cause}; the run continues (--on-agent-loss continue), robot {who} held in fallback", flush=True)
+
+    def _agent_back(self, who: str) -> None:
+        ev = {"agent": int(who), "event": "token_back", "step": self._step(), "wall_s": round(time.monotonic() - self.t_start, 3)}
+        self.loss_log.append(ev)
+        self.rejoining[who] = {"t_setup": 0.0, "t_start": 0.0}
+        self.status[who] = "rejoining"
+        print(f"agent {who} is back on the roster at step {ev['step']}: serving it the run's setup", flush=True)
+        self._serve_rejoiners()
+
+    def _serve_rejoiners(self) -> None:
+        """Setup (until it is ready), then start (until the sim counts it in), once a second each."""
+        now = time.monotonic()
+        active = set((self.sim_state or {}).get("active", []))
+        for who, r in list(self.rejoining.items()):
+            i = int(who)
+            if i in active and self.status.get(who) in ("ready", "running"):
+                del self.rejoining[who]
+                self.lost.pop(who, None)
+                self.status[who] = "running"
+                ev = {"agent": i, "event": "rejoined", "step": self._step(), "wall_s": round(now - self.t_start, 3)}
+                self.loss_log.append(ev)
+                print(f"agent {who} rejoined at step {ev['step']}: its commands are applied again", flush=True)
+            elif self.status.get(who) == "ready":
+                if now - r["t_start"] >= 1.0:
+                    self.control("start", **self._start_msg, to=i)
+                    r["t_start"] = now
+            elif now - r["t_setup"] >= 1.0:
+                self.control("setup", **self._setup_msg, to=i)
+                r["t_setup"] = now
 
     def pump(self, timeout_s: float) -> None:
         """Handle events for up to `timeout_s`; raises on child death, agent error or a signal."""
@@ -231,8 +309,11 @@ class Supervisor:
             try:
                 ev = self.events.get(timeout=min(left, 0.1))
             except queue.Empty:
-                continue
-            self._handle(ev)
+                ev = None
+            if ev is not None:
+                self._handle(ev)
+            if self.rejoining:
+                self._serve_rejoiners()
 
     def _handle(self, ev) -> None:
         kind, who, body = ev
@@ -240,6 +321,8 @@ class Supervisor:
             if body:
                 self.roster.add(who)
                 self.ever.add(who)
+                if who in self.lost and self._continues(who):
+                    self._agent_back(who)
             else:
                 self.roster.discard(who)
                 if who == SIM and who in self.expected_roster and self.sim_final is None and self.status.get(SIM) not in ("finished", "stopped"):
@@ -252,7 +335,9 @@ class Supervisor:
                         self._check_children()
                     raise TreeFailure("the sim left the roster before the run ended (liveliness token gone)")
                 if who.isdigit() and int(who) not in self.finals and self.status.get(who) not in ("finished", "stopped"):
-                    if who in self.expected_roster:
+                    if self._continues(who):
+                        self._agent_lost(who, "liveliness token gone")
+                    elif who in self.expected_roster:
                         # the token often goes before the exit status is in: name the cause if it is local
                         c = self.children.get(f"agent-{who}")
                         if c is not None:
@@ -274,8 +359,12 @@ class Supervisor:
         elif kind == "metrics":
             env = body
             if env.kind == "status":
+                if str(who) in self.lost and str(who) not in self.rejoining:
+                    return  # the last words of a life already counted as lost
                 self.status[str(who)] = env.payload["state"]
-                if env.payload["state"] == "error":
+                if env.payload["state"] == "error" and self._continues(str(who)):
+                    self._agent_lost(str(who), f"reported an error: {env.payload.get('detail', '')}")
+                elif env.payload["state"] == "error":
                     raise TreeFailure(f"{'agent ' if str(who).isdigit() else ''}{who} reported an error: {env.payload.get('detail', '')}")
             elif env.kind == "metrics":
                 self.metrics[int(who)][env.payload["t"]] = env.payload
@@ -485,6 +574,7 @@ class Supervisor:
         self.expected_roster.add(SIM)
         self.mpc = mpc = replace(cfg.mpc, n_agents=self.n)
         conf = mpc_setup_to_dict(mpc, cfg.sim)
+        self._setup_msg = dict(config=conf, n_agents=self.n)
         ready = lambda: self.status.get(SIM) == "ready" and all(self.status.get(str(i)) == "ready" for i in ids)  # noqa: E731
         deadline = time.monotonic() + cfg.wait_timeout_s
         while not ready():
@@ -495,7 +585,9 @@ class Supervisor:
             self.pump(1.0)
         period_ns = int(round(cfg.period_s * 1e9))
         start = dict(epoch_ns=time.time_ns(), period_ns=period_ns, iterations=mpc.iters_per_step, phases=cfg.phases.as_list(), n_agents=self.n)
+        self._start_msg = start
         self.control("start", **start)
+        self.started = True
         mode = "realtime" if cfg.sim.realtime else "lock-step"
         self.say(f"started: {mpc.scenario} MPC, {self.n} agents, {mpc.method}, {mpc.iters_per_step} iterations per step, period {cfg.period_s * 1e3:.1f} ms, {mode}, {mpc.backend}")
         self._start_live()
@@ -509,9 +601,9 @@ class Supervisor:
                 last_seen, last_t = step, time.monotonic()
             elif time.monotonic() - last_t > stall_s:
                 raise TreeFailure(f"the sim made no progress for {stall_s:.0f} s (last step {step})")
-        # the agents send their finals once they see the last (done) state
+        # the agents send their finals once they see the last (done) state; a lost one never does
         deadline = time.monotonic() + 10.0
-        while len(self.finals) < self.n and time.monotonic() < deadline:
+        while not {i for i in ids if str(i) not in self.lost} <= set(self.finals) and time.monotonic() < deadline:
             self.pump(0.1)
         return EXIT_OK, ""
 
@@ -567,7 +659,7 @@ class Supervisor:
             self._reap([rec], grace_s=1.5)
 
     def _last_words_in(self) -> bool:
-        joined = {int(w) for w in self.ever if w.isdigit()}
+        joined = {int(w) for w in self.ever if w.isdigit() and w not in self.lost}
         proxy_ok = PROXY not in self.children or bool(self.proxy_stats)
         return proxy_ok and joined <= set(self.finals)
 
@@ -681,6 +773,7 @@ class Supervisor:
             "wait_for": cfg.n_expected,
             "pids": {r: c.proc.pid for r, c in self.children.items()} | {"supervisor": os.getpid()},
             "wall_s": self.wall_s if self.wall_s is not None else time.monotonic() - self.t_start,
+            "agent_loss": {"policy": cfg.on_agent_loss, "events": list(self.loss_log), "not_rejoined": sorted(int(w) for w in self.lost)},
         }
 
     def write_outputs(self) -> tuple[dict, list[Path]]:

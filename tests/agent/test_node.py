@@ -40,6 +40,7 @@ class FakeBus:
 
     def __init__(self) -> None:
         self.subs: list[tuple[str, object]] = []
+        self.roster_subs: list[tuple[str, object]] = []  # liveliness subscribers (tests deliver roster changes)
         self.log: list[tuple[str, bytes]] = []
         self.lock = threading.Lock()
 
@@ -72,7 +73,15 @@ class _Pub(_Handle):
 
 
 class _Liveliness:
+    def __init__(self, bus: FakeBus | None = None) -> None:
+        self.bus = bus
+
     def declare_token(self, key):
+        return _Handle()
+
+    def declare_subscriber(self, key, cb, history=False):
+        if self.bus is not None:
+            self.bus.roster_subs.append((key, cb))
         return _Handle()
 
 
@@ -88,7 +97,7 @@ class FakeSession:
         return _Pub(self.bus, key)
 
     def liveliness(self):
-        return _Liveliness()
+        return _Liveliness(self.bus)
 
 
 RUN = "node"
