@@ -232,5 +232,13 @@ def mpc_summary(log: MpcLog) -> dict:
         "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "phases", "agents_local", "wait_for", "pids", "wall_s", "agent_loss")},
         "pids": dict(d.get("pids") or {}),
     }
+    al = d.get("agent_loss") or {}
+    lives = [e for e in al.get("events", []) if isinstance(e, dict) and e.get("event") == "lost"]
+    if lives:
+        # a killed agent sends no final: what its lost life sent up to its last reported iteration,
+        # and what the recording holds beyond every count (its unreported last iteration)
+        msg = summary["messages"]
+        msg["sent_by_lost_lives"] = int(sum(int(e.get("sent_reported") or 0) for e in lives))
+        msg["recorded_not_reported_sent"] = msg["recorded"] - msg["sent"] - msg["sent_by_lost_lives"]
     summary["config"] = {**summary["config"], "sim": to_jsonable(log.sim), "deploy": {"run": run, "period_ms": d.get("period_ms"), "phases": d.get("phases")}}
     return to_jsonable(summary)
