@@ -258,7 +258,8 @@ class Supervisor:
         ev = {
             "agent": int(who), "event": "lost", "step": self._step(), "wall_s": round(time.monotonic() - self.t_start, 3), "cause": cause,
             # what this life of the agent sent up to its last reported iteration; its final never comes
-            "sent_reported": int(max((p["sent"] for p in m.values()), default=0)), "last_iteration": max(m) if m else None,
+            "sent_reported": int(max((p["sent"] for p in m.values()), default=0)),
+            "received_reported": int(max((p["received"] for p in m.values()), default=0)), "last_iteration": max(m) if m else None,
         }
         self.lost[who] = ev
         self.loss_log.append(ev)

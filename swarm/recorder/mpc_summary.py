@@ -240,5 +240,10 @@ def mpc_summary(log: MpcLog) -> dict:
         msg = summary["messages"]
         msg["sent_by_lost_lives"] = int(sum(int(e.get("sent_reported") or 0) for e in lives))
         msg["recorded_not_reported_sent"] = msg["recorded"] - msg["sent"] - msg["sent_by_lost_lives"]
+        # forwarded by the proxy but in no receiver's count: at most the messages in flight to a
+        # dying agent (delivered after its last report, or to nobody while its token was gone)
+        msg["received_by_lost_lives"] = int(sum(int(e.get("received_reported") or 0) for e in lives))
+        if "forwarded" in ps:
+            msg["forwarded_not_reported_received"] = int(ps["forwarded"]) - msg["received"] - msg["received_by_lost_lives"]
     summary["config"] = {**summary["config"], "sim": to_jsonable(log.sim), "deploy": {"run": run, "period_ms": d.get("period_ms"), "phases": d.get("phases")}}
     return to_jsonable(summary)

@@ -158,6 +158,10 @@ def _common_checks(out: str, run: str, s: dict, lost_at: int):
     # iteration cut short by the kill: at most one iteration's copies, k=2) is the rest
     assert m["sent_by_lost_lives"] == dep["events"][0]["sent_reported"] > 0
     assert 0 <= m["recorded_not_reported_sent"] <= 4, m
+    # lost in flight: forwarded to agent 1 after its last report, until its peers pinned it (the
+    # rest of the step it died in: 2 iterations x 2 peers x (copy + consensus), and the cut one)
+    assert 0 <= m["forwarded_not_reported_received"] <= 12, m
+    print(f"messages: {m}")
     msgs = _read(out, run)
     I = 2
     for i in (0, 2):  # the other agents kept stepping after the kill
@@ -223,11 +227,14 @@ def test_killed_agent_rejoins_and_its_commands_are_applied_again(tmp_path):
     assert al["not_rejoined"] == [] and s["deploy"]["agent_loss"]["not_rejoined"] == []
     held = al["steps_held_in_fallback"]["1"]
     assert held <= back_at - lost_at + 1
-    # the rejoined agent's commands: one `join` (fallback), then planned ones the sim applied
+    # the rejoined agent's commands: `join` (fallback) for every state that did not count it in
+    # yet (one, or two when the sim published the next state before the join arrived), then
+    # planned ones that the sim applied
     cmds = {e.payload["step"]: e.payload for _, e in msgs if e.kind == "cmd" and e.src == 1}
-    joins = [k for k, c in cmds.items() if c.get("join")]
-    assert len(joins) == 1 and lost_at < joins[0] <= back_at
-    after = {k: c for k, c in cmds.items() if k > joins[0] and c["ok"]}
+    joins = sorted(k for k, c in cmds.items() if c.get("join"))
+    assert joins and lost_at < joins[0] and joins[-1] <= back_at and joins == list(range(joins[0], joins[-1] + 1)), (joins, lost_at, back_at)
+    assert len(joins) <= 3
+    after = {k: c for k, c in cmds.items() if k > joins[-1] and c["ok"]}
     assert len(after) >= 5, sorted(cmds)
     tr = np.load(os.path.join(out, "trajectories.npz"))
     sc = make_scenario("circle", 3, 0)
@@ -235,5 +242,5 @@ def test_killed_agent_rejoins_and_its_commands_are_applied_again(tmp_path):
         np.testing.assert_allclose(tr["u"][1, k], np.clip(c["u"], sc.model.u_min, sc.model.u_max), atol=1e-12)
     # its iteration counter is the run's: metrics of the new life start at the rejoin step's iterations
     its = sorted(e.payload["t"] for _, e in msgs if e.kind == "metrics" and e.src == 1 and e.payload["t"] >= joins[0] * 2)
-    assert its and its[0] >= (joins[0] + 1) * 2
+    assert its and its[0] >= (joins[-1] + 1) * 2
     assert s["timings"]["iterations_done"]["1"] == len(its)  # the final is the new life's
