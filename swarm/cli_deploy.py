@@ -201,7 +201,7 @@ def agent(
     id: Optional[int] = typer.Option(None, "--id", help="Agent id (>= 0); default: the lowest id not on the roster."),
     setup_timeout: float = typer.Option(600.0, "--setup-timeout", help="Seconds to wait for the run's setup (> 0)."),
 ) -> None:
-    """Join a running `swarm up` as one more agent process."""
+    """Join a running `swarm up` as one more agent process, or (--id K, MPC with --on-agent-loss continue) rejoin as lost agent K."""
     import zenoh
 
     from agent.node import run_node

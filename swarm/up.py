@@ -5,7 +5,9 @@ recorder, the proxy, for MPC runs the sim process (sim/node.py), and N agent pro
 zenoh.open), waits for the roster, sends setup and start on the control key, shows live
 progress, collects the agents' final plans (trajectory optimisation) or the sim's executed
 trajectories (MPC) and writes summary.json + trajectories.npz beside run.mcap. The tree ends on completion, on SIGINT / SIGTERM and when any child or
-agent dies; every wait has a deadline and stubborn children are killed.
+agent dies — except, with `on_agent_loss="continue"` (MPC), an agent lost after the start: it is
+reported and counted, its robot held in fallback by the sim, and an agent that rejoins under its id
+is served the setup and start; every wait has a deadline and stubborn children are killed.
 """
 
 from __future__ import annotations
