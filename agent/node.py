@@ -18,6 +18,7 @@ import sys
 import time
 import traceback
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -28,6 +29,7 @@ from swarm.envelope import SUPERVISOR, RejectCounter, Shapes, Stamper, cmd_key, 
 from swarm.errors import ConfigError, MessageError
 from swarm.procs import InboxLoop, ShutdownFlag, Stopped, check_run_id, client_config
 from swarm.runconfig import Phases, is_mpc_setup, mpc_setup_from_dict, plan_config_from_dict
+from swarm.secure import agent_join
 
 __all__ = ["Clock", "AgentNode", "run_node", "build_one", "main"]
 
@@ -372,10 +374,11 @@ def _free_id(session: zenoh.Session, run: str, timeout_s: float = 2.0) -> int:
     return i
 
 
-def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: int | None = None, setup_timeout_s: float = 600.0, stop: ShutdownFlag | None = None) -> int:
+def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: int | None = None, setup_timeout_s: float = 600.0, stop: ShutdownFlag | None = None, credentials=None) -> int:
     """Join run `run` through the router at `connect` and plan until the budget is spent. Exit code."""
     stop = stop or ShutdownFlag()
-    with zenoh.open(client_config(connect)) as session:
+    credentials, agent_id = agent_join(credentials, agent_id)  # a secure run's agent is the id its credentials name
+    with zenoh.open(client_config(connect, credentials, run)) as session:
         if agent_id is None:
             agent_id = _free_id(session, run)
         node = AgentNode(session, run, agent_id, stop, parent_pid)
@@ -425,12 +428,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--id", type=int, default=None)
     ap.add_argument("--parent-pid", type=int, default=None)
     ap.add_argument("--setup-timeout", type=float, default=600.0)
+    ap.add_argument("--credentials", type=Path, default=None, help="credentials file of a secure run (swarm up --secure)")
     a = ap.parse_args(argv)
     zenoh.init_log_from_env_or("error")
     if a.id is not None and a.id < 0:
         print(f"error: id={a.id} is invalid: allowed an integer >= 0", file=sys.stderr)
         return 2
-    return run_node(a.connect, check_run_id(a.run), a.id, a.parent_pid, a.setup_timeout)
+    return run_node(a.connect, check_run_id(a.run), a.id, a.parent_pid, a.setup_timeout, credentials=a.credentials)
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ import queue
 import sys
 import threading
 import time
+from pathlib import Path
 from dataclasses import dataclass, field
 
 import zenoh
@@ -138,9 +139,9 @@ class Proxy:
         self._pubs.clear()
 
 
-def run_proxy(connect: str, run: str, delay: DelayConfig, period_s: float, parent_pid: int | None = None, stop: ShutdownFlag | None = None) -> ProxyStats:
+def run_proxy(connect: str, run: str, delay: DelayConfig, period_s: float, parent_pid: int | None = None, stop: ShutdownFlag | None = None, credentials=None) -> ProxyStats:
     stop = stop or ShutdownFlag()
-    with zenoh.open(client_config(connect)) as session:
+    with zenoh.open(client_config(connect, credentials, run)) as session:
         proxy = Proxy(session, run, delay, period_s)
         proxy.start()
         token = session.liveliness().declare_token(roster_key(run, PROXY))
@@ -168,11 +169,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--period-ms", type=float, required=True)
     ap.add_argument("--parent-pid", type=int, default=None)
+    ap.add_argument("--credentials", type=Path, default=None, help="credentials file of a secure run (swarm up --secure)")
     a = ap.parse_args(argv)
     zenoh.init_log_from_env_or("error")
     try:
         delay = DelayConfig(a.delay_prob, a.max_delay, a.drop_prob, a.seed)
-        stats = run_proxy(a.connect, check_run_id(a.run), delay, a.period_ms / 1e3, a.parent_pid)
+        stats = run_proxy(a.connect, check_run_id(a.run), delay, a.period_ms / 1e3, a.parent_pid, credentials=a.credentials)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

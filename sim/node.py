@@ -398,10 +398,10 @@ class SimNode(InboxLoop):
         self.publish("sim_final", {"x": x, "u": u, "goals": g if len(g) else st.task.goals[None], "metrics": m, "rejected": self.rejected.as_dict()})
 
 
-def run_sim(connect: str, run: str, parent_pid: int | None = None, gui: bool = False, render: Path | None = None, setup_timeout_s: float = 600.0, stop: ShutdownFlag | None = None) -> int:
+def run_sim(connect: str, run: str, parent_pid: int | None = None, gui: bool = False, render: Path | None = None, setup_timeout_s: float = 600.0, stop: ShutdownFlag | None = None, credentials=None) -> int:
     """Join run `run` as its simulation and step it until the run ends. Exit code."""
     stop = stop or ShutdownFlag()
-    with zenoh.open(client_config(connect)) as session:
+    with zenoh.open(client_config(connect, credentials, run)) as session:
         node = SimNode(session, run, stop, parent_pid, gui, render)
         node.open()
         code = 0
@@ -445,6 +445,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gui", action="store_true")
     ap.add_argument("--render", type=Path, default=None)
     ap.add_argument("--setup-timeout", type=float, default=600.0)
+    ap.add_argument("--credentials", type=Path, default=None, help="credentials file of a secure run (swarm up --secure)")
     a = ap.parse_args(argv)
     zenoh.init_log_from_env_or("error")
     try:
@@ -452,7 +453,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    return run_sim(a.connect, a.run, a.parent_pid, a.gui, a.render, a.setup_timeout)
+    return run_sim(a.connect, a.run, a.parent_pid, a.gui, a.render, a.setup_timeout, credentials=a.credentials)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from swarm.errors import ConfigError
+from swarm.errors import ConfigError, SwarmError
 
 __all__ = ["up", "agent", "register", "DEFAULT_PERIOD_MS", "DEFAULT_MPC_PERIOD_MS", "UP_SCENARIOS"]
 
@@ -52,6 +52,8 @@ def up(
     time_limit: Optional[float] = typer.Option(None, "--time-limit", help="MPC: sim seconds before the run ends (> 0; default: the scenario's)."),
     gui: bool = typer.Option(False, "--gui", help="MPC: open the PyBullet window (needs a display)."),
     render: Optional[Path] = typer.Option(None, "--render", help="MPC: write a GIF of the run (robots, goals, planned horizons) here, e.g. out.gif."),
+    secure: bool = typer.Option(False, "--secure", help="User/password auth and a per-process ACL on the router; credentials written to <out>/secure/ (TLS too beyond loopback)."),
+    tls: bool = typer.Option(False, "--tls", help="With --secure: TLS on the router endpoint also on loopback."),
 ) -> None:
     """Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."""
     if scenario is None:
@@ -59,7 +61,7 @@ def up(
     _check("--scenario", scenario in UP_SCENARIOS, scenario, f"one of {', '.join(UP_SCENARIOS)}")
     if scenario != "trajopt":
         return _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon)
+                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, secure, tls)
     agents = 8 if agents is None else agents
     period_ms = DEFAULT_PERIOD_MS if period_ms is None else period_ms
     iterations = 30 if iterations is None else iterations
@@ -93,7 +95,7 @@ def up(
     admm = ADMMConfig(**{**SHARED.admm_kwargs(), "method": method, "d_max": delay.d_max, "r_min": sc.r_min})
     plan = PlanConfig(scenario=sc, admm=admm, delay=delay, iterations=iterations)
     out = out or Path("recordings") / run
-    cfg = UpConfig(plan=plan, run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, wait_timeout_s=wait_timeout, progress=not quiet)
+    cfg = UpConfig(plan=plan, run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls)
     if not quiet:
         typer.echo(f"swarm up: run {run}, router on {listen}, output {out}")
     res = run_up(cfg)
@@ -120,7 +122,7 @@ def up(
 
 
 def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon) -> None:
+            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, secure=False, tls=False) -> None:
     from bridge.delay import DelayConfig
     from swarm.mpc import BACKENDS, MPCConfig
     from swarm.procs import check_endpoint, check_run_id
@@ -156,6 +158,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     cfg = UpConfig(
         plan=None, mpc=mpc, sim=SimOptions(realtime=realtime, cmd_timeout_s=cmd_timeout), gui=gui, render=render,
         run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, wait_timeout_s=wait_timeout, progress=not quiet,
+        secure=secure, tls=tls,
     )
     if realtime and mpc.iters_per_step * period_ms > 75.0:
         typer.echo(f"note: {mpc.iters_per_step} iterations x {period_ms:g} ms exceed the 75 ms control period: every step's command will be late", err=True)
@@ -192,19 +195,28 @@ def agent(
     run: str = typer.Option(..., "--run", help="Run id to join."),
     id: Optional[int] = typer.Option(None, "--id", help="Agent id (>= 0); default: the lowest id not on the roster."),
     setup_timeout: float = typer.Option(600.0, "--setup-timeout", help="Seconds to wait for the run's setup (> 0)."),
+    credentials: Optional[Path] = typer.Option(None, "--credentials", help="A secure run's credentials file for this agent (<out>/secure/agent-<id>.json from swarm up --secure); sets --id."),
 ) -> None:
     """Join a running `swarm up` as one more agent process."""
     import zenoh
 
     from agent.node import run_node
-    from swarm.procs import check_endpoint, check_run_id
+    from swarm.procs import check_endpoint, check_run_id, client_config
+    from swarm.secure import agent_join
 
     check_endpoint("--connect", connect)
     check_run_id(run)
     _check("--id", id is None or id >= 0, id, "an integer >= 0")
     _check("--setup-timeout", setup_timeout > 0, setup_timeout, "> 0 s")
+    creds, id = agent_join(credentials, id)  # bad files fail here, in one line, before any connection
+    client_config(connect, creds, run)  # and a run mismatch, or tls/ without the run's CA
     zenoh.init_log_from_env_or("error")
-    raise typer.Exit(run_node(connect, run, id, None, setup_timeout))
+    try:
+        code = run_node(connect, run, id, None, setup_timeout, credentials=creds)
+    except zenoh.ZError as e:  # the router refused us (or is not there): say so in one line
+        hint = "" if creds is not None else "; a secure run (swarm up --secure) admits only clients with --credentials"
+        raise SwarmError(f"cannot join run {run} at {connect}: {e}{hint}") from None
+    raise typer.Exit(code)
 
 
 def register(app: typer.Typer) -> None:

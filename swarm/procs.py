@@ -21,14 +21,14 @@ from swarm.errors import ConfigError
 
 __all__ = ["router_config", "client_config", "ShutdownFlag", "check_endpoint", "check_run_id", "parent_alive", "Stopped", "InboxLoop", "POLL_S"]
 
-_ENDPOINT = re.compile(r"^tcp/([A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(\d{1,5})$")
+_ENDPOINT = re.compile(r"^(?:tcp|tls)/([A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(\d{1,5})$")
 _RUN = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
 
 def check_endpoint(name: str, ep: str) -> str:
     m = _ENDPOINT.match(ep)
     if not m or not (1 <= int(m.group(2)) <= 65535):
-        raise ConfigError(name, ep, "tcp/HOST:PORT with PORT in 1..65535")
+        raise ConfigError(name, ep, "tcp/HOST:PORT (or tls/HOST:PORT on a secure run) with PORT in 1..65535")
     return ep
 
 
@@ -53,12 +53,17 @@ def router_config(listen: str) -> zenoh.Config:
     return conf
 
 
-def client_config(connect: str) -> zenoh.Config:
-    """A client of the router at `connect`; never listens, never scouts."""
+def client_config(connect: str, credentials=None, run: str | None = None) -> zenoh.Config:
+    """A client of the router at `connect`; never listens, never scouts. `credentials` (a path
+    or a loaded swarm.secure.Credentials) joins a `swarm up --secure` run."""
+    from swarm.secure import Credentials, apply_client, load_credentials
+
     conf = _base()
     conf.insert_json5("mode", json.dumps("client"))
     conf.insert_json5("connect/endpoints", json.dumps([check_endpoint("connect", connect)]))
     conf.insert_json5("listen/endpoints", "[]")
+    creds = credentials if credentials is None or isinstance(credentials, Credentials) else load_credentials(credentials)
+    apply_client(conf, connect, creds, run)
     return conf
 
 

@@ -59,6 +59,8 @@ class UpConfig:
     sim: SimOptions = field(default_factory=SimOptions)
     gui: bool = False  # the sim opens a PyBullet window
     render: Path | None = None  # the sim writes a GIF of the run here
+    secure: bool = False  # user/password auth + per-role ACL (swarm/secure.py); credentials in <out>/secure
+    tls: bool = False  # TLS on the router endpoint also on loopback (always with --secure beyond loopback)
 
     def __post_init__(self) -> None:
         if (self.plan is None) == (self.mpc is None):
@@ -75,6 +77,8 @@ class UpConfig:
             raise ConfigError("period", self.period_s, "> 0")
         if not self.wait_timeout_s > 0:
             raise ConfigError("wait_timeout", self.wait_timeout_s, "> 0")
+        if (self.tls or self.listen.startswith("tls/")) and not self.secure:
+            raise ConfigError("--tls" if self.tls else "--listen", True if self.tls else self.listen, "TLS only with --secure (its certificates are generated per run)")
 
     @property
     def n_expected(self) -> int:
@@ -159,6 +163,7 @@ class Supervisor:
         self.sim_final: dict | None = None
         self.state_msgs = 0
         self._printed_step = -1
+        self.security = None  # swarm.secure.SecureSetup of a --secure run
 
     # ---- zenoh ---------------------------------------------------------------------------------
     def _on_metrics(self, sample: zenoh.Sample) -> None:
@@ -203,7 +208,8 @@ class Supervisor:
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             env.setdefault(var, "1")
         env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
-        cmd = [sys.executable, "-m", module, "--connect", self.cfg.connect, "--run", self.cfg.run, "--parent-pid", str(os.getpid()), *args]
+        connect, creds = (self.cfg.connect, []) if self.security is None else (self.security.connect, ["--credentials", str(self.security.credentials(role))])
+        cmd = [sys.executable, "-m", module, "--connect", connect, "--run", self.cfg.run, "--parent-pid", str(os.getpid()), *creds, *args]
         with open(log, "wb") as fh:
             proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, cwd=str(REPO_ROOT))
         c = _Child(role, proc, log)
@@ -365,7 +371,7 @@ class Supervisor:
         self.plan = cfg.plan
         self.n = cfg.n_expected
         try:
-            self.session = zenoh.open(router_config(cfg.listen))
+            self.session = zenoh.open(self._router_config())
         except Exception as e:  # zenoh raises a plain ZError when the port is taken
             return UpResult(EXIT_TREE_FAILED, f"cannot open the router on {cfg.listen}: {e}")
         reason, code = "", EXIT_OK
@@ -407,6 +413,20 @@ class Supervisor:
         if mcap.exists() and mcap not in paths:
             paths.insert(0, mcap)
         return UpResult(code, reason or "completed", summary, paths, {r: c.proc.pid for r, c in self.children.items()})
+
+    def _router_config(self) -> zenoh.Config:
+        cfg = self.cfg
+        if not cfg.secure:
+            return router_config(cfg.listen)
+        from swarm.secure import generate, needs_tls
+
+        tls = cfg.tls or cfg.listen.startswith("tls/") or needs_tls(cfg.listen)
+        self.security = sec = generate(cfg.run, cfg.out / "secure", cfg.listen, cfg.connect, range(cfg.n_expected), tls)
+        conf = router_config(sec.listen)
+        sec.apply_router(conf)
+        self.say(f"secure: user/password + ACL{' + TLS' if tls else ''} on {sec.listen}; credentials in {sec.folder} "
+                 f"(join: swarm agent --connect {sec.listen} --run {cfg.run} --credentials {sec.folder}/agent-<id>.json)")
+        return conf
 
     def _run_phases(self) -> tuple[int, str]:
         if self.mpc is not None:
@@ -681,7 +701,7 @@ class Supervisor:
             "wait_for": cfg.n_expected,
             "pids": {r: c.proc.pid for r, c in self.children.items()} | {"supervisor": os.getpid()},
             "wall_s": self.wall_s if self.wall_s is not None else time.monotonic() - self.t_start,
-        }
+        } | ({"secure": self.security.facts()} if self.security is not None else {})
 
     def write_outputs(self) -> tuple[dict, list[Path]]:
         # the same function recomputes this summary from the MCAP alone (swarm replay --summary)

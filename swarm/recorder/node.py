@@ -31,7 +31,7 @@ __all__ = ["run_recorder", "main"]
 _STOP = object()
 
 
-def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent_pid: int | None = None, stop: ShutdownFlag | None = None, viz: bool = True) -> dict:
+def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent_pid: int | None = None, stop: ShutdownFlag | None = None, viz: bool = True, credentials=None) -> dict:
     stop = stop or ShutdownFlag()
     q: queue.Queue = queue.Queue()
     rec = McapRecorder(out, run, {"connect": connect})
@@ -74,7 +74,7 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
         q.put((str(sample.key_expr), msgpack.packb({"alive": alive, "t": now}), now, "liveliness"))
 
     stats: dict = {}
-    with zenoh.open(client_config(connect)) as session:
+    with zenoh.open(client_config(connect, credentials, run)) as session:
         sub = session.declare_subscriber(f"swarm/{run}/**", on_sample)
         lsub = session.liveliness().declare_subscriber(f"swarm/{run}/roster/**", on_liveliness, history=True)
         token = session.liveliness().declare_token(roster_key(run, RECORDER))
@@ -136,9 +136,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--parent-pid", type=int, default=None)
     ap.add_argument("--flush-s", type=float, default=1.0, help="close the open chunk at least this often (s)")
     ap.add_argument("--no-viz", action="store_true", help="raw channels only, no Foxglove channels")
+    ap.add_argument("--credentials", type=Path, default=None, help="credentials file of a secure run (swarm up --secure)")
     a = ap.parse_args(argv)
     zenoh.init_log_from_env_or("error")
-    stats = run_recorder(a.connect, check_run_id(a.run), a.out, flush_s=a.flush_s, parent_pid=a.parent_pid, viz=not a.no_viz)
+    stats = run_recorder(a.connect, check_run_id(a.run), a.out, flush_s=a.flush_s, parent_pid=a.parent_pid, viz=not a.no_viz, credentials=a.credentials)
     print(json.dumps({"recorder": stats}), flush=True)
     return 0
 
