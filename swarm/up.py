@@ -694,7 +694,7 @@ class Supervisor:
         cfg = self.cfg
         return {
             "run": cfg.run,
-            "listen": cfg.listen,
+            "listen": cfg.listen if self.security is None else self.security.listen,
             "period_ms": cfg.period_s * 1e3,
             "phases": cfg.phases.as_list(),
             "agents_local": cfg.agents,

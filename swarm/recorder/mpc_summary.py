@@ -229,7 +229,7 @@ def mpc_summary(log: MpcLog) -> dict:
             "iterations_done": {str(i): f["iterations"] for i, f in sorted(finals.items())},
             "solve_ms_median": float(np.median(solve)) if solve else None,
         },
-        "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "phases", "agents_local", "wait_for", "pids", "wall_s")},
+        "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "phases", "agents_local", "wait_for", "pids", "wall_s", "secure")},
         "pids": dict(d.get("pids") or {}),
     }
     summary["config"] = {**summary["config"], "sim": to_jsonable(log.sim), "deploy": {"run": run, "period_ms": d.get("period_ms"), "phases": d.get("phases")}}

@@ -81,7 +81,7 @@ def deployed_summary(log: RunLog):
                 "iterations": plan.iterations,
                 "goal_tol": plan.goal_tol,
                 "geometry": problem.geometry,
-                "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "phases", "agents_local", "wait_for")},
+                "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "phases", "agents_local", "wait_for", "secure")},
             }
         ),
         **ev,
