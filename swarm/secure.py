@@ -184,8 +184,8 @@ def apply_client(conf: zenoh.Config, connect: str, creds: Credentials | None, ru
 
 def agent_join(credentials, agent_id: int | None) -> tuple[Credentials | None, int | None]:
     """(loaded credentials, the id to join as) for `swarm agent [--credentials FILE] [--id K]`."""
-    creds = None if credentials is None or isinstance(credentials, Credentials) else load_credentials(credentials)
-    return creds or credentials, agent_id_for(creds or credentials, agent_id)
+    creds = credentials if credentials is None or isinstance(credentials, Credentials) else load_credentials(credentials)
+    return creds, agent_id_for(creds, agent_id)
 
 
 def agent_id_for(creds: Credentials | None, agent_id: int | None) -> int | None:

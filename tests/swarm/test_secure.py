@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import stat
 import threading
 from collections import Counter
@@ -23,7 +24,7 @@ from swarm.plan import run_plan
 from swarm.procs import client_config
 from swarm.recorder import iter_recording
 from swarm.runconfig import plan_config_from_dict
-from swarm.secure import apply_client, generate, load_credentials, role_keys
+from swarm.secure import generate, load_credentials, needs_tls, role_keys
 from tests.deploy_util import Proc, free_port, wait_for
 
 ARGS = ["--agents", "2", "--wait-for", "3", "--iterations", "3", "--horizon", "12", "--period-ms", "400", "--wait-timeout", "60"]
@@ -113,6 +114,11 @@ def test_generated_credentials_are_private_and_the_acl_is_per_role(tmp_path):
     assert puts["agent-1"] == ["swarm/r1/out/1/**", "swarm/r1/cmd/1", "swarm/r1/metrics/1"]
     assert "recorder" not in puts and not any("control" in k for ks in puts.values() for k in ks)
     assert role_keys("r1", "agent-1").sub == ("swarm/r1/in/1/**", "swarm/r1/control", "swarm/r1/sim/state")
+    # TLS is forced beyond loopback; a 0.0.0.0 router's certificate also names this host
+    assert [needs_tls(e) for e in ("tcp/127.0.0.1:1", "tcp/localhost:1", "tcp/[::1]:1", "tcp/0.0.0.0:1", "tcp/10.1.2.3:1", "tcp/robot-host:1")] == [False, False, False, True, True, True]
+    wide = generate("r1", tmp_path / "wide", "tcp/0.0.0.0:7447", ep, range(2), tls=True)
+    sans = x509.load_pem_x509_certificate(wide.cert.read_bytes()).extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert socket.gethostname() in sans.get_values_for_type(x509.DNSName) and wide.listen == "tls/0.0.0.0:7447" and wide.connect == "tls/127.0.0.1:7447"
     # the router accepts the generated block (zenoh parses it: message names, flows, subjects)
     conf = zenoh.Config()
     sec.apply_router(conf)
@@ -255,3 +261,25 @@ def test_tls_run_on_loopback(tmp_path):
     s = _engine_equal(out)
     d = s["config"]["deploy"]
     assert d["secure"]["tls"] is True and d["listen"] == tls_ep
+
+
+def test_secure_mpc_run_completes(tmp_path):
+    """The sim's rules too: it subscribes to every cmd/<i> and the roster, publishes sim/state."""
+    run = "secmpc"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    out = str(tmp_path / run)
+    p = Proc(["-m", "swarm.cli", "up", "--secure", "--listen", ep, "--run", run, "--out", out, "--agents", "3", "--backend", "kinematic",
+              "--time-limit", "0.75", "--admm-iters", "2", "--period-ms", "60", "-q"])
+    try:
+        rc = p.wait(90)
+    finally:
+        p.kill_tree()
+    assert rc in (0, 1), p.text  # 1: 10 steps do not reach the goals; the run completed
+    s = json.loads(open(os.path.join(out, "summary.json")).read())
+    assert s["steps"] == 10 and s["end"] == "time limit" and s["deploy"]["secure"]["roles"][:3] == ["proxy", "recorder", "sim"]
+    assert s["messages"]["recorded"] == s["messages"]["sent"] > 0 and s["messages"]["rejected"] == 0
+    assert s["fallbacks"] < s["steps"] * 3  # the sim saw the agents on the roster and got their commands
+    env, _ = _recording(out, run)
+    topics = Counter(t for t, _ in env)
+    assert topics[f"swarm/{run}/sim/state"] >= s["steps"]
+    assert all(topics[f"swarm/{run}/cmd/{i}"] >= s["steps"] - 1 for i in range(3)), topics
