@@ -16,6 +16,7 @@ import queue
 import sys
 import threading
 import time
+from pathlib import Path
 from dataclasses import dataclass, field
 
 import zenoh
@@ -139,9 +140,9 @@ class Proxy:
         self._pubs.clear()
 
 
-def run_proxy(connect: str, run: str, delay: DelayConfig, period_s: float, parent_pid: int | None = None, stop: ShutdownFlag | None = None, incarnation: int = 0) -> ProxyStats:
+def run_proxy(connect: str, run: str, delay: DelayConfig, period_s: float, parent_pid: int | None = None, stop: ShutdownFlag | None = None, incarnation: int = 0, credentials=None) -> ProxyStats:
     stop = stop or ShutdownFlag()
-    with zenoh.open(client_config(connect)) as session:
+    with zenoh.open(client_config(connect, credentials, run)) as session:
         proxy = Proxy(session, run, delay, period_s, incarnation)
         proxy.start()
         token = session.liveliness().declare_token(roster_key(run, PROXY))
@@ -170,13 +171,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--period-ms", type=float, required=True)
     ap.add_argument("--parent-pid", type=int, default=None)
     ap.add_argument("--incarnation", type=int, default=0, help="restarts before this one (swarm up restarts a dead proxy)")
+    ap.add_argument("--credentials", type=Path, default=None, help="credentials file of a secure run (swarm up --secure)")
     a = ap.parse_args(argv)
     zenoh.init_log_from_env_or("error")
     try:
         delay = DelayConfig(a.delay_prob, a.max_delay, a.drop_prob, a.seed)
         if a.incarnation < 0:
             raise ConfigError("incarnation", a.incarnation, ">= 0")
-        stats = run_proxy(a.connect, check_run_id(a.run), delay, a.period_ms / 1e3, a.parent_pid, incarnation=a.incarnation)
+        stats = run_proxy(a.connect, check_run_id(a.run), delay, a.period_ms / 1e3, a.parent_pid, incarnation=a.incarnation, credentials=a.credentials)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
