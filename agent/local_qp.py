@@ -144,16 +144,27 @@ class LocalQP:
         self._pen_diag = np.zeros(self.n)
 
         # --- A in COO, with fixed pattern -------------------------------------------
+        # Each block of rows is built as one array (entries in the same order as a loop over
+        # copies, knots and entries would give); `nnz` counts the entries so far.
         rows: list[np.ndarray] = []
         cols: list[np.ndarray] = []
+        nnz = 0
+
+        def add(r: np.ndarray, c: np.ndarray) -> None:
+            nonlocal nnz
+            rows.append(r.ravel())
+            cols.append(c.ravel())
+            nnz += r.size
+
+        nblk = self.nblk
+        copy0 = np.arange(m)[:, None, None] * nblk  # (m, 1, 1): start of each copy's block
+        knots = np.arange(K)[None, :, None]  # (1, K, 1)
+        xk = lambda k: copy0 + k * nx  # noqa: E731  start of x_k in every copy, k (1, K, 1)
         r0 = 0
         # initial conditions
         self._row_init = r0
-        for c in range(m):
-            idx = self._x_index(c, 0)
-            rows.append(r0 + np.arange(nx))
-            cols.append(idx)
-            r0 += nx
+        add(r0 + np.arange(m * nx), (copy0[:, 0] + np.arange(nx)).ravel())
+        r0 += m * nx
         # dynamics: x_{k+1} - A_k x_k - B_k u_k = c_k
         if hasattr(model, "pattern"):
             amask, bmask = model.pattern()
@@ -164,21 +175,20 @@ class LocalQP:
         bi, bj = np.nonzero(bmask)
         self._ai, self._aj, self._bi, self._bj = ai, aj, bi, bj
         self._row_dyn = r0
-        dyn_start = sum(len(r) for r in rows)
-        for c in range(m):
-            for k in range(K):
-                base = r0 + k * nx
-                rows += [base + np.arange(nx), base + ai, base + bi]
-                cols += [self._x_index(c, k + 1), self._x_index(c, k)[aj], self._u_index(c, k)[bj]]
-            r0 += K * nx
+        dyn_start = nnz
+        base = r0 + (np.arange(m)[:, None, None] * K + knots) * nx  # (m, K, 1)
+        u0 = copy0 + (K + 1) * nx + knots * nu  # start of u_k
+        add(
+            base + np.concatenate([np.arange(nx), ai, bi])[None, None, :],
+            np.concatenate([xk(knots + 1) + np.arange(nx), xk(knots) + aj, u0 + bj], axis=2),
+        )
+        r0 += m * K * nx
         self._dyn_nnz = (nx + len(ai) + len(bi))
-        self._dyn_slice = slice(dyn_start, sum(len(r) for r in rows))
+        self._dyn_slice = slice(dyn_start, nnz)
         # input boxes
         self._row_inp = r0
-        for c in range(m):
-            rows.append(r0 + np.arange(K * nu))
-            cols.append(self._usl_idx(c))
-            r0 += K * nu
+        add(r0 + np.arange(m * K * nu), (copy0[:, 0] + (K + 1) * nx + np.arange(K * nu)).ravel())
+        r0 += m * K * nu
         # finite state bounds, k=1..K
         x_lo, x_hi = x_bounds if x_bounds is not None else (model.x_min, model.x_max)
         x_lo, x_hi = np.asarray(x_lo, dtype=float), np.asarray(x_hi, dtype=float)
@@ -190,39 +200,41 @@ class LocalQP:
         self._sb = np.nonzero(has_row)[0]
         self._sb_lo, self._sb_hi = x_lo[self._sb], x_hi[self._sb]
         self._row_sb = r0
-        for c in range(m):
-            for k in range(1, K + 1):
-                rows.append(r0 + np.arange(len(self._sb)))
-                cols.append(self._x_index(c, k)[self._sb])
-                r0 += len(self._sb)
-        # collision rows among copies
+        nsb = len(self._sb)
+        add(r0 + np.arange(m * K * nsb), xk(knots + 1) + self._sb[None, None, :])
+        r0 += m * K * nsb
+        # collision rows among copies: per pair and knot k=1..K, pdim entries on a, then on b
         self._row_col = r0
-        col_start = sum(len(r) for r in rows)
+        col_start = nnz
         pd = self.pdim
-        for a, b in self.pairs:
-            for k in range(1, K + 1):
-                rows += [np.full(pd, r0), np.full(pd, r0)]
-                cols += [self._x_index(a, k)[self._pos], self._x_index(b, k)[self._pos]]
-                r0 += 1
-        self._col_slice = slice(col_start, sum(len(r) for r in rows))
+        npairs = len(self.pairs)
+        if npairs:
+            pa = np.array([a for a, _ in self.pairs])[:, None, None, None]
+            pb = np.array([b for _, b in self.pairs])[:, None, None, None]
+            kk = np.arange(1, K + 1)[None, :, None, None]
+            side = np.concatenate([pa, pb], axis=2)  # (npairs, 1, 2, 1)
+            prow = r0 + np.arange(npairs * K).reshape(npairs, K, 1, 1)
+            add(np.broadcast_to(prow, (npairs, K, 2, pd)), side * nblk + kk * nx + self._pos[None, None, None, :])
+            r0 += npairs * K
+        self._col_slice = slice(col_start, nnz)
         # fixed-other rows on copy 0
         self._row_fix = r0
-        fix_start = sum(len(r) for r in rows)
-        for _ in range(n_fixed):
-            for k in range(1, K + 1):
-                rows.append(np.full(pd, r0))
-                cols.append(self._x_index(0, k)[self._pos])
-                r0 += 1
-        self._fix_slice = slice(fix_start, sum(len(r) for r in rows))
+        fix_start = nnz
+        if n_fixed:
+            frow = r0 + np.arange(n_fixed * K).reshape(n_fixed, K, 1)
+            fcol = np.arange(1, K + 1)[None, :, None] * nx + self._pos[None, None, :]
+            add(np.broadcast_to(frow, (n_fixed, K, pd)), np.broadcast_to(fcol, (n_fixed, K, pd)))
+            r0 += n_fixed * K
+        self._fix_slice = slice(fix_start, nnz)
         # slacks: +s in every collision / fixed row, and rows s >= 0
-        sl_start = sum(len(r) for r in rows)
+        sl_start = nnz
         if self.n_slack:
             ns = self.n_slack
-            rows += [self._row_col + np.arange(ns), r0 + np.arange(ns)]
-            cols += [self.n_main + np.arange(ns)] * 2
+            add(self._row_col + np.arange(ns), self.n_main + np.arange(ns))
+            add(r0 + np.arange(ns), self.n_main + np.arange(ns))
             self._row_slack = r0
             r0 += ns
-        self._slack_slice = slice(sl_start, sum(len(r) for r in rows))
+        self._slack_slice = slice(sl_start, nnz)
         self.n_rows = r0
 
         R = np.concatenate(rows)
@@ -290,11 +302,7 @@ class LocalQP:
         v = self._vals
         v[: m * nx] = 1.0  # initial conditions
         # dynamics block values are written by set_dynamics; identity part now
-        blk = self._dyn_nnz
-        for c in range(m):
-            for k in range(K):
-                s = self._dyn_slice.start + (c * K + k) * blk
-                v[s : s + nx] = 1.0
+        v[self._dyn_slice].reshape(m * K, self._dyn_nnz)[:, :nx] = 1.0
         # input + state-bound identities sit between dynamics and collision entries
         v[self._dyn_slice.stop : self._col_slice.start] = 1.0
         v[self._slack_slice] = 1.0
