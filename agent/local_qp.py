@@ -389,10 +389,13 @@ class LocalQP:
         """normals (n_fixed, K, pdim), rhs (n_fixed, K): rows n.p_0,k >= rhs where active, else free."""
         if self.n_fixed == 0:
             return
-        self._vals[self._fix_slice] = np.where(active[..., None], normals, 0.0).ravel()
+        vals = np.where(active[..., None], normals, 0.0).ravel()
         s = self._row_fix
         self.l[s : s + self.n_fixed * self.K] = np.where(active, rhs, -np.inf).ravel()
-        self._dirty_A = True
+        # unchanged values (neighbours' predictions not moved, rows inactive) keep the factorisation
+        if not np.array_equal(vals, self._vals[self._fix_slice]):
+            self._vals[self._fix_slice] = vals
+            self._dirty_A = True
 
     def set_penalties(self, rho: np.ndarray, mu: np.ndarray) -> None:
         """Per-copy consensus penalties; P is refactorised only when they changed."""

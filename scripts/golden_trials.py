@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
+
 from bridge.delay import DelayConfig
 from swarm.experiments.spec import load_spec, build_trials
 from swarm.plan import PlanConfig, run_plan

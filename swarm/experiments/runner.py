@@ -41,6 +41,24 @@ class Trial:
     def key(self) -> str:
         return f"{self.tag}|{self.admm.method}|{self.admm.global_update}|{self.delay.delay_prob}|{self.delay.max_delay}|{self.delay.seed}"
 
+    @property
+    def computation_key(self) -> str:
+        """Trials with equal computation keys compute bit-identical results (one run serves all).
+
+        With nothing delayed or dropped every message is fresh (staleness 0), so max_delay
+        plays no part, d_max is 0 and DA, LB and FP all use rho_base everywhere; under the
+        `full` global update their arithmetic is then the same operation for operation
+        (tests/swarm/test_experiment.py checks it). `avg` is not merged: DA's weighted
+        average equals LB/FP's plain one only up to rounding. The centralised reference
+        never sees the delay model.
+        """
+        if self.admm.method == "central":  # one joint solve, no messages: the delay model plays no part
+            return f"{self.tag}|central|{self.admm.global_update}|-|-|{self.delay.seed}"
+        if self.delay.delay_prob > 0 or self.delay.drop_prob > 0:
+            return self.key
+        method = "da|lb|fp" if self.admm.method in ("da", "lb", "fp") and self.admm.global_update == "full" else self.admm.method
+        return f"{self.tag}|{method}|{self.admm.global_update}|0|-|{self.delay.seed}"
+
 
 def run_trial(trial: Trial) -> dict:
     admm = replace(trial.admm, d_max=trial.delay.d_max, r_min=trial.scenario.r_min)
@@ -85,6 +103,13 @@ def run_trials(
     path.parent.mkdir(parents=True, exist_ok=True)
     done = _done_keys(path)
     todo = [t for t in trials if t.key not in done]
+    # one run per computation (see Trial.computation_key); its row is written for every
+    # trial it stands for, with that trial's own key, method and max_delay
+    groups: dict[str, list] = {}
+    for t in todo:
+        groups.setdefault(getattr(t, "computation_key", t.key), []).append(t)
+    runs = [g[0] for g in groups.values()]
+    members = {g[0].key: g for g in groups.values()}
     new = not path.exists()
     with path.open("a", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields)
@@ -93,17 +118,21 @@ def run_trials(
             f.flush()
         workers = workers or os.cpu_count() or 1
         if workers == 1:
-            it = map(fn, todo)
+            it = map(fn, runs)
             pool = None
         else:
             pool = mp.get_context("spawn").Pool(workers)
-            it = pool.imap_unordered(fn, todo)
+            it = pool.imap_unordered(fn, runs)
         try:
-            for n, row in enumerate(it, 1):
-                w.writerow(row)
-                f.flush()
-                if progress:
-                    progress(n, len(todo), row)
+            n = 0
+            for row in it:
+                for t in members[row["key"]]:
+                    r = row if t.key == row["key"] else {**row, "key": t.key, "method": t.admm.method, "max_delay": t.delay.max_delay}
+                    w.writerow(r)
+                    f.flush()
+                    n += 1
+                    if progress:
+                        progress(n, len(todo), r)
         finally:
             if pool is not None:
                 pool.terminate()

@@ -129,3 +129,57 @@ def test_an_interrupted_sweep_resumes_where_it_stopped(tmp_path):
     assert rows[: len(first)] == first  # what was done is kept, not redone
     assert f"{16 - len(first)} run now" in r.stdout
     assert (out / "report.md").exists() and (out / "trend.png").exists()
+
+
+_TIMING = ("key", "method", "max_delay", "wall_s", "solve_ms_median")
+
+
+def test_trials_sharing_a_computation_key_give_identical_rows():
+    """The runner runs one trial per computation key: each must equal what its own run gives."""
+    from dataclasses import replace
+
+    from swarm.experiments.runner import run_trial
+
+    spec = ExperimentSpec(name="eq", kind="trajopt", methods=("da", "lb", "fp", "rb"), delay_prob=(0.0, 0.5), max_delay=(1, 2), trials=1, agents=3, iterations=6)
+    trials = build_trials(spec)
+    groups: dict[str, list] = {}
+    for t in trials:
+        groups.setdefault(t.computation_key, []).append(t)
+    merged = [g for g in groups.values() if len(g) > 1]
+    # P=0: {da, lb, fp} x max_delay {1, 2} is one computation, rb x {1, 2} another; P=0.5 none
+    assert sorted(len(g) for g in merged) == [2, 6]
+    assert all(t.delay.delay_prob == 0 for g in merged for t in g)
+    for g in merged:
+        rows = [run_trial(t) for t in g]
+        strip = [{k: v for k, v in r.items() if k not in _TIMING} for r in rows]
+        assert all(s == strip[0] for s in strip[1:]), g[0].computation_key
+    # a delayed trial is its own computation, and differs from the zero-delay one
+    delayed = next(t for t in trials if t.delay.delay_prob > 0 and t.admm.method == "lb")
+    assert delayed.computation_key == delayed.key
+    zero = replace(delayed, delay=replace(delayed.delay, delay_prob=0.0))
+    assert run_trial(delayed)["final_primal"] != run_trial(zero)["final_primal"]
+
+
+def test_run_trials_runs_each_computation_once_and_writes_every_row(tmp_path):
+    from swarm.experiments.runner import FIELDS, run_trials
+
+    spec = ExperimentSpec(name="eq", kind="trajopt", methods=("da", "lb", "fp", "fc"), delay_prob=(0.0, 0.5), max_delay=(1, 2), trials=2, agents=3, iterations=2)
+    trials = build_trials(spec)
+    calls = []
+
+    def fake(t):
+        calls.append(t.key)
+        return {f: "" for f in FIELDS} | {"key": t.key, "method": t.admm.method, "max_delay": t.delay.max_delay, "cost": len(calls)}
+
+    path = tmp_path / "trials.csv"
+    assert run_trials(trials, path, workers=1, fn=fake) == len(trials)
+    rows = _rows(path)
+    assert sorted(r["key"] for r in rows) == sorted(t.key for t in trials)
+    # per seed: P=0 gives 2 computations (da/lb/fp, fc), P=0.5 gives 4 methods x 2 max_delay
+    assert len(calls) == 2 * (2 + 8)
+    by_key = {r["key"]: r for r in rows}
+    for t in trials:
+        r = by_key[t.key]
+        assert (r["method"], int(r["max_delay"])) == (t.admm.method, t.delay.max_delay)
+        rep = by_key[next(u.key for u in trials if u.computation_key == t.computation_key)]
+        assert r["cost"] == rep["cost"]
