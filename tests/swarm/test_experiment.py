@@ -65,7 +65,7 @@ def test_builtin_configs_give_the_paper_grids():
     assert builtin_names() == ["drones", "mpc-circle", "trajopt", "warehouse"]
     t = load_spec("trajopt")
     assert t.delay_prob == (0.0, 0.2, 0.4, 0.6, 0.8) and t.max_delay == (1, 2) and t.trials == 20
-    assert len(build_trials(t)) == 5 * 5 * 2 * 20
+    assert len(build_trials(t)) == 6 * 5 * 2 * 20  # five distributed methods and the centralised reference
     assert len(build_trials(load_spec("mpc-circle"))) == 5 * 3 * 10
     assert len({tr.key for tr in build_trials(t)}) == len(build_trials(t))
 
