@@ -30,12 +30,13 @@ def recover(
     file: Path = typer.Argument(..., help="An MCAP file whose writer was killed."),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="Where to write the rebuilt file (default FILE.recovered.mcap beside it)."),
 ) -> None:
-    """Rebuild a finished MCAP from a cut one: every completed chunk is kept."""
-    from swarm.recorder.recover import recover as do_recover
+    """Rebuild a finished MCAP from a cut one: every completed chunk is kept. The continuation files of
+    restarted recorders (FILE.1.mcap, ...) are rebuilt with it (OUT.1.mcap, ...)."""
+    from swarm.recorder.recover import recover_run
 
-    r = do_recover(file, out)
-    state = "was already finished" if r.was_finished else f"torn tail of {r.bytes_lost} bytes dropped"
-    typer.echo(f"recovered {r.messages} messages in {r.chunks} chunks on {r.channels} channels ({state}) -> {r.out}")
+    for r in recover_run(file, out):
+        state = "was already finished" if r.was_finished else f"torn tail of {r.bytes_lost} bytes dropped"
+        typer.echo(f"recovered {r.messages} messages in {r.chunks} chunks on {r.channels} channels ({state}) -> {r.out}")
 
 
 def _window(rec, t_from: Optional[float], t_to: Optional[float]) -> tuple[int | None, int | None]:

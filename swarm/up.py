@@ -31,7 +31,7 @@ from swarm.errors import ConfigError, MessageError
 from swarm.metrics import staleness_stats
 from swarm.plan import PlanConfig, to_jsonable, write_outputs
 from swarm.procs import ShutdownFlag, check_endpoint, check_run_id, router_config
-from swarm.recorder.reader import channel_counts, summary_counts
+from swarm.recorder.reader import recording_counts
 from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
 from swarm.recorder.summary import merge_proxy_stats
 from swarm.runconfig import Phases, SimOptions, mpc_setup_to_dict, plan_config_to_dict
@@ -120,7 +120,8 @@ class _Child:
     args: list[str] = field(default_factory=list)
 
 
-MAX_RESTARTS = 3  # of the proxy in one run; a proxy that keeps dying is a tree failure
+MAX_RESTARTS = 3  # of the proxy, and of the recorder, in one run; one that keeps dying is a tree failure
+STATE_FUTURE_SLACK, STATE_MAX_AGE = 2, 32  # the agents' window on sim steps (agent/node.py FUTURE_SLACK, MAX_AGE)
 
 
 def _describe_exit(code: int) -> str:
@@ -190,6 +191,8 @@ class Supervisor:
         self._setup_msg: dict | None = None
         self._start_msg: dict | None = None
         self.security = None  # swarm.secure.SecureSetup of a --secure run
+        self._state_shapes = None  # MPC: swarm.envelope.Shapes of the sim's state, once the scenario is known
+        self.recordings: list[Path] = [cfg.out / "run.mcap"]  # run.mcap, then run.K.mcap of each restarted recorder
 
     # ---- zenoh ---------------------------------------------------------------------------------
     def _on_metrics(self, sample: zenoh.Sample) -> None:
@@ -211,7 +214,10 @@ class Supervisor:
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
-            env = decode(sample.payload.to_bytes(), run=self.cfg.run, key=str(sample.key_expr))
+            # shapes pinned (robot count, state size) once the scenario is known, as the agents do
+            env = decode(sample.payload.to_bytes(), run=self.cfg.run, key=str(sample.key_expr), shapes=self._state_shapes)
+            if not isinstance(env.payload.get("step"), int):
+                raise MessageError("schema", "sim state without a step")
         except MessageError as e:
             self.events.put(("rejected", e.reason, None))
             return
@@ -250,6 +256,9 @@ class Supervisor:
                 tail = _tail(c.log)
                 if c.role == PROXY and self.restarts.get(PROXY, 0) < MAX_RESTARTS:
                     self._restart_proxy(c, why)
+                    continue
+                if c.role == RECORDER and self.restarts.get(RECORDER, 0) < MAX_RESTARTS:
+                    self._restart_recorder(c, why)
                     continue
                 what = f"{c.role} (pid {c.proc.pid}) {why}" + (f": {tail}" if tail and rc > 0 else "")
                 if self._continues(c.role.removeprefix("agent-")) and c.role.startswith("agent-"):
@@ -328,6 +337,31 @@ class Supervisor:
         n = self.spawn(PROXY, c.module, [*args, "--incarnation", str(k)], log_name=f"{PROXY}.{k}")
         self.say(f"restarted proxy: pid {c.proc.pid} {why}; new pid {n.proc.pid} (restart {k})")
 
+    def _restart_recorder(self, c: _Child, why: str) -> None:
+        """A dead recorder is replaced, not fatal: the new one writes the continuation file run.K.mcap
+        beside run.mcap (readers take them in order as one recording). What the dead one held
+        unwritten and what was published until the new one subscribed is lost: the seq gaps count it
+        (messages.seq.missing). The dead one's torn file is repaired when the run ends."""
+        k = self.restarts.get(RECORDER, 0) + 1
+        self.restarts[RECORDER] = k
+        path = self.cfg.out / f"run.{k}.mcap"
+        self.recordings.append(path)
+        n = self.spawn(RECORDER, c.module, ["--out", str(path)], log_name=f"{RECORDER}.{k}")
+        self.say(f"restarted recorder: pid {c.proc.pid} {why}; new pid {n.proc.pid} (restart {k}) writing {path.name}")
+
+    def _repair_recordings(self) -> None:
+        """Every recording part whose recorder was killed gets its summary section back (swarm recover,
+        in place), so the run's files read as one finished recording."""
+        from swarm.recorder.reader import is_finished
+        from swarm.recorder.recover import recover
+
+        for p in self.recordings:
+            if p.exists() and not is_finished(p):
+                tmp = p.with_name(p.name + ".recovering")
+                r = recover(p, tmp)
+                os.replace(tmp, p)
+                self.say(f"repaired {p.name} (its recorder was killed): {r.messages} messages kept, torn tail of {r.bytes_lost} bytes dropped")
+
     def pump(self, timeout_s: float) -> None:
         """Handle events for up to `timeout_s`; raises on child death, agent error or a signal."""
         deadline = time.monotonic() + timeout_s
@@ -382,6 +416,11 @@ class Supervisor:
         elif kind == "rejected":
             self.rejected[who] += 1
         elif kind == "state":
+            s, newest = body["step"], (self.sim_state or {}).get("step")
+            # the agents' window on the sim's steps (agent/node.py): a forged far step is not the run's progress
+            if newest is not None and not newest - STATE_MAX_AGE <= s <= newest + STATE_FUTURE_SLACK:
+                self.rejected["future" if s > newest else "stale"] += 1
+                return
             self.state_msgs += 1
             self.sim_state = body
             self.on_progress()
@@ -510,6 +549,10 @@ class Supervisor:
                 self.session.close()
             except Exception:
                 pass
+        try:
+            self._repair_recordings()
+        except Exception as e:  # a part that cannot be repaired is reported; the summary reads what it can
+            print(f"could not repair a recording part: {type(e).__name__}: {e}", file=sys.stderr)
         summary, paths = None, []
         if self.mpc is not None and self.sim_final is not None and code in (EXIT_OK,):
             summary, paths = self.write_mpc_outputs()
@@ -626,6 +669,11 @@ class Supervisor:
         ids = self._spawn_agents()
         self.expected_roster.add(SIM)
         self.mpc = mpc = replace(cfg.mpc, n_agents=self.n)
+        from sim.scenarios.mpc import make_scenario
+        from swarm.envelope import Shapes
+
+        sc = make_scenario(mpc.scenario, self.n, mpc.delay.seed)
+        self._state_shapes = Shapes(sc.K, sc.model.nx, sc.model.nu, n=sc.n)
         conf = mpc_setup_to_dict(mpc, cfg.sim)
         self._setup_msg = dict(config=conf, n_agents=self.n)
         ready = lambda: self.status.get(SIM) == "ready" and all(self.status.get(str(i)) == "ready" for i in ids)  # noqa: E731
@@ -744,7 +792,7 @@ class Supervisor:
         cfg, plan = self.cfg, self.plan
         allm = [p for m in self.metrics.values() for p in m.values()]
         mcap = cfg.out / "run.mcap"
-        counts = (summary_counts(mcap) or channel_counts(mcap)) if mcap.exists() else {}
+        counts = recording_counts(mcap) if mcap.exists() else {}
         if self.mpc is not None:
             mpc = self.mpc
             head = {"method": mpc.method, "seed": mpc.delay.seed, "scenario": mpc.scenario, "config": to_jsonable({"mpc": mpc, "sim": cfg.sim, "deploy": {"run": cfg.run, "period_ms": cfg.period_s * 1e3}})}
@@ -789,13 +837,31 @@ class Supervisor:
         from swarm.recorder.mpc_summary import MpcLog, mpc_summary
 
         mcap = self.cfg.out / "run.mcap"
-        counts = (summary_counts(mcap) or channel_counts(mcap)) if mcap.exists() else {}
+        counts = recording_counts(mcap) if mcap.exists() else {}
         log = MpcLog(
             mpc=self.mpc, sim=self.cfg.sim, n=self.n, run=self.cfg.run, deploy=self.deploy_facts(),
             metrics=self.metrics, finals=self.finals, proxy_stats=self.proxy_stats, decisions=self.decisions,
             dropped_decisions=self.dropped_decisions, sim_final=self.sim_final, counts=Counter(counts), seq=seq_report(mcap, self.cfg.run),
         )
+        if self.restarts.get(RECORDER):
+            from swarm.recorder.mpc_summary import mpclog_from_recording
+
+            log = self._from_recording(mpclog_from_recording, mcap, log)
         return mpc_summary(log)
+
+    def _from_recording(self, read, mcap: Path, live):
+        """After a recorder restart the recording lacks what was published while none listened
+        (counted: messages.seq.missing); the summary is then computed from the recording, the source
+        of truth, so `swarm replay --summary` still equals it. Live data only if the recording
+        cannot give a summary at all (the end of the run itself was lost)."""
+        from swarm.errors import SwarmError
+
+        try:
+            log = read(mcap)
+        except SwarmError as e:
+            print(f"summary from live data: the recording cannot give one ({e})", file=sys.stderr)
+            return live
+        return log if (log.sim_final is not None if hasattr(log, "sim_final") else len(log.finals) == len(live.finals)) else live
 
     def write_mpc_outputs(self) -> tuple[dict, list[Path]]:
         from sim.scenarios.mpc import make_scenario
@@ -838,8 +904,12 @@ class Supervisor:
         from swarm.recorder.summary import RunLog, deployed_summary
 
         mcap = self.cfg.out / "run.mcap"
-        counts = summary_counts(mcap) or channel_counts(mcap)
+        counts = recording_counts(mcap)
         log = RunLog(self.plan, self.deploy_facts(), dict(self.metrics), self.finals, self.proxy_stats, self.decisions, self.dropped_decisions, counts, seq=seq_report(mcap, self.cfg.run))
+        if self.restarts.get(RECORDER):
+            from swarm.recorder.summary import runlog_from_recording
+
+            log = self._from_recording(runlog_from_recording, mcap, log)
         result = deployed_summary(log)
         sp, tp = write_outputs(self.cfg.out, result)
         return result.summary, [mcap, sp, tp]

@@ -6,6 +6,7 @@ or that was cut short (no summary section) from a finished one, with a one-line 
 
 from __future__ import annotations
 
+import heapq
 import struct
 from collections import Counter
 from dataclasses import dataclass
@@ -19,7 +20,7 @@ from mcap.stream_reader import StreamReader
 
 from swarm.errors import RecordingError
 
-__all__ = ["RecordedMessage", "Recording", "ChannelInfo", "open_recording", "iter_recording", "channel_counts", "summary_counts", "MAGIC"]
+__all__ = ["RecordedMessage", "Recording", "ChannelInfo", "open_recording", "iter_recording", "channel_counts", "summary_counts", "recording_parts", "recording_counts", "is_finished", "MAGIC"]
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -78,37 +79,87 @@ class ChannelInfo:
 
 
 class Recording:
-    """A finished recording: its run, metadata, channels and messages (optionally cut in time)."""
+    """A finished recording: its run, metadata, channels and messages (optionally cut in time).
 
-    def __init__(self, path: Path, summary, metadata: dict[str, str]) -> None:
+    A run whose recorder was restarted has continuation files beside run.mcap (run.1.mcap, ...):
+    they are read with it, in order, as one recording (channels merged by topic, counts summed,
+    messages merged in log-time order)."""
+
+    def __init__(self, path: Path, summary, metadata: dict[str, str], more: list[tuple[Path, object]] = ()) -> None:
         self.path = Path(path)
-        self._summary = summary
+        self.parts = [self.path, *(Path(p) for p, _ in more)]
         self.metadata = metadata
         self.run = metadata.get("run", "")
-        st = summary.statistics
-        self.start_ns = st.message_start_time if st is not None else 0
-        self.end_ns = st.message_end_time if st is not None else 0
-        self.message_count = st.message_count if st is not None else 0
-        counts = st.channel_message_counts if st is not None else {}
-        self.channels = [
-            ChannelInfo(ch.topic, ch.message_encoding, summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else "", ch.metadata.get("format", ""), counts.get(cid, 0))
-            for cid, ch in sorted(summary.channels.items())
-        ]
-        self.chunks = len(summary.chunk_indexes)
+        summaries = [summary, *(s for _, s in more)]
+        stats = [s.statistics for s in summaries if s.statistics is not None and s.statistics.message_count]
+        self.start_ns = min((st.message_start_time for st in stats), default=0)
+        self.end_ns = max((st.message_end_time for st in stats), default=0)
+        self.message_count = sum(st.message_count for st in stats)
+        merged: dict[str, ChannelInfo] = {}
+        for s in summaries:
+            counts = s.statistics.channel_message_counts if s.statistics is not None else {}
+            for cid, ch in sorted(s.channels.items()):
+                c = ChannelInfo(ch.topic, ch.message_encoding, s.schemas[ch.schema_id].name if ch.schema_id in s.schemas else "", ch.metadata.get("format", ""), counts.get(cid, 0))
+                old = merged.get(c.topic)
+                merged[c.topic] = c if old is None else ChannelInfo(old.topic, old.message_encoding, old.schema, old.fmt, old.count + c.count)
+        self.channels = list(merged.values())
+        self.chunks = sum(len(s.chunk_indexes) for s in summaries)
+
+    @property
+    def bytes(self) -> int:
+        return sum(p.stat().st_size for p in self.parts)
 
     @property
     def duration_s(self) -> float:
         return (self.end_ns - self.start_ns) / 1e9 if self.message_count else 0.0
 
-    def messages(self, start_ns: int | None = None, end_ns: int | None = None, topics: list[str] | None = None) -> Iterator[RecordedMessage]:
-        """Messages in log-time order, those with start_ns <= log_time < end_ns."""
-        with open(self.path, "rb") as fh:
+    def _part_messages(self, path: Path, start_ns, end_ns, topics) -> Iterator[RecordedMessage]:
+        with open(path, "rb") as fh:
             r = make_reader(fh)
             try:
                 for _schema, ch, msg in r.iter_messages(topics=topics, start_time=start_ns, end_time=end_ns, log_time_order=True):
                     yield RecordedMessage(ch.topic, msg.log_time, msg.publish_time, bytes(msg.data), ch.metadata.get("format", ""))
             except _TRUNCATED as e:
-                raise RecordingError(f"{self.path}: damaged recording ({type(e).__name__}: {e}); try `swarm recover {self.path}`") from None
+                raise RecordingError(f"{path}: damaged recording ({type(e).__name__}: {e}); try `swarm recover {path}`") from None
+
+    def messages(self, start_ns: int | None = None, end_ns: int | None = None, topics: list[str] | None = None) -> Iterator[RecordedMessage]:
+        """Messages in log-time order (over every part), those with start_ns <= log_time < end_ns."""
+        its = [self._part_messages(p, start_ns, end_ns, topics) for p in self.parts]
+        if len(its) == 1:
+            yield from its[0]
+        else:
+            yield from heapq.merge(*its, key=lambda m: m.log_time)
+
+
+def recording_parts(path: Path) -> list[Path]:
+    """run.mcap and the continuation files a restarted recorder wrote beside it (run.1.mcap, ...)."""
+    path = Path(path)
+    parts = [path]
+    k = 1
+    while (p := path.with_name(f"{path.stem}.{k}{path.suffix}")).exists():
+        parts.append(p)
+        k += 1
+    return parts
+
+
+def is_finished(path: Path) -> bool:
+    """The file ends with the MCAP magic: its writer called finish() (or it was recovered)."""
+    path = Path(path)
+    size = path.stat().st_size
+    if size < 2 * len(MAGIC):
+        return False
+    with open(path, "rb") as fh:
+        fh.seek(size - len(MAGIC))
+        return fh.read() == MAGIC
+
+
+def recording_counts(path: Path) -> Counter[str]:
+    """Messages per topic over run.mcap and its continuation files (summary section, or a full read
+    of a part that has none)."""
+    total: Counter[str] = Counter()
+    for p in recording_parts(path):
+        total.update(summary_counts(p) or channel_counts(p))
+    return total
 
 
 def read_metadata(path: Path) -> dict[str, str]:
@@ -126,8 +177,16 @@ def read_metadata(path: Path) -> dict[str, str]:
 
 
 def open_recording(path: Path) -> Recording:
-    """A finished MCAP recording, or RecordingError naming what is wrong with the file."""
+    """A finished MCAP recording (with its continuation files), or RecordingError naming what is
+    wrong with a file."""
     path = Path(path)
+    summary = _finished_summary(path)
+    more = [(p, _finished_summary(p)) for p in recording_parts(path)[1:]]
+    return Recording(path, summary, read_metadata(path), more)
+
+
+def _finished_summary(path: Path):
+    """The summary section of one finished MCAP file, or RecordingError."""
     if not path.is_file():
         raise RecordingError(f"{path}: no such file")
     size = path.stat().st_size
@@ -147,4 +206,4 @@ def open_recording(path: Path) -> Recording:
         raise RecordingError(f"{path}: damaged MCAP summary ({e}); `swarm recover {path}` rebuilds it") from None
     if summary is None:
         raise RecordingError(f"{path}: MCAP without a summary section; `swarm recover {path}` rebuilds it")
-    return Recording(path, summary, read_metadata(path))
+    return summary

@@ -17,10 +17,10 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from swarm.errors import RecordingError
-from swarm.recorder.reader import _TRUNCATED, MAGIC
+from swarm.recorder.reader import _TRUNCATED, MAGIC, recording_parts
 from swarm.recorder.writer import CHUNK_SIZE, PROFILE
 
-__all__ = ["RecoverResult", "recover"]
+__all__ = ["RecoverResult", "recover", "recover_run"]
 
 
 class _Counting:
@@ -104,3 +104,14 @@ def recover(src: Path, out: Path | None = None) -> RecoverResult:
         w.finish()
     os.replace(tmp, out)
     return RecoverResult(out, n_msgs, n_chunks, len(channels), good, max(0, size - good), finished)
+
+
+def recover_run(src: Path, out: Path | None = None) -> list[RecoverResult]:
+    """`src` and its continuation files (src.1.mcap, ... of restarted recorders), each rebuilt;
+    the outputs are named the same way (out, out.1.mcap, ...) so they read as one recording again."""
+    src = Path(src)
+    out = Path(out) if out is not None else src.with_name(src.stem + ".recovered.mcap")
+    results = []
+    for k, part in enumerate(recording_parts(src)):
+        results.append(recover(part, out if k == 0 else out.with_name(f"{out.stem}.{k}{out.suffix}")))
+    return results

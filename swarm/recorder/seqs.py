@@ -19,6 +19,7 @@ from pathlib import Path
 
 from swarm.envelope import decode
 from swarm.errors import MessageError
+from swarm.recorder.reader import recording_parts
 
 __all__ = ["SeqTally", "INCARNATION_SHIFT", "TALLY_METADATA", "tally_of_recording", "seq_report", "recording_parts"]
 
@@ -152,17 +153,6 @@ class SeqTally:
             "duplicates": int(sum(v["duplicates"] for v in per.values())),
             "undecodable_by_reason": dict(sorted(self.rejected.items())),
         }
-
-
-def recording_parts(path: Path) -> list[Path]:
-    """run.mcap and the continuation files a restarted recorder wrote beside it (run.1.mcap, ...)."""
-    path = Path(path)
-    parts = [path]
-    k = 1
-    while (p := path.with_name(f"{path.stem}.{k}{path.suffix}")).exists():
-        parts.append(p)
-        k += 1
-    return parts
 
 
 def tally_of_recording(path: Path, run: str) -> SeqTally:

@@ -44,7 +44,8 @@ def inspect_recording(path: Path) -> dict:
         e[1] += c.count
     report: dict = {
         "file": str(rec.path),
-        "bytes": rec.path.stat().st_size,
+        "bytes": rec.bytes,
+        "parts": [str(p) for p in rec.parts],  # run.mcap and the continuation files of restarted recorders
         "chunks": rec.chunks,
         "run": rec.run,
         "started_ns": rec.start_ns,
@@ -171,7 +172,7 @@ def _format_mpc(r: dict, lines: list[str]) -> None:
 def format_report(r: dict, all_channels: bool = False) -> str:
     mb = r["bytes"] / 1e6
     lines = [
-        f"file      {r['file']}  ({mb:.2f} MB, {r['chunks']} chunks, finished)",
+        f"file      {r['file']}  ({mb:.2f} MB, {r['chunks']} chunks, finished)" + (f"  + {len(r['parts']) - 1} continuation file(s) of restarted recorders" if len(r.get("parts", [])) > 1 else ""),
         f"run       {r['run'] or '?'}  duration {r['duration_s']:.2f} s  messages {r['messages']} ({r['raw_messages']} raw, {r['viz_messages']} visualisation)",
     ]
     c = r.get("config")
