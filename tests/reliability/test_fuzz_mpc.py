@@ -1,0 +1,136 @@
+"""Hostile input on a running MPC `swarm up` (kinematic Dubins circle, 3 agents, zero delay): an
+attacker session publishes bad commands to the sim (cmd/0), bad sim states to the agents and the
+supervisor (sim/state) and bad control messages to everyone. Each is dropped with the reason this
+file predicts, counted per process in summary.json; no process crashes, and the executed
+trajectories equal the in-process swarm/mpc.py::run_mpc to 1e-6 (lock-step, periods with slack).
+Also the sim's command window on its own (sim/node.py FUTURE_SLACK / MAX_AGE)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from bridge.delay import DelayConfig
+from sim.node import FUTURE_SLACK, MAX_AGE, SimNode
+from sim.scenarios.mpc import make_scenario
+from swarm.cli import main as cli_main
+from swarm.envelope import SIM, Shapes, Stamper, cmd_key, decode, encode, sim_state_key
+from swarm.mpc import MPCConfig, run_mpc
+from swarm.procs import ShutdownFlag
+from tests.reliability.test_fuzz import Attack, _attack_when, _check_recorded, _check_rejections, _env, _pack, _up, control_attacks
+
+N, SEED, T_LIMIT, ITERS = 3, 2, 0.45, 2
+
+
+def cmd_attacks(a: Attack, run: str, K: int, nx: int, nu: int) -> int:
+    """Commands to the sim on cmd/0; returns how many decode without shapes (seq 1 of agent 0 again:
+    duplicates in the recorder's tally, never gaps)."""
+    key = cmd_key(run, 0)
+    good = {"u": np.zeros(nu), "x": np.zeros((K + 1, nx)), "t": 0.0, "step": 0, "ok": True}
+    mk = lambda p, src=0, r=run: Stamper(r, src).make("cmd", "sim", 1, p)  # noqa: E731
+    nan_u = _env(mk(good))
+    nan_u["payload"]["u"]["data"] = np.array([np.nan] + [0.0] * (nu - 1)).tobytes()
+    dup = 0
+    for _ in range(5):
+        a.add("not msgpack", key, a.garbage(), sim="malformed", recorder="malformed")
+    for _ in range(3):
+        a.add("wrong shape", key, mk({**good, "u": np.zeros(nu + 1)}), sim="shape")
+        a.add("wrong plan shape", key, mk({**good, "x": np.zeros((K - 3, nx))}), sim="shape")
+        a.add("NaN u", key, _pack(nan_u), sim="non_finite", recorder="non_finite")
+        a.add("step far in the future", key, mk({**good, "step": 10**6}), sim="future")
+        a.add("step far in the past", key, mk({**good, "step": -100}), sim="stale")
+        a.add("no step", key, mk({k: v for k, v in good.items() if k != "step"}), sim="schema")
+        a.add("spoofed src", key, mk(good, src=1), sim="key", recorder="key")  # robot 1's command on robot 0's key
+        a.add("wrong run", key, mk(good, r=run + "x"), sim="run", recorder="run")
+        dup += 5
+    return dup
+
+
+def state_attacks(a: Attack, run: str, n: int, nx: int, agents: list[str]) -> int:
+    """Sim states to the agents (and the supervisor) on sim/state; returns the duplicates of the sim's seq 1."""
+    key = sim_state_key(run)
+    x = np.zeros((n, nx))
+    good = {"x": x, "t": 0.0, "step": 1, "goals": x, "done": False, "epoch_ns": 0, "active": list(range(n))}
+    mk = lambda p, src=SIM, r=run: Stamper(r, src).make("state", "all", 1, p)  # noqa: E731
+    nan_x = _env(mk(good))
+    nan_x["payload"]["x"]["data"] = np.where(np.arange(n * nx) == 3, np.nan, 0.0).tobytes()
+    to = lambda reason, **more: {ag: reason for ag in agents} | more  # noqa: E731
+    dup = 0
+    for _ in range(5):
+        a.add("not msgpack", key, a.garbage(), **to("malformed", up="malformed", recorder="malformed"))
+    for _ in range(3):
+        a.add("wrong robot count", key, mk({**good, "x": np.zeros((n + 1, nx)), "goals": np.zeros((n + 1, nx))}), **to("shape", up="shape"))
+        a.add("NaN x", key, _pack(nan_x), **to("non_finite", up="non_finite", recorder="non_finite"))
+        a.add("step far in the future", key, mk({**good, "step": 10**6}), **to("future", up="future"))
+        a.add("step far in the past", key, mk({**good, "step": -100}), **to("stale", up="stale"))
+        a.add("spoofed src", key, mk(good, src="notsim"), **to("key", up="key", recorder="key"))
+        a.add("wrong run", key, mk(good, r=run + "x"), **to("run", up="run", recorder="run"))
+        dup += 3
+    return dup
+
+
+def test_mpc_run_under_attack_drops_and_counts_everything_result_unchanged(tmp_path):
+    run = "fuzzmpc"
+    p, ep, out = _up(tmp_path, run, "--scenario", "circle", "--agents", str(N), "--backend", "kinematic", "--admm-iters", str(ITERS), "--period-ms", "300", "--time-limit", str(T_LIMIT), "--seed", str(SEED))
+    sc = make_scenario("circle", N, SEED)
+    K, nx, nu = sc.K, sc.model.nx, sc.model.nu
+    a = Attack(run, seed=11)
+    agents = [f"agent_{i}" for i in range(N)]
+    dup_cmd = cmd_attacks(a, run, K, nx, nu)
+    dup_state = state_attacks(a, run, N, nx, agents)
+    control_attacks(a, run, agents + ["proxy", "recorder", "sim"])
+    try:
+        # once every agent has its first state (the window's anchor) and the run is mid-step
+        _attack_when(ep, run, p, sim_state_key(run), lambda e: e.kind == "state" and e.payload["step"] >= 1 and not e.payload["done"], a)
+        rc = p.wait(120)
+    finally:
+        p.kill_tree()
+    assert rc in (0, 1), p.text  # completed (1: a few steps do not reach the goals)
+    s = json.loads(open(os.path.join(out, "summary.json")).read())
+    _check_rejections(s, a)
+    _check_recorded(out, a)
+    seq = s["messages"]["seq"]
+    assert seq["missing"] == 0 and seq["per_source"]["0"]["duplicates"] == dup_cmd and seq["per_source"]["sim"]["duplicates"] == dup_state, seq
+    assert s["end"] == "time limit" and s["fallbacks"] == 0 and s["missing_commands"] == 0
+    # at zero delay any staleness is a missed phase deadline: the machine was too loaded to compare
+    assert s["timings"]["late_iterations"] == 0 and s["staleness"]["max"] == 0, (s["timings"], s["staleness"])
+    ref = run_mpc(MPCConfig(scenario="circle", n_agents=N, method="da", delay=DelayConfig(0.0, 2, 0.0, SEED), admm_iters=ITERS, backend="kinematic", time_limit=T_LIMIT))
+    tr = np.load(os.path.join(out, "trajectories.npz"))
+    assert tr["x"].shape == ref.x.shape and ref.x.shape[1] == s["steps"] + 1 >= 4
+    assert np.abs(ref.u).max() > 0.1  # the cars move: not a comparison of zeros
+    err = max(np.abs(tr["x"] - ref.x).max(), np.abs(tr["u"] - ref.u).max())
+    assert err <= 1e-6, err
+    again = tmp_path / "again.json"
+    assert cli_main(["replay", os.path.join(out, "run.mcap"), "--summary-out", str(again)]) == 0
+    assert json.loads(again.read_text()) == s
+    print("MPC attack:", dict(a.sent), "->", {k: dict(v) for k, v in a.expect.items()}, f"max |dx|,|du| vs run_mpc {err:.2g}")
+
+
+def test_sim_cmd_window():
+    """A command is taken for steps now-MAX_AGE .. now+FUTURE_SLACK of the sim; outside it is dropped
+    as stale / future and never applied; lock-step applies exactly this step's command."""
+    run, n = "win", 2
+    node = SimNode(None, run, ShutdownFlag(install=False))
+    node.n, node.shapes = n, Shapes(40, 4, 2, n=n)
+
+    class _At:  # the stepper as far as the window needs it
+        step = 40
+
+    node.stepper = _At()
+    node.opts = type("O", (), {"realtime": False})()
+
+    def cmd(i: int, step: int, u: float):
+        env = decode(encode("cmd", run, i, "sim", 1, 1, {"u": np.array([u, 0.0]), "t": 0.0, "step": step, "ok": True}), run=run, key=cmd_key(run, i))
+        node._handle(("cmd", env), None)
+
+    now = _At.step
+    for step in (now - MAX_AGE - 1, now - MAX_AGE, now, now + FUTURE_SLACK, now + FUTURE_SLACK + 1, 10**9, -5):
+        cmd(0, step, float(step))
+    assert node.rejected.as_dict() == {"stale": 2, "future": 2}
+    assert sorted(node.cmds[0]) == [now - MAX_AGE, now, now + FUTURE_SLACK] and node.received == 3
+    u, ok = node._cmd_for(0, now, {})
+    assert ok and u[0] == now  # this step's command, not the newest
+    assert sorted(node.cmds[0]) == [now + FUTURE_SLACK] and node.late_cmds == 1  # the old one: never applied, counted late
+    assert node._cmd_for(1, now, {}) is None  # no command: the fallback
