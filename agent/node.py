@@ -450,8 +450,7 @@ def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: in
         code = 0
         try:
             node.publish("status", {"state": "joined", "detail": f"agent {agent_id}"})
-            setup = node.wait_control("setup", setup_timeout_s)
-            node.setup(setup)
+            node.wait_setup(node.setup, setup_timeout_s, fatal=("agent id",))
             node.publish("status", {"state": "ready", "detail": f"neighbours {node.agent.nbrs}"})
             start = node.wait_control("start", 60.0)
             phases = Phases(*start.get("phases", Phases().as_list()))

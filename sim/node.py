@@ -454,7 +454,7 @@ def run_sim(connect: str, run: str, parent_pid: int | None = None, gui: bool = F
         code = 0
         try:
             node.publish("status", {"state": "joined", "detail": "sim"})
-            node.setup(node.wait_control("setup", setup_timeout_s))
+            node.wait_setup(node.setup, setup_timeout_s)
             node.publish("status", {"state": "ready", "detail": f"{node.stepper.sc.name}, {node.n} robots, {node.stepper.cfg.backend}"})
             start = node.wait_control("start", 60.0)
             node.loop(int(start["period_ns"]))

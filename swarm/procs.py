@@ -12,12 +12,13 @@ import os
 import re
 import signal
 import queue
+import sys
 import threading
 import time
 
 import zenoh
 
-from swarm.errors import ConfigError
+from swarm.errors import ConfigError, MessageError
 
 __all__ = ["router_config", "client_config", "ShutdownFlag", "check_endpoint", "check_run_id", "parent_alive", "Stopped", "InboxLoop", "POLL_S"]
 
@@ -146,13 +147,35 @@ class InboxLoop:
                 continue
             self._handle(item, control)
 
+    def wait_setup(self, apply, timeout_s: float, fatal: tuple[str, ...] = ()) -> dict:
+        """The first setup that `apply(body)` accepts. One whose config fails validation (a forged
+        or foreign setup: ConfigError) is dropped and counted as "setup", and the wait goes on: the
+        supervisor repeats its setup until every process is ready. A ConfigError naming one of
+        `fatal` is about this process itself (an agent id outside the run) and ends the wait."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            body = self.wait_control("setup", max(0.0, deadline - time.monotonic()))
+            try:
+                apply(body)
+                return body
+            except ConfigError as e:
+                if e.name in fatal:
+                    raise
+                self.rejected.add(MessageError("setup", str(e)))
+                print(f"dropped a setup that fails validation: {e}", file=sys.stderr, flush=True)
+
     def wait_control(self, cmd: str, timeout_s: float) -> dict:
-        got: list[dict] = []
+        # control messages that arrived after the one returned wait for the next call (a setup
+        # dropped by wait_setup must not cost the valid one that came with it)
+        got: list[dict] = getattr(self, "_control_backlog", [])
+        self._control_backlog = []
         deadline = time.time_ns() + int(timeout_s * 1e9)
         while True:
-            self.pump(min(deadline, time.time_ns() + int(POLL_S * 1e9)), control=got)
-            for body in got:
+            if not got:
+                self.pump(min(deadline, time.time_ns() + int(POLL_S * 1e9)), control=got)
+            for k, body in enumerate(got):
                 if body.get("cmd") == cmd:
+                    self._control_backlog = got[k + 1 :]
                     return body
             got.clear()
             if time.time_ns() >= deadline:

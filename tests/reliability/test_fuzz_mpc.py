@@ -134,3 +134,70 @@ def test_sim_cmd_window():
     assert ok and u[0] == now  # this step's command, not the newest
     assert sorted(node.cmds[0]) == [now + FUTURE_SLACK] and node.late_cmds == 1  # the old one: never applied, counted late
     assert node._cmd_for(1, now, {}) is None  # no command: the fallback
+
+
+def test_forged_setups_are_dropped_counted_and_the_real_one_taken(tmp_path):
+    """Setups with an invalid config (a forged supervisor or another build) reach an agent and the
+    sim before the real one: both drop them, count them ("setup"), take the real one and run."""
+    import subprocess
+    import sys
+    import threading
+
+    import zenoh
+
+    from swarm.envelope import SUPERVISOR, control_key
+    from swarm.procs import router_config
+    from swarm.runconfig import SimOptions, mpc_setup_to_dict
+    from tests.deploy_util import REPO, free_port, wait_for
+
+    run, ep = "forgedsetup", f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(router_config(ep))
+    events: list = []
+    lock = threading.Lock()
+
+    def on(sample) -> None:
+        with lock:
+            events.append(decode(sample.payload.to_bytes(), run=run, key=str(sample.key_expr)))
+
+    def of(kind: str, src) -> list:
+        with lock:
+            return [e.payload for e in events if e.kind == kind and str(e.src) == str(src)]
+
+    router.declare_subscriber(f"swarm/{run}/metrics/*", on)
+    roster: set = set()
+    router.liveliness().declare_subscriber(f"swarm/{run}/roster/*", lambda s: roster.add(str(s.key_expr).rsplit("/", 1)[-1]), history=True)
+    env = dict(os.environ, PYTHONPATH=str(REPO), OPENBLAS_NUM_THREADS="1")
+    procs, logs = [], []
+    for name, mod, extra in (("agent", "agent.node", ["--id", "0"]), ("sim", "sim.node", [])):
+        logs.append(open(tmp_path / f"{name}.log", "wb"))
+        procs.append(subprocess.Popen([sys.executable, "-m", mod, "--connect", ep, "--run", run, "--parent-pid", str(os.getpid()), *extra], stdout=logs[-1], stderr=subprocess.STDOUT, env=env, cwd=REPO))
+    up = Stamper(run, SUPERVISOR)
+    put = lambda body: router.put(control_key(run), up.make("control", "all", -1, body))  # noqa: E731
+    try:
+        wait_for(lambda: {"0", "sim"} <= roster, 60, "the agent and the sim on the roster")
+        mpc = MPCConfig(scenario="circle", n_agents=2, backend="kinematic", time_limit=0.15, admm_iters=1, delay=DelayConfig(0.0, 2, 0.0, 0))
+        real = mpc_setup_to_dict(mpc, SimOptions(cmd_timeout_s=0.5, lead_ms=1.0))
+        forged = [{"mpc": {**real["mpc"], "scenario": "nowhere"}}, {"mpc": {**real["mpc"], "bogus": 1}}, {"mpc": {**real["mpc"], "admm_iters": -3}, "sim": real["sim"]}]
+        for c in forged:  # one session, in order: every receiver sees the forged ones first
+            put({"cmd": "setup", "config": c, "n_agents": 2})
+        put({"cmd": "setup", "config": real, "n_agents": 2})
+        ready = lambda: all(any(p["state"] == "ready" for p in of("status", w)) for w in ("0", "sim"))  # noqa: E731
+        wait_for(lambda: ready() or any(p.poll() is not None for p in procs), 60, "the agent and the sim ready")
+        assert ready(), [open(tmp_path / f"{n}.log").read() for n in ("agent", "sim")]
+        assert not any(p["state"] == "error" for w in ("0", "sim") for p in of("status", w))
+        put({"cmd": "start", "epoch_ns": 0, "period_ns": 20_000_000, "iterations": 1, "phases": [0.7, 0.9], "n_agents": 2})
+        wait_for(lambda: of("sim_final", SIM) and of("final", 0), 60, "the sim's and the agent's finals")
+        sim_rej, agent_rej = of("sim_final", SIM)[0]["rejected"], of("final", 0)[0]["rejected"]
+        assert sim_rej.get("setup") == agent_rej.get("setup") == len(forged), (sim_rej, agent_rej)
+        m = of("sim_final", SIM)[0]["metrics"]
+        assert m["steps"] == 2 and m["sim_messages"]["received_cmds"] == 2, m  # the real setup ran: 2 steps, agent 0 commanded both
+        put({"cmd": "stop"})
+        assert [p.wait(timeout=20) for p in procs] == [0, 0]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=5)
+        router.close()
+        for f in logs:
+            f.close()
