@@ -846,10 +846,10 @@ class Supervisor:
         if self.restarts.get(RECORDER):
             from swarm.recorder.mpc_summary import mpclog_from_recording
 
-            log = self._from_recording(mpclog_from_recording, mcap, log)
+            log = self._from_recording(mpclog_from_recording, mcap, log, lambda r: r.sim_final is not None and set(r.finals) == set(self.finals))
         return mpc_summary(log)
 
-    def _from_recording(self, read, mcap: Path, live):
+    def _from_recording(self, read, mcap: Path, live, complete):
         """After a recorder restart the recording lacks what was published while none listened
         (counted: messages.seq.missing); the summary is then computed from the recording, the source
         of truth, so `swarm replay --summary` still equals it. Live data only if the recording
@@ -861,7 +861,10 @@ class Supervisor:
         except SwarmError as e:
             print(f"summary from live data: the recording cannot give one ({e})", file=sys.stderr)
             return live
-        return log if (log.sim_final is not None if hasattr(log, "sim_final") else len(log.finals) == len(live.finals)) else live
+        if not complete(log):
+            print("summary from live data: the recording lost the end of the run (a final result)", file=sys.stderr)
+            return live
+        return log
 
     def write_mpc_outputs(self) -> tuple[dict, list[Path]]:
         from sim.scenarios.mpc import make_scenario
@@ -909,7 +912,7 @@ class Supervisor:
         if self.restarts.get(RECORDER):
             from swarm.recorder.summary import runlog_from_recording
 
-            log = self._from_recording(runlog_from_recording, mcap, log)
+            log = self._from_recording(runlog_from_recording, mcap, log, lambda r: set(r.finals) == set(self.finals))
         result = deployed_summary(log)
         sp, tp = write_outputs(self.cfg.out, result)
         return result.summary, [mcap, sp, tp]
