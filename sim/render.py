@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["render_mpc", "strip_mpc"]
+__all__ = ["render_mpc", "strip_mpc", "top_down_axes"]
 
 
 def _colors(n: int):
@@ -19,6 +19,17 @@ def _colors(n: int):
 
     cmap = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
     return [cmap(i % cmap.N) for i in range(n)]
+
+
+def top_down_axes(ax, lo, hi, title: str, fontsize: float) -> None:
+    """Axes of a top-down view of lo..hi (x, y) at equal scale, in metres, gridded."""
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.grid(alpha=0.3)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title, fontsize=fontsize)
 
 
 class _Scene:
@@ -32,13 +43,7 @@ class _Scene:
         self.cols = _colors(sc.n)
         allp = np.concatenate([self.p.reshape(-1, 2), res.goals[..., :2].reshape(-1, 2)])
         lo, hi = allp.min(0) - 0.6, allp.max(0) + 0.6
-        ax.set_xlim(lo[0], hi[0])
-        ax.set_ylim(lo[1], hi[1])
-        ax.set_aspect("equal")
-        ax.grid(alpha=0.3)
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.set_title(title, fontsize=9)
+        top_down_axes(ax, lo, hi, title, 9)
         for b in sc.boxes:  # scenery (conveyor belts)
             ax.add_patch(Rectangle((b.center[0] - b.half[0], b.center[1] - b.half[1]), 2 * b.half[0], 2 * b.half[1], color=b.color[:3], alpha=0.35))
         n = sc.n

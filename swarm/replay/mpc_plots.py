@@ -11,9 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.render import top_down_axes
 from swarm.errors import RecordingError
 from swarm.recorder.mpc_summary import MpcLog
-from swarm.replay.plots import _agent_colors, solve_time_hist, staleness_hist
+from swarm.replay.plots import _agent_colors, figure_writer, separation_lines, solve_time_hist, staleness_hist
 
 __all__ = ["MpcView", "write_mpc_plots", "render_mpc_gif", "MPC_PLOTS"]
 
@@ -128,25 +129,12 @@ def _boxes(ax, sc) -> None:
 
 
 def write_mpc_plots(log: MpcLog, out_dir: Path, dpi: int = 110) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
     from matplotlib.patches import Circle, Patch
 
     v = MpcView(log)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    plt, save, paths = figure_writer(out_dir, dpi)
     cols = _agent_colors(v.n)
-    paths: list[Path] = []
-
-    def save(fig, name: str) -> None:
-        p = out_dir / f"{name}.png"
-        fig.tight_layout()
-        fig.savefig(p, dpi=dpi)
-        plt.close(fig)
-        paths.append(p)
 
     # ---- trajectories: top-down (and altitude over time for drones) ------------------------------
     if v.is_3d:
@@ -200,16 +188,10 @@ def write_mpc_plots(log: MpcLog, out_dir: Path, dpi: int = 110) -> list[Path]:
     # ---- separation over time -------------------------------------------------------------------
     dmin, nearest = v.separations()
     fig, ax = plt.subplots(figsize=(7.0, 4.0))
-    for i in range(v.n):
-        ax.plot(v.t, nearest[i], color=cols[i], lw=0.8, alpha=0.45)
-    ax.plot(v.t, dmin, color="k", lw=2.0, label="closest pair")
-    ax.axhline(v.r_min, color="red", ls="--", lw=1.5, label=f"r_min = {v.r_min:g} m (collision below)")
-    ax.axhline(v.r_min + v.margin, color="red", ls=":", lw=1.0, label=f"r_min + planning margin = {v.r_min + v.margin:g} m")
-    ax.plot([], [], color="grey", lw=0.8, alpha=0.6, label="each robot's nearest neighbour")
-    k = int(np.argmin(dmin))
+    limits = [(v.r_min, "--", 1.5, f"r_min = {v.r_min:g} m (collision below)"), (v.r_min + v.margin, ":", 1.0, f"r_min + planning margin = {v.r_min + v.margin:g} m")]
+    k = separation_lines(ax, v.t, dmin, nearest, cols, limits)
     ax.annotate(f"min {dmin[k]:.3f} m at {v.t[k]:.2f} s", (v.t[k], dmin[k]), textcoords="offset points", xytext=(8, -30), fontsize=8, arrowprops=dict(arrowstyle="-", lw=0.6))
     ax.set_xlabel("sim time [s]")
-    ax.set_ylabel("distance between robot centres [m]")
     fin = nearest[np.isfinite(nearest)]
     ax.set_ylim(0, max(float(np.max(fin)) * 1.05 if fin.size else 0, v.r_min * 2))
     ax.grid(alpha=0.3)
@@ -311,13 +293,7 @@ def render_mpc_gif(log: MpcLog, out: Path, max_frames: int = 150, dpi: int = 90)
     lo, hi = allp.min(0) - v.r_min, allp.max(0) + v.r_min
     aspect = float(np.clip((hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-9), 0.4, 1.6))
     fig, ax = plt.subplots(figsize=(6.0, 6.0 * aspect * 0.85 + 1.9))
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(lo[1], hi[1])
-    ax.set_aspect("equal")
-    ax.grid(alpha=0.3)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(v.title("Receding-horizon run" + (" (top-down)" if v.is_3d else "")), fontsize=8)
+    top_down_axes(ax, lo, hi, v.title("Receding-horizon run" + (" (top-down)" if v.is_3d else "")), 8)
     _boxes(ax, v.sc)
     trails = [ax.plot([], [], color=cols[i], lw=1.1, alpha=0.6)[0] for i in range(v.n)]
     plans = [ax.plot([], [], color=cols[i], lw=1.0, ls="--")[0] for i in range(v.n)]

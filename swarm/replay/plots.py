@@ -9,7 +9,7 @@ import numpy as np
 from swarm.errors import RecordingError
 from swarm.recorder.summary import RunLog
 
-__all__ = ["RunView", "write_plots", "PLOTS", "staleness_hist", "solve_time_hist"]
+__all__ = ["RunView", "write_plots", "PLOTS", "staleness_hist", "solve_time_hist", "figure_writer", "separation_lines"]
 
 PLOTS = ("trajectories", "separation", "residuals", "rho", "staleness", "solve_time")
 
@@ -131,18 +131,16 @@ def solve_time_hist(ax, sm: np.ndarray) -> None:
     ax.legend(fontsize=8)
 
 
-def write_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
+def figure_writer(out_dir: Path, dpi: int):
+    """pyplot on the Agg backend, `save(fig, name)` (writes out_dir/name.png and closes the figure)
+    and the list of the paths it wrote."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Circle
 
-    v = RunView(log)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    cols = _agent_colors(v.n)
     paths: list[Path] = []
 
     def save(fig, name: str) -> None:
@@ -151,6 +149,31 @@ def write_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
         fig.savefig(p, dpi=dpi)
         plt.close(fig)
         paths.append(p)
+
+    return plt, save, paths
+
+
+def separation_lines(ax, t: np.ndarray, dmin: np.ndarray, nearest: np.ndarray, cols, limits: list[tuple[float, str, float, str]]) -> int:
+    """Each robot's nearest neighbour (thin, its colour), the closest pair (black) and the distance
+    limits (red; `(distance, linestyle, linewidth, label)` each) over time; returns the index of the
+    closest approach."""
+    for i in range(len(nearest)):
+        ax.plot(t, nearest[i], color=cols[i], lw=0.8, alpha=0.45)
+    ax.plot(t, dmin, color="k", lw=2.0, label="closest pair")
+    for y, ls, lw, label in limits:
+        ax.axhline(y, color="red", ls=ls, lw=lw, label=label)
+    ax.plot([], [], color="grey", lw=0.8, alpha=0.6, label="each robot's nearest neighbour")
+    ax.set_ylabel("distance between robot centres [m]")
+    return int(np.argmin(dmin))
+
+
+def write_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Circle
+
+    v = RunView(log)
+    plt, save, paths = figure_writer(out_dir, dpi)
+    cols = _agent_colors(v.n)
 
     # ---- trajectories --------------------------------------------------------------------------
     three_d = v.p.shape[-1] == 3
@@ -185,15 +208,9 @@ def write_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
     # ---- separation -----------------------------------------------------------------------------
     dmin, nearest = v.separations()
     fig, ax = plt.subplots(figsize=(7.0, 4.0))
-    for i in range(v.n):
-        ax.plot(v.t, nearest[i], color=cols[i], lw=0.8, alpha=0.45)
-    ax.plot(v.t, dmin, color="k", lw=2.0, label="closest pair")
-    ax.axhline(v.r_min, color="red", ls="--", lw=1.5, label=f"r_min = {v.r_min:g} m")
-    ax.plot([], [], color="grey", lw=0.8, alpha=0.6, label="each robot's nearest neighbour")
-    k = int(np.argmin(dmin))
+    k = separation_lines(ax, v.t, dmin, nearest, cols, [(v.r_min, "--", 1.5, f"r_min = {v.r_min:g} m")])
     ax.annotate(f"min {dmin[k]:.3f} m at {v.t[k]:.2f} s", (v.t[k], dmin[k]), textcoords="offset points", xytext=(10, -14), fontsize=8)
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("distance between robot centres [m]")
     ax.set_ylim(0, max(float(np.nanmax(nearest[np.isfinite(nearest)])) * 1.05, v.r_min * 1.5))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")

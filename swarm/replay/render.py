@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.render import top_down_axes
 from swarm.recorder.summary import RunLog
 from swarm.replay.plots import RunView, _agent_colors, _title
 
@@ -31,13 +32,7 @@ def render_gif(log: RunLog, out: Path, max_frames: int = 120, dpi: int = 100) ->
     fig, ax = plt.subplots(figsize=(5.6, 5.6))
     allp = np.concatenate([p.reshape(-1, 2), v.goals[:, :2]])
     lo, hi = allp.min(0) - v.r_min, allp.max(0) + v.r_min
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(lo[1], hi[1])
-    ax.set_aspect("equal")
-    ax.grid(alpha=0.3)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(_title(v, "Execution of the final plans"), fontsize=9)
+    top_down_axes(ax, lo, hi, _title(v, "Execution of the final plans"), 9)
     for i in range(v.n):
         ax.plot(*v.goals[i, :2], marker="x", color=cols[i], ms=7)
         ax.plot(*p[i].T, color=cols[i], lw=0.6, alpha=0.25)
