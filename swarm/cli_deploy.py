@@ -27,6 +27,26 @@ def _check(name: str, ok: bool, value, allowed: str) -> None:
         raise ConfigError(name, value, allowed)
 
 
+def _report(res, describe) -> None:
+    """The end of both `up` paths: the summary line(s) `describe(summary)` makes (or why the run
+    failed), the pids, the files written; exits with the run's code."""
+    from swarm.up import EXIT_OK
+
+    s = res.summary
+    if s is not None:
+        for line in describe(s):
+            typer.echo(line)
+    else:
+        typer.echo(f"FAILED: {res.reason}", err=True)
+    if res.pids:
+        typer.echo("pids: " + " ".join(f"{r}={p}" for r, p in res.pids.items()))
+    for p in res.paths:
+        typer.echo(f"wrote {p}")
+    if res.code != EXIT_OK and s is not None:
+        typer.echo(res.reason, err=True)
+    raise typer.Exit(res.code)
+
+
 def up(
     scenario: Optional[str] = typer.Option(None, "--scenario", "-s", help="circle (default; Dubins cars, MPC), warehouse, drones (MPC) or trajopt (circle-swap trajectory optimisation; implied by --iterations / --horizon)."),
     agents: Optional[int] = typer.Option(None, "--agents", "-n", help="Agent processes to spawn here (ids 0..n-1); default: the scenario's (8, drones 10)."),
@@ -74,7 +94,7 @@ def up(
     from swarm.plan import PlanConfig
     from swarm.procs import check_endpoint, check_run_id
     from swarm.shared_params import SHARED
-    from swarm.up import EXIT_OK, UpConfig, run_up
+    from swarm.up import UpConfig, run_up
 
     _check("--method", method in DISTRIBUTED, method, f"one of {', '.join(DISTRIBUTED)}")
     _check("--wait-for", wait_for is None or wait_for >= max(2, agents), wait_for, f">= max(2, --agents={agents})")
@@ -101,27 +121,19 @@ def up(
     cfg = UpConfig(plan=plan, run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls)
     if not quiet:
         typer.echo(f"swarm up: run {run}, router on {listen}, output {out}")
-    res = run_up(cfg)
-    s = res.summary
-    if s is not None:
+
+    def describe(s: dict) -> list[str]:
         m = s["messages"]
         status = "SUCCESS" if s["success"] else "FAILURE"
-        typer.echo(
+        return [
             f"{status}: {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:.0f}ms  "
             f"cost={s['cost']:.3f}  min_sep={s['min_separation']:.3f}  collisions={s['collisions']}  max_goal_err={max(s['goal_errors']):.3f}  "
             f"staleness mean={s['staleness']['mean']:.2f} max={s['staleness']['max']}  "
             f"messages sent={m['sent']} recorded={m['recorded']} dropped={m['dropped_by_proxy']} rejected={m['rejected']}  "
             f"late={s['timings']['late_iterations']}  wall={s['timings']['wall_s']:.1f}s"
-        )
-    else:
-        typer.echo(f"FAILED: {res.reason}", err=True)
-    if res.pids:
-        typer.echo("pids: " + " ".join(f"{r}={p}" for r, p in res.pids.items()))
-    for p in res.paths:
-        typer.echo(f"wrote {p}")
-    if res.code != EXIT_OK and s is not None:
-        typer.echo(res.reason, err=True)
-    raise typer.Exit(res.code)
+        ]
+
+    _report(run_up(cfg), describe)
 
 
 def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
@@ -130,7 +142,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     from swarm.mpc import BACKENDS, MPCConfig
     from swarm.procs import check_endpoint, check_run_id
     from swarm.runconfig import SimOptions
-    from swarm.up import EXIT_OK, UpConfig, run_up
+    from swarm.up import UpConfig, run_up
 
     agents = (10 if scenario == "drones" else 8) if agents is None else agents
     period_ms = DEFAULT_MPC_PERIOD_MS if period_ms is None else period_ms
@@ -168,34 +180,27 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
         typer.echo(f"note: {mpc.iters_per_step} iterations x {period_ms:g} ms exceed the 75 ms control period: every step's command will be late", err=True)
     if not quiet:
         typer.echo(f"swarm up: {scenario} MPC, run {run}, router on {listen}, output {out}")
-    res = run_up(cfg)
-    s = res.summary
-    if s is not None:
+
+    def describe(s: dict) -> list[str]:
         m, tm = s["messages"], s["timings"]
         status = "SUCCESS" if s["success"] else "FAILURE"
         mk = s["makespan_s"]
         extra = f"deliveries={s['deliveries']} deadlocks={s['deadlocks']}  " if "deliveries" in s else f"reached={s.get('reached')}/{len(s['goal_errors'])}  "
-        typer.echo(
+        lines = [
             f"{status}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:g}ms {'realtime' if realtime else 'lock-step'}  "
             f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {extra}"
             f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  max_goal_err={max(s['goal_errors']):.3f}  fallbacks={s['fallbacks']}  "
             f"staleness mean={s['staleness']['mean']:.2f} max={s['staleness']['max']}  "
             f"messages sent={m['sent']} recorded={m['recorded']} dropped={m['dropped_by_proxy']} rejected={m['rejected']}  "
             f"step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}  wall={tm['wall_s']:.1f}s"
-        )
+        ]
         al = s.get("agent_loss") or {}
         if al.get("events"):
             held = al.get("steps_held_in_fallback", {})
-            typer.echo(f"agent loss: robots lost {al['robots_lost']}, steps held in fallback {held}, not rejoined {al['not_rejoined']}, events {len(al['events'])}")
-    else:
-        typer.echo(f"FAILED: {res.reason}", err=True)
-    if res.pids:
-        typer.echo("pids: " + " ".join(f"{r}={p}" for r, p in res.pids.items()))
-    for p in res.paths:
-        typer.echo(f"wrote {p}")
-    if res.code != EXIT_OK and s is not None:
-        typer.echo(res.reason, err=True)
-    raise typer.Exit(res.code)
+            lines.append(f"agent loss: robots lost {al['robots_lost']}, steps held in fallback {held}, not rejoined {al['not_rejoined']}, events {len(al['events'])}")
+        return lines
+
+    _report(run_up(cfg), describe)
 
 
 def agent(

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from bridge.delay import DelayConfig
 from swarm.envelope import PROXY, RECORDER, SIM, SUPERVISOR, Stamper, control_key, decode, sim_state_key
 from swarm.errors import ConfigError, MessageError
 from swarm.metrics import staleness_stats
@@ -591,32 +592,14 @@ class Supervisor:
         if self.mpc is not None:
             return self._run_mpc_phases()
         cfg, plan = self.cfg, self.cfg.plan
-        pd = plan.delay
         self._spawn_recorder()
-        self.spawn(
-            PROXY,
-            "bridge.proxy",
-            ["--delay-prob", repr(pd.delay_prob), "--max-delay", str(pd.max_delay), "--drop-prob", repr(pd.drop_prob), "--seed", str(pd.seed), "--period-ms", repr(cfg.period_s * 1e3)],
-        )
+        self._spawn_proxy(plan.delay)
         self.wait_until(lambda: {RECORDER, PROXY} <= self.roster, 30.0, "the recorder and the proxy")
-        for i in range(cfg.agents):
-            self.spawn(f"agent-{i}", "agent.node", ["--id", str(i)])
-        self.say("pids: " + ", ".join(f"{r}={c.proc.pid}" for r, c in self.children.items()) + f"  (supervisor/router {os.getpid()})")
-        self.wait_until(lambda: len(self.agents_present()) >= cfg.n_expected, cfg.wait_timeout_s, f"{cfg.n_expected} agents on the roster")
-        ids = self.agents_present()
-        if ids != list(range(len(ids))):
-            raise TreeFailure(f"agent ids {ids} are not 0..{len(ids) - 1}")
-        self.n = len(ids)
-        self.expected_roster = {str(i) for i in ids}
+        ids = self._spawn_agents()
         self.plan = plan = replace(plan, scenario=replace(plan.scenario, n_agents=self.n))
         conf = plan_config_to_dict(plan)
         ready = lambda: all(self.status.get(str(i)) in ("ready", "finished") or i in self.metrics for i in ids)  # noqa: E731
-        deadline = time.monotonic() + cfg.wait_timeout_s
-        while not ready():
-            self.control("setup", config=conf, n_agents=self.n)
-            if time.monotonic() >= deadline:
-                raise TreeFailure(f"agents not ready within {cfg.wait_timeout_s:.0f} s: {[i for i in ids if self.status.get(str(i)) != 'ready']}")
-            self.pump(1.0)
+        self._setup_until(ready, conf, lambda: f"agents not ready within {cfg.wait_timeout_s:.0f} s: {[i for i in ids if self.status.get(str(i)) != 'ready']}")
         epoch = time.time_ns() + int(cfg.start_lead_s * 1e9)
         period_ns = int(round(cfg.period_s * 1e9))
         start = dict(epoch_ns=epoch, period_ns=period_ns, iterations=plan.iterations, phases=cfg.phases.as_list(), n_agents=self.n)
@@ -639,6 +622,23 @@ class Supervisor:
         self.spawn(RECORDER, "swarm.recorder.node", ["--out", str(self.cfg.out / "run.mcap")])
         self.wait_until(lambda: RECORDER in self.roster, 30.0, "the recorder")
 
+    def _spawn_proxy(self, pd: DelayConfig) -> None:
+        self.spawn(
+            PROXY,
+            "bridge.proxy",
+            ["--delay-prob", repr(pd.delay_prob), "--max-delay", str(pd.max_delay), "--drop-prob", repr(pd.drop_prob), "--seed", str(pd.seed), "--period-ms", repr(self.cfg.period_s * 1e3)],
+        )
+
+    def _setup_until(self, ready, conf: dict, not_ready) -> None:
+        """Repeat the setup until `ready()`: a process that came late, or dropped one, gets the next;
+        after the wait timeout, fail with the message `not_ready()` makes."""
+        deadline = time.monotonic() + self.cfg.wait_timeout_s
+        while not ready():
+            self.control("setup", config=conf, n_agents=self.n)
+            if time.monotonic() >= deadline:
+                raise TreeFailure(not_ready())
+            self.pump(1.0)
+
     def _spawn_agents(self) -> list[int]:
         cfg = self.cfg
         for i in range(cfg.agents):
@@ -655,14 +655,9 @@ class Supervisor:
     def _run_mpc_phases(self) -> tuple[int, str]:
         """Receding horizon: the sim publishes every step's state, agents plan and command."""
         cfg = self.cfg
-        pd = cfg.mpc.delay
         self.session.declare_subscriber(sim_state_key(cfg.run), self._on_state)
         self._spawn_recorder()
-        self.spawn(
-            PROXY,
-            "bridge.proxy",
-            ["--delay-prob", repr(pd.delay_prob), "--max-delay", str(pd.max_delay), "--drop-prob", repr(pd.drop_prob), "--seed", str(pd.seed), "--period-ms", repr(cfg.period_s * 1e3)],
-        )
+        self._spawn_proxy(cfg.mpc.delay)
         sim_args = (["--gui"] if cfg.gui else []) + (["--render", str(Path(cfg.render).resolve())] if cfg.render is not None else [])
         self.spawn(SIM, "sim.node", sim_args)
         self.wait_until(lambda: {RECORDER, PROXY, SIM} <= self.roster, 30.0, "the recorder, the proxy and the sim")
@@ -677,13 +672,8 @@ class Supervisor:
         conf = mpc_setup_to_dict(mpc, cfg.sim)
         self._setup_msg = dict(config=conf, n_agents=self.n)
         ready = lambda: self.status.get(SIM) == "ready" and all(self.status.get(str(i)) == "ready" for i in ids)  # noqa: E731
-        deadline = time.monotonic() + cfg.wait_timeout_s
-        while not ready():
-            self.control("setup", config=conf, n_agents=self.n)
-            if time.monotonic() >= deadline:
-                late = [w for w in [SIM, *map(str, ids)] if self.status.get(w) != "ready"]
-                raise TreeFailure(f"not ready within {cfg.wait_timeout_s:.0f} s: {late}")
-            self.pump(1.0)
+        late = lambda: [w for w in [SIM, *map(str, ids)] if self.status.get(w) != "ready"]  # noqa: E731
+        self._setup_until(ready, conf, lambda: f"not ready within {cfg.wait_timeout_s:.0f} s: {late()}")
         period_ns = int(round(cfg.period_s * 1e9))
         start = dict(epoch_ns=time.time_ns(), period_ns=period_ns, iterations=mpc.iters_per_step, phases=cfg.phases.as_list(), n_agents=self.n)
         self._start_msg = start
