@@ -107,28 +107,22 @@ def replay(
         if live.exists():
             diff = _differences(s, json.loads(live.read_text()))
             typer.echo(f"recomputed summary {'equals' if not diff else 'differs from'} {live}" + (f" in {', '.join(diff)}" if diff else ""), err=True)
-    if (plot or render) and mpc:
-        from swarm.replay.mpc_plots import render_mpc_gif, write_mpc_plots
+    if plot or render:
+        if mpc:
+            from swarm.replay.mpc_plots import render_mpc_gif as render_gif, write_mpc_plots as write_plots
 
-        mlog = mpclog_from_recording(file, lo, hi)
-        if not (summary or summary_out):
-            _say_skipped(mlog.skipped)
-        if plot:
-            for p in write_mpc_plots(mlog, plot):
-                typer.echo(f"wrote {p}")
-        if render:
-            p, n = render_mpc_gif(mlog, render)
-            typer.echo(f"wrote {p} ({n} frames)")
-    elif plot or render:
-        log = runlog_from_recording(file, lo, hi)
-        if plot:
+            log = mpclog_from_recording(file, lo, hi)
+            if not (summary or summary_out):
+                _say_skipped(log.skipped)
+        else:
             from swarm.replay.plots import write_plots
+            from swarm.replay.render import render_gif
 
+            log = runlog_from_recording(file, lo, hi)
+        if plot:
             for p in write_plots(log, plot):
                 typer.echo(f"wrote {p}")
         if render:
-            from swarm.replay.render import render_gif
-
             p, n = render_gif(log, render)
             typer.echo(f"wrote {p} ({n} frames)")
     if republish:

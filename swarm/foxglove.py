@@ -128,6 +128,15 @@ class _Geometry:
             self.pos_idx = (0, 1, 2) if nx == 9 else (0, 1)
             self.vel_idx = (3, 4, 5) if nx == 9 else ((2, 3) if nx == 4 else None)
 
+    def use_model(self, m) -> None:
+        """Positions from the dynamics model `m`; its heading (dubins) or else its velocity, which follows the positions."""
+        self.pos_idx = tuple(m.pos_idx)
+        if m.name == "dubins":
+            self.heading_idx = 2
+        else:
+            d = len(m.pos_idx)
+            self.vel_idx = tuple(range(d, 2 * d))
+
 
 def _geometry_from_mpc(config: dict, n_agents: int | None) -> _Geometry:
     """An MPC run's geometry: the scenario as the sim builds it (robots, r_min, goals, scenery)."""
@@ -136,13 +145,8 @@ def _geometry_from_mpc(config: dict, n_agents: int | None) -> _Geometry:
 
     mpc, _ = mpc_setup_from_dict(config)
     sc = make_scenario(mpc.scenario, n_agents if isinstance(n_agents, int) and n_agents > 0 else mpc.n_agents, mpc.delay.seed)
-    m = sc.model
-    g = _Geometry(n=sc.n, r_min=float(sc.r_min), pos_idx=tuple(m.pos_idx), goals=np.asarray(sc.goals), mpc=True, boxes=list(sc.boxes))
-    if m.name == "dubins":
-        g.heading_idx = 2
-    else:
-        d = len(m.pos_idx)
-        g.vel_idx = tuple(range(d, 2 * d))
+    g = _Geometry(n=sc.n, r_min=float(sc.r_min), goals=np.asarray(sc.goals), mpc=True, boxes=list(sc.boxes))
+    g.use_model(sc.model)
     return g
 
 
@@ -168,16 +172,10 @@ def _geometry_from_config(config: dict, n_agents: int | None) -> _Geometry:
         prob = circle_swap(plan.scenario, seed=plan.seed)
     except Exception:  # another scenario's config: positions are guessed from the state size
         return g
-    m = prob.model
     g.n = prob.n
     g.r_min = float(prob.r_min)
-    g.pos_idx = tuple(m.pos_idx)
     g.goals = np.asarray(prob.goals)
-    if m.name == "dubins":
-        g.heading_idx = 2
-    else:
-        d = len(m.pos_idx)
-        g.vel_idx = tuple(range(d, 2 * d))
+    g.use_model(prob.model)
     return g
 
 
