@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import queue
 import signal
@@ -92,6 +93,45 @@ class Proc:
             self.p.wait(timeout=5)
         except subprocess.TimeoutExpired:
             pass
+
+
+def start_up(tmp_path: Path, run: str, *args: str) -> tuple[Proc, str, str]:
+    """`swarm up` of run `run` on a free loopback port, writing to tmp_path/run: the process, its
+    endpoint and its output folder."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / run
+    return Proc(["-m", "swarm.cli", "up", "--listen", ep, "--run", run, "--out", str(out), *args]), ep, str(out)
+
+
+def finish(p: Proc, timeout: float) -> int:
+    """The exit code of `p`; a process (tree) not done within `timeout` s is killed and the test fails."""
+    try:
+        return p.wait(timeout)
+    except Exception:
+        p.kill_tree()
+        raise
+
+
+def envelopes(mcap: Path, run: str) -> list:
+    """Every envelope of a recording, decoded and validated: (topic, log time, envelope)."""
+    from swarm.envelope import decode
+    from swarm.recorder import iter_recording
+
+    return [(m.topic, m.log_time, decode(m.data, run=run, key=m.topic)) for m in iter_recording(mcap) if m.fmt == "envelope"]
+
+
+def recomputed_summary(run_dir: Path, capsys) -> tuple[dict, dict]:
+    """`swarm replay --summary-out` of run_dir/run.mcap, checked to equal the live summary.json key
+    for key and value for value (and to say so); returns (live, recomputed)."""
+    from swarm.cli import main as cli_main
+
+    live = json.loads((run_dir / "summary.json").read_text())
+    out = run_dir / "recomputed.json"
+    assert cli_main(["replay", str(run_dir / "run.mcap"), "--summary-out", str(out)]) == 0
+    assert "equals" in capsys.readouterr().err
+    again = json.loads(out.read_text())
+    assert json.dumps(again, sort_keys=True) == json.dumps(live, sort_keys=True)
+    return live, again
 
 
 def parse_pids(line: str) -> dict[str, int]:

@@ -26,7 +26,7 @@ from swarm.plan import run_plan
 from swarm.procs import client_config
 from swarm.recorder import iter_recording
 from swarm.runconfig import plan_config_from_dict
-from tests.deploy_util import Proc, free_port, wait_for
+from tests.deploy_util import Proc, start_up, wait_for
 
 
 class Attack:
@@ -128,12 +128,6 @@ def agent_and_proxy_attacks(a: Attack, run: str, K: int) -> None:
                 a.add(cls, out_key(run, 1, 0, "lg"), data, proxy=reason, recorder=reason)
 
 
-def _up(tmp_path, run: str, *args: str) -> tuple[Proc, str, str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    out = tmp_path / run
-    return Proc(["-m", "swarm.cli", "up", "--listen", ep, "--run", run, "--out", str(out), *args]), ep, str(out)
-
-
 def _attack_when(ep: str, run: str, p: Proc, ready_key: str, ready, attack: Attack) -> None:
     """Connect to the run's router, wait until `ready(envelope)` on `ready_key`, publish everything."""
     seen = threading.Event()
@@ -179,7 +173,7 @@ def _check_recorded(out: str, attack: Attack) -> None:
 
 def test_trajopt_run_under_attack_drops_and_counts_everything_result_unchanged(tmp_path):
     run, K = "fuzztraj", 12
-    p, ep, out = _up(tmp_path, run, "--agents", "3", "--iterations", "5", "--horizon", str(K), "--period-ms", "700")
+    p, ep, out = start_up(tmp_path, run, "--agents", "3", "--iterations", "5", "--horizon", str(K), "--period-ms", "700")
     a = Attack(run, seed=7)
     agents = ["agent_0", "agent_1", "agent_2"]
     agent_and_proxy_attacks(a, run, K)

@@ -19,7 +19,8 @@ from swarm.cli import main as cli_main
 from swarm.envelope import SIM, Shapes, Stamper, cmd_key, decode, encode, sim_state_key
 from swarm.mpc import MPCConfig, run_mpc
 from swarm.procs import ShutdownFlag
-from tests.reliability.test_fuzz import Attack, _attack_when, _check_recorded, _check_rejections, _env, _pack, _up, control_attacks
+from tests.deploy_util import start_up
+from tests.reliability.test_fuzz import Attack, _attack_when, _check_recorded, _check_rejections, _env, _pack, control_attacks
 
 N, SEED, T_LIMIT, ITERS = 3, 2, 0.3, 2
 
@@ -73,7 +74,7 @@ def state_attacks(a: Attack, run: str, n: int, nx: int, agents: list[str]) -> in
 
 def test_mpc_run_under_attack_drops_and_counts_everything_result_unchanged(tmp_path):
     run = "fuzzmpc"
-    p, ep, out = _up(tmp_path, run, "--scenario", "circle", "--agents", str(N), "--backend", "kinematic", "--admm-iters", str(ITERS), "--period-ms", "600", "--time-limit", str(T_LIMIT), "--seed", str(SEED))
+    p, ep, out = start_up(tmp_path, run, "--scenario", "circle", "--agents", str(N), "--backend", "kinematic", "--admm-iters", str(ITERS), "--period-ms", "600", "--time-limit", str(T_LIMIT), "--seed", str(SEED))
     sc = make_scenario("circle", N, SEED)
     K, nx, nu = sc.K, sc.model.nx, sc.model.nu
     a = Attack(run, seed=11)

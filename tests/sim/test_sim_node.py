@@ -25,27 +25,14 @@ from swarm.mpc import MPCConfig, run_mpc
 from swarm.procs import client_config, router_config
 from swarm.recorder import iter_recording
 from swarm.runconfig import SimOptions, mpc_setup_to_dict
-from tests.deploy_util import REPO, Proc, free_port, wait_for
-
-
-def _up(tmp_path, run: str, *args: str) -> tuple[Proc, str]:
-    out = tmp_path / run
-    return Proc(["-m", "swarm.cli", "up", "--listen", f"tcp/127.0.0.1:{free_port()}", "--run", run, "--out", str(out), *args]), str(out)
-
-
-def _finish(p: Proc, timeout: float) -> int:
-    try:
-        return p.wait(timeout)
-    except Exception:
-        p.kill_tree()
-        raise
+from tests.deploy_util import REPO, finish, free_port, start_up, wait_for
 
 
 @pytest.mark.parametrize("backend", ["kinematic", "pybullet"])
 def test_lock_step_zero_delay_equals_run_mpc(tmp_path, backend):
     run = f"mpceq-{backend}"
-    p, out = _up(tmp_path, run, "--agents", "4", "--time-limit", "0.3", "--admm-iters", "2", "--period-ms", "1000", "--backend", backend, "--seed", "2", "-q")
-    rc = _finish(p, 120)
+    p, _, out = start_up(tmp_path, run, "--agents", "4", "--time-limit", "0.3", "--admm-iters", "2", "--period-ms", "1000", "--backend", backend, "--seed", "2", "-q")
+    rc = finish(p, 120)
     assert rc in (0, 1), p.text  # 1: four steps do not reach the goals; the run completed
     s = json.loads(open(os.path.join(out, "summary.json")).read())
     # at zero delay any staleness is a missed phase deadline: the machine was too loaded to compare

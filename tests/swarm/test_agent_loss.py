@@ -26,7 +26,7 @@ from swarm.procs import ShutdownFlag
 from swarm.recorder import iter_recording
 from swarm.runconfig import mpc_setup_to_dict, SimOptions
 from tests.agent.test_node import FakeBus
-from tests.deploy_util import Proc, free_port, parse_pids, pid_alive, wait_for
+from tests.deploy_util import Proc, parse_pids, pid_alive, start_up, wait_for
 
 
 # ---- in process -----------------------------------------------------------------------------------
@@ -117,14 +117,10 @@ def test_continue_is_refused_for_trajopt(capsys):
 
 # ---- processes ------------------------------------------------------------------------------------
 def _up(tmp_path, run: str, *args: str) -> tuple[Proc, str, str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    out = tmp_path / run
     # 3 cars (2 cores shared with other work: more processes make most iterations late and the
     # planner, not the loss handling, the subject), kinematic; --cmd-timeout 20: a sim that waited for a dead robot's command would take
     # 20 s for that step, which the step-time assertions below (and the deadlines) would catch
-    p = Proc(["-m", "swarm.cli", "up", "--listen", ep, "--run", run, "--out", str(out), "--agents", "3", "--backend", "kinematic",
-              "--admm-iters", "2", "--period-ms", "100", "--cmd-timeout", "20", "--on-agent-loss", "continue", *args])
-    return p, ep, str(out)
+    return start_up(tmp_path, run, "--agents", "3", "--backend", "kinematic", "--admm-iters", "2", "--period-ms", "100", "--cmd-timeout", "20", "--on-agent-loss", "continue", *args)
 
 
 def _read(out: str, run: str):

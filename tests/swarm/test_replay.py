@@ -18,12 +18,11 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from sim.scenarios.trajopt import circle_swap
 from swarm.cli import main as cli_main
-from swarm.envelope import decode
 from swarm.foxglove import SCENE_TOPIC, SceneBuilder, staleness_color
 from swarm.procs import router_config
 from swarm.recorder import iter_recording
 from swarm.runconfig import plan_config_from_dict
-from tests.deploy_util import Proc, free_port, wait_for
+from tests.deploy_util import Proc, envelopes, free_port, recomputed_summary, wait_for
 
 RUN = "replay"
 
@@ -42,19 +41,10 @@ def run_dir(tmp_path_factory) -> Path:
     return out
 
 
-def _envelopes(mcap: Path):
-    return [(m.topic, m.log_time, decode(m.data, run=RUN, key=m.topic)) for m in iter_recording(mcap) if m.fmt == "envelope"]
-
-
 def test_summary_round_trip(run_dir, capsys):
-    live = json.loads((run_dir / "summary.json").read_text())
-    out = run_dir / "recomputed.json"
-    assert cli_main(["replay", str(run_dir / "run.mcap"), "--summary-out", str(out)]) == 0
-    assert "equals" in capsys.readouterr().err
-    again = json.loads(out.read_text())
-    assert json.dumps(again, sort_keys=True) == json.dumps(live, sort_keys=True)
+    live, again = recomputed_summary(run_dir, capsys)
     # and the numbers are the recording's, computed here independently from the raw envelopes
-    envs = _envelopes(run_dir / "run.mcap")
+    envs = envelopes(run_dir / "run.mcap", RUN)
     metrics = {(e.src, e.payload["t"]): e.payload for _, _, e in envs if e.kind == "metrics"}
     for t, pr in enumerate(again["primal_residual"]):
         assert pr == pytest.approx(np.sqrt(sum(metrics[(i, t)]["primal"] ** 2 for i in range(3))), rel=1e-12)
@@ -65,7 +55,7 @@ def test_summary_round_trip(run_dir, capsys):
 
 
 def test_scene_channels_match_the_raw_messages(run_dir):
-    envs = _envelopes(run_dir / "run.mcap")
+    envs = envelopes(run_dir / "run.mcap", RUN)
     setup = next(e.payload for _, _, e in envs if e.kind == "control" and e.payload["cmd"] == "setup")
     plan = plan_config_from_dict(setup["config"])
     starts = circle_swap(plan.scenario, seed=plan.seed).x0[:, :2]
@@ -146,7 +136,7 @@ def test_from_to_cuts_by_log_time(run_dir, capsys):
     from swarm.recorder.summary import runlog_from_recording
 
     rec = open_recording(run_dir / "run.mcap")
-    envs = _envelopes(run_dir / "run.mcap")
+    envs = envelopes(run_dir / "run.mcap", RUN)
     t_metrics = sorted(lt for _, lt, e in envs if e.kind == "metrics")
     lo, hi = t_metrics[3], t_metrics[9]  # a window holding metrics 3..8 (log-time order)
     log = runlog_from_recording(run_dir / "run.mcap", lo, hi)

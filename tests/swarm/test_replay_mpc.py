@@ -15,12 +15,12 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from swarm.cli import main as cli_main
-from swarm.envelope import Stamper, decode
+from swarm.envelope import Stamper
 from swarm.foxglove import SCENE_TOPIC, SceneBuilder
 from swarm.recorder import McapRecorder, iter_recording
 from swarm.recorder.mpc_summary import mpc_summary, mpclog_from_recording
 from swarm.replay.mpc_plots import MPC_PLOTS
-from tests.deploy_util import Proc, free_port
+from tests.deploy_util import Proc, envelopes, free_port, recomputed_summary
 
 COMMON = ["--admm-iters", "2", "--period-ms", "60", "--delay-prob", "0.5", "--seed", "1", "--backend", "kinematic", "-q"]
 RUNS = {
@@ -48,21 +48,12 @@ def runs(tmp_path_factory) -> dict[str, Path]:
     return {sc: out for sc, (out, _) in procs.items()}
 
 
-def _envelopes(mcap: Path, run: str):
-    return [(m.topic, m.log_time, decode(m.data, run=run, key=m.topic)) for m in iter_recording(mcap) if m.fmt == "envelope"]
-
-
 @pytest.mark.parametrize("sc", list(RUNS))
 def test_summary_round_trip(runs, sc, capsys):
     d = runs[sc]
-    live = json.loads((d / "summary.json").read_text())
-    out = d / "recomputed.json"
-    assert cli_main(["replay", str(d / "run.mcap"), "--summary-out", str(out)]) == 0
-    assert "equals" in capsys.readouterr().err
-    again = json.loads(out.read_text())
-    assert json.dumps(again, sort_keys=True) == json.dumps(live, sort_keys=True)
+    live, again = recomputed_summary(d, capsys)
     # the numbers are the recording's: checked here against the raw envelopes
-    envs = _envelopes(d / "run.mcap", f"m{sc}")
+    envs = envelopes(d / "run.mcap", f"m{sc}")
     states = [e.payload for t, _, e in envs if t.endswith("/sim/state")]
     fin = next(e.payload for _, _, e in envs if e.kind == "sim_final")
     np.testing.assert_array_equal(np.stack([s["x"] for s in states], axis=1), fin["x"])  # the state stream is what executed
@@ -114,7 +105,7 @@ def test_plots_and_gif(runs, sc, tmp_path, capsys):
 def test_foxglove_scene_from_sim_state_and_cmd(runs):
     d = runs["warehouse"]
     run = "mwarehouse"
-    envs = _envelopes(d / "run.mcap", run)
+    envs = envelopes(d / "run.mcap", run)
     with open(d / "run.mcap", "rb") as fh:
         scenes = [(m.log_time, u) for _, _, m, u in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=[SCENE_TOPIC])]
     assert scenes

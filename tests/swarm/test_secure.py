@@ -25,16 +25,13 @@ from swarm.procs import client_config
 from swarm.recorder import iter_recording
 from swarm.runconfig import plan_config_from_dict
 from swarm.secure import generate, load_credentials, needs_tls, role_keys
-from tests.deploy_util import Proc, free_port, wait_for
+from tests.deploy_util import Proc, start_up, wait_for
 
 ARGS = ["--agents", "2", "--wait-for", "3", "--iterations", "3", "--horizon", "12", "--period-ms", "400", "--wait-timeout", "60"]
 
 
 def _up(tmp_path, run: str, *extra: str) -> tuple[Proc, str, str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    out = str(tmp_path / run)
-    p = Proc(["-m", "swarm.cli", "up", "--secure", "--listen", ep, "--run", run, "--out", out, *ARGS, *extra])
-    return p, ep, out
+    return start_up(tmp_path, run, "--secure", *ARGS, *extra)
 
 
 def _wait_router(p: Proc, out: str, role: str = "agent-2") -> str:
@@ -266,10 +263,7 @@ def test_tls_run_on_loopback(tmp_path):
 def test_secure_mpc_run_completes(tmp_path):
     """The sim's rules too: it subscribes to every cmd/<i> and the roster, publishes sim/state."""
     run = "secmpc"
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    out = str(tmp_path / run)
-    p = Proc(["-m", "swarm.cli", "up", "--secure", "--listen", ep, "--run", run, "--out", out, "--agents", "3", "--backend", "kinematic",
-              "--time-limit", "0.75", "--admm-iters", "2", "--period-ms", "60", "-q"])
+    p, _, out = start_up(tmp_path, run, "--secure", "--agents", "3", "--backend", "kinematic", "--time-limit", "0.75", "--admm-iters", "2", "--period-ms", "60", "-q")
     try:
         rc = p.wait(90)
     finally:

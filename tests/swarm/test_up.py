@@ -22,15 +22,7 @@ from swarm.plan import run_plan
 from swarm.recorder import iter_recording
 from swarm.recorder.reader import summary_counts
 from swarm.runconfig import plan_config_from_dict
-from tests.deploy_util import Proc, free_port, parse_pids, pid_alive, wait_for
-
-
-def _up(tmp_path, run: str, *args: str) -> tuple[Proc, str, str]:
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    out = tmp_path / run
-    p = Proc(["-m", "swarm.cli", "up", "--listen", ep, "--run", run, "--out", str(out), *args])
-    return p, ep, str(out)
+from tests.deploy_util import Proc, finish, parse_pids, pid_alive, start_up, wait_for
 
 
 def _read(out: str, run: str):
@@ -48,18 +40,10 @@ def _config(out: str):
     return s, plan_config_from_dict({k: c[k] for k in ("scenario", "admm", "delay", "iterations", "goal_tol")})
 
 
-def _finish(p: Proc, timeout: float) -> int:
-    try:
-        return p.wait(timeout)
-    except Exception:
-        p.kill_tree()
-        raise
-
-
 def test_zero_delay_lock_step_equals_engine(tmp_path):
     run = "lock"
-    p, _, out = _up(tmp_path, run, "--agents", "4", "--iterations", "4", "--horizon", "20", "--period-ms", "700")
-    rc = _finish(p, 90)
+    p, _, out = start_up(tmp_path, run, "--agents", "4", "--iterations", "4", "--horizon", "20", "--period-ms", "700")
+    rc = finish(p, 90)
     assert rc in (0, 1), p.text  # 1 = the (short) plan itself failed; the run completed
     s, plan = _config(out)
     ref = run_plan(plan)
@@ -89,8 +73,8 @@ def _expected_staleness(delivered: dict, src: int, dst: int, rnd: str, t: int) -
 def test_recording_is_complete_and_staleness_matches_the_proxy(tmp_path):
     run = "delays"
     args = ["--agents", "4", "--iterations", "8", "--horizon", "20", "--period-ms", "700", "--delay-prob", "0.4", "--max-delay", "2", "--drop-prob", "0.1", "--seed", "5"]
-    p, _, out = _up(tmp_path, run, *args)
-    rc = _finish(p, 120)
+    p, _, out = start_up(tmp_path, run, *args)
+    rc = finish(p, 120)
     assert rc in (0, 1), p.text
     s, plan = _config(out)
     # --- everything below comes from the MCAP alone ---
@@ -142,12 +126,12 @@ def test_recording_is_complete_and_staleness_matches_the_proxy(tmp_path):
 
 def test_second_terminal_agent_joins(tmp_path):
     run = "join"
-    p, ep, out = _up(tmp_path, run, "--agents", "2", "--wait-for", "3", "--iterations", "3", "--horizon", "12", "--period-ms", "500")
+    p, ep, out = start_up(tmp_path, run, "--agents", "2", "--wait-for", "3", "--iterations", "3", "--horizon", "12", "--period-ms", "500")
     try:
         pids = parse_pids(p.wait_line("pids:", 60))
         assert set(k for k in pids if k.startswith("agent-")) == {"agent-0", "agent-1"}
         joiner = Proc(["-m", "swarm.cli", "agent", "--connect", ep, "--run", run])
-        rc = _finish(p, 90)
+        rc = finish(p, 90)
         assert joiner.wait(30) == 0, joiner.text
     finally:
         p.kill_tree()
@@ -160,7 +144,7 @@ def test_second_terminal_agent_joins(tmp_path):
 
 
 def _start_long_run(tmp_path, run):
-    p, _, out = _up(tmp_path, run, "--agents", "3", "--iterations", "200", "--horizon", "12", "--period-ms", "300")
+    p, _, out = start_up(tmp_path, run, "--agents", "3", "--iterations", "200", "--horizon", "12", "--period-ms", "300")
     line = p.wait_line("pids:", 60)
     pids = parse_pids(line)
     p.wait_line("iteration 2/", 60)

@@ -10,26 +10,13 @@ import numpy as np
 from PIL import Image
 
 from swarm.recorder.reader import summary_counts
-from tests.deploy_util import Proc, free_port, parse_pids, pid_alive, wait_for
-
-
-def _up(tmp_path, run: str, *args: str) -> tuple[Proc, str]:
-    out = tmp_path / run
-    return Proc(["-m", "swarm.cli", "up", "--listen", f"tcp/127.0.0.1:{free_port()}", "--run", run, "--out", str(out), *args]), str(out)
-
-
-def _finish(p: Proc, timeout: float) -> int:
-    try:
-        return p.wait(timeout)
-    except Exception:
-        p.kill_tree()
-        raise
+from tests.deploy_util import finish, parse_pids, pid_alive, start_up, wait_for
 
 
 def test_circle_end_to_end_with_render(tmp_path):
     gif = tmp_path / "run.gif"
-    p, out = _up(tmp_path, "e2e", "--scenario", "circle", "--agents", "4", "--time-limit", "0.45", "--admm-iters", "3", "--period-ms", "120", "--render", str(gif), "--delay-prob", "0.3", "--seed", "1")
-    rc = _finish(p, 120)
+    p, _, out = start_up(tmp_path, "e2e", "--scenario", "circle", "--agents", "4", "--time-limit", "0.45", "--admm-iters", "3", "--period-ms", "120", "--render", str(gif), "--delay-prob", "0.3", "--seed", "1")
+    rc = finish(p, 120)
     assert rc == 1, p.text  # six steps do not reach the antipodes: completed, goal not reached
     assert any(ln.startswith("FAILURE: circle da N=4") and "end: time limit" in ln for ln in p.lines), p.text
     pids = parse_pids(next(ln for ln in p.lines if ln.startswith("pids:")))
@@ -51,8 +38,8 @@ def test_circle_end_to_end_with_render(tmp_path):
 
 
 def test_realtime_paces_to_the_control_period(tmp_path):
-    p, out = _up(tmp_path, "rt", "--agents", "4", "--time-limit", "0.45", "--admm-iters", "2", "--period-ms", "15", "--realtime", "--backend", "kinematic", "-q")
-    rc = _finish(p, 120)
+    p, _, out = start_up(tmp_path, "rt", "--agents", "4", "--time-limit", "0.45", "--admm-iters", "2", "--period-ms", "15", "--realtime", "--backend", "kinematic", "-q")
+    rc = finish(p, 120)
     assert rc == 1, p.text
     s = json.loads(open(os.path.join(out, "summary.json")).read())
     assert s["steps"] == 6 and s["timings"]["realtime"] is True
