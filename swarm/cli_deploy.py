@@ -27,6 +27,29 @@ def _check(name: str, ok: bool, value, allowed: str) -> None:
         raise ConfigError(name, value, allowed)
 
 
+def _check_shared(method: str, agents: int, wait_for: int | None, delay_prob: float, drop_prob: float, seed: int) -> None:
+    """The options both `up` paths take alike."""
+    _check("--method", method in DISTRIBUTED, method, f"one of {', '.join(DISTRIBUTED)}")
+    _check("--wait-for", wait_for is None or wait_for >= max(2, agents), wait_for, f">= max(2, --agents={agents})")
+    _check("--agents", agents >= (0 if wait_for is not None else 2), agents, ">= 2 (>= 0 with --wait-for)")
+    _check("--delay-prob", 0.0 <= delay_prob <= 1.0, delay_prob, "[0, 1]")
+    _check("--drop-prob", 0.0 <= drop_prob <= 1.0, drop_prob, "[0, 1]")
+    _check("--seed", seed >= 0, seed, "an integer >= 0")
+
+
+def _status(s: dict) -> str:
+    return "SUCCESS" if s["success"] else "FAILURE"
+
+
+def _traffic(s: dict) -> str:
+    """The staleness and message counts of a summary, as the `up` result line shows them."""
+    m = s["messages"]
+    return (
+        f"staleness mean={s['staleness']['mean']:.2f} max={s['staleness']['max']}  "
+        f"messages sent={m['sent']} recorded={m['recorded']} dropped={m['dropped_by_proxy']} rejected={m['rejected']}  "
+    )
+
+
 def _report(res, describe) -> None:
     """The end of both `up` paths: the summary line(s) `describe(summary)` makes (or why the run
     failed), the pids, the files written; exits with the run's code."""
@@ -96,12 +119,7 @@ def up(
     from swarm.shared_params import SHARED
     from swarm.up import UpConfig, run_up
 
-    _check("--method", method in DISTRIBUTED, method, f"one of {', '.join(DISTRIBUTED)}")
-    _check("--wait-for", wait_for is None or wait_for >= max(2, agents), wait_for, f">= max(2, --agents={agents})")
-    _check("--agents", agents >= (0 if wait_for is not None else 2), agents, ">= 2 (>= 0 with --wait-for)")
-    _check("--delay-prob", 0.0 <= delay_prob <= 1.0, delay_prob, "[0, 1]")
-    _check("--drop-prob", 0.0 <= drop_prob <= 1.0, drop_prob, "[0, 1]")
-    _check("--seed", seed >= 0, seed, "an integer >= 0")
+    _check_shared(method, agents, wait_for, delay_prob, drop_prob, seed)
     _check("--period-ms", 10.0 <= period_ms <= 600_000.0, period_ms, "[10, 600000] ms")
     _check("--iterations", iterations >= 1, iterations, ">= 1")
     _check("--wait-timeout", wait_timeout > 0, wait_timeout, "> 0 s")
@@ -123,14 +141,10 @@ def up(
         typer.echo(f"swarm up: run {run}, router on {listen}, output {out}")
 
     def describe(s: dict) -> list[str]:
-        m = s["messages"]
-        status = "SUCCESS" if s["success"] else "FAILURE"
         return [
-            f"{status}: {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:.0f}ms  "
+            f"{_status(s)}: {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:.0f}ms  "
             f"cost={s['cost']:.3f}  min_sep={s['min_separation']:.3f}  collisions={s['collisions']}  max_goal_err={max(s['goal_errors']):.3f}  "
-            f"staleness mean={s['staleness']['mean']:.2f} max={s['staleness']['max']}  "
-            f"messages sent={m['sent']} recorded={m['recorded']} dropped={m['dropped_by_proxy']} rejected={m['rejected']}  "
-            f"late={s['timings']['late_iterations']}  wall={s['timings']['wall_s']:.1f}s"
+            f"{_traffic(s)}late={s['timings']['late_iterations']}  wall={s['timings']['wall_s']:.1f}s"
         ]
 
     _report(run_up(cfg), describe)
@@ -148,12 +162,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     period_ms = DEFAULT_MPC_PERIOD_MS if period_ms is None else period_ms
     _check("--iterations", iterations is None, iterations, "only with --scenario trajopt (MPC: --admm-iters per step)")
     _check("--horizon", horizon is None, horizon, "only with --scenario trajopt (the MPC horizon is the scenario's)")
-    _check("--method", method in DISTRIBUTED, method, f"one of {', '.join(DISTRIBUTED)}")
-    _check("--wait-for", wait_for is None or wait_for >= max(2, agents), wait_for, f">= max(2, --agents={agents})")
-    _check("--agents", agents >= (0 if wait_for is not None else 2), agents, ">= 2 (>= 0 with --wait-for)")
-    _check("--delay-prob", 0.0 <= delay_prob <= 1.0, delay_prob, "[0, 1]")
-    _check("--drop-prob", 0.0 <= drop_prob <= 1.0, drop_prob, "[0, 1]")
-    _check("--seed", seed >= 0, seed, "an integer >= 0")
+    _check_shared(method, agents, wait_for, delay_prob, drop_prob, seed)
     _check("--period-ms", 1.0 <= period_ms <= 60_000.0, period_ms, "[1, 60000] ms for MPC")
     _check("--admm-iters", admm_iters >= 1, admm_iters, ">= 1")
     _check("--k-neighbours", k_neighbours >= 1, k_neighbours, ">= 1")
@@ -182,17 +191,14 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
         typer.echo(f"swarm up: {scenario} MPC, run {run}, router on {listen}, output {out}")
 
     def describe(s: dict) -> list[str]:
-        m, tm = s["messages"], s["timings"]
-        status = "SUCCESS" if s["success"] else "FAILURE"
+        tm = s["timings"]
         mk = s["makespan_s"]
         extra = f"deliveries={s['deliveries']} deadlocks={s['deadlocks']}  " if "deliveries" in s else f"reached={s.get('reached')}/{len(s['goal_errors'])}  "
         lines = [
-            f"{status}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:g}ms {'realtime' if realtime else 'lock-step'}  "
+            f"{_status(s)}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:g}ms {'realtime' if realtime else 'lock-step'}  "
             f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {extra}"
             f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  max_goal_err={max(s['goal_errors']):.3f}  fallbacks={s['fallbacks']}  "
-            f"staleness mean={s['staleness']['mean']:.2f} max={s['staleness']['max']}  "
-            f"messages sent={m['sent']} recorded={m['recorded']} dropped={m['dropped_by_proxy']} rejected={m['rejected']}  "
-            f"step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}  wall={tm['wall_s']:.1f}s"
+            f"{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}  wall={tm['wall_s']:.1f}s"
         ]
         al = s.get("agent_loss") or {}
         if al.get("events"):

@@ -382,6 +382,17 @@ class Supervisor:
             if self.rejoining:
                 self._serve_rejoiners()
 
+    def _exit_cause(self, role: str) -> None:
+        # a liveliness token often goes before the exit status is in: wait a moment for a local
+        # child's exit, so that _check_children names the cause (it raises for a failed child)
+        c = self.children.get(role)
+        if c is not None:
+            try:
+                c.proc.wait(timeout=1.0)
+            except subprocess.TimeoutExpired:
+                pass
+            self._check_children()
+
     def _handle(self, ev) -> None:
         kind, who, body = ev
         if kind == "roster":
@@ -393,26 +404,13 @@ class Supervisor:
             else:
                 self.roster.discard(who)
                 if who == SIM and who in self.expected_roster and self.sim_final is None and self.status.get(SIM) not in ("finished", "stopped"):
-                    c = self.children.get(SIM)
-                    if c is not None:
-                        try:
-                            c.proc.wait(timeout=1.0)
-                        except subprocess.TimeoutExpired:
-                            pass
-                        self._check_children()
+                    self._exit_cause(SIM)
                     raise TreeFailure("the sim left the roster before the run ended (liveliness token gone)")
                 if who.isdigit() and int(who) not in self.finals and self.status.get(who) not in ("finished", "stopped"):
                     if self._continues(who):
                         self._agent_lost(who, "liveliness token gone")
                     elif who in self.expected_roster:
-                        # the token often goes before the exit status is in: name the cause if it is local
-                        c = self.children.get(f"agent-{who}")
-                        if c is not None:
-                            try:
-                                c.proc.wait(timeout=1.0)
-                            except subprocess.TimeoutExpired:
-                                pass
-                            self._check_children()
+                        self._exit_cause(f"agent-{who}")
                         raise TreeFailure(f"agent {who} left the roster before finishing (liveliness token gone)")
         elif kind == "rejected":
             self.rejected[who] += 1
