@@ -9,14 +9,12 @@ recording holds the realisation. Invalid messages are dropped and counted by rea
 
 from __future__ import annotations
 
-import argparse
 import heapq
 import json
 import queue
 import sys
 import threading
 import time
-from pathlib import Path
 from dataclasses import dataclass, field
 
 import zenoh
@@ -24,7 +22,7 @@ import zenoh
 from bridge.delay import DelayConfig, DelayModel
 from swarm.envelope import PROXY, SUPERVISOR, RejectCounter, Stamper, control_key, decision_key, decode, in_key, metrics_key, roster_key
 from swarm.errors import ConfigError, MessageError
-from swarm.procs import ShutdownFlag, check_run_id, client_config, parent_alive
+from swarm.procs import ShutdownFlag, client_config, node_main, node_parser, parent_alive
 
 __all__ = ["ProxyStats", "Proxy", "run_proxy", "main"]
 
@@ -161,29 +159,23 @@ def run_proxy(connect: str, run: str, delay: DelayConfig, period_s: float, paren
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="swarm-proxy", description=__doc__)
-    ap.add_argument("--connect", required=True)
-    ap.add_argument("--run", required=True)
+    ap = node_parser("swarm-proxy", __doc__)
     ap.add_argument("--delay-prob", type=float, default=0.0)
     ap.add_argument("--max-delay", type=int, default=0)
     ap.add_argument("--drop-prob", type=float, default=0.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--period-ms", type=float, required=True)
-    ap.add_argument("--parent-pid", type=int, default=None)
     ap.add_argument("--incarnation", type=int, default=0, help="restarts before this one (swarm up restarts a dead proxy)")
-    ap.add_argument("--credentials", type=Path, default=None, help="credentials file of a secure run (swarm up --secure)")
-    a = ap.parse_args(argv)
-    zenoh.init_log_from_env_or("error")
-    try:
+
+    def body(a) -> int:
         delay = DelayConfig(a.delay_prob, a.max_delay, a.drop_prob, a.seed)
         if a.incarnation < 0:
             raise ConfigError("incarnation", a.incarnation, ">= 0")
-        stats = run_proxy(a.connect, check_run_id(a.run), delay, a.period_ms / 1e3, a.parent_pid, incarnation=a.incarnation, credentials=a.credentials)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(json.dumps({"proxy": {**stats.as_payload(), "held_at_stop": stats.held_at_stop}}), flush=True)
-    return 0
+        stats = run_proxy(a.connect, a.run, delay, a.period_ms / 1e3, a.parent_pid, incarnation=a.incarnation, credentials=a.credentials)
+        print(json.dumps({"proxy": {**stats.as_payload(), "held_at_stop": stats.held_at_stop}}), flush=True)
+        return 0
+
+    return node_main(ap, argv, body)
 
 
 if __name__ == "__main__":

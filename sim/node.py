@@ -12,20 +12,18 @@ trajectories.npz from it). Lock-step by default; `realtime` paces the steps to t
 
 from __future__ import annotations
 
-import argparse
 import math
 import queue
 import sys
 import time
-import traceback
 from pathlib import Path
 
 import numpy as np
 import zenoh
 
 from swarm.envelope import SIM, SUPERVISOR, RejectCounter, Shapes, Stamper, control_key, decode, metrics_key, roster_key, sim_state_key
-from swarm.errors import ConfigError, MessageError
-from swarm.procs import InboxLoop, ShutdownFlag, Stopped, check_run_id, client_config
+from swarm.errors import MessageError
+from swarm.procs import InboxLoop, ShutdownFlag, client_config, node_main, node_parser, run_lifecycle
 
 FUTURE_SLACK = 1  # a command may be for the next step at most (an agent that saw the state early)
 MAX_AGE = 32  # steps; older commands are counted as "stale" and dropped
@@ -451,56 +449,29 @@ def run_sim(connect: str, run: str, parent_pid: int | None = None, gui: bool = F
     with zenoh.open(client_config(connect, credentials, run)) as session:
         node = SimNode(session, run, stop, parent_pid, gui, render)
         node.open()
-        code = 0
-        try:
+
+        def work() -> str:
             node.publish("status", {"state": "joined", "detail": "sim"})
             node.wait_setup(node.setup, setup_timeout_s)
             node.publish("status", {"state": "ready", "detail": f"{node.stepper.sc.name}, {node.n} robots, {node.stepper.cfg.backend}"})
             start = node.wait_control("start", 60.0)
             node.loop(int(start["period_ns"]))
             node.final()
-            node.publish("status", {"state": "finished", "detail": f"{node.stepper.step} steps, {node.stepper.reason}"})
-            try:
-                node.wait_control("stop", 60.0)
-            except Stopped:
-                pass
-        except Stopped as e:
-            try:
-                node.publish("status", {"state": "stopped", "detail": str(e)})
-            except Exception:  # the session may already be gone
-                pass
-            code = 0 if (stop.is_set() or node.stop_cmd) else 1
-        except Exception as e:
-            try:
-                node.publish("status", {"state": "error", "detail": f"{type(e).__name__}: {e}"})
-            except Exception:
-                pass
-            traceback.print_exc()
-            code = 1
-        finally:
+            return f"{node.stepper.step} steps, {node.stepper.reason}"
+
+        def shutdown() -> None:
             if node.stepper is not None:
                 node.stepper.shutdown()
-            node.close()
-    return code
+
+        return run_lifecycle(node, stop, work, on_close=shutdown)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="swarm-sim", description=__doc__)
-    ap.add_argument("--connect", required=True)
-    ap.add_argument("--run", required=True)
-    ap.add_argument("--parent-pid", type=int, default=None)
+    ap = node_parser("swarm-sim", __doc__)
     ap.add_argument("--gui", action="store_true")
     ap.add_argument("--render", type=Path, default=None)
     ap.add_argument("--setup-timeout", type=float, default=600.0)
-    ap.add_argument("--credentials", type=Path, default=None, help="credentials file of a secure run (swarm up --secure)")
-    a = ap.parse_args(argv)
-    zenoh.init_log_from_env_or("error")
-    try:
-        check_run_id(a.run)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return run_sim(a.connect, a.run, a.parent_pid, a.gui, a.render, a.setup_timeout, credentials=a.credentials)
+    return node_main(ap, argv, lambda a: run_sim(a.connect, a.run, a.parent_pid, a.gui, a.render, a.setup_timeout, credentials=a.credentials))
 
 
 if __name__ == "__main__":

@@ -1,12 +1,15 @@
 """What every deployment process shares: Zenoh configs, the shutdown path, parent watching.
 
-Each process (`agent/node.py`, `bridge/proxy.py`, `swarm/recorder`, `swarm/up.py`) opens
-its session through `router_config` / `client_config` (explicit endpoints, multicast
-scouting off) and installs `ShutdownFlag` so SIGINT / SIGTERM end its loop cleanly.
+Each process (`agent/node.py`, `bridge/proxy.py`, `swarm/recorder`, `sim/node.py`, `swarm/up.py`)
+opens its session through `router_config` / `client_config` (explicit endpoints, multicast
+scouting off) and installs `ShutdownFlag` so SIGINT / SIGTERM end its loop cleanly. A node
+process's `main()` is `node_parser` + `node_main`; a node that joins the run's control protocol
+lives through `run_lifecycle`.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import re
@@ -15,12 +18,18 @@ import queue
 import sys
 import threading
 import time
+import traceback
+from pathlib import Path
+from typing import Callable, Protocol
 
 import zenoh
 
 from swarm.errors import ConfigError, MessageError
 
-__all__ = ["router_config", "client_config", "ShutdownFlag", "check_endpoint", "check_run_id", "parent_alive", "Stopped", "InboxLoop", "POLL_S"]
+__all__ = [
+    "router_config", "client_config", "ShutdownFlag", "check_endpoint", "check_run_id", "parent_alive", "Stopped", "InboxLoop", "POLL_S",
+    "node_parser", "node_main", "LifecycleNode", "run_lifecycle",
+]
 
 _ENDPOINT = re.compile(r"^(?:tcp|tls)/([A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(\d{1,5})$")
 _RUN = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
@@ -180,3 +189,75 @@ class InboxLoop:
             got.clear()
             if time.time_ns() >= deadline:
                 raise Stopped(f"no control {cmd!r} within {timeout_s:.0f} s")
+
+
+def node_parser(prog: str, description: str | None) -> argparse.ArgumentParser:
+    """The command line of a node process as `swarm up` spawns it (`python -m <module> --connect
+    EP --run RUN --parent-pid PID [--credentials FILE] ...`); the node adds its own options."""
+    ap = argparse.ArgumentParser(prog=prog, description=description)
+    ap.add_argument("--connect", required=True)
+    ap.add_argument("--run", required=True)
+    ap.add_argument("--parent-pid", type=int, default=None)
+    ap.add_argument("--credentials", type=Path, default=None, help="credentials file of a secure run (swarm up --secure)")
+    return ap
+
+
+def node_main(ap: argparse.ArgumentParser, argv: list[str] | None, body: Callable[[argparse.Namespace], int]) -> int:
+    """Parse the command line, check the run id, quiet Zenoh's log, then `body(args)`; a ConfigError
+    (a bad option, or one the body's configs refuse) is one line on stderr and exit code 2."""
+    a = ap.parse_args(argv)
+    zenoh.init_log_from_env_or("error")
+    try:
+        check_run_id(a.run)
+        return body(a)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+class LifecycleNode(Protocol):
+    """A node process on the run's control protocol (the sim; agent/node.py fits it as well)."""
+
+    stop_cmd: bool
+
+    def publish(self, kind: str, payload: dict) -> None: ...
+
+    def wait_control(self, cmd: str, timeout_s: float) -> dict: ...
+
+    def close(self) -> None: ...
+
+
+def run_lifecycle(node: LifecycleNode, stop: ShutdownFlag, work: Callable[[], str], on_stopped: Callable[[], None] | None = None, on_close: Callable[[], None] | None = None) -> int:
+    """The node's life once it is open: `work()` (join, setup, the run; returns the detail of its
+    "finished" status), then the wait for the supervisor's stop. The exit code: 0; a Stopped is
+    status "stopped" after `on_stopped()`, exit 0 if the stop was asked for (signal, control stop)
+    and 1 otherwise (parent gone, a wait ran out); any other exception is status "error", exit 1.
+    `on_close()` and `node.close()` run in every case."""
+    code = 0
+    try:
+        detail = work()
+        node.publish("status", {"state": "finished", "detail": detail})
+        try:
+            node.wait_control("stop", 60.0)
+        except Stopped:
+            pass
+    except Stopped as e:
+        try:
+            if on_stopped is not None:
+                on_stopped()
+            node.publish("status", {"state": "stopped", "detail": str(e)})
+        except Exception:  # the session may already be gone; shutting down anyway
+            pass
+        code = 0 if (stop.is_set() or node.stop_cmd) else 1
+    except Exception as e:  # report to the supervisor, then fail
+        try:
+            node.publish("status", {"state": "error", "detail": f"{type(e).__name__}: {e}"})
+        except Exception:
+            pass
+        traceback.print_exc()
+        code = 1
+    finally:
+        if on_close is not None:
+            on_close()
+        node.close()
+    return code

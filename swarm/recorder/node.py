@@ -9,7 +9,6 @@ always calls `finish()` on the way out.
 
 from __future__ import annotations
 
-import argparse
 import json
 import queue
 import sys
@@ -23,7 +22,7 @@ import zenoh
 from swarm.envelope import RECORDER, SUPERVISOR, control_key, decode, roster_key
 from swarm.errors import MessageError
 from swarm.foxglove import SceneBuilder
-from swarm.procs import ShutdownFlag, check_run_id, client_config, parent_alive
+from swarm.procs import ShutdownFlag, client_config, node_main, node_parser, parent_alive
 from swarm.recorder.seqs import TALLY_METADATA, SeqTally
 from swarm.recorder.writer import McapRecorder
 
@@ -136,19 +135,17 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="swarm-recorder", description=__doc__)
-    ap.add_argument("--connect", required=True)
-    ap.add_argument("--run", required=True)
+    ap = node_parser("swarm-recorder", __doc__)
     ap.add_argument("--out", required=True, type=Path)
-    ap.add_argument("--parent-pid", type=int, default=None)
     ap.add_argument("--flush-s", type=float, default=1.0, help="close the open chunk at least this often (s)")
     ap.add_argument("--no-viz", action="store_true", help="raw channels only, no Foxglove channels")
-    ap.add_argument("--credentials", type=Path, default=None, help="credentials file of a secure run (swarm up --secure)")
-    a = ap.parse_args(argv)
-    zenoh.init_log_from_env_or("error")
-    stats = run_recorder(a.connect, check_run_id(a.run), a.out, flush_s=a.flush_s, parent_pid=a.parent_pid, viz=not a.no_viz, credentials=a.credentials)
-    print(json.dumps({"recorder": stats}), flush=True)
-    return 0
+
+    def body(a) -> int:
+        stats = run_recorder(a.connect, a.run, a.out, flush_s=a.flush_s, parent_pid=a.parent_pid, viz=not a.no_viz, credentials=a.credentials)
+        print(json.dumps({"recorder": stats}), flush=True)
+        return 0
+
+    return node_main(ap, argv, body)
 
 
 if __name__ == "__main__":
