@@ -27,6 +27,49 @@ def _check(name: str, ok: bool, value, allowed: str) -> None:
         raise ConfigError(name, value, allowed)
 
 
+def _check_shared(method: str, agents: int, wait_for: int | None, delay_prob: float, drop_prob: float, seed: int) -> None:
+    """The options both `up` paths take alike."""
+    _check("--method", method in DISTRIBUTED, method, f"one of {', '.join(DISTRIBUTED)}")
+    _check("--wait-for", wait_for is None or wait_for >= max(2, agents), wait_for, f">= max(2, --agents={agents})")
+    _check("--agents", agents >= (0 if wait_for is not None else 2), agents, ">= 2 (>= 0 with --wait-for)")
+    _check("--delay-prob", 0.0 <= delay_prob <= 1.0, delay_prob, "[0, 1]")
+    _check("--drop-prob", 0.0 <= drop_prob <= 1.0, drop_prob, "[0, 1]")
+    _check("--seed", seed >= 0, seed, "an integer >= 0")
+
+
+def _status(s: dict) -> str:
+    return "SUCCESS" if s["success"] else "FAILURE"
+
+
+def _traffic(s: dict) -> str:
+    """The staleness and message counts of a summary, as the `up` result line shows them."""
+    m = s["messages"]
+    return (
+        f"staleness mean={s['staleness']['mean']:.2f} max={s['staleness']['max']}  "
+        f"messages sent={m['sent']} recorded={m['recorded']} dropped={m['dropped_by_proxy']} rejected={m['rejected']}  "
+    )
+
+
+def _report(res, describe) -> None:
+    """The end of both `up` paths: the summary line(s) `describe(summary)` makes (or why the run
+    failed), the pids, the files written; exits with the run's code."""
+    from swarm.up import EXIT_OK
+
+    s = res.summary
+    if s is not None:
+        for line in describe(s):
+            typer.echo(line)
+    else:
+        typer.echo(f"FAILED: {res.reason}", err=True)
+    if res.pids:
+        typer.echo("pids: " + " ".join(f"{r}={p}" for r, p in res.pids.items()))
+    for p in res.paths:
+        typer.echo(f"wrote {p}")
+    if res.code != EXIT_OK and s is not None:
+        typer.echo(res.reason, err=True)
+    raise typer.Exit(res.code)
+
+
 def up(
     scenario: Optional[str] = typer.Option(None, "--scenario", "-s", help="circle (default; Dubins cars, MPC), warehouse, drones (MPC) or trajopt (circle-swap trajectory optimisation; implied by --iterations / --horizon)."),
     agents: Optional[int] = typer.Option(None, "--agents", "-n", help="Agent processes to spawn here (ids 0..n-1); default: the scenario's (8, drones 10)."),
@@ -74,14 +117,9 @@ def up(
     from swarm.plan import PlanConfig
     from swarm.procs import check_endpoint, check_run_id
     from swarm.shared_params import SHARED
-    from swarm.up import EXIT_OK, UpConfig, run_up
+    from swarm.up import UpConfig, run_up
 
-    _check("--method", method in DISTRIBUTED, method, f"one of {', '.join(DISTRIBUTED)}")
-    _check("--wait-for", wait_for is None or wait_for >= max(2, agents), wait_for, f">= max(2, --agents={agents})")
-    _check("--agents", agents >= (0 if wait_for is not None else 2), agents, ">= 2 (>= 0 with --wait-for)")
-    _check("--delay-prob", 0.0 <= delay_prob <= 1.0, delay_prob, "[0, 1]")
-    _check("--drop-prob", 0.0 <= drop_prob <= 1.0, drop_prob, "[0, 1]")
-    _check("--seed", seed >= 0, seed, "an integer >= 0")
+    _check_shared(method, agents, wait_for, delay_prob, drop_prob, seed)
     _check("--period-ms", 10.0 <= period_ms <= 600_000.0, period_ms, "[10, 600000] ms")
     _check("--iterations", iterations >= 1, iterations, ">= 1")
     _check("--wait-timeout", wait_timeout > 0, wait_timeout, "> 0 s")
@@ -101,27 +139,15 @@ def up(
     cfg = UpConfig(plan=plan, run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls)
     if not quiet:
         typer.echo(f"swarm up: run {run}, router on {listen}, output {out}")
-    res = run_up(cfg)
-    s = res.summary
-    if s is not None:
-        m = s["messages"]
-        status = "SUCCESS" if s["success"] else "FAILURE"
-        typer.echo(
-            f"{status}: {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:.0f}ms  "
+
+    def describe(s: dict) -> list[str]:
+        return [
+            f"{_status(s)}: {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:.0f}ms  "
             f"cost={s['cost']:.3f}  min_sep={s['min_separation']:.3f}  collisions={s['collisions']}  max_goal_err={max(s['goal_errors']):.3f}  "
-            f"staleness mean={s['staleness']['mean']:.2f} max={s['staleness']['max']}  "
-            f"messages sent={m['sent']} recorded={m['recorded']} dropped={m['dropped_by_proxy']} rejected={m['rejected']}  "
-            f"late={s['timings']['late_iterations']}  wall={s['timings']['wall_s']:.1f}s"
-        )
-    else:
-        typer.echo(f"FAILED: {res.reason}", err=True)
-    if res.pids:
-        typer.echo("pids: " + " ".join(f"{r}={p}" for r, p in res.pids.items()))
-    for p in res.paths:
-        typer.echo(f"wrote {p}")
-    if res.code != EXIT_OK and s is not None:
-        typer.echo(res.reason, err=True)
-    raise typer.Exit(res.code)
+            f"{_traffic(s)}late={s['timings']['late_iterations']}  wall={s['timings']['wall_s']:.1f}s"
+        ]
+
+    _report(run_up(cfg), describe)
 
 
 def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
@@ -130,18 +156,13 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     from swarm.mpc import BACKENDS, MPCConfig
     from swarm.procs import check_endpoint, check_run_id
     from swarm.runconfig import SimOptions
-    from swarm.up import EXIT_OK, UpConfig, run_up
+    from swarm.up import UpConfig, run_up
 
     agents = (10 if scenario == "drones" else 8) if agents is None else agents
     period_ms = DEFAULT_MPC_PERIOD_MS if period_ms is None else period_ms
     _check("--iterations", iterations is None, iterations, "only with --scenario trajopt (MPC: --admm-iters per step)")
     _check("--horizon", horizon is None, horizon, "only with --scenario trajopt (the MPC horizon is the scenario's)")
-    _check("--method", method in DISTRIBUTED, method, f"one of {', '.join(DISTRIBUTED)}")
-    _check("--wait-for", wait_for is None or wait_for >= max(2, agents), wait_for, f">= max(2, --agents={agents})")
-    _check("--agents", agents >= (0 if wait_for is not None else 2), agents, ">= 2 (>= 0 with --wait-for)")
-    _check("--delay-prob", 0.0 <= delay_prob <= 1.0, delay_prob, "[0, 1]")
-    _check("--drop-prob", 0.0 <= drop_prob <= 1.0, drop_prob, "[0, 1]")
-    _check("--seed", seed >= 0, seed, "an integer >= 0")
+    _check_shared(method, agents, wait_for, delay_prob, drop_prob, seed)
     _check("--period-ms", 1.0 <= period_ms <= 60_000.0, period_ms, "[1, 60000] ms for MPC")
     _check("--admm-iters", admm_iters >= 1, admm_iters, ">= 1")
     _check("--k-neighbours", k_neighbours >= 1, k_neighbours, ">= 1")
@@ -168,34 +189,24 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
         typer.echo(f"note: {mpc.iters_per_step} iterations x {period_ms:g} ms exceed the 75 ms control period: every step's command will be late", err=True)
     if not quiet:
         typer.echo(f"swarm up: {scenario} MPC, run {run}, router on {listen}, output {out}")
-    res = run_up(cfg)
-    s = res.summary
-    if s is not None:
-        m, tm = s["messages"], s["timings"]
-        status = "SUCCESS" if s["success"] else "FAILURE"
+
+    def describe(s: dict) -> list[str]:
+        tm = s["timings"]
         mk = s["makespan_s"]
         extra = f"deliveries={s['deliveries']} deadlocks={s['deadlocks']}  " if "deliveries" in s else f"reached={s.get('reached')}/{len(s['goal_errors'])}  "
-        typer.echo(
-            f"{status}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:g}ms {'realtime' if realtime else 'lock-step'}  "
+        lines = [
+            f"{_status(s)}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:g}ms {'realtime' if realtime else 'lock-step'}  "
             f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {extra}"
             f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  max_goal_err={max(s['goal_errors']):.3f}  fallbacks={s['fallbacks']}  "
-            f"staleness mean={s['staleness']['mean']:.2f} max={s['staleness']['max']}  "
-            f"messages sent={m['sent']} recorded={m['recorded']} dropped={m['dropped_by_proxy']} rejected={m['rejected']}  "
-            f"step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}  wall={tm['wall_s']:.1f}s"
-        )
+            f"{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}  wall={tm['wall_s']:.1f}s"
+        ]
         al = s.get("agent_loss") or {}
         if al.get("events"):
             held = al.get("steps_held_in_fallback", {})
-            typer.echo(f"agent loss: robots lost {al['robots_lost']}, steps held in fallback {held}, not rejoined {al['not_rejoined']}, events {len(al['events'])}")
-    else:
-        typer.echo(f"FAILED: {res.reason}", err=True)
-    if res.pids:
-        typer.echo("pids: " + " ".join(f"{r}={p}" for r, p in res.pids.items()))
-    for p in res.paths:
-        typer.echo(f"wrote {p}")
-    if res.code != EXIT_OK and s is not None:
-        typer.echo(res.reason, err=True)
-    raise typer.Exit(res.code)
+            lines.append(f"agent loss: robots lost {al['robots_lost']}, steps held in fallback {held}, not rejoined {al['not_rejoined']}, events {len(al['events'])}")
+        return lines
+
+    _report(run_up(cfg), describe)
 
 
 def agent(
