@@ -30,12 +30,16 @@ from tests.deploy_util import REPO, finish, free_port, start_up, wait_for
 
 @pytest.mark.parametrize("backend", ["kinematic", "pybullet"])
 def test_lock_step_zero_delay_equals_run_mpc(tmp_path, backend):
-    run = f"mpceq-{backend}"
-    p, _, out = start_up(tmp_path, run, "--agents", "4", "--time-limit", "0.3", "--admm-iters", "2", "--period-ms", "1000", "--backend", backend, "--seed", "2", "-q")
-    rc = finish(p, 120)
-    assert rc in (0, 1), p.text  # 1: four steps do not reach the goals; the run completed
-    s = json.loads(open(os.path.join(out, "summary.json")).read())
-    # at zero delay any staleness is a missed phase deadline: the machine was too loaded to compare
+    # at zero delay any staleness is a missed phase deadline: the machine was too loaded to
+    # compare, so the run is repeated once with a longer period (the result must not depend on it)
+    for attempt, period in enumerate(("1000", "3000")):
+        run = f"mpceq-{backend}-{attempt}"
+        p, _, out = start_up(tmp_path, run, "--agents", "4", "--time-limit", "0.3", "--admm-iters", "2", "--period-ms", period, "--backend", backend, "--seed", "2", "-q")
+        rc = finish(p, 120)
+        assert rc in (0, 1), p.text  # 1: four steps do not reach the goals; the run completed
+        s = json.loads(open(os.path.join(out, "summary.json")).read())
+        if s["timings"]["late_iterations"] == 0 and s["staleness"]["max"] == 0:
+            break
     assert s["timings"]["late_iterations"] == 0 and s["staleness"]["max"] == 0, (s["timings"], s["staleness"])
     ref = run_mpc(MPCConfig(scenario="circle", n_agents=4, method="da", delay=DelayConfig(0.0, 2, 0.0, 2), admm_iters=2, backend=backend, time_limit=0.3))
     tr = np.load(os.path.join(out, "trajectories.npz"))
