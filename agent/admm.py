@@ -164,6 +164,12 @@ class _Base:
         return s
 
     # ---- shared by the receding-horizon rebase of every agent kind -----------------------
+    def carried(self, neighbours: list[int], pinned: frozenset[int] = frozenset()) -> list[bool]:
+        """Per neighbour of the next step: is its data carried over (shifted) by `rebase`? Only the
+        others (new, pinned now or pinned before) start from the guess, so only they need one."""
+        pinned = frozenset(pinned) & frozenset(neighbours[1:])
+        return [j in self.index and j not in pinned and j not in self.pinned for j in neighbours]
+
     def _check_step_neighbours(self, neighbours: list[int]) -> int:
         """A new step keeps the neighbourhood size and the agent first; returns that size."""
         m = len(self.nbrs)
@@ -265,14 +271,15 @@ class ADMMAgent(_Base):
         if self.id not in holders:
             raise ConfigError("holders", holders, f"a list containing {self.id}")
         old = {j: c for c, j in enumerate(self.nbrs)}
+        keep = self.carried(neighbours, pinned)
         X, U = np.array(x_guess, float), np.array(u_guess, float)
         Y, L = np.zeros_like(X), np.zeros_like(U)
         Z, W = X.copy(), U.copy()
         zst = np.full(m, t0 - 1, dtype=int)
         for c, j in enumerate(neighbours):
-            o = old.get(j)
-            if o is None or j in pinned or j in was_pinned:
+            if not keep[c]:
                 continue
+            o = old[j]
             X[c], U[c] = _shift(self.X[o]), _shift(self.U[o])
             Y[c], L[c] = _shift(self.Y[o]), _shift(self.L[o])
             Z[c], W[c], zst[c] = _shift(self.Z[o]), _shift(self.W[o]), self.z_stamp[o]
@@ -445,11 +452,12 @@ class FCAgent(_Base):
         m = self._check_step_neighbours(neighbours)
         pinned = frozenset(pinned) & frozenset(neighbours[1:])
         old = {j: c for c, j in enumerate(self.nbrs)}
+        keep = self.carried(neighbours, pinned)
         X, U = np.array(x_guess, float), np.array(u_guess, float)
         st = np.full(m, t0 - 1, dtype=int)
         for c, j in enumerate(neighbours):
-            o = old.get(j)
-            if o is not None and j not in pinned and j not in self.pinned:
+            if keep[c]:
+                o = old[j]
                 X[c], U[c], st[c] = _shift(self.X[o]), _shift(self.U[o]), self.pred_stamp[o]
         x0 = self._reanchor(x0, X, U)
         for c, j in enumerate(neighbours):

@@ -225,15 +225,22 @@ class DubinsCar:
         x0 = np.array(x0, float)
         x0[2] = x_ref[0, 2] + np.arctan2(np.sin(x0[2] - x_ref[0, 2]), np.cos(x0[2] - x_ref[0, 2]))
         K = len(u_ref)
-        X = np.empty((K + 1, 4))
         U = np.clip(np.array(u_ref, float), self.u_min, self.u_max)
-        X[0] = x0
+        # the rollout of `step` on Python floats, operation for operation (the same IEEE
+        # results; min(max(.)) is np.clip on scalars): a numpy call per scalar cost 10x more
+        dt, lo, hi = self.dt, self.v_min, self.v_max
+        acc, om = U[:, 0].tolist(), U[:, 1].tolist()
+        px, py, th, v = x0.tolist()
+        rows = [(px, py, th, v)]
         for k in range(K):
-            v = np.clip(X[k, 3], self.v_min, self.v_max)
-            U[k, 0] = np.clip(U[k, 0], (self.v_min - v) / self.dt, (self.v_max - v) / self.dt)
-            X[k + 1] = self.step(X[k], U[k])
-            X[k + 1, 3] = np.clip(X[k + 1, 3], self.v_min, self.v_max)
-        return X, U
+            vc = min(max(v, lo), hi)
+            a = min(max(acc[k], (lo - vc) / dt), (hi - vc) / dt)
+            acc[k] = a
+            px, py, th, v = px + dt * (v * float(np.cos(th))), py + dt * (v * float(np.sin(th))), th + dt * om[k], v + dt * a
+            v = min(max(v, lo), hi)
+            rows.append((px, py, th, v))
+        U[:, 0] = acc
+        return np.array(rows), U
 
     @property
     def u_min(self) -> np.ndarray:

@@ -335,7 +335,7 @@ def _decode_array(v: Any, kind: str, name: str, shapes: Shapes | None) -> np.nda
     dt, shape, data = v["dtype"], v["shape"], v["data"]
     if not isinstance(dt, str) or dt not in _ARRAY_DTYPES:
         raise MessageError("dtype", f"{kind}.{name} dtype {dt!r} not in {sorted(_ARRAY_DTYPES)}")
-    if not isinstance(shape, list) or len(shape) > 4 or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in shape):
+    if not isinstance(shape, list) or len(shape) > 4 or not all(type(s) is int and s >= 0 for s in shape):  # bool is not int here
         raise MessageError("shape", f"{kind}.{name} shape {shape!r} is not a list of <= 4 non-negative ints")
     if not isinstance(data, bytes):
         raise MessageError("schema", f"{kind}.{name} data must be bytes")
@@ -347,7 +347,7 @@ def _decode_array(v: Any, kind: str, name: str, shapes: Shapes | None) -> np.nda
     if want is not None and tuple(shape) != want:
         raise MessageError("shape", f"{kind}.{name} shape {tuple(shape)}, expected {want}")
     a = np.frombuffer(data, dtype=dtype).reshape(shape).astype(np.float64)
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise MessageError("non_finite", f"{kind}.{name} has non-finite entries")
     return a
 

@@ -125,9 +125,15 @@ def rollout_guess(model, x0: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray
     return x, u
 
 
-def _guesses(sc: MPCScenario, states: np.ndarray, nb: list[int], pinned=frozenset()):
-    gx, gu = zip(*((fallback_rollout if j in pinned else rollout_guess)(sc.model, states[j], sc.K) for j in nb))
-    return np.stack(gx), np.stack(gu)
+def _guesses(sc: MPCScenario, states: np.ndarray, nb: list[int], pinned=frozenset(), need=None):
+    """Initial guesses of neighbours nb; with `need` (bools), only where true, NaN elsewhere
+    (a neighbour whose data the agent carries over never reads its guess)."""
+    m, K, model = len(nb), sc.K, sc.model
+    gx, gu = np.full((m, K + 1, model.nx), np.nan), np.full((m, K, model.nu), np.nan)
+    for c, j in enumerate(nb):
+        if need is None or need[c]:
+            gx[c], gu[c] = (fallback_rollout if j in pinned else rollout_guess)(model, states[j], K)
+    return gx, gu
 
 
 def build_agent(i: int, sc: MPCScenario, admm: ADMMConfig, states: np.ndarray, nbrs: list[list[int]], hold: list[list[int]], goal: np.ndarray):
@@ -139,7 +145,7 @@ def build_agent(i: int, sc: MPCScenario, admm: ADMMConfig, states: np.ndarray, n
 def rebase_agent(a, sc: MPCScenario, t: int, states: np.ndarray, nb: list[int], hold: list[int], goal: np.ndarray, pinned=frozenset()) -> None:
     """The start of an MPC step for one agent: observed states, this step's neighbourhood, goal;
     `pinned` neighbours (agent gone) are held to their fallback rollout."""
-    gx, gu = _guesses(sc, states, nb, pinned)
+    gx, gu = _guesses(sc, states, nb, pinned, need=[not k for k in a.carried(nb, pinned)])
     a.rebase(t, nb, hold, states[nb], gx, gu, sc.cost(goal), pinned=frozenset(pinned))
 
 
