@@ -70,3 +70,25 @@ def test_limits_and_bad_input():
         DoubleIntegrator2D(-1.0)
     with pytest.raises(ConfigError, match="model"):
         make_model("boat", 0.1)
+
+
+def test_dubins_reanchor_is_exactly_the_clipped_step_rollout():
+    # the reference formulation (numpy step + np.clip per knot); reanchor must equal it bit for bit
+    car = DubinsCar(0.075)
+    rng = np.random.default_rng(3)
+    for trial in range(50):
+        K = 12
+        x0 = rng.normal(size=4) * [3, 3, 4, 1]
+        x0[3] = (-0.0, 0.0, 1.5, 2.5, -1.0)[trial % 5]  # signed zero, bounds, outside them
+        x_ref, u_ref = rng.normal(size=(K + 1, 4)) * 3, rng.normal(size=(K, 2)) * 3
+        X, U = car.reanchor(x0, x_ref, u_ref)
+        Xe, Ue = np.empty((K + 1, 4)), np.clip(u_ref, car.u_min, car.u_max)
+        Xe[0] = x0
+        Xe[0, 2] = x_ref[0, 2] + np.arctan2(np.sin(x0[2] - x_ref[0, 2]), np.cos(x0[2] - x_ref[0, 2]))
+        for k in range(K):
+            v = np.clip(Xe[k, 3], car.v_min, car.v_max)
+            Ue[k, 0] = np.clip(Ue[k, 0], (car.v_min - v) / car.dt, (car.v_max - v) / car.dt)
+            Xe[k + 1] = car.step(Xe[k], Ue[k])
+            Xe[k + 1, 3] = np.clip(Xe[k + 1, 3], car.v_min, car.v_max)
+        assert np.array_equal(X, Xe) and np.array_equal(U, Ue)
+        assert np.array_equal(np.signbit(X), np.signbit(Xe))

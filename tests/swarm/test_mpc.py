@@ -126,3 +126,40 @@ def test_mpc_options_are_validated():
         mpc.MPCConfig(admm_iters=0)
     with pytest.raises(ConfigError, match="scenario"):
         make_scenario("maze")
+
+
+@pytest.mark.parametrize("method", ["da", "fc"])
+def test_rebase_reads_guesses_only_of_neighbours_not_carried(method):
+    # rebase_agent computes guesses only where the agent does not carry data over (NaN elsewhere):
+    # the agent must end up exactly as when every guess is given
+    sc = make_scenario("circle", 6, 0)
+    admm = mpc.MPCConfig(method=method, backend="kinematic").admm(sc)
+    states = sc.x0.copy()
+    nbrs = mpc.neighbourhoods(states, sc.model.pos_idx, 3)
+    hold = mpc.holders_of(nbrs)
+    a = mpc.build_agent(0, sc, admm, states, nbrs, hold, sc.goals[0])
+    b = mpc.build_agent(0, sc, admm, states, nbrs, hold, sc.goals[0])
+    rng = np.random.default_rng(1)
+    others = [j for j in range(1, 6) if j not in nbrs[0]]
+    steps = [
+        (nbrs[0], frozenset()),
+        ([0, nbrs[0][1], nbrs[0][2], others[0]], frozenset()),  # a new neighbour
+        ([0, nbrs[0][1], nbrs[0][2], others[0]], frozenset({nbrs[0][2]})),  # one pinned
+        ([0, nbrs[0][1], nbrs[0][2], others[0]], frozenset()),  # back from pinned
+    ]
+    assert any(not k for k in a.carried(*steps[1])) and any(k for k in a.carried(*steps[1]))
+    for t, (nb, pinned) in enumerate(steps):
+        states = states + rng.normal(scale=0.01, size=states.shape)
+        hb = [[i] for i in range(6)]
+        for j in nb[1:]:
+            hb[j].append(0)
+        mpc.rebase_agent(a, sc, 10 * t, states, nb, hb[0], sc.goals[0], pinned)
+        gx, gu = mpc._guesses(sc, states, nb, pinned)  # every guess, the reference
+        assert np.all(np.isfinite(gx))
+        b.rebase(10 * t, nb, hb[0], states[nb], gx, gu, sc.cost(sc.goals[0]), pinned=pinned)
+        names = ("X", "U", "Z", "W", "Y", "L", "z_stamp", "x0") if method == "da" else ("X", "U", "pred_stamp", "x0")
+        for name in names:
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+        assert np.all(np.isfinite(a.X)) and np.all(np.isfinite(a.U))
+        a.local_update(10 * t)
+        b.local_update(10 * t)
