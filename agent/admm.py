@@ -149,9 +149,9 @@ class _Base:
         return np.where(n > 1e-9, d / np.maximum(n, 1e-12), e)
 
     def _set_dynamics(self, qp: LocalQP, X: np.ndarray, U: np.ndarray, copies: range) -> None:
-        for c in copies:
-            A, B, cc = self.model.linearize(X[c], U[c])
-            qp.set_dynamics(A, B, cc, copy=c)
+        A, B, cc = self.model.linearize(X[copies.start : copies.stop], U[copies.start : copies.stop])  # every copy in one call
+        for k, c in enumerate(copies):
+            qp.set_dynamics(A[k], B[k], cc[k], copy=c)
 
     def plan(self) -> tuple[np.ndarray, np.ndarray]:
         """The agent's own trajectory (its copy of itself): what it would execute."""

@@ -45,7 +45,8 @@ class DynamicsModel(Protocol):
     def x_max(self) -> np.ndarray: ...
 
     def linearize(self, x_ref: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(A, B, c) of shapes (K, nx, nx), (K, nx, nu), (K, nx) about x_ref (K+1, nx), u_ref (K, nu)."""
+        """(A, B, c) of shapes (..., K, nx, nx), (..., K, nx, nu), (..., K, nx) about x_ref (..., K+1, nx),
+        u_ref (..., K, nu); leading dimensions (copies) are independent references."""
         ...
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -73,10 +74,10 @@ class _LinearModel:
     B: np.ndarray
 
     def linearize(self, x_ref: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        K = u_ref.shape[0]
-        A = np.broadcast_to(self.A, (K, *self.A.shape))
-        B = np.broadcast_to(self.B, (K, *self.B.shape))
-        return A, B, np.zeros((K, self.A.shape[0]))
+        lead = u_ref.shape[:-1]  # (..., K)
+        A = np.broadcast_to(self.A, (*lead, *self.A.shape))
+        B = np.broadcast_to(self.B, (*lead, *self.B.shape))
+        return A, B, np.zeros((*lead, self.A.shape[0]))
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return self.A @ x + self.B @ u
@@ -274,20 +275,20 @@ class DubinsCar:
         return x + self.dt * self._f(x, u)
 
     def linearize(self, x_ref: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        K = u_ref.shape[0]
-        xr = x_ref[:K]
-        th, v = xr[:, 2], xr[:, 3]
+        lead, K = u_ref.shape[:-2], u_ref.shape[-2]
+        xr = x_ref[..., :K, :]
+        th, v = xr[..., 2], xr[..., 3]
         dt = self.dt
-        A = np.tile(np.eye(4), (K, 1, 1))
-        A[:, 0, 2] = -dt * v * np.sin(th)
-        A[:, 0, 3] = dt * np.cos(th)
-        A[:, 1, 2] = dt * v * np.cos(th)
-        A[:, 1, 3] = dt * np.sin(th)
-        B = np.zeros((K, 4, 2))
-        B[:, 3, 0] = dt
-        B[:, 2, 1] = dt
+        A = np.tile(np.eye(4), (*lead, K, 1, 1))
+        A[..., 0, 2] = -dt * v * np.sin(th)
+        A[..., 0, 3] = dt * np.cos(th)
+        A[..., 1, 2] = dt * v * np.cos(th)
+        A[..., 1, 3] = dt * np.sin(th)
+        B = np.zeros((*lead, K, 4, 2))
+        B[..., 3, 0] = dt
+        B[..., 2, 1] = dt
         f_ref = self.step(xr, u_ref)
-        c = f_ref - np.einsum("kij,kj->ki", A, xr) - np.einsum("kij,kj->ki", B, u_ref)
+        c = f_ref - np.einsum("...kij,...kj->...ki", A, xr) - np.einsum("...kij,...kj->...ki", B, u_ref)
         return A, B, c
 
 

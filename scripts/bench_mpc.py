@@ -8,14 +8,22 @@ iterations are late (skipped) and the step does fewer than admm_iters iterations
 
     python scripts/bench_mpc.py                       # circle (8 cars) and drones (10), JSON on stdout
     python scripts/bench_mpc.py --scenario circle --periods 20,40,60
+    python scripts/bench_mpc.py --scenario circle --backend kinematic --periods 80,100,120 --no-in-process
 
-The machine is shared: pause other experiments while measuring (docs/deploy.md).
+CPU is measured too (time.process_time in-process; multi-process: every child process, as
+getrusage(RUSAGE_CHILDREN), plus the supervisor with its embedded router): CPU seconds do
+not depend on the load the way wall times do. `cpu_step_ms / cores` is the fastest step the
+machine could do with every core busy (docs/mpc/bench.md). Each row carries the 1-minute
+load average at its end. The machine is shared: pause other experiments while measuring
+(docs/deploy.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import socket
 import sys
 import tempfile
@@ -24,8 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
+
 from bridge.delay import DelayConfig
 from swarm.mpc import MPCConfig, run_mpc
+from sim.scenarios.mpc import make_scenario
 from swarm.runconfig import SimOptions
 from swarm.up import UpConfig, run_up
 
@@ -38,10 +49,22 @@ def _port() -> int:
         return s.getsockname()[1]
 
 
+def _children_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def in_process(scenario: str, time_limit: float, iters: int, backend: str) -> dict:
+    c0 = time.process_time()
     r = run_mpc(MPCConfig(scenario=scenario, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), admm_iters=iters, backend=backend, time_limit=time_limit))
+    cpu = time.process_time() - c0
     t = r.summary["timings"]
-    return {"steps": r.u.shape[1], "mpc_step_ms_mean": t["mpc_step_ms_mean"], "mpc_step_ms_p95": t["mpc_step_ms_p95"], "solve_ms_median": t["solve_ms_median"]}
+    n, steps = r.u.shape[0], r.u.shape[1]
+    return {
+        "steps": steps, "mpc_step_ms_mean": t["mpc_step_ms_mean"], "mpc_step_ms_p95": t["mpc_step_ms_p95"], "solve_ms_median": t["solve_ms_median"],
+        # the whole run's CPU (sim, rebase and task logic included) over its agent-iterations
+        "cpu_ms_per_agent_iteration": 1e3 * cpu / max(n * steps * iters, 1), "cpu_step_ms": 1e3 * cpu / max(steps, 1), "load": os.getloadavg()[0],
+    }
 
 
 def multi_process(scenario: str, time_limit: float, iters: int, backend: str, period_ms: float) -> dict:
@@ -49,9 +72,10 @@ def multi_process(scenario: str, time_limit: float, iters: int, backend: str, pe
     n = 10 if scenario == "drones" else 8
     with tempfile.TemporaryDirectory() as tmp:
         cfg = UpConfig(plan=None, mpc=mpc, sim=SimOptions(), run=f"bench-{scenario}-{int(period_ms)}", out=Path(tmp), agents=n, listen=f"tcp/127.0.0.1:{_port()}", period_s=period_ms / 1e3, progress=False)
-        w0 = time.monotonic()
+        w0, c0, k0 = time.monotonic(), time.process_time(), _children_cpu_s()
         res = run_up(cfg)
         wall = time.monotonic() - w0
+        cpu_sup, cpu_children = time.process_time() - c0, _children_cpu_s() - k0
     s = res.summary
     if s is None:
         return {"period_ms": period_ms, "error": res.reason}
@@ -67,7 +91,14 @@ def multi_process(scenario: str, time_limit: float, iters: int, backend: str, pe
         "iterations_done_per_step": float(np.mean(done)) / max(s["steps"], 1),
         "solve_ms_median": t["solve_ms_median"],
         "staleness_mean": s["staleness"]["mean"],
+        "staleness_max": s["staleness"]["max"],
         "wall_s": wall,
+        # every process of the run (agents, sim, proxy, recorder, supervisor + router), start-up
+        # included: an upper bound of the CPU one step needs
+        "cpu_step_ms": 1e3 * (cpu_sup + cpu_children) / max(s["steps"], 1),
+        "cpu_children_s": cpu_children,
+        "cpu_supervisor_s": cpu_sup,
+        "load": os.getloadavg()[0],
     }
 
 
@@ -77,16 +108,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--periods", type=str, default=None, help="comma-separated iteration periods in ms (default per scenario)")
     ap.add_argument("--admm-iters", type=int, default=10)
     ap.add_argument("--backend", default="pybullet", choices=["pybullet", "kinematic"])
+    ap.add_argument("--time-limit", type=float, default=None, help="sim seconds per run (default per scenario)")
+    ap.add_argument("--no-in-process", action="store_true", help="multi-process runs only")
     a = ap.parse_args(argv)
     out = {"admm_iters": a.admm_iters, "backend": a.backend, "scenarios": {}}
     for sc in a.scenario or ["circle", "drones"]:
         d = DEFAULTS[sc]
         periods = [float(p) for p in a.periods.split(",")] if a.periods else d["periods"]
-        row = {"time_limit_s": d["time_limit"], "in_process": in_process(sc, d["time_limit"], a.admm_iters, a.backend)}
+        tl = a.time_limit or d["time_limit"]
+        row = {"time_limit_s": tl, "in_process": None if a.no_in_process else in_process(sc, tl, a.admm_iters, a.backend)}
         print(f"{sc} in-process: {row['in_process']}", file=sys.stderr, flush=True)
         row["multi_process"] = []
+        base = None
+        if periods:
+            # a one-step run: start-up CPU (imports, setup, OSQP set-up of every process), taken
+            # off the others' so that cpu_step_ms_marginal is what one more step costs
+            base = multi_process(sc, make_scenario(sc).model.dt, a.admm_iters, a.backend, periods[0])
+            row["one_step_run"] = base
+            print(f"{sc} one-step run: {base}", file=sys.stderr, flush=True)
         for p in periods:
-            m = multi_process(sc, d["time_limit"], a.admm_iters, a.backend, p)
+            m = multi_process(sc, tl, a.admm_iters, a.backend, p)
+            if base is not None and "error" not in base and "error" not in m and m["steps"] > 1:
+                m["cpu_step_ms_marginal"] = (m["cpu_step_ms"] * m["steps"] - base["cpu_step_ms"] * base["steps"]) / (m["steps"] - base["steps"])
             print(f"{sc} multi-process T={p:g} ms: {m}", file=sys.stderr, flush=True)
             row["multi_process"].append(m)
         out["scenarios"][sc] = row

@@ -92,3 +92,15 @@ def test_dubins_reanchor_is_exactly_the_clipped_step_rollout():
             Xe[k + 1, 3] = np.clip(Xe[k + 1, 3], car.v_min, car.v_max)
         assert np.array_equal(X, Xe) and np.array_equal(U, Ue)
         assert np.array_equal(np.signbit(X), np.signbit(Xe))
+
+
+@pytest.mark.parametrize("model", [DubinsCar(0.075), Drone3D(0.075), DoubleIntegrator2D(0.075)], ids=lambda m: m.name)
+def test_linearize_of_a_batch_is_the_linearization_of_each_copy(model):
+    rng = np.random.default_rng(4)
+    K, m = 15, 4
+    X, U = rng.normal(size=(m, K + 1, model.nx)) * 3, rng.normal(size=(m, K, model.nu))
+    A, B, c = model.linearize(X, U)
+    assert A.shape == (m, K, model.nx, model.nx) and B.shape == (m, K, model.nx, model.nu) and c.shape == (m, K, model.nx)
+    for i in range(m):
+        Ai, Bi, ci = model.linearize(X[i], U[i])
+        assert np.array_equal(A[i], Ai) and np.array_equal(B[i], Bi) and np.array_equal(c[i], ci)
