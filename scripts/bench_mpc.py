@@ -54,6 +54,18 @@ def _children_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def _after_first_step(mcap: Path, iters: int) -> dict:
+    """Late iterations and staleness of the agents' iteration metrics from step 1 on (recording)."""
+    from swarm.recorder.mpc_summary import mpclog_from_recording
+
+    if not mcap.exists():
+        return {}
+    log = mpclog_from_recording(mcap)
+    rows = [p for per in log.metrics.values() for t, p in per.items() if t >= iters]
+    stale = [v for p in rows for v in p["stale_gl"] + p["stale_lg"]]
+    return {"late_after_step0": int(sum(bool(p["late"]) for p in rows)), "skipped_after_step0": int(sum(p["skipped"] for p in rows)), "staleness_max_after_step0": max(stale, default=0), "staleness_mean_after_step0": float(np.mean(stale)) if stale else 0.0}
+
+
 def in_process(scenario: str, time_limit: float, iters: int, backend: str) -> dict:
     c0 = time.process_time()
     r = run_mpc(MPCConfig(scenario=scenario, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), admm_iters=iters, backend=backend, time_limit=time_limit))
@@ -76,6 +88,7 @@ def multi_process(scenario: str, time_limit: float, iters: int, backend: str, pe
         res = run_up(cfg)
         wall = time.monotonic() - w0
         cpu_sup, cpu_children = time.process_time() - c0, _children_cpu_s() - k0
+        later = _after_first_step(Path(tmp) / "run.mcap", mpc.iters_per_step)
     s = res.summary
     if s is None:
         return {"period_ms": period_ms, "error": res.reason}
@@ -92,6 +105,9 @@ def multi_process(scenario: str, time_limit: float, iters: int, backend: str, pe
         "solve_ms_median": t["solve_ms_median"],
         "staleness_mean": s["staleness"]["mean"],
         "staleness_max": s["staleness"]["max"],
+        # the first step is a cold start (the first solves from zero-input guesses take up to
+        # max_iter OSQP iterations): the steps after it are what a running controller sees
+        **later,
         "wall_s": wall,
         # every process of the run (agents, sim, proxy, recorder, supervisor + router), start-up
         # included: an upper bound of the CPU one step needs
