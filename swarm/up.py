@@ -745,7 +745,27 @@ class Supervisor:
             except TreeFailure:
                 pass
         if rec is not None:
-            self._reap([rec], grace_s=1.5)
+            self._drain_recorder(rec)
+
+    def _drain_recorder(self, rec: _Child, idle_s: float = 10.0, limit_s: float = 600.0) -> None:
+        """Let the recorder write what it has queued: on a loaded machine it can be many seconds of
+        traffic behind, and a kill would lose it. It is waited for as long as its file grows (up
+        to `limit_s`); only a recorder that makes no progress for `idle_s` is stopped."""
+        path = self.cfg.out / "run.mcap"
+        size = lambda: path.stat().st_size if path.exists() else -1  # noqa: E731
+        last, t_last, t_end = size(), time.monotonic(), time.monotonic() + limit_s
+        while rec.proc.poll() is None and time.monotonic() < t_end:
+            try:
+                rec.proc.wait(timeout=0.5)
+            except subprocess.TimeoutExpired:
+                pass
+            now_size = size()
+            if now_size != last:
+                last, t_last = now_size, time.monotonic()
+            elif time.monotonic() - t_last > idle_s:
+                break
+        if rec.proc.poll() is None:
+            self._reap([rec], grace_s=0.0)  # SIGTERM: it writes what already arrived and finishes
 
     def _last_words_in(self) -> bool:
         joined = {int(w) for w in self.ever if w.isdigit() and w not in self.lost}
