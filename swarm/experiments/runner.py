@@ -136,7 +136,7 @@ def run_trials(
             n = 0
             for row in it:
                 for t in members[row["key"]]:
-                    r = row if t.key == row["key"] else {**row, "key": t.key, "method": t.admm.method, "max_delay": t.delay.max_delay}
+                    r = row if t.key == row["key"] else {**row, "key": t.key, "method": t.admm.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay}
                     w.writerow(r)
                     f.flush()
                     n += 1

@@ -186,23 +186,24 @@ def test_trials_sharing_a_computation_key_give_identical_rows():
 def test_run_trials_runs_each_computation_once_and_writes_every_row(tmp_path):
     from swarm.experiments.runner import FIELDS, run_trials
 
-    spec = ExperimentSpec(name="eq", kind="trajopt", methods=("da", "lb", "fp", "fc"), delay_prob=(0.0, 0.5), max_delay=(1, 2), trials=2, agents=3, iterations=2)
+    spec = ExperimentSpec(name="eq", kind="trajopt", methods=("da", "lb", "fp", "fc", "central"), delay_prob=(0.0, 0.5), max_delay=(1, 2), trials=2, agents=3, iterations=2)
     trials = build_trials(spec)
     calls = []
 
     def fake(t):
         calls.append(t.key)
-        return {f: "" for f in FIELDS} | {"key": t.key, "method": t.admm.method, "max_delay": t.delay.max_delay, "cost": len(calls)}
+        return {f: "" for f in FIELDS} | {"key": t.key, "method": t.admm.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay, "cost": len(calls)}
 
     path = tmp_path / "trials.csv"
     assert run_trials(trials, path, workers=1, fn=fake) == len(trials)
     rows = _rows(path)
     assert sorted(r["key"] for r in rows) == sorted(t.key for t in trials)
-    # per seed: P=0 gives 2 computations (da/lb/fp, fc), P=0.5 gives 4 methods x 2 max_delay
-    assert len(calls) == 2 * (2 + 8)
+    # per seed: P=0 gives 2 computations (da/lb/fp, fc), P=0.5 gives 4 methods x 2 max_delay,
+    # and the centralised reference (no delay model) one for every condition
+    assert len(calls) == 2 * (2 + 8 + 1)
     by_key = {r["key"]: r for r in rows}
     for t in trials:
         r = by_key[t.key]
-        assert (r["method"], int(r["max_delay"])) == (t.admm.method, t.delay.max_delay)
+        assert (r["method"], int(r["max_delay"]), float(r["delay_prob"])) == (t.admm.method, t.delay.max_delay, t.delay.delay_prob)
         rep = by_key[next(u.key for u in trials if u.computation_key == t.computation_key)]
         assert r["cost"] == rep["cost"]
