@@ -62,8 +62,8 @@ def _after_first_step(mcap: Path, iters: int) -> dict:
         return {}
     log = mpclog_from_recording(mcap)
     rows = [p for per in log.metrics.values() for t, p in per.items() if t >= iters]
-    stale = [v for p in rows for v in p["stale_gl"] + p["stale_lg"]]
-    return {"late_after_step0": int(sum(bool(p["late"]) for p in rows)), "skipped_after_step0": int(sum(p["skipped"] for p in rows)), "staleness_max_after_step0": max(stale, default=0), "staleness_mean_after_step0": float(np.mean(stale)) if stale else 0.0}
+    stale = [v for p in rows for v in p.stale_gl + p.stale_lg]
+    return {"late_after_step0": int(sum(bool(p.late) for p in rows)), "skipped_after_step0": int(sum(p.skipped for p in rows)), "staleness_max_after_step0": max(stale, default=0), "staleness_mean_after_step0": float(np.mean(stale)) if stale else 0.0}
 
 
 def in_process(scenario: str, time_limit: float, iters: int, backend: str) -> dict:

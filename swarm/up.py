@@ -32,6 +32,7 @@ from swarm.errors import ConfigError, MessageError
 from swarm.metrics import staleness_stats
 from swarm.plan import PlanConfig, to_jsonable, write_outputs
 from swarm.procs import ShutdownFlag, check_endpoint, check_run_id, router_config
+from swarm.recorder.iteration import IterationRecord, iteration_record
 from swarm.recorder.reader import recording_counts
 from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
 from swarm.recorder.summary import merge_proxy_stats
@@ -159,7 +160,7 @@ class Supervisor:
         self.roster: set[str] = set()
         self.ever: set[str] = set()
         self.status: dict[str, str] = {}
-        self.metrics: dict[int, dict[int, dict]] = defaultdict(dict)  # agent -> t -> payload
+        self.metrics: dict[int, dict[int, IterationRecord]] = defaultdict(dict)  # agent -> t -> compact record of its metrics
         self.finals: dict[int, dict] = {}
         self.proxy_stats: dict = {}  # merged over the proxy's incarnations
         self.proxy_stats_by_inc: dict[int, dict] = {}
@@ -288,8 +289,8 @@ class Supervisor:
         ev = {
             "agent": int(who), "event": "lost", "step": self._step(), "wall_s": round(time.monotonic() - self.t_start, 3), "cause": cause,
             # what this life of the agent sent up to its last reported iteration; its final never comes
-            "sent_reported": int(max((p["sent"] for p in m.values()), default=0)),
-            "received_reported": int(max((p["received"] for p in m.values()), default=0)), "last_iteration": max(m) if m else None,
+            "sent_reported": int(max((p.sent for p in m.values()), default=0)),
+            "received_reported": int(max((p.received for p in m.values()), default=0)), "last_iteration": max(m) if m else None,
         }
         self.lost[who] = ev
         self.loss_log.append(ev)
@@ -437,7 +438,7 @@ class Supervisor:
                 elif env.payload["state"] == "error":
                     raise TreeFailure(f"{'agent ' if str(who).isdigit() else ''}{who} reported an error: {env.payload.get('detail', '')}")
             elif env.kind == "metrics":
-                self.metrics[int(who)][env.payload["t"]] = env.payload
+                self.metrics[int(who)][env.payload["t"]] = iteration_record(env.payload)  # what the summaries read, not the whole payload
                 self.on_progress()
             elif env.kind == "final":
                 self.finals[int(who)] = env.payload
@@ -479,7 +480,7 @@ class Supervisor:
         return min((max(m) + 1 if m else 0) for m in (self.metrics.get(i, {}) for i in range(self.n)))
 
     def residual_at(self, t: int) -> float:
-        vals = [m[t]["primal"] for m in self.metrics.values() if t in m]
+        vals = [m[t].primal for m in self.metrics.values() if t in m]
         return float(np.sqrt(np.sum(np.square(vals)))) if vals else float("nan")
 
     def render(self):
@@ -500,19 +501,19 @@ class Supervisor:
         for i in range(self.n):
             m = self.metrics.get(i, {})
             last = m[max(m)] if m else None
-            st = [v for p in m.values() for v in p["stale_gl"] + p["stale_lg"]]
+            st = [v for p in m.values() for v in p.stale_gl + p.stale_lg]
             c = self.children.get(f"agent-{i}")
             tab.add_row(
                 str(i),
                 str(c.proc.pid) if c else "remote",
                 ("running" if m and self.status.get(str(i)) == "ready" else self.status.get(str(i), "?")),
-                str(last["t"]) if last else "-",
-                f"{last['primal']:.3g}" if last else "-",
-                f"{last['dual']:.3g}" if last else "-",
+                str(last.t) if last else "-",
+                f"{last.primal:.3g}" if last else "-",
+                f"{last.dual:.3g}" if last else "-",
                 f"{np.mean(st):.2f}" if st else "-",
-                f"{sum(last['solve_ms']):.0f}" if last else "-",
-                str(sum(int(p["late"]) for p in m.values())),
-                str(last["sent"]) if last else "-",
+                f"{sum(last.solve_ms):.0f}" if last else "-",
+                str(sum(int(p.late) for p in m.values())),
+                str(last.sent) if last else "-",
             )
         ps = self.proxy_stats
         tab.caption = f"proxy: forwarded {ps.get('forwarded', 0)}  delayed {ps.get('delayed', 0)}  dropped {ps.get('dropped', 0)}   decisions {self.decisions}"
@@ -797,9 +798,9 @@ class Supervisor:
             **head,
             "success": False,
             "failure": reason,
-            "staleness": staleness_stats([v for p in allm for v in p["stale_gl"] + p["stale_lg"]]),
+            "staleness": staleness_stats([v for p in allm for v in p.stale_gl + p.stale_lg]),
             "messages": {
-                "sent": int(sum(max((p["sent"] for p in m.values()), default=0) for m in self.metrics.values())),
+                "sent": int(sum(max((p.sent for p in m.values()), default=0) for m in self.metrics.values())),
                 "recorded": int(sum(n for k, n in counts.items() if k.startswith(f"swarm/{cfg.run}/out/"))),
                 "recorded_total": int(sum(counts.values())),
                 "decisions": self.decisions,

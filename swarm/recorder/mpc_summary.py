@@ -19,6 +19,7 @@ import numpy as np
 
 from swarm.errors import RecordingError
 from swarm.metrics import staleness_stats
+from swarm.recorder.iteration import IterationRecord, iteration_record
 
 __all__ = ["MpcLog", "mpc_summary", "mpclog_from_recording", "is_mpc_recording", "setup_of_recording"]
 
@@ -30,7 +31,7 @@ class MpcLog:
     n: int
     run: str
     deploy: dict = field(default_factory=dict)  # the supervisor's `finish` facts (+ start's period)
-    metrics: dict[int, dict[int, dict]] = field(default_factory=dict)  # agent -> t -> payload, agents in arrival order
+    metrics: dict[int, dict[int, IterationRecord]] = field(default_factory=dict)  # agent -> t -> record, agents in arrival order
     finals: dict[int, dict] = field(default_factory=dict)
     proxy_stats: dict = field(default_factory=dict)
     decisions: int = 0
@@ -149,7 +150,7 @@ def mpclog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
             elif k == "metrics":
                 i = int(env.src)
                 if inside:
-                    log.metrics.setdefault(i, {})[p["t"]] = p
+                    log.metrics.setdefault(i, {})[p["t"]] = iteration_record(p)
             elif k == "final":
                 log.finals[int(env.src)] = p
             elif k == "proxy_stats" and env.src == PROXY:
@@ -189,7 +190,7 @@ def mpc_summary(log: MpcLog) -> dict:
     def per_step(key: str) -> list:
         out = []
         for s in range(steps):
-            vals = [log.metrics[a][s * I + I - 1][key] for a in sorted(log.metrics) if s * I + I - 1 in log.metrics[a]]  # agent order: sums are exact across runtimes
+            vals = [getattr(log.metrics[a][s * I + I - 1], key) for a in sorted(log.metrics) if s * I + I - 1 in log.metrics[a]]  # agent order: sums are exact across runtimes
             out.append(float(np.sqrt(np.sum(np.square(vals)))) if vals else None)
         return out
 
@@ -200,7 +201,7 @@ def mpc_summary(log: MpcLog) -> dict:
     finals = log.finals
     ps = log.proxy_stats
     rej = rejections(finals, ps, dict(fin.get("rejected", {})), log.seq, log.deploy.get("rejected"))
-    solve = [v for p in allm for v in p["solve_ms"]]
+    solve = [v for p in allm for v in p.solve_ms]
     m = dict(fin["metrics"])
     sim_t = m.pop("timings", {})
     sm = m.get("sim_messages", {})
@@ -212,7 +213,7 @@ def mpc_summary(log: MpcLog) -> dict:
         "mean_primal_residual": float(np.mean([v for v in primal if v is not None])) if any(v is not None for v in primal) else None,
         "mean_dual_residual": float(np.mean([v for v in dual if v is not None])) if any(v is not None for v in dual) else None,
         "solver_failures": int(sum(f["failures"] for f in finals.values())),
-        "staleness": staleness_stats([v for p in allm for v in p["stale_gl"] + p["stale_lg"]]),
+        "staleness": staleness_stats([v for p in allm for v in p.stale_gl + p.stale_lg]),
         "messages": {
             "sent": int(sum(f["sent"] for f in finals.values())),
             "received": int(sum(f["received"] for f in finals.values())),

@@ -14,6 +14,7 @@ import numpy as np
 
 from swarm.errors import RecordingError
 from swarm.metrics import evaluate_trajectories, staleness_stats
+from swarm.recorder.iteration import IterationRecord, iteration_record
 
 __all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "raw_counts", "merge_proxy_stats", "rejections", "not_delivered"]
 
@@ -24,7 +25,7 @@ class RunLog:
 
     plan: object  # swarm.plan.PlanConfig
     deploy: dict  # run, listen, period_ms, phases, agents_local, wait_for, pids, wall_s
-    metrics: dict[int, dict[int, dict]] = field(default_factory=dict)  # agent -> t -> payload
+    metrics: dict[int, dict[int, IterationRecord]] = field(default_factory=dict)  # agent -> t -> compact record of its metrics
     finals: dict[int, dict] = field(default_factory=dict)
     proxy_stats: dict = field(default_factory=dict)
     decisions: int = 0
@@ -37,6 +38,8 @@ class RunLog:
     end_ns: int = 0
     skipped: int = 0  # messages that decode but make no sense for the run (counted, not used)
     seq: dict = field(default_factory=dict)  # swarm.recorder.seqs.seq_report of the recording
+    # for plots, from a recording only: agent -> t -> (stale_gl_src, rho) of its metrics (ρ over its neighbourhood, itself first)
+    links: dict[int, dict[int, tuple[tuple[int, ...], tuple[float, ...]]]] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -101,11 +104,11 @@ def deployed_summary(log: RunLog):
     u = np.stack([log.finals[i]["u"] for i in range(n)])
     ev = evaluate_trajectories(x, u, problem.goals, problem.model.pos_idx, problem.r_min, problem.costs, plan.goal_tol)
     per_t = [[log.metrics[i][t] for i in range(n) if t in log.metrics.get(i, {})] for t in range(plan.iterations)]
-    primal = [float(np.sqrt(sum(p["primal"] ** 2 for p in ps))) if ps else None for ps in per_t]
-    dual = [float(np.sqrt(sum(p["dual"] ** 2 for p in ps))) if ps else None for ps in per_t]
+    primal = [float(np.sqrt(sum(p.primal**2 for p in ps))) if ps else None for ps in per_t]
+    dual = [float(np.sqrt(sum(p.dual**2 for p in ps))) if ps else None for ps in per_t]
     allm = [p for i in sorted(log.metrics) for _, p in sorted(log.metrics[i].items())]
-    stale = [v for p in allm for v in p["stale_gl"] + p["stale_lg"]]
-    solve = [v for p in allm for v in p["solve_ms"]]
+    stale = [v for p in allm for v in p.stale_gl + p.stale_lg]
+    solve = [v for p in allm for v in p.solve_ms]
     counts = raw_counts(log.counts)
     ps = log.proxy_stats
     d = log.deploy
@@ -149,11 +152,11 @@ def deployed_summary(log: RunLog):
             "period_ms": d.get("period_ms"),
             "solve_ms_median": float(np.median(solve)) if solve else None,
             "solve_ms_p95": float(np.percentile(solve, 95)) if solve else None,
-            "compute_ms_median": float(np.median([p["compute_ms"] for p in allm])) if allm else None,
-            "compute_ms_max": float(np.max([p["compute_ms"] for p in allm])) if allm else None,
-            "comm_ms_median": float(np.median([p["comm_ms"] for p in allm])) if allm else None,
-            "late_iterations": int(sum(int(p["late"]) for p in allm)),
-            "skipped_iterations": int(sum(p["skipped"] for p in allm)),
+            "compute_ms_median": float(np.median([p.compute_ms for p in allm])) if allm else None,
+            "compute_ms_max": float(np.max([p.compute_ms for p in allm])) if allm else None,
+            "comm_ms_median": float(np.median([p.comm_ms for p in allm])) if allm else None,
+            "late_iterations": int(sum(int(p.late) for p in allm)),
+            "skipped_iterations": int(sum(p.skipped for p in allm)),
             "iterations_per_agent": [log.finals[i]["iterations"] for i in range(n)],
         },
         "pids": dict(d.get("pids") or {}),
@@ -177,7 +180,8 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
     run = rec.run
     plan = None
     deploy: dict = {"run": run, "listen": rec.metadata.get("connect")}
-    log_metrics: dict[int, dict[int, dict]] = {}
+    log_metrics: dict[int, dict[int, IterationRecord]] = {}
+    links: dict[int, dict[int, tuple]] = {}
     finals: dict[int, dict] = {}
     proxy_by_inc: dict[int, dict] = {}
     decisions = dropped = 0
@@ -207,7 +211,7 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
         if k == "control" and env.payload["cmd"] == "setup" and is_mpc_setup(env.payload.get("config")):
             raise RecordingError(f"{path}: an MPC run (sim process); its log is read by swarm.recorder.mpc_summary.mpclog_from_recording")
         try:
-            plan = _apply(env, parts, m.log_time, plan, deploy, log_metrics, finals, states, plans)
+            plan = _apply(env, parts, m.log_time, plan, deploy, log_metrics, finals, states, plans, links)
         except (KeyError, ValueError, TypeError, IndexError, AttributeError, ConfigError):
             skipped += 1  # decodes, but makes no sense for this run (a hostile or buggy sender): skipped, never a crash
             continue
@@ -219,10 +223,10 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
     if plan is None:
         raise RecordingError(f"{path}: no setup message from {SUPERVISOR!r} in the recording, so no run configuration")
     seq = seq_report(path, run)
-    return RunLog(plan, deploy, log_metrics, finals, merge_proxy_stats(proxy_by_inc), decisions, dropped, counts, states, plans, max(lo, rec.start_ns), min(hi, rec.end_ns), skipped, seq)
+    return RunLog(plan, deploy, log_metrics, finals, merge_proxy_stats(proxy_by_inc), decisions, dropped, counts, states, plans, max(lo, rec.start_ns), min(hi, rec.end_ns), skipped, seq, links)
 
 
-def _apply(env, parts: list[str], log_time: int, plan, deploy: dict, log_metrics: dict, finals: dict, states: dict, plans: dict):
+def _apply(env, parts: list[str], log_time: int, plan, deploy: dict, log_metrics: dict, finals: dict, states: dict, plans: dict, links: dict):
     """One decoded message of a trajopt run into the log being built; returns the (maybe new) plan.
     Raises KeyError / ValueError / ConfigError ... for a message that decodes but makes no sense."""
     from swarm.runconfig import plan_config_from_dict
@@ -239,7 +243,11 @@ def _apply(env, parts: list[str], log_time: int, plan, deploy: dict, log_metrics
         elif p["cmd"] == "finish" and "deploy" in p:
             deploy.update(p["deploy"])
     elif k == "metrics":
-        log_metrics.setdefault(int(env.src), {})[env.payload["t"]] = env.payload
+        p = env.payload
+        rec = iteration_record(p)
+        i = int(env.src)
+        log_metrics.setdefault(i, {})[p["t"]] = rec
+        links.setdefault(i, {})[p["t"]] = (tuple(p["stale_gl_src"]), tuple(p["rho"]))
     elif k == "final":
         finals[int(env.src)] = env.payload
     elif k == "state":

@@ -97,22 +97,22 @@ class MpcView:
             if not 0 <= i < self.n:
                 continue
             for t, p in m.items():
-                pa[i, col[t]], da[i, col[t]] = p["primal"], p["dual"]
+                pa[i, col[t]], da[i, col[t]] = p.primal, p.dual
         return np.array(T), np.sqrt(np.nansum(pa**2, axis=0)), np.sqrt(np.nansum(da**2, axis=0)), pa, da
 
     def staleness(self) -> tuple[list[int], list[int]]:
         ps = [p for m in self.log.metrics.values() for p in m.values()]
-        return [v for p in ps for v in p["stale_gl"]], [v for p in ps for v in p["stale_lg"]]
+        return [v for p in ps for v in p.stale_gl], [v for p in ps for v in p.stale_lg]
 
     def solve_ms(self) -> list[float]:
-        return [v for m in self.log.metrics.values() for p in m.values() for v in p["solve_ms"]]
+        return [v for m in self.log.metrics.values() for p in m.values() for v in p.solve_ms]
 
     def solve_ms_per_step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Steps with solves, and the median and max solve time of each step (all agents, all its iterations)."""
         by: dict[int, list[float]] = {}
         for m in self.log.metrics.values():
             for t, p in m.items():
-                by.setdefault(t // self.I, []).extend(p["solve_ms"])
+                by.setdefault(t // self.I, []).extend(p.solve_ms)
         s = np.array(sorted(k for k, v in by.items() if v))
         return s, np.array([np.median(by[k]) for k in s]), np.array([np.max(by[k]) for k in s])
 

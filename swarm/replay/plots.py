@@ -66,15 +66,15 @@ class RunView:
         for i, m in self.log.metrics.items():
             for k, t in enumerate(T):
                 if t in m:
-                    pa[i, k], da[i, k] = m[t]["primal"], m[t]["dual"]
+                    pa[i, k], da[i, k] = m[t].primal, m[t].dual
         return T, np.sqrt(np.nansum(pa**2, axis=0)), np.sqrt(np.nansum(da**2, axis=0)), pa, da
 
     def rho_links(self) -> dict[tuple[int, int], tuple[list[int], list[float]]]:
         """ρ^i_j by iteration for every link i -> j (j != i): ρ is over i's neighbourhood, itself first."""
         out: dict[tuple[int, int], tuple[list[int], list[float]]] = {}
-        for i, m in sorted(self.log.metrics.items()):
-            for t, p in sorted(m.items()):
-                for j, r in zip([i] + list(p["stale_gl_src"]), p["rho"]):
+        for i, m in sorted(self.log.links.items()):
+            for t, (src, rho) in sorted(m.items()):
+                for j, r in zip([i] + list(src), rho):
                     if j != i:
                         ts, rs = out.setdefault((i, j), ([], []))
                         ts.append(t)
@@ -83,10 +83,10 @@ class RunView:
 
     def staleness(self) -> tuple[list[int], list[int]]:
         ps = [p for m in self.log.metrics.values() for p in m.values()]
-        return [v for p in ps for v in p["stale_gl"]], [v for p in ps for v in p["stale_lg"]]
+        return [v for p in ps for v in p.stale_gl], [v for p in ps for v in p.stale_lg]
 
     def solve_ms(self) -> list[float]:
-        return [v for m in self.log.metrics.values() for p in m.values() for v in p["solve_ms"]]
+        return [v for m in self.log.metrics.values() for p in m.values() for v in p.solve_ms]
 
 
 def _agent_colors(n: int):

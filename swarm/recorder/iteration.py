@@ -1,0 +1,43 @@
+"""The compact record of one agent-iteration that a run's log keeps.
+
+An agent's `metrics` message carries ~16 fields (≈2.3 KB decoded); the supervisor receives one per
+agent and iteration and keeps them all for the end-of-run summary, so a long MPC run grew the
+supervisor by tens of MiB. `IterationRecord` keeps only the fields that summary.json, the failure
+summary and the progress display read, with the lists as tuples (the staleness values are small
+ints, shared by the interpreter). `iteration_record` is the one constructor: the live supervisor
+(swarm/up.py) and the recording readers (`runlog_from_recording`, `mpclog_from_recording`) both
+build their logs with it, so the live summary and `swarm replay --summary` read the same values
+in the same order and cannot drift.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["IterationRecord", "iteration_record"]
+
+
+@dataclass(frozen=True, slots=True)
+class IterationRecord:
+    t: int
+    primal: float
+    dual: float
+    stale_gl: tuple[int, ...]  # staleness of the consensus (z) messages consumed
+    stale_lg: tuple[int, ...]  # staleness of the copies consumed
+    solve_ms: tuple[float, ...]
+    compute_ms: float
+    comm_ms: float
+    late: bool
+    skipped: int
+    sent: int  # cumulative, as of this iteration
+    received: int
+
+
+def iteration_record(p: dict) -> IterationRecord:
+    """The record of a decoded `metrics` payload (swarm.envelope has checked the field types).
+    Values are kept as decoded (same Python ints / floats), so every sum and median over them is
+    the one computed over the payloads."""
+    return IterationRecord(
+        p["t"], p["primal"], p["dual"], tuple(p["stale_gl"]), tuple(p["stale_lg"]), tuple(p["solve_ms"]),
+        p["compute_ms"], p["comm_ms"], p["late"], p["skipped"], p["sent"], p["received"],
+    )
