@@ -62,7 +62,9 @@ def test_mann_whitney_matches_exact_enumeration():
 
 
 def test_builtin_configs_give_the_paper_grids():
-    assert builtin_names() == ["drones", "mpc-circle", "trajopt", "warehouse"]
+    assert builtin_names() == ["drones", "mpc-circle", "trajopt", "trajopt-updates", "warehouse"]
+    u = load_spec("trajopt-updates")  # issue #2's grid: 4 ADMM methods x 2 updates + fc + central
+    assert len(build_trials(u)) == (4 * 2 + 2) * 4 * 20 and u.max_delay == (2,)
     t = load_spec("trajopt")
     assert t.delay_prob == (0.0, 0.2, 0.4, 0.6, 0.8) and t.max_delay == (1, 2) and t.trials == 20
     assert len(build_trials(t)) == 6 * 5 * 2 * 20  # five distributed methods and the centralised reference
