@@ -16,7 +16,6 @@ import math
 import queue
 import sys
 import time
-import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +26,7 @@ from agent.admm import ADMMAgent, FCAgent, make_agent
 from agent.messages import Message
 from swarm.envelope import SUPERVISOR, RejectCounter, Shapes, Stamper, cmd_key, control_key, decode, metrics_key, out_key, roster_key, sim_state_key, to_message
 from swarm.errors import ConfigError, MessageError
-from swarm.procs import InboxLoop, ShutdownFlag, Stopped, check_run_id, client_config
+from swarm.procs import InboxLoop, ShutdownFlag, Stopped, check_run_id, client_config, run_lifecycle
 from swarm.runconfig import Phases, is_mpc_setup, mpc_setup_from_dict, plan_config_from_dict
 from swarm.secure import agent_join
 
@@ -447,8 +446,8 @@ def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: in
             agent_id = _free_id(session, run)
         node = AgentNode(session, run, agent_id, stop, parent_pid)
         node.open()
-        code = 0
-        try:
+
+        def work() -> str:
             node.publish("status", {"state": "joined", "detail": f"agent {agent_id}"})
             node.wait_setup(node.setup, setup_timeout_s, fatal=("agent id",))
             node.publish("status", {"state": "ready", "detail": f"neighbours {node.agent.nbrs}"})
@@ -460,29 +459,13 @@ def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: in
                 node.clock = Clock(int(start["epoch_ns"]), int(start["period_ns"]), phases)
                 done = node.iterate(node.clock, int(start["iterations"]))
             node.final(done)
-            node.publish("status", {"state": "finished", "detail": f"{done} iterations, {node.late} late"})
-            try:
-                node.wait_control("stop", 60.0)
-            except Stopped:
-                pass
-        except Stopped as e:
-            try:
-                if node.agent is not None:
-                    node.final(len(node.agent.history))
-                node.publish("status", {"state": "stopped", "detail": str(e)})
-            except Exception:  # the session may already be gone; shutting down anyway
-                pass
-            code = 0 if (stop.is_set() or node.stop_cmd) else 1
-        except Exception as e:  # report to the supervisor, then fail
-            try:
-                node.publish("status", {"state": "error", "detail": f"{type(e).__name__}: {e}"})
-            except Exception:
-                pass
-            traceback.print_exc()
-            code = 1
-        finally:
-            node.close()
-    return code
+            return f"{done} iterations, {node.late} late"
+
+        def on_stopped() -> None:  # what was planned so far still reaches the supervisor
+            if node.agent is not None:
+                node.final(len(node.agent.history))
+
+        return run_lifecycle(node, stop, work, on_stopped=on_stopped)
 
 
 def main(argv: list[str] | None = None) -> int:
