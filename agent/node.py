@@ -11,35 +11,27 @@ leave the process (own links are never delayed, DESIGN §2).
 
 from __future__ import annotations
 
-import argparse
 import math
 import queue
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
-import numpy as np
 import zenoh
 
 from agent.admm import ADMMAgent, FCAgent, make_agent
 from agent.messages import Message
-from swarm.envelope import SUPERVISOR, RejectCounter, Shapes, Stamper, cmd_key, control_key, decode, metrics_key, out_key, roster_key, sim_state_key, to_message
+from swarm.envelope import FUTURE_SLACK, MAX_AGE, SUPERVISOR, RejectCounter, Shapes, Stamper, cmd_key, control_key, decode, metrics_key, out_key, outside_window, roster_key, sim_state_key, to_message
 from swarm.errors import ConfigError, MessageError
-from swarm.procs import InboxLoop, ShutdownFlag, Stopped, check_run_id, client_config, run_lifecycle
+from swarm.procs import InboxLoop, ShutdownFlag, Stopped, client_config, node_main, node_parser, run_lifecycle
 from swarm.runconfig import Phases, is_mpc_setup, mpc_setup_from_dict, plan_config_from_dict
 from swarm.secure import agent_join
 
 __all__ = ["Clock", "AgentNode", "run_node", "build_one", "main", "FUTURE_SLACK", "MAX_AGE"]
 
-# Iteration-counter policy for messages that decode (DESIGN §4): a peer's counter may run at
-# most FUTURE_SLACK iterations ahead of this agent's wall-clock counter (clock skew, a faster
-# peer; MPC: one whole step ahead, it waits in _held) and at most MAX_AGE behind it (the proxy
-# delays by a few periods). Outside that window a message is dropped and counted as "future" /
-# "stale": a counter far ahead would otherwise become the link's stamp and hide every genuine
-# message after it, one far behind carries nothing the agent could use.
-FUTURE_SLACK = 2
-MAX_AGE = 32
+# The iteration-counter policy (swarm/envelope.py FUTURE_SLACK / MAX_AGE) on this agent's
+# wall-clock counter; MPC: a peer may be one whole step ahead (it waits in _held).
+
 
 @dataclass(frozen=True)
 class Clock:
@@ -193,8 +185,9 @@ class AgentNode(InboxLoop):
         if kind == "state":
             s = body["step"]
             # the first state anchors the window: a (re)joining agent meets the run at any step
-            if self._state_max >= 0 and (s > self._state_max + FUTURE_SLACK or s < self._state_max - MAX_AGE):
-                self.rejected.add(MessageError("future" if s > self._state_max else "stale", f"sim step {s}, newest seen {self._state_max}"))
+            why = outside_window(s, self._state_max) if self._state_max >= 0 else None
+            if why is not None:
+                self.rejected.add(MessageError(why, f"sim step {s}, newest seen {self._state_max}"))
                 return
             self._state_max = max(self._state_max, s)
             self.states[s] = body
@@ -469,19 +462,16 @@ def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: in
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="swarm-agent", description=__doc__)
-    ap.add_argument("--connect", required=True)
-    ap.add_argument("--run", required=True)
+    ap = node_parser("swarm-agent", __doc__)
     ap.add_argument("--id", type=int, default=None)
-    ap.add_argument("--parent-pid", type=int, default=None)
     ap.add_argument("--setup-timeout", type=float, default=600.0)
-    ap.add_argument("--credentials", type=Path, default=None, help="credentials file of a secure run (swarm up --secure)")
-    a = ap.parse_args(argv)
-    zenoh.init_log_from_env_or("error")
-    if a.id is not None and a.id < 0:
-        print(f"error: id={a.id} is invalid: allowed an integer >= 0", file=sys.stderr)
-        return 2
-    return run_node(a.connect, check_run_id(a.run), a.id, a.parent_pid, a.setup_timeout, credentials=a.credentials)
+
+    def body(a) -> int:
+        if a.id is not None and a.id < 0:
+            raise ConfigError("id", a.id, "an integer >= 0")
+        return run_node(a.connect, a.run, a.id, a.parent_pid, a.setup_timeout, credentials=a.credentials)
+
+    return node_main(ap, argv, body)
 
 
 if __name__ == "__main__":

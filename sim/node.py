@@ -21,15 +21,16 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from swarm.envelope import SIM, SUPERVISOR, RejectCounter, Shapes, Stamper, control_key, decode, metrics_key, roster_key, sim_state_key
+from swarm.envelope import MAX_AGE, SIM, SUPERVISOR, RejectCounter, Shapes, Stamper, control_key, decode, metrics_key, outside_window, roster_key, sim_state_key
 from swarm.errors import MessageError
 from swarm.procs import InboxLoop, ShutdownFlag, client_config, node_main, node_parser, run_lifecycle
-
-FUTURE_SLACK = 1  # a command may be for the next step at most (an agent that saw the state early)
-MAX_AGE = 32  # steps; older commands are counted as "stale" and dropped
 from swarm.runconfig import SimOptions, mpc_setup_from_dict
 
-__all__ = ["SimStepper", "SimNode", "run_sim", "main", "frame"]
+__all__ = ["SimStepper", "SimNode", "run_sim", "main", "frame", "FUTURE_SLACK", "MAX_AGE"]
+
+# the counter window (swarm/envelope.py) on commands' steps: at most the next step ahead (an
+# agent that saw the state early); older than MAX_AGE steps is "stale"
+FUTURE_SLACK = 1
 
 class SimStepper:
     """The sim side of an MPC step, transport-free: apply inputs, step, judge, run the task.
@@ -297,8 +298,9 @@ class SimNode(InboxLoop):
             now = self.stepper.step if self.stepper is not None else 0
             # a command is for the step being planned (or, realtime, a recent one): one far
             # ahead would wait in self.cmds forever, one far behind is never applied
-            if not now - MAX_AGE <= p["step"] <= now + FUTURE_SLACK:
-                self.rejected.add(MessageError("future" if p["step"] > now else "stale", f"cmd of robot {i} for step {p['step']}, sim at step {now}"))
+            why = outside_window(p["step"], now, ahead=FUTURE_SLACK)
+            if why is not None:
+                self.rejected.add(MessageError(why, f"cmd of robot {i} for step {p['step']}, sim at step {now}"))
                 return
             self.received += 1
             self.cmds.setdefault(i, {})[p["step"]] = p

@@ -25,6 +25,9 @@ from swarm.errors import MessageError
 __all__ = [
     "VERSION",
     "MAX_BYTES",
+    "FUTURE_SLACK",
+    "MAX_AGE",
+    "outside_window",
     "Envelope",
     "Shapes",
     "Stamper",
@@ -314,6 +317,26 @@ class RejectCounter:
     def total(self) -> int:
         with self._lock:
             return sum(self._c.values())
+
+
+# ---- counter windows ------------------------------------------------------------------------------
+
+# A message that decodes may still carry an iteration or step counter its receiver has no use
+# for: one at most FUTURE_SLACK ahead of the receiver's own (clock skew, a faster peer) and at
+# most MAX_AGE behind it (the proxy delays by a few periods) is taken. Outside, it is dropped and
+# counted as "future" / "stale": a counter far ahead would otherwise become the newest stamp
+# and hide every genuine message after it; one far behind carries nothing usable.
+FUTURE_SLACK = 2
+MAX_AGE = 32
+
+
+def outside_window(x: int, now: int, ahead: int = FUTURE_SLACK, behind: int = MAX_AGE) -> str | None:
+    """"future" / "stale" when counter `x` is outside `now - behind .. now + ahead`, else None."""
+    if x > now + ahead:
+        return "future"
+    if x < now - behind:
+        return "stale"
+    return None
 
 
 # ---- decoding -----------------------------------------------------------------------------------

@@ -27,7 +27,7 @@ import numpy as np
 import zenoh
 
 from bridge.delay import DelayConfig
-from swarm.envelope import PROXY, RECORDER, SIM, SUPERVISOR, Stamper, control_key, decode, sim_state_key
+from swarm.envelope import PROXY, RECORDER, SIM, SUPERVISOR, Stamper, control_key, decode, outside_window, sim_state_key
 from swarm.errors import ConfigError, MessageError
 from swarm.metrics import staleness_stats
 from swarm.plan import PlanConfig, to_jsonable, write_outputs
@@ -123,7 +123,6 @@ class _Child:
 
 
 MAX_RESTARTS = 3  # of the proxy, and of the recorder, in one run; one that keeps dying is a tree failure
-STATE_FUTURE_SLACK, STATE_MAX_AGE = 2, 32  # the agents' window on sim steps (agent/node.py FUTURE_SLACK, MAX_AGE)
 
 
 def _describe_exit(code: int) -> str:
@@ -416,10 +415,11 @@ class Supervisor:
         elif kind == "rejected":
             self.rejected[who] += 1
         elif kind == "state":
-            s, newest = body["step"], (self.sim_state or {}).get("step")
-            # the agents' window on the sim's steps (agent/node.py): a forged far step is not the run's progress
-            if newest is not None and not newest - STATE_MAX_AGE <= s <= newest + STATE_FUTURE_SLACK:
-                self.rejected["future" if s > newest else "stale"] += 1
+            newest = (self.sim_state or {}).get("step")
+            # the agents' window on the sim's steps: a forged far step is not the run's progress
+            why = outside_window(body["step"], newest) if newest is not None else None
+            if why is not None:
+                self.rejected[why] += 1
                 return
             self.state_msgs += 1
             self.sim_state = body
