@@ -752,7 +752,7 @@ class Supervisor:
         """Let the recorder write what it has queued: on a loaded machine it can be many seconds of
         traffic behind, and a kill would lose it. It is waited for as long as its file grows (up
         to `limit_s`); only a recorder that makes no progress for `idle_s` is stopped."""
-        path = self.cfg.out / "run.mcap"
+        path = self.recordings[-1]  # the live recorder's part (run.K.mcap after a restart)
         size = lambda: path.stat().st_size if path.exists() else -1  # noqa: E731
         last, t_last, t_end = size(), time.monotonic(), time.monotonic() + limit_s
         while rec.proc.poll() is None and time.monotonic() < t_end:
