@@ -24,7 +24,6 @@ import argparse
 import json
 import os
 import resource
-import socket
 import sys
 import tempfile
 import time
@@ -38,15 +37,10 @@ from bridge.delay import DelayConfig
 from swarm.mpc import MPCConfig, run_mpc
 from sim.scenarios.mpc import make_scenario
 from swarm.runconfig import SimOptions
+from swarm.procs import free_loopback_port
 from swarm.up import UpConfig, run_up
 
 DEFAULTS = {"circle": {"time_limit": 1.5, "periods": [20.0, 40.0, 60.0]}, "drones": {"time_limit": 0.45, "periods": [150.0, 300.0]}}
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _children_cpu_s() -> float:
@@ -83,7 +77,7 @@ def multi_process(scenario: str, time_limit: float, iters: int, backend: str, pe
     mpc = MPCConfig(scenario=scenario, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), admm_iters=iters, backend=backend, time_limit=time_limit)
     n = 10 if scenario == "drones" else 8
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = UpConfig(plan=None, mpc=mpc, sim=SimOptions(), run=f"bench-{scenario}-{int(period_ms)}", out=Path(tmp), agents=n, listen=f"tcp/127.0.0.1:{_port()}", period_s=period_ms / 1e3, progress=False)
+        cfg = UpConfig(plan=None, mpc=mpc, sim=SimOptions(), run=f"bench-{scenario}-{int(period_ms)}", out=Path(tmp), agents=n, listen=f"tcp/127.0.0.1:{free_loopback_port()}", period_s=period_ms / 1e3, progress=False)
         w0, c0, k0 = time.monotonic(), time.process_time(), _children_cpu_s()
         res = run_up(cfg)
         wall = time.monotonic() - w0

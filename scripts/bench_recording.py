@@ -12,19 +12,15 @@ from __future__ import annotations
 import argparse
 import json
 import resource
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))  # this checkout, not an installed copy
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from swarm.procs import free_loopback_port  # noqa: E402
 
 
 def main() -> int:
@@ -39,7 +35,7 @@ def main() -> int:
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.monotonic()
     cmd = [sys.executable, "-m", "swarm.cli", "up", "--agents", str(a.agents), "--iterations", str(a.iterations), "--delay-prob", str(a.delay_prob),
-           "--period-ms", str(a.period_ms), "--run", run, "--out", str(a.out), "--listen", f"tcp/127.0.0.1:{_free_port()}", "--quiet"]
+           "--period-ms", str(a.period_ms), "--run", run, "--out", str(a.out), "--listen", f"tcp/127.0.0.1:{free_loopback_port()}", "--quiet"]
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
     wall = time.monotonic() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)

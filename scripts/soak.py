@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -23,11 +22,9 @@ from pathlib import Path
 
 import psutil
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from swarm.procs import free_loopback_port  # noqa: E402
 
 
 def _role(p: psutil.Process) -> str:
@@ -52,7 +49,7 @@ def main() -> int:
     up_args = [x for x in a.up_args if x != "--"]
     a.out.mkdir(parents=True, exist_ok=True)
     run_dir = a.out / "run"
-    cmd = [sys.executable, "-m", "swarm.cli", "up", "-q", "--out", str(run_dir), "--listen", f"tcp/127.0.0.1:{_port()}", "--run", a.out.name.replace(".", "_"), *up_args]
+    cmd = [sys.executable, "-m", "swarm.cli", "up", "-q", "--out", str(run_dir), "--listen", f"tcp/127.0.0.1:{free_loopback_port()}", "--run", a.out.name.replace(".", "_"), *up_args]
     print("running:", " ".join(cmd), flush=True)
     t0 = time.monotonic()
     sup = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

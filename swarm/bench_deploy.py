@@ -22,24 +22,16 @@ import zenoh
 
 from agent.messages import CopyMsg
 from swarm.envelope import PROXY, decode, encode_message, out_key, roster_key
-from swarm.procs import client_config, router_config
+from swarm.procs import client_config, free_loopback_port, router_config
 
 __all__ = ["bench_deploy", "proxy_latency", "iteration_shares"]
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def proxy_latency(n: int = 500, K: int = 40, timeout_s: float = 30.0) -> dict:
     """n sequential messages agent 0 -> proxy -> agent 1; one-way latency in ms (same clock)."""
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = f"tcp/127.0.0.1:{free_loopback_port()}"
     run = "bench"
     env = dict(os.environ, PYTHONPATH=str(REPO_ROOT), OPENBLAS_NUM_THREADS="1")
     router = zenoh.open(router_config(ep))
@@ -137,7 +129,7 @@ def deployed_iteration(agents: int = 8, iterations: int = 10, period_ms: float =
     plan = PlanConfig(scenario=sc, admm=admm, delay=DelayConfig(), iterations=iterations)
     with tempfile.TemporaryDirectory() as tmp:
         run = "bench-deploy"
-        cfg = UpConfig(plan=plan, run=run, out=Path(tmp), agents=agents, listen=f"tcp/127.0.0.1:{_free_port()}", period_s=period_ms / 1e3, progress=False)
+        cfg = UpConfig(plan=plan, run=run, out=Path(tmp), agents=agents, listen=f"tcp/127.0.0.1:{free_loopback_port()}", period_s=period_ms / 1e3, progress=False)
         res = run_up(cfg)
         if res.summary is None:
             raise RuntimeError(f"the benchmark run failed: {res.reason}")

@@ -14,6 +14,7 @@ import json
 import os
 import re
 import signal
+import socket
 import queue
 import sys
 import threading
@@ -28,7 +29,7 @@ from swarm.errors import ConfigError, MessageError
 
 __all__ = [
     "router_config", "client_config", "ShutdownFlag", "check_endpoint", "check_run_id", "parent_alive", "Stopped", "InboxLoop", "POLL_S",
-    "node_parser", "node_main", "LifecycleNode", "run_lifecycle",
+    "node_parser", "node_main", "LifecycleNode", "run_lifecycle", "free_loopback_port",
 ]
 
 _ENDPOINT = re.compile(r"^(?:tcp|tls)/([A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(\d{1,5})$")
@@ -99,6 +100,14 @@ class ShutdownFlag:
 
     def wait(self, timeout: float) -> bool:
         return self.event.wait(timeout)
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that the OS reports free now, for a router to listen on a moment
+    later (another process could take it in between only by binding that very port)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def parent_alive(ppid: int | None) -> bool:

@@ -39,10 +39,8 @@ class MPCTrial:
 
 
 def run_mpc_trial(t: MPCTrial) -> dict:
-    if t.zenoh is not None:
-        s = up_trial_summary(t, t.zenoh)
-    else:
-        s = run_mpc(MPCConfig(scenario=t.scenario, method=t.method, delay=t.delay, backend=t.backend, margin=t.margin)).summary
+    mpc = MPCConfig(scenario=t.scenario, method=t.method, delay=t.delay, backend=t.backend, margin=t.margin)
+    s = run_mpc(mpc).summary if t.zenoh is None else up_trial_summary(t.key, t.zenoh, mpc=mpc)
     tm = s["timings"]
     return {
         "key": t.key, "scenario": t.scenario, "method": t.method, "delay_prob": t.delay.delay_prob,

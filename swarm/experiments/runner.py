@@ -67,10 +67,8 @@ class Trial:
 
 def run_trial(trial: Trial) -> dict:
     admm = replace(trial.admm, d_max=trial.delay.d_max, r_min=trial.scenario.r_min)
-    if trial.zenoh is not None:
-        s = up_trial_summary(trial, trial.zenoh)
-    else:
-        s = run_plan(PlanConfig(scenario=trial.scenario, admm=admm, delay=trial.delay, iterations=trial.iterations)).summary
+    plan = PlanConfig(scenario=trial.scenario, admm=admm, delay=trial.delay, iterations=trial.iterations)
+    s = run_plan(plan).summary if trial.zenoh is None else up_trial_summary(trial.key, trial.zenoh, plan=plan)
     last = lambda v: v[-1] if v else float("nan")  # noqa: E731
     return {
         "key": trial.key,
