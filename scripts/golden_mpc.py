@@ -22,6 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, n
 from bridge.delay import DelayConfig
 from swarm.mpc import MPCConfig, run_mpc
 
+from golden import check  # scripts/golden.py
+
 METHODS = ("da", "lb", "fp", "rb", "fc")
 PROBS = (0.0, 0.6)
 SERIES = ("primal_residual", "dual_residual", "disagreement")
@@ -56,20 +58,7 @@ def main() -> int:
             name = f"{m}_p{p}"
             data, cpu, wall = run_one(m, p, a.time_limit, a.backend)
             cpus[name] = {"cpu_s": cpu, "wall_s": wall, "load": os.getloadavg()[0]}
-            f = a.dir / f"{name}.npz"
-            if a.mode == "save":
-                np.savez(f, **data)
-                print(f"{name}: saved, cpu {cpu:.1f} s", flush=True)
-                continue
-            ref = np.load(f)
-            diffs = {}
-            for k in data:
-                x, y = np.asarray(data[k], float), ref[k].astype(float)
-                diffs[k] = float("inf") if x.shape != y.shape else float(np.max(np.abs(x - y), initial=0.0))
-            d = max(diffs.values())
-            worst = max(worst, d)
-            bad = {k: v for k, v in diffs.items() if v > 0}
-            print(f"{name}: max diff {d:.3g} {bad if bad else '(bit-identical)'} cpu {cpu:.1f} s", flush=True)
+            worst = max(worst, check(a.mode, a.dir / f"{name}.npz", name, data, cpu))
     cpu_file.write_text(json.dumps(cpus, indent=2))
     if a.mode == "compare":
         print(f"worst difference over all runs: {worst:.3g}")

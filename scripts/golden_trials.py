@@ -1,7 +1,7 @@
 """Save or compare the full outputs of a handful of trajopt trials (a speed-up must not change them).
 
     python scripts/golden_trials.py save DIR      # before a change
-    python scripts/golden_trials.py compare DIR   # after: max differences per trial
+    python scripts/golden_trials.py compare DIR   # after: max difference per trial, and which outputs differ
 Trials: the experiment's trial configuration (swarm/experiments/spec.py) for methods
 da, lb, fp, rb, fc at P_delay 0 and 0.4 (max delay 2), seeds 0 and 1.
 """
@@ -9,7 +9,6 @@ da, lb, fp, rb, fc at P_delay 0 and 0.4 (max delay 2), seeds 0 and 1.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from dataclasses import replace
@@ -22,6 +21,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, n
 from bridge.delay import DelayConfig
 from swarm.experiments.spec import load_spec, build_trials
 from swarm.plan import PlanConfig, run_plan
+
+from golden import check  # scripts/golden.py
 
 METHODS = ("da", "lb", "fp", "rb", "fc")
 PROBS = (0.0, 0.4)
@@ -65,20 +66,9 @@ def main() -> int:
     worst = 0.0
     for t in golden_trials(methods=a.methods):
         data, cpu = run_one(t)
-        f = a.dir / f"{name(t)}.npz"
-        if a.mode == "save":
-            np.savez(f, **data)
-            print(f"{name(t)}: cost {data['cost']:.6f} success {data['success']} cpu {cpu:.1f} s", flush=True)
-            continue
-        g = np.load(f)
-        d = {k: float(np.max(np.abs(data[k] - g[k]))) for k in ("x", "u", *SERIES)}
-        dc = abs(data["cost"] - float(g["cost"]))
-        same = data["success"] == int(g["success"]) and data["failures"] == int(g["failures"])
-        worst = max(worst, d["x"], d["u"])
-        print(f"{name(t)}: cpu {cpu:.1f} s |dx| {d['x']:.2e} |du| {d['u']:.2e} |dcost| {dc:.2e} "
-              f"|dprimal| {d['primal_residual']:.2e} |ddual| {d['dual_residual']:.2e} success/failures same: {same}", flush=True)
+        worst = max(worst, check(a.mode, a.dir / f"{name(t)}.npz", name(t), data, cpu))
     if a.mode == "compare":
-        print(f"worst trajectory difference {worst:.2e}")
+        print(f"worst difference over all runs: {worst:.3g}")
     return 0
 
 
