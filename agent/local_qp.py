@@ -442,9 +442,8 @@ class LocalQP:
     def finite_input(self, pdiag: np.ndarray) -> bool:
         """The data handed to OSQP is usable: P, q, A finite; bounds not NaN, l < +inf, u > -inf
         (infinite bounds on the open side are how a row says "unbounded")."""
-        vals = self._vals[self._order]
-        return bool(
-            np.all(np.isfinite(pdiag)) and np.all(np.isfinite(self._q)) and np.all(np.isfinite(vals))
+        return bool(  # A's values in pattern order: the same set OSQP gets in CSC order
+            np.all(np.isfinite(pdiag)) and np.all(np.isfinite(self._q)) and np.all(np.isfinite(self._vals))
             and not np.any(np.isnan(self.l)) and not np.any(np.isnan(self.u)) and not np.any(self.l == np.inf) and not np.any(self.u == -np.inf)
         )
 
