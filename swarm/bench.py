@@ -95,6 +95,8 @@ def _cvxpy_replay(agent, log: list[dict], solutions: list | None = None) -> list
     prob = cp.Problem(cp.Minimize(obj), cons)
     nxk = (K + 1) * nx
     times = []
+    # the same OSQP settings as ours (CVXPY passes warm_start itself)
+    kw = {k: v for k, v in st.as_kwargs().items() if k not in ("warm_starting", "verbose")}
     for n, rec in enumerate(log):
         qc = (rec["q"] - qp._q_cost).reshape(m, qp.nblk)
         for c in range(m):
@@ -105,17 +107,7 @@ def _cvxpy_replay(agent, log: list[dict], solutions: list | None = None) -> list
             nrm[p].value = rec["normals"][p]
         rhs.value = float(rec["rhs"])
         t0 = time.perf_counter()
-        prob.solve(
-            solver=cp.OSQP,
-            warm_start=True,
-            eps_abs=st.eps_abs,
-            eps_rel=st.eps_rel,
-            max_iter=st.max_iter,
-            adaptive_rho_interval=st.adaptive_rho_interval,
-            check_termination=st.check_termination,
-            scaling=st.scaling,
-            polishing=st.polish,
-        )
+        prob.solve(solver=cp.OSQP, warm_start=True, **kw)
         if n > 0:  # the first call compiles the problem
             times.append(1e3 * (time.perf_counter() - t0))
         if solutions is not None:
