@@ -173,24 +173,33 @@ def trend_plot(rows: list[dict], spec: ExperimentSpec, out: Path) -> Path:
 
     g = _cell(rows, spec)
     labels = _labels(spec)
-    cols = _colors(labels)
+    # one colour and marker per method; the line style tells the global update and d_max apart
+    mcol = _colors(spec.methods)
+    markers = dict(zip(spec.methods, "osD^vPX*"))
+    updates = spec.global_update if len([lab for lab in labels if "/" in lab]) else [None]
     qual, qlabel, qunit = METRICS[spec.kind][0]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4.6))
     styles = ["-", "--", ":", "-."]
+    # lines that coincide (several methods at 100 %) are set a little apart along P
+    step = 0.01 * (max(spec.delay_prob) - min(spec.delay_prob) or 1.0)
     for di, d in enumerate(spec.max_delay):
-        for lab in labels:
+        for li, lab in enumerate(labels):
+            m, _, upd = lab.partition("/")
+            ls = styles[((updates.index(upd) if upd else 0) * len(spec.max_delay) + di) % 4]
             ps, rate, q = [], [], []
             for p in spec.delay_prob:
                 c = g.get((d, p, lab), [])
                 if not c:
                     continue
-                ps.append(p)
+                ps.append(p + (li - (len(labels) - 1) / 2) * step)
                 rate.append(100 * np.mean([int(r["success"]) for r in c]))
                 v = _vals(c, qual, True)
                 q.append(np.mean(v) if v else np.nan)
             if ps:
-                a.plot(ps, rate, styles[di % 4], marker="o", color=cols[lab], label=f"{lab.upper()}, d_max={d}")
-                b.plot(ps, q, styles[di % 4], marker="o", color=cols[lab], label=f"{lab.upper()}, d_max={d}")
+                name = lab.upper() + (f", d_max={d}" if len(spec.max_delay) > 1 else "")
+                kw = dict(linestyle=ls, marker=markers.get(m, "o"), markersize=5, color=mcol[m], label=name)
+                a.plot(ps, rate, **kw)
+                b.plot(ps, q, **kw)
     a.set_xlabel("delay probability P_delay")
     a.set_ylabel("success rate [%]")
     a.set_ylim(-5, 105)
@@ -200,9 +209,11 @@ def trend_plot(rows: list[dict], spec: ExperimentSpec, out: Path) -> Path:
     b.set_title(f"(b) {qlabel}", fontsize=9)
     for ax in (a, b):
         ax.grid(alpha=0.3)
-    b.legend(fontsize=7, ncol=2)
-    fig.suptitle(f"{spec.name}: trends with delay", fontsize=10)
-    fig.tight_layout()
+    handles, names = a.get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=min(len(names), 6), fontsize=7, frameon=False, handlelength=3.5)
+    dm = f" (d_max={spec.max_delay[0]})" if len(spec.max_delay) == 1 else ""
+    fig.suptitle(f"{spec.name}: trends with delay{dm}", fontsize=10)
+    fig.tight_layout(rect=(0, 0.06 + 0.035 * ((len(names) - 1) // 6), 1, 1))
     p = out / "trend.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
