@@ -220,16 +220,30 @@ def trend_plot(rows: list[dict], spec: ExperimentSpec, out: Path) -> Path:
     return p
 
 
+def compute_time(rows: list[dict], trials: list) -> str:
+    """The trials' own wall times, each computation counted once (merged rows share one run)."""
+    ck = {t.key: getattr(t, "computation_key", t.key) for t in trials}
+    runs: dict[str, float] = {}
+    for r in rows:
+        runs.setdefault(ck.get(r["key"], r["key"]), float(r["wall_s"]))
+    total = sum(v for v in runs.values() if v == v)
+    return (
+        f"The {len(runs)} runs behind these rows took {total / 3600:.2f} h of wall time summed over trials "
+        "(each trial timed on its own worker; with W workers busy the sweep's elapsed time is about the sum / W)."
+    )
+
+
 def write_report(rows: list[dict], spec: ExperimentSpec, out: Path, wall_s: float | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     figs = box_plots(rows, spec, out) + [trend_plot(rows, spec, out)] if rows else []
-    n_expected = None
     from swarm.experiments.spec import build_trials
 
-    n_expected = len(build_trials(spec))
+    trials = build_trials(spec)
+    n_expected = len(trials)
     text = [
         f"# Experiment `{spec.name}`\n",
         f"{len(rows)} of {n_expected} trials in trials.csv" + (f"; this invocation took {wall_s:.0f} s" if wall_s is not None else "") + ".",
+        compute_time(rows, trials),
         f"Kind {spec.kind}" + (f", scenario {spec.scenario}" if spec.kind == "mpc" else f", N={spec.agents}, {spec.iterations} ADMM iterations") + f", seeds {spec.seed0}..{spec.seed0 + spec.trials - 1}.",
         "Tests: Fisher's exact test (two-sided) for success counts, Mann-Whitney U (two-sided) for continuous metrics, each baseline against DA-ADMM in the same condition; * p<0.05, ** p<0.01, *** p<0.001.",
         tables(rows, spec) if rows else "\n(no trials yet)",
