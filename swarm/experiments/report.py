@@ -119,7 +119,9 @@ def box_plots(rows: list[dict], spec: ExperimentSpec, out: Path) -> list[Path]:
 
     g = _cell(rows, spec)
     labels = _labels(spec)
-    cols = _colors(labels)
+    mcol = _colors(spec.methods)  # one colour per method; a hatch marks the second global update
+    hatch = {lab: ("//" if "/" in lab and lab.split("/", 1)[1] != spec.global_update[0] else "") for lab in labels}
+    colour = {lab: mcol[lab.split("/", 1)[0]] for lab in labels}
     paths = []
     for col, name, unit in METRICS[spec.kind]:
         success_only = col in ("cost", "makespan_s")
@@ -135,8 +137,9 @@ def box_plots(rows: list[dict], spec: ExperimentSpec, out: Path) -> list[Path]:
                     x = gi + (li - (len(labels) - 1) / 2) * w
                     bp = ax.boxplot([v], positions=[x], widths=w * 0.9, patch_artist=True, showfliers=True, manage_ticks=False)
                     for b in bp["boxes"]:
-                        b.set_facecolor(cols[lab])
+                        b.set_facecolor(colour[lab])
                         b.set_alpha(0.7)
+                        b.set_hatch(hatch[lab])
                     for m in bp["medians"]:
                         m.set_color("black")
                     ref = _vals(g.get((d, p, _ref(lab)), []), col, success_only)
@@ -153,10 +156,11 @@ def box_plots(rows: list[dict], spec: ExperimentSpec, out: Path) -> list[Path]:
             ax.set_ylabel(f"{name}" + (f" [{unit}]" if unit else ""))
             ax.set_title(f"max delay {d} iterations", fontsize=9)
             ax.grid(axis="y", alpha=0.3)
-        handles = [plt.Rectangle((0, 0), 1, 1, color=cols[lab], alpha=0.7) for lab in labels]
-        axes[0][-1].legend(handles, [lab.upper() for lab in labels], fontsize=7, loc="upper left", title="* p<0.05 vs DA (Mann-Whitney U)", title_fontsize=7)
-        fig.suptitle(f"{spec.name}: {name}", fontsize=10)
-        fig.tight_layout()
+        handles = [plt.Rectangle((0, 0), 1, 1, facecolor=colour[lab], alpha=0.7, hatch=hatch[lab], edgecolor="black") for lab in labels]
+        ncol = min(len(labels), 10)
+        fig.legend(handles, [lab.upper() for lab in labels], loc="lower center", ncol=ncol, fontsize=7, frameon=False)
+        fig.suptitle(f"{spec.name}: {name}\n* p<0.05, ** p<0.01, *** p<0.001 vs DA-ADMM (Mann-Whitney U)", fontsize=9)
+        fig.tight_layout(rect=(0, 0.07 + 0.04 * ((len(labels) - 1) // ncol), 1, 1))
         p = out / f"box_{col}.png"
         fig.savefig(p, dpi=110)
         plt.close(fig)
