@@ -93,7 +93,7 @@ def tables(rows: list[dict], spec: ExperimentSpec) -> str:
                     txt += stars(mannwhitney_p(v, ref))
                 cells.append(txt)
             out.append(f"| {lab.upper()} | " + " | ".join(cells) + " |")
-        for col, name, unit in METRICS[spec.kind][1:3]:
+        for col, name, unit in METRICS[spec.kind][1:]:
             out += [f"\n**{name}** (median over all trials{', ' + unit if unit else ''})\n", head, "|---" * (len(spec.delay_prob) + 1) + "|"]
             for lab in _labels(spec):
                 cells = []
