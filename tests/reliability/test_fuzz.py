@@ -173,7 +173,7 @@ def _check_recorded(out: str, attack: Attack) -> None:
 
 def test_trajopt_run_under_attack_drops_and_counts_everything_result_unchanged(tmp_path):
     run, K = "fuzztraj", 12
-    p, ep, out = start_up(tmp_path, run, "--agents", "3", "--iterations", "5", "--horizon", str(K), "--period-ms", "700")
+    p, ep, out = start_up(tmp_path, run, "--agents", "3", "--iterations", "8", "--horizon", str(K), "--period-ms", "700")
     a = Attack(run, seed=7)
     agents = ["agent_0", "agent_1", "agent_2"]
     agent_and_proxy_attacks(a, run, K)
