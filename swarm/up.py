@@ -32,7 +32,7 @@ from swarm.errors import ConfigError, MessageError
 from swarm.metrics import staleness_stats
 from swarm.plan import PlanConfig, to_jsonable, write_outputs
 from swarm.procs import ShutdownFlag, check_endpoint, check_run_id, router_config
-from swarm.recorder.iteration import IterationRecord, iteration_record
+from swarm.recorder.iteration import IterationRecord, iteration_record, stale_values
 from swarm.recorder.reader import recording_counts
 from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
 from swarm.recorder.summary import merge_proxy_stats
@@ -501,7 +501,7 @@ class Supervisor:
         for i in range(self.n):
             m = self.metrics.get(i, {})
             last = m[max(m)] if m else None
-            st = [v for p in m.values() for v in p.stale_gl + p.stale_lg]
+            st = stale_values(m.values())
             c = self.children.get(f"agent-{i}")
             tab.add_row(
                 str(i),
@@ -818,7 +818,7 @@ class Supervisor:
             **head,
             "success": False,
             "failure": reason,
-            "staleness": staleness_stats([v for p in allm for v in p.stale_gl + p.stale_lg]),
+            "staleness": staleness_stats(stale_values(allm)),
             "messages": {
                 "sent": int(sum(max((p.sent for p in m.values()), default=0) for m in self.metrics.values())),
                 "recorded": int(sum(n for k, n in counts.items() if k.startswith(f"swarm/{cfg.run}/out/"))),

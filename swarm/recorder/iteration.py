@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["IterationRecord", "iteration_record"]
+__all__ = ["IterationRecord", "iteration_record", "stale_values", "solve_values"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,3 +41,13 @@ def iteration_record(p: dict) -> IterationRecord:
         p["t"], p["primal"], p["dual"], tuple(p["stale_gl"]), tuple(p["stale_lg"]), tuple(p["solve_ms"]),
         p["compute_ms"], p["comm_ms"], p["late"], p["skipped"], p["sent"], p["received"],
     )
+
+
+def stale_values(records) -> list[int]:
+    """Every staleness value of `records`, consensus (gl) then copies (lg) per record, in order."""
+    return [v for r in records for v in r.stale_gl + r.stale_lg]
+
+
+def solve_values(records) -> list[float]:
+    """Every local-solve time (ms) of `records`, in order."""
+    return [v for r in records for v in r.solve_ms]

@@ -19,7 +19,7 @@ import numpy as np
 
 from swarm.errors import RecordingError
 from swarm.metrics import staleness_stats
-from swarm.recorder.iteration import IterationRecord, iteration_record
+from swarm.recorder.iteration import IterationRecord, iteration_record, solve_values, stale_values
 
 __all__ = ["MpcLog", "mpc_summary", "mpclog_from_recording", "is_mpc_recording", "setup_of_recording"]
 
@@ -201,7 +201,7 @@ def mpc_summary(log: MpcLog) -> dict:
     finals = log.finals
     ps = log.proxy_stats
     rej = rejections(finals, ps, dict(fin.get("rejected", {})), log.seq, log.deploy.get("rejected"))
-    solve = [v for p in allm for v in p.solve_ms]
+    solve = solve_values(allm)
     m = dict(fin["metrics"])
     sim_t = m.pop("timings", {})
     sm = m.get("sim_messages", {})
@@ -213,7 +213,7 @@ def mpc_summary(log: MpcLog) -> dict:
         "mean_primal_residual": float(np.mean([v for v in primal if v is not None])) if any(v is not None for v in primal) else None,
         "mean_dual_residual": float(np.mean([v for v in dual if v is not None])) if any(v is not None for v in dual) else None,
         "solver_failures": int(sum(f["failures"] for f in finals.values())),
-        "staleness": staleness_stats([v for p in allm for v in p.stale_gl + p.stale_lg]),
+        "staleness": staleness_stats(stale_values(allm)),
         "messages": {
             "sent": int(sum(f["sent"] for f in finals.values())),
             "received": int(sum(f["received"] for f in finals.values())),

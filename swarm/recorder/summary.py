@@ -14,7 +14,7 @@ import numpy as np
 
 from swarm.errors import RecordingError
 from swarm.metrics import evaluate_trajectories, staleness_stats
-from swarm.recorder.iteration import IterationRecord, iteration_record
+from swarm.recorder.iteration import IterationRecord, iteration_record, solve_values, stale_values
 
 __all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "raw_counts", "merge_proxy_stats", "rejections", "not_delivered"]
 
@@ -107,8 +107,8 @@ def deployed_summary(log: RunLog):
     primal = [float(np.sqrt(sum(p.primal**2 for p in ps))) if ps else None for ps in per_t]
     dual = [float(np.sqrt(sum(p.dual**2 for p in ps))) if ps else None for ps in per_t]
     allm = [p for i in sorted(log.metrics) for _, p in sorted(log.metrics[i].items())]
-    stale = [v for p in allm for v in p.stale_gl + p.stale_lg]
-    solve = [v for p in allm for v in p.solve_ms]
+    stale = stale_values(allm)
+    solve = solve_values(allm)
     counts = raw_counts(log.counts)
     ps = log.proxy_stats
     d = log.deploy

@@ -13,6 +13,7 @@ import numpy as np
 
 from sim.render import top_down_axes
 from swarm.errors import RecordingError
+from swarm.recorder.iteration import solve_values
 from swarm.recorder.mpc_summary import MpcLog
 from swarm.replay.plots import _agent_colors, figure_writer, separation_lines, solve_time_hist, staleness_hist
 
@@ -105,7 +106,7 @@ class MpcView:
         return [v for p in ps for v in p.stale_gl], [v for p in ps for v in p.stale_lg]
 
     def solve_ms(self) -> list[float]:
-        return [v for m in self.log.metrics.values() for p in m.values() for v in p.solve_ms]
+        return solve_values(p for m in self.log.metrics.values() for p in m.values())
 
     def solve_ms_per_step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Steps with solves, and the median and max solve time of each step (all agents, all its iterations)."""

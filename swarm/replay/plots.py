@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.errors import RecordingError
+from swarm.recorder.iteration import solve_values
 from swarm.recorder.summary import RunLog
 
 __all__ = ["RunView", "write_plots", "PLOTS", "staleness_hist", "solve_time_hist", "figure_writer", "separation_lines"]
@@ -86,7 +87,7 @@ class RunView:
         return [v for p in ps for v in p.stale_gl], [v for p in ps for v in p.stale_lg]
 
     def solve_ms(self) -> list[float]:
-        return [v for m in self.log.metrics.values() for p in m.values() for v in p.solve_ms]
+        return solve_values(p for m in self.log.metrics.values() for p in m.values())
 
 
 def _agent_colors(n: int):
