@@ -36,6 +36,12 @@ def _labels(spec: ExperimentSpec) -> list[str]:
     return out
 
 
+def _split(label: str) -> tuple[str, str | None]:
+    """(method, global update or None) of a label from `_labels`."""
+    m, _, upd = label.partition("/")
+    return m, upd or None
+
+
 def _ref(label: str) -> str:
     """The DA-ADMM entry a baseline is tested against (same global update)."""
     return "da/" + label.split("/", 1)[1] if "/" in label else "da"
@@ -120,8 +126,8 @@ def box_plots(rows: list[dict], spec: ExperimentSpec, out: Path) -> list[Path]:
     g = _cell(rows, spec)
     labels = _labels(spec)
     mcol = _colors(spec.methods)  # one colour per method; a hatch marks the second global update
-    hatch = {lab: ("//" if "/" in lab and lab.split("/", 1)[1] != spec.global_update[0] else "") for lab in labels}
-    colour = {lab: mcol[lab.split("/", 1)[0]] for lab in labels}
+    hatch = {lab: ("//" if _split(lab)[1] not in (None, spec.global_update[0]) else "") for lab in labels}
+    colour = {lab: mcol[_split(lab)[0]] for lab in labels}
     paths = []
     for col, name, unit in METRICS[spec.kind]:
         success_only = col in ("cost", "makespan_s")
@@ -180,7 +186,6 @@ def trend_plot(rows: list[dict], spec: ExperimentSpec, out: Path) -> Path:
     # one colour and marker per method; the line style tells the global update and d_max apart
     mcol = _colors(spec.methods)
     markers = dict(zip(spec.methods, "osD^vPX*"))
-    updates = spec.global_update if len([lab for lab in labels if "/" in lab]) else [None]
     qual, qlabel, qunit = METRICS[spec.kind][0]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4.6))
     styles = ["-", "--", ":", "-."]
@@ -188,8 +193,8 @@ def trend_plot(rows: list[dict], spec: ExperimentSpec, out: Path) -> Path:
     step = 0.01 * (max(spec.delay_prob) - min(spec.delay_prob) or 1.0)
     for di, d in enumerate(spec.max_delay):
         for li, lab in enumerate(labels):
-            m, _, upd = lab.partition("/")
-            ls = styles[((updates.index(upd) if upd else 0) * len(spec.max_delay) + di) % 4]
+            m, upd = _split(lab)
+            ls = styles[((spec.global_update.index(upd) if upd else 0) * len(spec.max_delay) + di) % 4]
             ps, rate, q = [], [], []
             for p in spec.delay_prob:
                 c = g.get((d, p, lab), [])
