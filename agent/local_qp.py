@@ -33,7 +33,7 @@ class OsqpSettings:
     max_iter: int = 100_000
     adaptive_rho_interval: int = 25
     check_termination: int = 5
-    scaling: int = 0  # Ruiz scaling off: halves the per-solve time on these problems (docs/performance.md)
+    scaling: int = 0  # Ruiz scaling off: halves the per-solve time on these problems (docs/sweeps/osqp_settings.md)
     polish: bool = False
     warm_starting: bool = True
 

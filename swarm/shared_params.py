@@ -7,7 +7,7 @@ docs/sweeps/trajopt_shared_params.md); nothing here is tuned per method or per s
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 
 from agent.admm import ADMMConfig
 from agent.local_qp import OsqpSettings

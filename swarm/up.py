@@ -532,12 +532,13 @@ class Supervisor:
         reason, code = "", EXIT_OK
         try:
             s = self.session
-            subs = [
+            # held for the whole run: zenoh undeclares a subscriber or token when it is dropped
+            self._declared = [
                 s.declare_subscriber(f"swarm/{cfg.run}/metrics/*", self._on_metrics),
                 s.declare_subscriber(f"swarm/{cfg.run}/decision/**", self._on_decision),
                 s.liveliness().declare_subscriber(f"swarm/{cfg.run}/roster/*", self._on_roster, history=True),
+                s.liveliness().declare_token(f"swarm/{cfg.run}/roster/{SUPERVISOR}"),
             ]
-            token = s.liveliness().declare_token(f"swarm/{cfg.run}/roster/{SUPERVISOR}")
             code, reason = self._run_phases()
         except Interrupted as e:
             code, reason = EXIT_INTERRUPTED, f"interrupted ({e})"

@@ -160,7 +160,7 @@ def mpclog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
                 if not isinstance(m_.get("steps"), int) or not isinstance(m_.get("config"), dict):
                     raise ValueError("sim_final metrics without steps / config")
                 log.sim_final = p
-        except (KeyError, ValueError, TypeError, IndexError, AttributeError) as e:
+        except (KeyError, ValueError, TypeError, IndexError, AttributeError):
             log.skipped[f"bad_{k}"] += 1  # decodes, but does not make sense for this run
             continue
     log.start_ns, log.end_ns = max(lo, rec.start_ns), min(hi, rec.end_ns)

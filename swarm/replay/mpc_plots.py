@@ -13,16 +13,15 @@ import numpy as np
 
 from sim.render import top_down_axes
 from swarm.errors import RecordingError
-from swarm.recorder.iteration import solve_values
 from swarm.recorder.mpc_summary import MpcLog
-from swarm.replay.plots import _agent_colors, figure_writer, separation_lines, solve_time_hist, staleness_hist
+from swarm.replay.plots import MetricsView, _agent_colors, figure_writer, separation_lines, solve_time_hist, staleness_hist
 
 __all__ = ["MpcView", "write_mpc_plots", "render_mpc_gif", "MPC_PLOTS"]
 
 MPC_PLOTS = ("trajectories", "separation", "residuals", "staleness", "solve_time", "fallbacks")
 
 
-class MpcView:
+class MpcView(MetricsView):
     """Arrays the MPC figures need: states, goals and plans per step, metrics per iteration and per step."""
 
     def __init__(self, log: MpcLog) -> None:
@@ -101,12 +100,6 @@ class MpcView:
                 pa[i, col[t]], da[i, col[t]] = p.primal, p.dual
         return np.array(T), np.sqrt(np.nansum(pa**2, axis=0)), np.sqrt(np.nansum(da**2, axis=0)), pa, da
 
-    def staleness(self) -> tuple[list[int], list[int]]:
-        ps = [p for m in self.log.metrics.values() for p in m.values()]
-        return [v for p in ps for v in p.stale_gl], [v for p in ps for v in p.stale_lg]
-
-    def solve_ms(self) -> list[float]:
-        return solve_values(p for m in self.log.metrics.values() for p in m.values())
 
     def solve_ms_per_step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Steps with solves, and the median and max solve time of each step (all agents, all its iterations)."""

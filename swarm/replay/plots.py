@@ -15,7 +15,18 @@ __all__ = ["RunView", "write_plots", "PLOTS", "staleness_hist", "solve_time_hist
 PLOTS = ("trajectories", "separation", "residuals", "rho", "staleness", "solve_time")
 
 
-class RunView:
+class MetricsView:
+    """What both replay views read from the agents' iteration records (``self.log.metrics``)."""
+
+    def staleness(self) -> tuple[list[int], list[int]]:
+        ps = [p for m in self.log.metrics.values() for p in m.values()]
+        return [v for p in ps for v in p.stale_gl], [v for p in ps for v in p.stale_lg]
+
+    def solve_ms(self) -> list[float]:
+        return solve_values(p for m in self.log.metrics.values() for p in m.values())
+
+
+class RunView(MetricsView):
     """Arrays the figures need, derived from a RunLog: positions over time, metrics by iteration."""
 
     def __init__(self, log: RunLog) -> None:
@@ -82,12 +93,6 @@ class RunView:
                         rs.append(r)
         return out
 
-    def staleness(self) -> tuple[list[int], list[int]]:
-        ps = [p for m in self.log.metrics.values() for p in m.values()]
-        return [v for p in ps for v in p.stale_gl], [v for p in ps for v in p.stale_lg]
-
-    def solve_ms(self) -> list[float]:
-        return solve_values(p for m in self.log.metrics.values() for p in m.values())
 
 
 def _agent_colors(n: int):

@@ -12,7 +12,6 @@ import os
 import signal
 import threading
 
-import msgpack
 import zenoh
 
 from swarm.cli import main as cli_main

@@ -20,7 +20,7 @@ import zenoh
 
 from bridge.delay import DelayConfig
 from sim.scenarios.mpc import make_scenario
-from swarm.envelope import SUPERVISOR, Stamper, cmd_key, control_key, decode, encode, metrics_key, sim_state_key
+from swarm.envelope import SUPERVISOR, Stamper, cmd_key, control_key, decode, encode, sim_state_key
 from swarm.mpc import MPCConfig, run_mpc
 from swarm.procs import client_config, router_config
 from swarm.recorder import iter_recording

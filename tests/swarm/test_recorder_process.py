@@ -19,7 +19,7 @@ import zstandard
 
 from agent.messages import ConsensusMsg, CopyMsg
 from swarm.cli import main as cli_main
-from swarm.envelope import SUPERVISOR, PROXY, Stamper, control_key, decision_key, encode, in_key, metrics_key, out_key
+from swarm.envelope import SUPERVISOR, PROXY, Stamper, control_key, decision_key, in_key, metrics_key, out_key
 from swarm.procs import router_config
 from swarm.recorder import iter_recording
 from swarm.runconfig import plan_config_to_dict
