@@ -9,6 +9,9 @@ from __future__ import annotations
 import csv
 import multiprocessing as mp
 import os
+import signal
+import sys
+import threading
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Iterable
@@ -130,6 +133,9 @@ def run_trials(
         else:
             pool = mp.get_context("spawn").Pool(workers)
             it = pool.imap_unordered(fn, runs)
+        # `kill PID` (SIGTERM) or a closed terminal (SIGHUP) ends the sweep like Ctrl-C: through
+        # the `finally` below, which stops the workers instead of leaving them orphaned
+        restore = _exit_on_signals((signal.SIGTERM, signal.SIGHUP))
         try:
             n = 0
             for row in it:
@@ -144,7 +150,21 @@ def run_trials(
             if pool is not None:
                 pool.terminate()
                 pool.join()
+            restore()
     return len(todo)
+
+
+def _exit_on_signals(signums) -> Callable[[], None]:
+    """Make each signal raise SystemExit(128 + signum) in the main thread; returns the undo."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    old = {s: signal.signal(s, lambda n, _f: sys.exit(128 + n)) for s in signums}
+
+    def restore() -> None:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+    return restore
 
 
 def read_rows(path: Path) -> list[dict]:

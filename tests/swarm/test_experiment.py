@@ -133,6 +133,63 @@ def test_an_interrupted_sweep_resumes_where_it_stopped(tmp_path):
     assert (out / "report.md").exists() and (out / "trend.png").exists()
 
 
+def _children(pid: int) -> set[int]:
+    """Every descendant of `pid` (from /proc), so the test sees the pool's workers."""
+    kids: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            kids.setdefault(ppid, []).append(int(d.name))
+    out, todo = set(), [pid]
+    while todo:
+        for c in kids.get(todo.pop(), []):
+            out.add(c)
+            todo.append(c)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_sigterm_on_the_sweep_stops_its_workers_and_keeps_its_rows(tmp_path):
+    """`kill PID` of a parallel sweep: the parent exits, its pool's workers with it (no orphan keeps
+    computing), and every row written so far stays; the next run resumes from them."""
+    cfg = tmp_path / "two.toml"
+    cfg.write_text('name="two"\nkind="trajopt"\nmethods=["da"]\ndelay_prob=[0.5]\nmax_delay=[2]\ntrials=40\nagents=4\niterations=8\n')
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "swarm.cli", "experiment", "--config", str(cfg), "--workers", "2", "--out", str(out)]
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    # a new session: the SIGTERM goes to the parent only, as `kill PID` would send it
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, start_new_session=True)
+    csv_path = out / "trials.csv"
+    workers: set[int] = set()
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and not (csv_path.exists() and len(_rows(csv_path)) >= 2):
+            time.sleep(0.05)
+        workers = _children(proc.pid)
+        assert len(workers) >= 2, "the pool must be running when the signal comes"
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 128 + signal.SIGTERM
+        deadline = time.time() + 10
+        while time.time() < deadline and any(_alive(w) for w in workers):
+            time.sleep(0.05)
+        assert not [w for w in workers if _alive(w)], "workers outlived the sweep"
+    finally:
+        for pid in [proc.pid] * (proc.poll() is None) + [w for w in workers if _alive(w)]:
+            os.kill(pid, signal.SIGKILL)
+    rows = _rows(csv_path)
+    assert 2 <= len(rows) < 40 and len({r["key"] for r in rows}) == len(rows)
+
+
 def test_zenoh_transport_reproduces_the_in_process_trials(tmp_path):
     """`--transport zenoh`: each trial a real `swarm up` tree (processes, proxy, recorder); with every
     deadline met the delayed multi-process results are the engine's, trial by trial."""
