@@ -23,7 +23,7 @@ from agent.admm import ADMMAgent, FCAgent, make_agent
 from agent.messages import Message
 from swarm.envelope import FUTURE_SLACK, MAX_AGE, SUPERVISOR, RejectCounter, Shapes, Stamper, cmd_key, control_key, decode, metrics_key, out_key, outside_window, roster_key, sim_state_key, to_message
 from swarm.errors import ConfigError, MessageError
-from swarm.procs import InboxLoop, ShutdownFlag, Stopped, client_config, node_main, node_parser, run_lifecycle
+from swarm.procs import InboxLoop, ShutdownFlag, Stopped, client_config, node_main, node_parser, run_lifecycle, undeclare_all
 from swarm.runconfig import Phases, is_mpc_setup, mpc_setup_from_dict, plan_config_from_dict
 from swarm.secure import agent_join
 
@@ -97,14 +97,9 @@ class AgentNode(InboxLoop):
         self._token = self.session.liveliness().declare_token(roster_key(self.run, self.id))
 
     def close(self) -> None:
-        if self._token is not None:
-            self._token.undeclare()
-            self._token = None
-        for s in self._subs:
-            s.undeclare()
+        undeclare_all([self._token], self._subs, self._pubs.values())
+        self._token = None
         self._subs.clear()
-        for p in self._pubs.values():
-            p.undeclare()
         self._pubs.clear()
 
     def _on_in(self, sample: zenoh.Sample) -> None:

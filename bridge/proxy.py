@@ -22,7 +22,7 @@ import zenoh
 from bridge.delay import DelayConfig, DelayModel
 from swarm.envelope import PROXY, SUPERVISOR, RejectCounter, Stamper, control_key, decision_key, decode, in_key, metrics_key, roster_key
 from swarm.errors import ConfigError, MessageError
-from swarm.procs import ShutdownFlag, client_config, node_main, node_parser, parent_alive
+from swarm.procs import ShutdownFlag, client_config, node_main, node_parser, parent_alive, undeclare_all
 
 __all__ = ["ProxyStats", "Proxy", "run_proxy", "main"]
 
@@ -130,11 +130,7 @@ class Proxy:
 
     def close(self) -> None:
         self.stats.held_at_stop = len(self._heap)
-        for s in (self._sub, self._csub):
-            if s is not None:
-                s.undeclare()
-        for p in self._pubs.values():
-            p.undeclare()
+        undeclare_all((self._sub, self._csub), self._pubs.values())
         self._pubs.clear()
 
 

@@ -23,7 +23,7 @@ import zenoh
 
 from swarm.envelope import MAX_AGE, SIM, SUPERVISOR, RejectCounter, Shapes, Stamper, control_key, decode, metrics_key, outside_window, roster_key, sim_state_key
 from swarm.errors import MessageError
-from swarm.procs import InboxLoop, ShutdownFlag, client_config, node_main, node_parser, run_lifecycle
+from swarm.procs import InboxLoop, ShutdownFlag, client_config, node_main, node_parser, run_lifecycle, undeclare_all
 from swarm.runconfig import SimOptions, mpc_setup_from_dict
 
 __all__ = ["SimStepper", "SimNode", "run_sim", "main", "frame", "FUTURE_SLACK", "MAX_AGE"]
@@ -234,11 +234,8 @@ class SimNode(InboxLoop):
         self._token = s.liveliness().declare_token(roster_key(self.run, SIM))
 
     def close(self) -> None:
-        if self._token is not None:
-            self._token.undeclare()
-            self._token = None
-        for x in self._subs:
-            x.undeclare()
+        undeclare_all([self._token], self._subs)
+        self._token = None
         self._subs.clear()
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:

@@ -29,7 +29,7 @@ from swarm.errors import ConfigError, MessageError
 
 __all__ = [
     "router_config", "client_config", "ShutdownFlag", "check_endpoint", "check_run_id", "parent_alive", "Stopped", "InboxLoop", "POLL_S",
-    "node_parser", "node_main", "LifecycleNode", "run_lifecycle", "free_loopback_port",
+    "node_parser", "node_main", "LifecycleNode", "run_lifecycle", "free_loopback_port", "undeclare_all",
 ]
 
 _ENDPOINT = re.compile(r"^(?:tcp|tls)/([A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(\d{1,5})$")
@@ -100,6 +100,14 @@ class ShutdownFlag:
 
     def wait(self, timeout: float) -> bool:
         return self.event.wait(timeout)
+
+
+def undeclare_all(*groups) -> None:
+    """Undeclare every zenoh entity (subscriber, publisher, token) in the groups; None is skipped."""
+    for g in groups:
+        for e in g:
+            if e is not None:
+                e.undeclare()
 
 
 def free_loopback_port() -> int:
