@@ -152,13 +152,14 @@ def up(
 
 def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
             admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False) -> None:
+    from sim.scenarios.mpc import default_agents
     from bridge.delay import DelayConfig
     from swarm.mpc import BACKENDS, MPCConfig
     from swarm.procs import check_endpoint, check_run_id
     from swarm.runconfig import SimOptions
     from swarm.up import UpConfig, run_up
 
-    agents = (10 if scenario == "drones" else 8) if agents is None else agents
+    agents = default_agents(scenario) if agents is None else agents
     period_ms = DEFAULT_MPC_PERIOD_MS if period_ms is None else period_ms
     _check("--iterations", iterations is None, iterations, "only with --scenario trajopt (MPC: --admm-iters per step)")
     _check("--horizon", horizon is None, horizon, "only with --scenario trajopt (the MPC horizon is the scenario's)")

@@ -16,7 +16,7 @@ from agent.local_qp import StageCost
 from agent.models import Drone3D, DubinsCar, DynamicsModel
 from swarm.errors import ConfigError
 
-__all__ = ["Box", "MPCScenario", "TaskLogic", "GoalReaching", "WarehouseTasks", "make_scenario", "SCENARIOS"]
+__all__ = ["Box", "MPCScenario", "TaskLogic", "GoalReaching", "WarehouseTasks", "make_scenario", "default_agents", "SCENARIOS"]
 
 SCENARIOS = ("circle", "warehouse", "drones")
 # collision margin over r_min planned by every method in every MPC scenario, chosen once by
@@ -234,13 +234,23 @@ def drones(n: int = 10, seed: int = 0) -> MPCScenario:
     )
 
 
+DEFAULT_AGENTS = {"circle": 8, "warehouse": 8, "drones": 10}  # the paper's team sizes
+
+
+def default_agents(name: str) -> int:
+    """The scenario's robot count when none is given."""
+    if name not in DEFAULT_AGENTS:
+        raise ConfigError("scenario", name, f"one of {', '.join(SCENARIOS)}")
+    return DEFAULT_AGENTS[name]
+
+
 def make_scenario(name: str, n: int | None = None, seed: int = 0) -> MPCScenario:
     if name == "circle":
-        return circle(n or 8, seed)
+        return circle(n or default_agents(name), seed)
     if name == "warehouse":
-        return warehouse(n or 8, seed)
+        return warehouse(n or default_agents(name), seed)
     if name == "drones":
-        return drones(n or 10, seed)
+        return drones(n or default_agents(name), seed)
     if name == "double_integrator":
         raise ConfigError("scenario", name, "trajectory optimisation: use `swarm plan`")
     raise ConfigError("scenario", name, f"one of {', '.join(SCENARIOS)}")

@@ -8,7 +8,7 @@ summary with `keep_recordings=False`), so a result can be opened and checked aft
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from swarm.errors import ConfigError
@@ -51,6 +51,10 @@ def up_trial_summary(key: str, opts: ZenohOptions, plan=None, mpc=None) -> dict:
     run = _run_id(key)
     out = opts.root / "runs" / run
     period_ms = opts.period_ms or (DEFAULT_PERIOD_MS if mpc is None else DEFAULT_MPC_PERIOD_MS)
+    if mpc is not None and mpc.n_agents is None:  # the trial's scenario default, as run_mpc takes it
+        from sim.scenarios.mpc import default_agents
+
+        mpc = replace(mpc, n_agents=default_agents(mpc.scenario))
     agents = plan.scenario.n_agents if mpc is None else mpc.n_agents
     cfg = UpConfig(plan=plan, mpc=mpc, run=run, out=out, agents=agents, listen=f"tcp/127.0.0.1:{free_loopback_port()}",
                    period_s=period_ms / 1e3, wait_timeout_s=opts.wait_timeout_s, progress=False)

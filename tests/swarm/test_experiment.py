@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bridge.delay import DelayConfig
 from swarm.cli import main
 from swarm.errors import ConfigError
 from swarm.experiments.report import tables
@@ -188,6 +189,29 @@ def test_sigterm_on_the_sweep_stops_its_workers_and_keeps_its_rows(tmp_path):
             os.kill(pid, signal.SIGKILL)
     rows = _rows(csv_path)
     assert 2 <= len(rows) < 40 and len({r["key"] for r in rows}) == len(rows)
+
+
+@pytest.mark.parametrize("scenario,n", [("circle", 8), ("warehouse", 8), ("drones", 10)])
+def test_an_mpc_trial_over_zenoh_runs_the_scenarios_team(tmp_path, monkeypatch, scenario, n):
+    """An MPC experiment trial leaves the team size to its scenario (n_agents None, as run_mpc
+    takes it); the `swarm up` tree it becomes must spawn that many agents, not fail on None."""
+    import swarm.up
+    from swarm.experiments.mpc_trials import MPCTrial, run_mpc_trial
+    from swarm.experiments.zenoh_trials import ZenohOptions
+
+    seen = {}
+
+    def fake_run_up(cfg):
+        seen["cfg"] = cfg
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(swarm.up, "run_up", fake_run_up)
+    t = MPCTrial(scenario, "da", DelayConfig(0.6, 2, 0.0, 1), zenoh=ZenohOptions(root=tmp_path))
+    with pytest.raises(RuntimeError, match="stop here"):
+        run_mpc_trial(t)
+    cfg = seen["cfg"]
+    assert cfg.agents == n and cfg.mpc.n_agents == n and cfg.n_expected == n
+    assert cfg.mpc.scenario == scenario and cfg.mpc.delay.delay_prob == 0.6 and cfg.mpc.delay.seed == 1
 
 
 def test_zenoh_transport_reproduces_the_in_process_trials(tmp_path):
