@@ -164,11 +164,14 @@ class _Base:
         return s
 
     # ---- shared by the receding-horizon rebase of every agent kind -----------------------
-    def carried(self, neighbours: list[int], pinned: frozenset[int] = frozenset()) -> list[bool]:
+    def carried(self, neighbours: list[int], pinned: frozenset[int] = frozenset(), fresh_own: bool = False) -> list[bool]:
         """Per neighbour of the next step: is its data carried over (shifted) by `rebase`? Only the
-        others (new, pinned now or pinned before) start from the guess, so only they need one."""
+        others (new, pinned now or pinned before) start from the guess, so only they need one;
+        with `fresh_own` (a new task) the agent's own plan starts from its guess too."""
         pinned = frozenset(pinned) & frozenset(neighbours[1:])
-        return [j in self.index and j not in pinned and j not in self.pinned for j in neighbours]
+        keep = [j in self.index and j not in pinned and j not in self.pinned for j in neighbours]
+        keep[0] = keep[0] and not fresh_own
+        return keep
 
     def _check_step_neighbours(self, neighbours: list[int]) -> int:
         """A new step keeps the neighbourhood size and the agent first; returns that size."""
@@ -255,6 +258,7 @@ class ADMMAgent(_Base):
         u_guess: np.ndarray,
         cost: StageCost | None = None,
         pinned: frozenset[int] = frozenset(),
+        fresh_own: bool = False,
     ) -> None:
         """Start a new MPC step at global iteration t0 from observed states x0 (m, nx).
 
@@ -263,7 +267,8 @@ class ADMMAgent(_Base):
         counting across steps. New neighbours start from the guess with stamp t0 - 1.
         `pinned` neighbours (their agent is gone) are the guess, held fixed: inputs boxed to
         it, consensus value equal to it and always fresh, no copies to them; a pinned
-        neighbour that comes back starts afresh, like a new one.
+        neighbour that comes back starts afresh, like a new one. `fresh_own` (the agent was given
+        a new goal): its own copy and consensus value restart from the guess too.
         """
         m = self._check_step_neighbours(neighbours)
         pinned = frozenset(pinned) & frozenset(neighbours[1:])
@@ -271,7 +276,7 @@ class ADMMAgent(_Base):
         if self.id not in holders:
             raise ConfigError("holders", holders, f"a list containing {self.id}")
         old = {j: c for c, j in enumerate(self.nbrs)}
-        keep = self.carried(neighbours, pinned)
+        keep = self.carried(neighbours, pinned, fresh_own)
         X, U = np.array(x_guess, float), np.array(u_guess, float)
         Y, L = np.zeros_like(X), np.zeros_like(U)
         Z, W = X.copy(), U.copy()
@@ -318,7 +323,7 @@ class ADMMAgent(_Base):
         self.holders, self.hindex = list(holders), {j: k for k, j in enumerate(holders)}
         self.cx, self.cu, self.cy, self.cl = cx, cu, cy, cl
         self.c_rho, self.c_mu, self.c_stamp = c_rho, c_mu, c_stamp
-        self.z_own, self.w_own = _shift(self.z_own), _shift(self.w_own)
+        self.z_own, self.w_own = (X[0].copy(), U[0].copy()) if fresh_own else (_shift(self.z_own), _shift(self.w_own))
         self.step_failed = False
         if self.cfg.warm_shift:
             self.qp.warm_start_primal(self.X, self.U)
@@ -446,13 +451,15 @@ class FCAgent(_Base):
         u_guess: np.ndarray,
         cost: StageCost | None = None,
         pinned: frozenset[int] = frozenset(),
+        fresh_own: bool = False,
     ) -> None:
         """New MPC step: own plan shifted, kept neighbours' predictions shifted, new ones guessed;
-        `pinned` neighbours (agent gone) keep the guess for the whole step, no plans exchanged."""
+        `pinned` neighbours (agent gone) keep the guess for the whole step, no plans exchanged;
+        `fresh_own` (a new goal): the own plan restarts from its guess."""
         m = self._check_step_neighbours(neighbours)
         pinned = frozenset(pinned) & frozenset(neighbours[1:])
         old = {j: c for c, j in enumerate(self.nbrs)}
-        keep = self.carried(neighbours, pinned)
+        keep = self.carried(neighbours, pinned, fresh_own)
         X, U = np.array(x_guess, float), np.array(u_guess, float)
         st = np.full(m, t0 - 1, dtype=int)
         for c, j in enumerate(neighbours):

@@ -243,6 +243,26 @@ class DubinsCar:
         U[:, 0] = acc
         return np.array(rows), U
 
+    def steer_guess(self, x0: np.ndarray, goal: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
+        """A reference towards a new goal: turn at up to omega_max onto the bearing of the goal,
+        speed up to v_max once within 0.3 rad of it (braking before), re-anchored like a plan.
+
+        Needed because the linearisation about a standing car (v = 0) has no position
+        sensitivity to the heading (d px'/d theta = -v sin theta = 0): a car at rest facing
+        away from its goal sees no first-order way to get there, and its QP keeps it standing.
+        """
+        dt = self.dt
+        x = np.array(x0, float)
+        u = np.zeros((K, 2))
+        for k in range(K):
+            e = float(np.arctan2(goal[1] - x[1], goal[0] - x[0]) - x[2])
+            e = float(np.arctan2(np.sin(e), np.cos(e)))
+            v_to = self.v_max if abs(e) < 0.3 else 0.0
+            u[k] = np.clip([(v_to - x[3]) / dt, e / dt], self.u_min, self.u_max)
+            x = self.step(x, u[k])
+            x[3] = min(max(x[3], self.v_min), self.v_max)
+        return self.reanchor(x0, np.tile(np.asarray(x0, float), (K + 1, 1)), u)
+
     @property
     def u_min(self) -> np.ndarray:
         return np.array([-self.a_max, -self.omega_max])

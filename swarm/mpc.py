@@ -142,11 +142,23 @@ def build_agent(i: int, sc: MPCScenario, admm: ADMMConfig, states: np.ndarray, n
     return make_agent(i, sc.model, sc.K, sc.cost(goal), nbrs[i], hold[i], states[nbrs[i]], gx, gu, admm, x_bounds=sc.x_bounds)
 
 
+def goal_guess(model, x0: np.ndarray, goal: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """The own plan's restart when the task logic hands out a new goal: the model's steering
+    guess where it has one (Dubins), else the zero-input rollout (linear models need none)."""
+    steer = getattr(model, "steer_guess", None)
+    return steer(x0, goal, K) if steer is not None else rollout_guess(model, x0, K)
+
+
 def rebase_agent(a, sc: MPCScenario, t: int, states: np.ndarray, nb: list[int], hold: list[int], goal: np.ndarray, pinned=frozenset()) -> None:
     """The start of an MPC step for one agent: observed states, this step's neighbourhood, goal;
-    `pinned` neighbours (agent gone) are held to their fallback rollout."""
-    gx, gu = _guesses(sc, states, nb, pinned, need=[not k for k in a.carried(nb, pinned)])
-    a.rebase(t, nb, hold, states[nb], gx, gu, sc.cost(goal), pinned=frozenset(pinned))
+    `pinned` neighbours (agent gone) are held to their fallback rollout. A new goal (warehouse
+    task) restarts the agent's own plan from `goal_guess` instead of the shifted old plan, which
+    ends at rest at the old goal."""
+    fresh = a.cost is not None and not np.array_equal(a.cost.goal, goal)
+    gx, gu = _guesses(sc, states, nb, pinned, need=[not k for k in a.carried(nb, pinned, fresh)])
+    if fresh:
+        gx[0], gu[0] = goal_guess(sc.model, states[nb[0]], goal, sc.K)
+    a.rebase(t, nb, hold, states[nb], gx, gu, sc.cost(goal), pinned=frozenset(pinned), fresh_own=fresh)
 
 
 def separation(states: np.ndarray, pos, r_min: float) -> tuple[float, set[tuple[int, int]]]:

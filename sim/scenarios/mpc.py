@@ -59,7 +59,7 @@ class MPCScenario:
         return len(self.x0)
 
     def cost(self, goal: np.ndarray) -> StageCost:
-        return StageCost(goal=np.asarray(goal, float), q=self.q, r=self.r, qf=self.qf)
+        return StageCost(goal=np.array(goal, float), q=self.q, r=self.r, qf=self.qf)
 
     def task_logic(self) -> "TaskLogic":
         if self.name == "warehouse":

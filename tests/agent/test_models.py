@@ -104,3 +104,19 @@ def test_linearize_of_a_batch_is_the_linearization_of_each_copy(model):
     for i in range(m):
         Ai, Bi, ci = model.linearize(X[i], U[i])
         assert np.array_equal(A[i], Ai) and np.array_equal(B[i], Bi) and np.array_equal(c[i], ci)
+
+
+def test_dubins_steering_guess_turns_onto_the_goal_and_obeys_the_model():
+    m = DubinsCar(0.075)
+    x0 = np.array([3.5, 0.4, 0.0, 0.0])  # at rest, facing +x
+    goal = np.array([-3.5, 1.2, 0.0, 0.0])  # behind it
+    x, u = m.steer_guess(x0, goal, 40)
+    assert x.shape == (41, 4) and u.shape == (40, 2)
+    assert np.array_equal(x[0], x0)
+    assert np.all(u >= m.u_min - 1e-12) and np.all(u <= m.u_max + 1e-12)
+    assert np.all(x[:, 3] >= m.v_min - 1e-12) and np.all(x[:, 3] <= m.v_max + 1e-12)
+    for k in range(40):  # a rollout of the model itself
+        assert np.allclose(x[k + 1], m.step(x[k], u[k]), atol=1e-12)
+    bearing = np.arctan2(goal[1] - x0[1], goal[0] - x0[0])
+    assert abs(np.arctan2(np.sin(x[-1, 2] - bearing), np.cos(x[-1, 2] - bearing))) < 0.3
+    assert np.linalg.norm(x[-1, :2] - goal[:2]) < np.linalg.norm(x0[:2] - goal[:2]) - 1.0

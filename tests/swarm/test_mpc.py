@@ -163,3 +163,47 @@ def test_rebase_reads_guesses_only_of_neighbours_not_carried(method):
         assert np.all(np.isfinite(a.X)) and np.all(np.isfinite(a.U))
         a.local_update(10 * t)
         b.local_update(10 * t)
+
+
+def test_warehouse_robots_leave_the_belt_for_their_next_task():
+    # On arrival a robot stands at the belt, facing it, and is given a slot on the other belt.
+    # Its shifted plan ends at rest, and about a standing car the linearised model has no
+    # position sensitivity to heading: carried over, that plan kept every robot parked after
+    # its first delivery (1 each before the fix). The new goal restarts the own plan from
+    # the steering guess, and each robot makes its second delivery.
+    cfg = mpc.MPCConfig(scenario="warehouse", n_agents=2, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=15.0)
+    r = mpc.run_mpc(cfg)
+    s = r.summary
+    assert s["deliveries_per_robot"] == [2, 2] and s["deadlocks"] == 0 and s["collisions"] == 0
+    assert s["success"] and s["makespan_s"] < 15.0
+    # independently of the task logic's counters: each robot was at both belts, within tolerance
+    sc, x, g = r.scenario, r.x, r.goals
+    for i in range(2):
+        hits = np.linalg.norm(x[i, 1 : len(g) + 1, :2] - g[:, i, :2], axis=1) <= sc.goal_tol
+        assert hits.any()
+        xs = x[i, :, 0]
+        assert xs.min() < sc.geometry["belt_x"][0] + 0.3 and xs.max() > sc.geometry["belt_x"][1] - 0.3
+
+
+def test_rebase_with_a_new_goal_restarts_the_own_plan_from_the_steering_guess():
+    sc = make_scenario("warehouse", 4, 0)
+    admm = mpc.MPCConfig(method="da", backend="kinematic").admm(sc)
+    states = sc.x0.copy()
+    nbrs = mpc.neighbourhoods(states, sc.model.pos_idx, 3)
+    hold = mpc.holders_of(nbrs)
+    a = mpc.build_agent(0, sc, admm, states, nbrs, hold, sc.goals[0])
+    mpc.rebase_agent(a, sc, 0, states, nbrs[0], hold[0], sc.goals[0])
+    a.local_update(0)
+    kept = a.X[1:].copy()
+    new_goal = sc.goals[0].copy()
+    new_goal[0] = -new_goal[0]  # the other belt
+    assert not a.carried(nbrs[0], frozenset(), True)[0] and a.carried(nbrs[0], frozenset(), False)[0]
+    mpc.rebase_agent(a, sc, 10, states, nbrs[0], hold[0], new_goal)
+    gx, gu = mpc.goal_guess(sc.model, states[0], new_goal, sc.K)
+    assert np.array_equal(a.X[0], gx) and np.array_equal(a.U[0], gu) and np.array_equal(a.Z[0], gx)
+    assert np.all(a.Y[0] == 0) and np.array_equal(a.z_own, gx)
+    assert np.array_equal(a.cost.goal, new_goal)
+    assert not np.array_equal(a.X[1:], kept)  # the neighbours' copies moved on (shifted), not re-guessed
+    # the same goal again: nothing restarts
+    mpc.rebase_agent(a, sc, 20, states, nbrs[0], hold[0], new_goal)
+    assert not np.array_equal(a.X[0], gx)
