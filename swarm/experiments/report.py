@@ -19,6 +19,21 @@ METRICS = {
 }
 
 
+# tables only (no box plot), for the scenario whose task logic counts them
+SCENARIO_TABLES = {
+    "warehouse": [("deliveries", "deliveries (all robots, until done or the time limit)", ""), ("deadlocks", "robots deadlocked (no progress for 10 s)", "")],
+}
+
+
+def failure_mode(row: dict) -> str:
+    """How an MPC trial failed: a collision, else a deadlocked robot, else the time limit."""
+    if row.get("collisions") not in (None, "") and float(row["collisions"]) > 0:
+        return "collision"
+    if row.get("deadlocks") not in (None, "") and float(row["deadlocks"]) > 0:
+        return "deadlock"
+    return "time limit"
+
+
 def label_of(row: dict, spec: ExperimentSpec) -> str:
     m = row["method"]
     if spec.kind == "trajopt" and len(spec.global_update) > 1 and m not in ("fc", "central"):
@@ -99,13 +114,21 @@ def tables(rows: list[dict], spec: ExperimentSpec) -> str:
                     txt += stars(mannwhitney_p(v, ref))
                 cells.append(txt)
             out.append(f"| {lab.upper()} | " + " | ".join(cells) + " |")
-        for col, name, unit in METRICS[spec.kind][1:]:
+        for col, name, unit in METRICS[spec.kind][1:] + SCENARIO_TABLES.get(spec.scenario or "", []):
             out += [f"\n**{name}** (median over all trials{', ' + unit if unit else ''})\n", head, "|---" * (len(spec.delay_prob) + 1) + "|"]
             for lab in _labels(spec):
                 cells = []
                 for p in spec.delay_prob:
                     v = _vals(g.get((d, p, lab), []), col, False)
                     cells.append(f"{np.median(v):.3g}" if v else "—")
+                out.append(f"| {lab.upper()} | " + " | ".join(cells) + " |")
+        if spec.kind == "mpc":
+            out += ["\n**failures by mode** (collision / deadlock / time limit)\n", head, "|---" * (len(spec.delay_prob) + 1) + "|"]
+            for lab in _labels(spec):
+                cells = []
+                for p in spec.delay_prob:
+                    modes = [failure_mode(r) for r in g.get((d, p, lab), []) if not r["success"]]
+                    cells.append(" / ".join(str(modes.count(m)) for m in ("collision", "deadlock", "time limit")))
                 out.append(f"| {lab.upper()} | " + " | ".join(cells) + " |")
     return "\n".join(out)
 

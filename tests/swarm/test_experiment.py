@@ -290,3 +290,21 @@ def test_run_trials_runs_each_computation_once_and_writes_every_row(tmp_path):
         assert (r["method"], int(r["max_delay"]), float(r["delay_prob"])) == (t.admm.method, t.delay.max_delay, t.delay.delay_prob)
         rep = by_key[next(u.key for u in trials if u.computation_key == t.computation_key)]
         assert r["cost"] == rep["cost"]
+
+
+def test_warehouse_report_counts_deliveries_deadlocks_and_failure_modes():
+    spec = ExperimentSpec("w", "mpc", ("da", "fc"), (0.3,), (2,), trials=4, scenario="warehouse")
+    base = dict(max_delay=2, delay_prob=0.3, makespan_s=np.nan, mean_primal=1.0, mean_dual=0.1, fallbacks=0)
+    rows = [
+        {**base, "method": "da", "seed": 0, "success": 1, "collisions": 0, "deadlocks": 0, "deliveries": 16, "makespan_s": 13.0},
+        {**base, "method": "da", "seed": 1, "success": 0, "collisions": 1, "deadlocks": 2, "deliveries": 3},  # collision wins
+        {**base, "method": "da", "seed": 2, "success": 0, "collisions": 0, "deadlocks": 3, "deliveries": 40},
+        {**base, "method": "da", "seed": 3, "success": 0, "collisions": 0, "deadlocks": 0, "deliveries": 12},
+    ] + [{**base, "method": "fc", "seed": s, "success": 0, "collisions": 0, "deadlocks": 8, "deliveries": 7 + s} for s in range(4)]
+    md = tables(rows, spec)
+    assert "| DA | 1 / 1 / 1 |" in md and "| FC | 0 / 4 / 0 |" in md
+    dl = md.split("**deliveries")[1].split("**")[1]
+    assert "| DA | 14 |" in dl and "| FC | 8.5 |" in dl  # medians of 16, 3, 40, 12 and of 7..10
+    assert "**robots deadlocked" in md
+    circle = tables(rows, ExperimentSpec("c", "mpc", ("da", "fc"), (0.3,), (2,), trials=4))
+    assert "**deliveries" not in circle and "failures by mode" in circle
