@@ -152,8 +152,8 @@ def up(
 
 def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
             admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False) -> None:
-    from sim.scenarios.mpc import default_agents
     from bridge.delay import DelayConfig
+    from sim.scenarios.mpc import default_agents
     from swarm.mpc import BACKENDS, MPCConfig
     from swarm.procs import check_endpoint, check_run_id
     from swarm.runconfig import SimOptions

@@ -245,13 +245,8 @@ def default_agents(name: str) -> int:
 
 
 def make_scenario(name: str, n: int | None = None, seed: int = 0) -> MPCScenario:
-    if name == "circle":
-        return circle(n or default_agents(name), seed)
-    if name == "warehouse":
-        return warehouse(n or default_agents(name), seed)
-    if name == "drones":
-        return drones(n or default_agents(name), seed)
     if name == "double_integrator":
         raise ConfigError("scenario", name, "trajectory optimisation: use `swarm plan`")
-    raise ConfigError("scenario", name, f"one of {', '.join(SCENARIOS)}")
+    default = default_agents(name)  # refuses an unknown name
+    return {"circle": circle, "warehouse": warehouse, "drones": drones}[name](n or default, seed)
 

@@ -100,7 +100,6 @@ class MpcView(MetricsView):
                 pa[i, col[t]], da[i, col[t]] = p.primal, p.dual
         return np.array(T), np.sqrt(np.nansum(pa**2, axis=0)), np.sqrt(np.nansum(da**2, axis=0)), pa, da
 
-
     def solve_ms_per_step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Steps with solves, and the median and max solve time of each step (all agents, all its iterations)."""
         by: dict[int, list[float]] = {}

@@ -94,7 +94,6 @@ class RunView(MetricsView):
         return out
 
 
-
 def _agent_colors(n: int):
     import matplotlib
 

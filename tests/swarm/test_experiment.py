@@ -107,19 +107,30 @@ def _rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def test_an_interrupted_sweep_resumes_where_it_stopped(tmp_path):
-    cfg = tmp_path / "small.toml"
-    cfg.write_text('name="small"\nkind="trajopt"\nmethods=["da","fp"]\ndelay_prob=[0.0,0.5]\nmax_delay=[1]\ntrials=4\nagents=4\niterations=8\n')
+def _start_sweep(tmp_path: Path, toml: str, workers: int):
+    """`swarm experiment --config` on `toml` as a subprocess in a new session (a signal sent to it
+    reaches the parent only, as `kill PID` would); returns (the process, its command, env, trials.csv)."""
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(toml)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "swarm.cli", "experiment", "--config", str(cfg), "--workers", "1", "--out", str(out)]
+    cmd = [sys.executable, "-m", "swarm.cli", "experiment", "--config", str(cfg), "--workers", str(workers), "--out", str(out)]
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True)
-    csv_path = out / "trials.csv"
-    deadline = time.time() + 120
-    while time.time() < deadline:
-        if csv_path.exists() and len(_rows(csv_path)) >= 3:
-            break
+    return proc, cmd, env, out / "trials.csv"
+
+
+def _wait_for_rows(csv_path: Path, n: int, timeout: float = 120.0) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline and not (csv_path.exists() and len(_rows(csv_path)) >= n):
         time.sleep(0.05)
+
+
+def test_an_interrupted_sweep_resumes_where_it_stopped(tmp_path):
+    proc, cmd, env, csv_path = _start_sweep(
+        tmp_path, 'name="small"\nkind="trajopt"\nmethods=["da","fp"]\ndelay_prob=[0.0,0.5]\nmax_delay=[1]\ntrials=4\nagents=4\niterations=8\n', workers=1
+    )
+    out = csv_path.parent
+    _wait_for_rows(csv_path, 3)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     first = _rows(csv_path)
@@ -162,20 +173,13 @@ def _alive(pid: int) -> bool:
 
 def test_sigterm_on_the_sweep_stops_its_workers_and_keeps_its_rows(tmp_path):
     """`kill PID` of a parallel sweep: the parent exits, its pool's workers with it (no orphan keeps
-    computing), and every row written so far stays; the next run resumes from them."""
-    cfg = tmp_path / "two.toml"
-    cfg.write_text('name="two"\nkind="trajopt"\nmethods=["da"]\ndelay_prob=[0.5]\nmax_delay=[2]\ntrials=40\nagents=4\niterations=8\n')
-    out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "swarm.cli", "experiment", "--config", str(cfg), "--workers", "2", "--out", str(out)]
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-    # a new session: the SIGTERM goes to the parent only, as `kill PID` would send it
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, start_new_session=True)
-    csv_path = out / "trials.csv"
+    computing), and every row written so far stays (complete, no duplicates)."""
+    proc, _, _, csv_path = _start_sweep(
+        tmp_path, 'name="two"\nkind="trajopt"\nmethods=["da"]\ndelay_prob=[0.5]\nmax_delay=[2]\ntrials=40\nagents=4\niterations=8\n', workers=2
+    )
     workers: set[int] = set()
     try:
-        deadline = time.time() + 120
-        while time.time() < deadline and not (csv_path.exists() and len(_rows(csv_path)) >= 2):
-            time.sleep(0.05)
+        _wait_for_rows(csv_path, 2)
         workers = _children(proc.pid)
         assert len(workers) >= 2, "the pool must be running when the signal comes"
         proc.send_signal(signal.SIGTERM)
@@ -184,8 +188,9 @@ def test_sigterm_on_the_sweep_stops_its_workers_and_keeps_its_rows(tmp_path):
         while time.time() < deadline and any(_alive(w) for w in workers):
             time.sleep(0.05)
         assert not [w for w in workers if _alive(w)], "workers outlived the sweep"
-    finally:
-        for pid in [proc.pid] * (proc.poll() is None) + [w for w in workers if _alive(w)]:
+    finally:  # whatever failed above, leave no process behind
+        leftover = [w for w in workers if _alive(w)] + ([proc.pid] if proc.poll() is None else [])
+        for pid in leftover:
             os.kill(pid, signal.SIGKILL)
     rows = _rows(csv_path)
     assert 2 <= len(rows) < 40 and len({r["key"] for r in rows}) == len(rows)
