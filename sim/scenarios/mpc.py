@@ -23,6 +23,11 @@ SCENARIOS = ("circle", "warehouse", "drones")
 # scripts/sweep_mpc_margin.py (docs/sweeps/mpc_margin.md: 0.1 -> 4/8, 0.2 -> 6/8, 0.3 -> 6/8
 # successes at P_delay 0.6 over DA/FP/RB/FC; ties to the smaller margin)
 MARGIN = 0.2
+# the drones' speed limit per axis (m/s), chosen once for every method by
+# scripts/sweep_drone_speed.py (docs/sweeps/drone_speed.md): the zero-delay swap then takes
+# about the paper's synchronous-ADMM time (6.68 s). At 3 m/s a drone's head-on partner
+# enters its 3 nearest only about 0.2 s before contact and every method collides at P = 0.
+DRONE_V_MAX = 1.0
 
 
 @dataclass(frozen=True)
@@ -213,7 +218,7 @@ def warehouse(n: int = 8, seed: int = 0) -> MPCScenario:
 
 def drones(n: int = 10, seed: int = 0) -> MPCScenario:
     """N linear drones on a tilted ring swap through the shared volume at its centre."""
-    model = Drone3D(0.075)
+    model = Drone3D(0.075, v_max=DRONE_V_MAX)
     r_min = 0.5
     R = max(3.0, 3.0 * n * r_min / (2 * np.pi))
     rng = np.random.default_rng([seed, 9])
@@ -230,7 +235,7 @@ def drones(n: int = 10, seed: int = 0) -> MPCScenario:
     hi = np.array([np.inf, np.inf, 4.0] + [model.v_max] * 3 + [model.a_max] * 3)
     return MPCScenario(
         "drones", model, x0, goals, r_min, MARGIN, 19.9, 0.2, q, r, qf, x_bounds=(lo, hi), seed=seed,
-        geometry={"radius": R, "starts": p.tolist(), "goals": g.tolist()},
+        geometry={"radius": R, "v_max": model.v_max, "starts": p.tolist(), "goals": g.tolist()},
     )
 
 

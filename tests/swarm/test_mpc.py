@@ -207,3 +207,24 @@ def test_rebase_with_a_new_goal_restarts_the_own_plan_from_the_steering_guess():
     # the same goal again: nothing restarts
     mpc.rebase_agent(a, sc, 20, states, nbrs[0], hold[0], new_goal)
     assert not np.array_equal(a.X[0], gx)
+
+
+def test_ten_drone_swap_at_zero_delay_is_collision_free_within_the_speed_limit():
+    # The drones' speed limit (docs/sweeps/drone_speed.md): at 3 m/s per axis a drone's
+    # head-on partner entered its 3 nearest only ~0.2 s before contact and the swap collided
+    # for every method at P = 0. FC is the cheap method here (one solve per step).
+    cfg = mpc.MPCConfig(scenario="drones", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic")
+    r = mpc.run_mpc(cfg)
+    s, sc, x = r.summary, r.scenario, r.x
+    assert s["success"] and s["collisions"] == 0
+    # independent checks from the executed trajectories
+    p = x[:, :, :3]
+    gaps = np.linalg.norm(p[:, None] - p[None], axis=-1)
+    gaps[np.arange(sc.n), np.arange(sc.n)] = np.inf
+    assert gaps.min() >= sc.r_min
+    assert np.linalg.norm(p[:, -1] - sc.goals[:, :3], axis=1).max() <= sc.goal_tol
+    # the per-axis speed box, met to the solver's tolerance (OSQP eps 1e-3 on the scaled
+    # problem: the executed peak is 1.01 m/s)
+    assert np.abs(x[:, :, 3:6]).max() <= 1.02 * sc.model.v_max
+    # each drone crosses the ring: 2 R apart in the plane, at most v_max sqrt(2) per second
+    assert s["makespan_s"] >= 2 * sc.geometry["radius"] / (sc.model.v_max * np.sqrt(2)) - 1e-9
