@@ -37,6 +37,17 @@ class MPCTrial:
         k = k if self.margin is None else f"{k}|margin={self.margin}"
         return k if self.zenoh is None else f"{k}|zenoh"
 
+    @property
+    def computation_key(self) -> str:
+        """As `Trial.computation_key`: with nothing delayed or dropped every message is fresh,
+        d_max is 0 and DA, LB and FP use rho_base everywhere; under the `full` global update
+        (the MPC default) their runs are bit-identical, so one run serves all three rows.
+        Over sockets every run has its own timing: never merged."""
+        if self.zenoh is not None or self.delay.delay_prob > 0 or self.delay.drop_prob > 0 or self.method not in ("da", "lb", "fp"):
+            return self.key
+        k = f"{self.scenario}|da|lb|fp|0|-|{self.delay.seed}|{self.backend}"
+        return k if self.margin is None else f"{k}|margin={self.margin}"
+
 
 def run_mpc_trial(t: MPCTrial) -> dict:
     mpc = MPCConfig(scenario=t.scenario, method=t.method, delay=t.delay, backend=t.backend, margin=t.margin)

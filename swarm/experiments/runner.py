@@ -140,7 +140,8 @@ def run_trials(
             n = 0
             for row in it:
                 for t in members[row["key"]]:
-                    r = row if t.key == row["key"] else {**row, "key": t.key, "method": t.admm.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay}
+                    method = t.admm.method if hasattr(t, "admm") else t.method  # a trajopt Trial or an MPCTrial
+                    r = row if t.key == row["key"] else {**row, "key": t.key, "method": method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay}
                     w.writerow(r)
                     f.flush()
                     n += 1

@@ -271,6 +271,45 @@ def test_trials_sharing_a_computation_key_give_identical_rows():
     assert run_trial(delayed)["final_primal"] != run_trial(zero)["final_primal"]
 
 
+def test_mpc_trials_at_zero_delay_share_one_run_for_da_lb_fp(tmp_path, monkeypatch):
+    """The MPC runner merges DA, LB and FP at P = 0: their runs must be bit-identical, and every
+    row is still written with its own key and method."""
+    import swarm.experiments.mpc_trials as mt
+    from swarm.experiments.runner import run_trials
+    from swarm.mpc import MPCConfig, run_mpc
+
+    spec = ExperimentSpec(name="m", kind="mpc", scenario="circle", methods=("da", "lb", "fp", "rb", "fc"), delay_prob=(0.0, 0.6), max_delay=(1, 2), trials=1)
+    trials = build_trials(spec)
+    groups: dict[str, list] = {}
+    for t in trials:
+        groups.setdefault(t.computation_key, []).append(t)
+    merged = [g for g in groups.values() if len(g) > 1]
+    # P=0: {da, lb, fp} x max_delay {1, 2} is one computation; rb, fc and every delayed trial alone
+    assert len(merged) == 1 and sorted((t.method, t.delay.max_delay) for t in merged[0]) == [(m, d) for m in ("da", "fp", "lb") for d in (1, 2)]
+    assert all(t.delay.delay_prob == 0 for t in merged[0])
+    # the claim itself, on a short 4-car run (independent of the runner): identical arrays
+    runs = [run_mpc(MPCConfig(scenario="circle", n_agents=4, method=m, delay=DelayConfig(0.0, d, 0.0, 3), backend="kinematic", time_limit=0.6)) for m, d in (("da", 2), ("lb", 1), ("fp", 2))]
+    for r in runs[1:]:
+        np.testing.assert_array_equal(r.x, runs[0].x)
+        np.testing.assert_array_equal(r.u, runs[0].u)
+        assert r.summary["primal_residual"] == runs[0].summary["primal_residual"]
+    delayed = [run_mpc(MPCConfig(scenario="circle", n_agents=4, method=m, delay=DelayConfig(0.6, 2, 0.0, 3), backend="kinematic", time_limit=0.6)) for m in ("da", "fp")]
+    assert not np.array_equal(delayed[0].u, delayed[1].u)  # with delays the methods differ
+    # the runner: one call per computation, a row for every trial with its own key and method
+    calls = []
+
+    def fake(t):
+        calls.append(t.key)
+        return {f: "" for f in mt.MPC_FIELDS} | {"key": t.key, "method": t.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay, "wall_s": len(calls)}
+
+    path = tmp_path / "trials.csv"
+    assert run_trials(trials, path, workers=1, fn=fake, fields=mt.MPC_FIELDS) == len(trials)
+    rows = _rows(path)
+    assert len(calls) == len(trials) - 5  # 6 zero-delay DA/LB/FP trials in one run
+    assert sorted((r["key"], r["method"], r["max_delay"]) for r in rows) == sorted((t.key, t.method, str(t.delay.max_delay)) for t in trials)
+    assert len({r["wall_s"] for r in rows if r["key"] in {t.key for t in merged[0]}}) == 1  # the one run's row
+
+
 def test_run_trials_runs_each_computation_once_and_writes_every_row(tmp_path):
     from swarm.experiments.runner import FIELDS, run_trials
 
