@@ -210,7 +210,7 @@ def trend_plot(rows: list[dict], spec: ExperimentSpec, out: Path) -> Path:
     mcol = _colors(spec.methods)
     markers = dict(zip(spec.methods, "osD^vPX*"))
     qual, qlabel, qunit = METRICS[spec.kind][0]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4.6))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4.6), sharex=True)  # (b) keeps the P axis when few conditions have successes
     styles = ["-", "--", ":", "-."]
     # lines that coincide (several methods at 100 %) are set a little apart along P
     step = 0.01 * (max(spec.delay_prob) - min(spec.delay_prob) or 1.0)
