@@ -25,8 +25,9 @@ SCENARIOS = ("circle", "warehouse", "drones")
 MARGIN = 0.2
 # the drones' speed limit per axis (m/s), chosen once for every method by
 # scripts/sweep_drone_speed.py (docs/sweeps/drone_speed.md): the zero-delay swap then takes
-# about the paper's synchronous-ADMM time (6.68 s). At 3 m/s a drone's head-on partner
-# enters its 3 nearest only about 0.2 s before contact and every method collides at P = 0.
+# about the paper's synchronous-ADMM time (6.68 s). At 3 m/s a drone's crossing partner
+# entered its 3 nearest only 2-3 control steps before contact: at zero delay DA collided on
+# half the seeds and FC on all of them.
 DRONE_V_MAX = 1.0
 
 

@@ -211,8 +211,8 @@ def test_rebase_with_a_new_goal_restarts_the_own_plan_from_the_steering_guess():
 
 def test_ten_drone_swap_at_zero_delay_is_collision_free_within_the_speed_limit():
     # The drones' speed limit (docs/sweeps/drone_speed.md): at 3 m/s per axis a drone's
-    # head-on partner entered its 3 nearest only ~0.2 s before contact and the swap collided
-    # for every method at P = 0. FC is the cheap method here (one solve per step).
+    # crossing partner entered its 3 nearest only 2-3 steps before contact, and the zero-delay
+    # swap collided for FC on every seed (this seed too). FC is the cheap method here.
     cfg = mpc.MPCConfig(scenario="drones", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic")
     r = mpc.run_mpc(cfg)
     s, sc, x = r.summary, r.scenario, r.x
