@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import csv
 import sys
-from multiprocessing import Pool
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,18 +26,30 @@ sys.path.insert(0, str(ROOT))
 
 import sim.scenarios.mpc as scenarios  # noqa: E402
 from bridge.delay import DelayConfig  # noqa: E402
+from swarm.experiments.runner import run_trials  # noqa: E402
 from swarm.mpc import MPCConfig, neighbourhoods, run_mpc  # noqa: E402
 
 SPEEDS = (3.0, 2.0, 1.5, 1.0)
 METHODS = ("da", "fc")
 SEEDS = (100, 101)
 PAPER_MAKESPAN = 6.68
-FIELDS = ["v_max", "method", "seed", "success", "makespan_s", "sim_time_s", "collisions", "min_separation", "fallbacks", "entered", "wall_s"]
+FIELDS = ["key", "v_max", "method", "seed", "success", "makespan_s", "sim_time_s", "collisions", "min_separation", "fallbacks", "entered", "wall_s"]
 
 
-def run(job: tuple[float, str, int]) -> dict:
-    v, method, seed = job
-    scenarios.DRONE_V_MAX = v
+@dataclass(frozen=True)
+class SpeedTrial:
+    v_max: float
+    method: str
+    seed: int
+
+    @property
+    def key(self) -> str:
+        return f"drones|{self.method}|v_max={self.v_max}|{self.seed}"
+
+
+def run(t: SpeedTrial) -> dict:
+    v, method, seed = t.v_max, t.method, t.seed
+    scenarios.DRONE_V_MAX = v  # this worker process's scenario (the sweep runs one trial at a time per worker)
     nbrs: list[list[list[int]]] = []
     r = run_mpc(MPCConfig(scenario="drones", method=method, delay=DelayConfig(0.0, 2, 0.0, seed), backend="kinematic"),
                 on_step=lambda s, states, task: nbrs.append(neighbourhoods(states, (0, 1, 2), 3)))
@@ -49,7 +61,7 @@ def run(job: tuple[float, str, int]) -> dict:
         k = steps[0] if steps else len(nbrs) - 1
         d = float(np.linalg.norm(x[i, k + 1] - x[j, k + 1]))
         entered.append(f"{i}-{j}: {len(nbrs) - k} steps before contact at {d:.2f} m")
-    return {"v_max": v, "method": method, "seed": seed, "success": int(s["success"]), "makespan_s": s["makespan_s"],
+    return {"key": t.key, "v_max": v, "method": method, "seed": seed, "success": int(s["success"]), "makespan_s": s["makespan_s"],
             "sim_time_s": round(s["sim_time_s"], 3), "collisions": s["collisions"], "min_separation": round(s["min_separation"], 3),
             "fallbacks": s["fallbacks"], "entered": "; ".join(entered), "wall_s": round(s["timings"]["wall_s"], 1)}
 
@@ -59,17 +71,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1)
     a = ap.parse_args()
     path = ROOT / "docs" / "sweeps" / "drone_speed.csv"
-    done = {(float(r["v_max"]), r["method"], int(r["seed"])) for r in csv.DictReader(path.open())} if path.exists() else set()
-    jobs = [(v, m, s) for v in SPEEDS for s in SEEDS for m in METHODS if (v, m, s) not in done]
-    new = not path.exists()
-    with path.open("a", newline="") as f, Pool(a.workers) as pool:
-        w = csv.DictWriter(f, fieldnames=FIELDS)
-        if new:
-            w.writeheader()
-        for row in pool.imap_unordered(run, jobs):
-            w.writerow(row)
-            f.flush()
-            print(row, flush=True)
+    trials = [SpeedTrial(v, m, s) for v in SPEEDS for s in SEEDS for m in METHODS]
+    run_trials(trials, path, workers=a.workers, fn=run, fields=FIELDS, progress=lambda n, total, r: print(f"{n}/{total} {r}", flush=True))
     rows = list(csv.DictReader(path.open()))
     lines = ["| v_max (m/s) | method | successes (2 seeds) | makespan of successes (s) | min separation (m) | colliding pairs entered the 3 nearest |", "|---|---|---|---|---|---|"]
     best = None

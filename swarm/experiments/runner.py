@@ -43,6 +43,10 @@ class Trial:
     zenoh: ZenohOptions | None = None  # None: the in-process engine; else a `swarm up` tree per trial
 
     @property
+    def method(self) -> str:
+        return self.admm.method  # as MPCTrial.method: the runner names a row's method by it
+
+    @property
     def key(self) -> str:
         k = f"{self.tag}|{self.admm.method}|{self.admm.global_update}|{self.delay.delay_prob}|{self.delay.max_delay}|{self.delay.seed}"
         return k if self.zenoh is None else f"{k}|zenoh"
@@ -109,7 +113,8 @@ def run_trials(
     trials: Iterable, path: Path, workers: int | None = None, progress: Callable[[int, int, dict], None] | None = None,
     fn: Callable[[object], dict] = run_trial, fields: list[str] = FIELDS,
 ) -> int:
-    """Run the trials (anything with a unique `.key`; `fn(trial)` gives its row) not yet in `path`."""
+    """Run the trials (anything with a unique `.key`; `fn(trial)` gives its row) not yet in `path`.
+    Trials with a `.computation_key` share runs; their rows take the trial's `.method` and `.delay`."""
     path.parent.mkdir(parents=True, exist_ok=True)
     done = _done_keys(path)
     todo = [t for t in trials if t.key not in done]
@@ -140,8 +145,7 @@ def run_trials(
             n = 0
             for row in it:
                 for t in members[row["key"]]:
-                    method = t.admm.method if hasattr(t, "admm") else t.method  # a trajopt Trial or an MPCTrial
-                    r = row if t.key == row["key"] else {**row, "key": t.key, "method": method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay}
+                    r = row if t.key == row["key"] else {**row, "key": t.key, "method": t.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay}
                     w.writerow(r)
                     f.flush()
                     n += 1
