@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import threading
+import time
 from collections import Counter, defaultdict
 
 import msgpack
@@ -27,6 +28,10 @@ from swarm.procs import client_config
 from swarm.recorder import iter_recording
 from swarm.runconfig import plan_config_from_dict
 from tests.deploy_util import Proc, start_up, wait_for
+
+
+FRAGMENTED = 64 * 1024  # larger than one Zenoh batch: sent in fragments
+BIG_GAP_S = 0.1
 
 
 class Attack:
@@ -53,7 +58,12 @@ class Attack:
         pubs: dict[str, zenoh.Publisher] = {}
         for key, data in self.msgs:
             p = pubs.get(key) or pubs.setdefault(key, session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK))
+            big = len(data) > FRAGMENTED
+            if big:  # apart from the burst, in which Zenoh has lost fragmented messages (_check_rejections)
+                time.sleep(BIG_GAP_S)
             p.put(data)
+            if big:
+                time.sleep(BIG_GAP_S)
 
 
 def _env(data: bytes) -> dict:
@@ -152,8 +162,10 @@ def _check_rejections(s: dict, attack: Attack) -> None:
     by = s["messages"]["rejected_by_process"]
     for proc, want in attack.expect.items():
         got = Counter(by.get(proc, {}))
-        # Zenoh itself may lose a fragmented >1 MiB message under a burst (eclipse-zenoh/zenoh#1494,
-        # #2258): what arrives is dropped as too_large, but not every one need arrive
+        # Zenoh itself may lose a fragmented >1 MiB message in a burst (eclipse-zenoh/zenoh#1494,
+        # #2258): what arrives is dropped as too_large, but not every one need arrive. Sent inside
+        # the burst, 1 of 4 runs here lost one (and a CI run all 3 to the proxy); with the gaps of
+        # Attack.publish, 12 of 12 runs delivered all
         big_got, big_want = got.pop("too_large", 0), want.get("too_large", 0)
         assert (big_want == 0 and big_got == 0) or 1 <= big_got <= big_want, (proc, big_got, big_want)
         assert got == want - Counter({"too_large": big_want}), (proc, dict(got), dict(want))
