@@ -8,6 +8,7 @@ solve is a solver failure, and the robot applies its fallback) and puts them bes
 published soft rows.
 
     python scripts/diag_drones_hard.py --methods fc --workers 2        # 15 trials, P 0 / 0.3 / 0.6, seeds 0-4
+    python scripts/diag_drones_hard.py --probe da --time-limit 4.0      # one trial's first 4 s: solver statuses
 
 Writes docs/sweeps/drones_hard.csv (resumed by key) and docs/sweeps/drones_hard.md.
 """
@@ -54,6 +55,33 @@ def run_hard(t: HardTrial) -> dict:
     }
 
 
+def probe(method: str, time_limit: float, soft: float | None) -> None:
+    """One zero-delay trial (seed 0) cut at `time_limit` s of sim time: every local solve's status."""
+    import collections
+    import time
+
+    import numpy as np
+
+    import agent.local_qp as lq
+
+    iters, status = [], collections.Counter()
+    solve = lq.LocalQP.solve
+
+    def counted(self, warm=None):
+        r = solve(self, warm)
+        iters.append(r.iterations)
+        status[r.status] += 1
+        return r
+
+    lq.LocalQP.solve = counted
+    t0 = time.time()
+    s = run_mpc(MPCConfig(scenario="drones", method=method, delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", soft_collisions=soft, time_limit=time_limit)).summary
+    it = np.array(iters)
+    print(f"{method} {'hard' if soft is None else f'soft {soft:g}'} rows, first {time_limit:g} s: {len(it)} solves, OSQP iterations median {np.median(it):.0f}"
+          f" p90 {np.percentile(it, 90):.0f}, statuses {dict(status)}; fallbacks {s['fallbacks']}, solver failures {s['solver_failures']},"
+          f" collisions {s['collisions']}; {time.time() - t0:.0f} s wall")
+
+
 def write_md(rows: list[dict]) -> None:
     soft = {(r["method"], float(r["delay_prob"]), int(r["seed"])): r for r in csv.DictReader(open(PUBLISHED))}
     lines = [
@@ -90,7 +118,13 @@ def main() -> int:
     ap.add_argument("--delay-probs", type=float, nargs="+", default=[0.0, 0.3, 0.6])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--probe", metavar="METHOD", help="only print the solver statuses of one cut trial (with --time-limit)")
+    ap.add_argument("--time-limit", type=float, default=4.0)
+    ap.add_argument("--soft", type=float, default=None, help="with --probe: soft rows of this weight instead of hard")
     a = ap.parse_args()
+    if a.probe:
+        probe(a.probe, a.time_limit, a.soft)
+        return 0
     trials = [HardTrial(m, p, s) for m in a.methods for p in a.delay_probs for s in a.seeds]
     run_trials(trials, CSV, workers=a.workers, fn=run_hard, fields=FIELDS, progress=lambda n, total, r: print(f"{n}/{total} {r}", flush=True))
     write_md(list(csv.DictReader(open(CSV))))

@@ -209,12 +209,23 @@ def test_rebase_with_a_new_goal_restarts_the_own_plan_from_the_steering_guess():
     assert not np.array_equal(a.X[0], gx)
 
 
-def test_ten_drone_swap_at_zero_delay_is_collision_free_within_the_speed_limit():
+def _fc_drones(soft_collisions):
+    cfg = mpc.MPCConfig(scenario="drones", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", soft_collisions=soft_collisions)
+    return mpc.run_mpc(cfg)
+
+
+@pytest.fixture(scope="module")
+def fc_drones_soft():
+    """FC, 10 drones, zero delay, seed 0, the MPC default's soft collision rows."""
+    assert mpc.MPCConfig().soft_collisions == 1000.0
+    return _fc_drones(1000.0)
+
+
+def test_ten_drone_swap_at_zero_delay_is_collision_free_within_the_speed_limit(fc_drones_soft):
     # The drones' speed limit (docs/sweeps/drone_speed.md): at 3 m/s per axis a drone's
     # crossing partner entered its 3 nearest only 2-3 steps before contact, and the zero-delay
     # swap collided for FC on every seed (this seed too). FC is the cheap method here.
-    cfg = mpc.MPCConfig(scenario="drones", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic")
-    r = mpc.run_mpc(cfg)
+    r = fc_drones_soft
     s, sc, x = r.summary, r.scenario, r.x
     assert s["success"] and s["collisions"] == 0
     # independent checks from the executed trajectories
@@ -228,3 +239,13 @@ def test_ten_drone_swap_at_zero_delay_is_collision_free_within_the_speed_limit()
     assert np.abs(x[:, :, 3:6]).max() <= 1.02 * sc.model.v_max
     # each drone crosses the ring: 2 R apart in the plane, at most v_max sqrt(2) per second
     assert s["makespan_s"] >= 2 * sc.geometry["radius"] / (sc.model.v_max * np.sqrt(2)) - 1e-9
+
+
+def test_fc_drones_with_hard_collision_rows_go_infeasible_where_soft_rows_stay_feasible(fc_drones_soft):
+    # docs/sweeps/drones_hard.md: FC plans against its neighbours' previous predictions; with
+    # hard rows those can leave its QP without a solution (the paper's FC-Opt failure mode),
+    # answered by the fallback. The soft rows are what keeps the same run feasible.
+    hard, soft = _fc_drones(None).summary, fc_drones_soft.summary
+    assert hard["solver_failures"] > 0 and hard["fallbacks"] == hard["solver_failures"], hard
+    assert not hard["success"]
+    assert soft["solver_failures"] == 0 and soft["fallbacks"] == 0 and soft["success"], soft
