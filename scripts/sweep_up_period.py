@@ -30,7 +30,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CSV = os.path.join(ROOT, "docs", "sweeps", "up_period.csv")
 MD = os.path.join(ROOT, "docs", "sweeps", "up_period.md")
 FIELDS = ["key", "runtime", "period_ms", "seed", "success", "end", "makespan_s", "steps", "min_separation", "fallbacks",
-          "late_fraction", "stale_over_dmax", "staleness_mean", "staleness_max", "sent", "recorded", "wall_s"]
+          "late_fraction", "stale_over_dmax", "staleness_mean", "staleness_max", "sent", "recorded_total", "wall_s"]
 P_DELAY, D_MAX, N = 0.4, 2, 8
 
 
@@ -74,7 +74,8 @@ def run_deployed(period_ms: float, seed: int, port: int) -> dict:
         "late_fraction": round(tm["late_iterations"] / done, 4) if done else "",
         "stale_over_dmax": round(_stale_over(st["histogram"], D_MAX), 4),
         "staleness_mean": round(st["mean"], 3), "staleness_max": st["max"],
-        "sent": msg["sent"], "recorded": msg["recorded_total"] if "recorded_total" in msg else msg["recorded"], "wall_s": round(wall, 1),
+        # sent: the agents' messages; recorded_total: everything in the MCAP (with the Foxglove channels)
+        "sent": msg["sent"], "recorded_total": msg["recorded_total"], "wall_s": round(wall, 1),
     }
 
 
@@ -91,7 +92,7 @@ def run_inprocess(seed: int) -> dict:
         "makespan_s": s["makespan_s"], "steps": len(s["primal_residual"]),
         "min_separation": round(s["min_separation"], 3), "fallbacks": s["fallbacks"], "late_fraction": 0.0,
         "stale_over_dmax": round(_stale_over(st["histogram"], D_MAX), 4) if "histogram" in st else "",
-        "staleness_mean": round(st["mean"], 3), "staleness_max": st["max"], "sent": "", "recorded": "",
+        "staleness_mean": round(st["mean"], 3), "staleness_max": st["max"], "sent": "", "recorded_total": "",
         "wall_s": round(time.time() - t0, 1),
     }
 
