@@ -44,7 +44,7 @@ def _rows() -> list[dict]:
 def _append(row: dict) -> None:
     new = not os.path.exists(CSV)
     with open(CSV, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=FIELDS)
+        w = csv.DictWriter(f, fieldnames=FIELDS, lineterminator="\n")
         if new:
             w.writeheader()
         w.writerow(row)
