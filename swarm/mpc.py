@@ -149,12 +149,12 @@ def goal_guess(model, x0: np.ndarray, goal: np.ndarray, K: int) -> tuple[np.ndar
     return steer(x0, goal, K) if steer is not None else rollout_guess(model, x0, K)
 
 
-def rebase_agent(a, sc: MPCScenario, t: int, states: np.ndarray, nb: list[int], hold: list[int], goal: np.ndarray, pinned=frozenset()) -> None:
+def rebase_agent(a, sc: MPCScenario, t: int, states: np.ndarray, nb: list[int], hold: list[int], goal: np.ndarray, pinned=frozenset(), restart: bool = False) -> None:
     """The start of an MPC step for one agent: observed states, this step's neighbourhood, goal;
     `pinned` neighbours (agent gone) are held to their fallback rollout. A new goal (warehouse
-    task) restarts the agent's own plan from `goal_guess` instead of the shifted old plan, which
-    ends at rest at the old goal."""
-    fresh = a.cost is not None and not np.array_equal(a.cost.goal, goal)
+    task), or `restart`, restarts the agent's own plan from `goal_guess` instead of the shifted
+    old plan, which ends at rest at the old goal."""
+    fresh = restart or (a.cost is not None and not np.array_equal(a.cost.goal, goal))
     gx, gu = _guesses(sc, states, nb, pinned, need=[not k for k in a.carried(nb, pinned, fresh)])
     if fresh:
         gx[0], gu[0] = goal_guess(sc.model, states[nb[0]], goal, sc.K)
