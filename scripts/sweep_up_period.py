@@ -25,29 +25,38 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CSV = os.path.join(ROOT, "docs", "sweeps", "up_period.csv")
-MD = os.path.join(ROOT, "docs", "sweeps", "up_period.md")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from swarm.experiments.runner import run_trials  # noqa: E402
+
+CSV = ROOT / "docs" / "sweeps" / "up_period.csv"
+MD = ROOT / "docs" / "sweeps" / "up_period.md"
 FIELDS = ["key", "runtime", "period_ms", "seed", "success", "end", "makespan_s", "steps", "min_separation", "fallbacks",
           "late_fraction", "stale_over_dmax", "staleness_mean", "staleness_max", "sent", "recorded_total", "wall_s"]
 P_DELAY, D_MAX, N = 0.4, 2, 8
 
 
-def _rows() -> list[dict]:
-    if not os.path.exists(CSV):
-        return []
-    with open(CSV, newline="") as f:
-        return list(csv.DictReader(f))
+@dataclass(frozen=True)
+class PeriodRun:
+    """One run: `zenoh` at an iteration period (ms), or its `in-process` reference (period None)."""
+
+    runtime: str
+    period_ms: float | None
+    seed: int
+    port: int = 7461  # the embedded router's loopback port; not part of the key
+
+    @property
+    def key(self) -> str:
+        return f"{self.runtime}-{self.seed}" if self.period_ms is None else f"{self.runtime}-{self.period_ms:g}-{self.seed}"
 
 
-def _append(row: dict) -> None:
-    new = not os.path.exists(CSV)
-    with open(CSV, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=FIELDS, lineterminator="\n")
-        if new:
-            w.writeheader()
-        w.writerow(row)
+def run_one(t: PeriodRun) -> dict:
+    r = run_inprocess(t.seed) if t.period_ms is None else run_deployed(t.period_ms, t.seed, t.port)
+    return {"key": t.key, "runtime": t.runtime, "period_ms": "" if t.period_ms is None else f"{t.period_ms:g}", "seed": t.seed, **r}
 
 
 def _stale_over(hist: dict, d_max: int) -> float:
@@ -97,30 +106,22 @@ def run_inprocess(seed: int) -> dict:
     }
 
 
-def late_by_position(mcap: str, iters_per_step: int = 10) -> list[dict]:
+def late_by_position(mcap: str) -> list[dict]:
     """From a recording's agent metrics: per position of the iteration within its MPC step, how
     many iterations were late, and the wall time of their compute (local + global + dual)."""
     import numpy as np
 
-    from swarm.envelope import decode
-    from swarm.errors import MessageError
-    from swarm.recorder import iter_recording
+    from swarm.recorder.mpc_summary import mpclog_from_recording
 
-    by: dict[int, list[tuple[bool, float]]] = {}
-    for m in iter_recording(mcap):
-        if m.fmt != "envelope" or "/metrics/" not in m.topic:
-            continue
-        try:
-            e = decode(m.data, run=m.topic.split("/")[1], key=m.topic)
-        except MessageError:
-            continue
-        if "compute_ms" in e.payload:  # per-iteration metrics, not the final summary
-            by.setdefault(e.it % iters_per_step, []).append((bool(e.payload["late"]), float(e.payload["compute_ms"])))
+    log = mpclog_from_recording(Path(mcap))
+    by: dict[int, list] = {}
+    for records in log.metrics.values():
+        for t, r in records.items():
+            by.setdefault(t % log.mpc.iters_per_step, []).append(r)
     out = []
     for k in sorted(by):
-        late = [x[0] for x in by[k]]
-        c = np.array([x[1] for x in by[k]])
-        out.append({"position": k, "iterations": len(late), "late": sum(late), "compute_ms_median": round(float(np.median(c)), 1),
+        c = np.array([r.compute_ms for r in by[k]])
+        out.append({"position": k, "iterations": len(by[k]), "late": sum(r.late for r in by[k]), "compute_ms_median": round(float(np.median(c)), 1),
                     "compute_ms_p95": round(float(np.percentile(c, 95)), 1), "compute_ms_max": round(float(c.max()), 1)})
     return out
 
@@ -147,8 +148,7 @@ def write_md(rows: list[dict]) -> None:
         mk = f"{float(r['makespan_s']):.3f}" if r["makespan_s"] else "-"
         lines.append(f"| {r['runtime']} | {r['period_ms'] or '-'} | {r['seed']} | {res} | {mk} | {r['min_separation']} | {r['fallbacks']} | {late} | {so} | {r['staleness_mean']} / {r['staleness_max']} | {r['wall_s']} |")
     lines.append("")
-    with open(MD, "w") as f:
-        f.write("\n".join(lines))
+    MD.write_text("\n".join(lines))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -164,19 +164,14 @@ def main(argv: list[str] | None = None) -> int:
         for r in late_by_position(a.late):
             print(r)
         return 0
-    done = {r["key"] for r in _rows()}
-    todo = [] if a.no_inprocess else [("in-process", None, s) for s in a.seeds]
-    todo += [] if a.no_deployed else [("zenoh", p, s) for s in a.seeds for p in a.periods]
-    for runtime, period, seed in todo:
-        key = f"{runtime}-{period:g}-{seed}" if period is not None else f"{runtime}-{seed}"
-        if key in done:
-            continue
-        r = run_deployed(period, seed, a.port) if period is not None else run_inprocess(seed)
-        row = {"key": key, "runtime": runtime, "period_ms": "" if period is None else f"{period:g}", "seed": seed, **r}
-        _append(row)
-        print(key, {k: row[k] for k in ("success", "end", "makespan_s", "late_fraction", "stale_over_dmax", "wall_s")}, flush=True)
-    write_md(_rows())
-    print(f"wrote {os.path.relpath(CSV, ROOT)} and {os.path.relpath(MD, ROOT)}")
+    runs = [] if a.no_inprocess else [PeriodRun("in-process", None, s) for s in a.seeds]
+    runs += [] if a.no_deployed else [PeriodRun("zenoh", p, s, a.port) for s in a.seeds for p in a.periods]
+    # one at a time: every deployed run is real time and needs the cores to itself
+    fields = ("success", "end", "makespan_s", "late_fraction", "stale_over_dmax", "wall_s")
+    run_trials(runs, CSV, workers=1, fn=run_one, fields=FIELDS, progress=lambda n, total, r: print(r["key"], {k: r[k] for k in fields}, flush=True))
+    with CSV.open(newline="") as f:
+        write_md(list(csv.DictReader(f)))
+    print(f"wrote {CSV.relative_to(ROOT)} and {MD.relative_to(ROOT)}")
     return 0
 
 

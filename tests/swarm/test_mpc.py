@@ -209,16 +209,14 @@ def test_rebase_with_a_new_goal_restarts_the_own_plan_from_the_steering_guess():
     assert not np.array_equal(a.X[0], gx)
 
 
-def _fc_drones(soft_collisions):
-    cfg = mpc.MPCConfig(scenario="drones", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", soft_collisions=soft_collisions)
-    return mpc.run_mpc(cfg)
+def _fc_drones(**kw):
+    return mpc.run_mpc(mpc.MPCConfig(scenario="drones", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", **kw))
 
 
 @pytest.fixture(scope="module")
 def fc_drones_soft():
-    """FC, 10 drones, zero delay, seed 0, the MPC default's soft collision rows."""
-    assert mpc.MPCConfig().soft_collisions == 1000.0
-    return _fc_drones(1000.0)
+    """FC, 10 drones, zero delay, seed 0, the MPC default (soft collision rows)."""
+    return _fc_drones()
 
 
 def test_ten_drone_swap_at_zero_delay_is_collision_free_within_the_speed_limit(fc_drones_soft):
@@ -245,7 +243,7 @@ def test_fc_drones_with_hard_collision_rows_go_infeasible_where_soft_rows_stay_f
     # docs/sweeps/drones_hard.md: FC plans against its neighbours' previous predictions; with
     # hard rows those can leave its QP without a solution (the paper's FC-Opt failure mode),
     # answered by the fallback. The soft rows are what keeps the same run feasible.
-    hard, soft = _fc_drones(None).summary, fc_drones_soft.summary
+    hard, soft = _fc_drones(soft_collisions=None).summary, fc_drones_soft.summary
     assert hard["solver_failures"] > 0 and hard["fallbacks"] == hard["solver_failures"], hard
     assert not hard["success"]
     assert soft["solver_failures"] == 0 and soft["fallbacks"] == 0 and soft["success"], soft
