@@ -354,6 +354,8 @@ class ADMMAgent(_Base):
                 self.step_failed = True
                 break
             Xr, Ur = res.x, res.u
+            if res.capped:  # the deadline has passed: no time for another SQP step
+                break
         self.last_ok = res.ok
         self.X, self.U = Xr, Ur
         return [
@@ -508,6 +510,8 @@ class FCAgent(_Base):
                 self.step_failed = True
                 break
             Xr, Ur = res.x, res.u
+            if res.capped:  # the deadline has passed: no time for another SQP step
+                break
         self.last_ok = res.ok
         self.X[0], self.U[0] = Xr[0], Ur[0]
         return [PlanMsg(self.id, j, t, self.X[0].copy(), self.U[0].copy()) for j in self.nbrs[1:] if j not in self.pinned]

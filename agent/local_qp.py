@@ -21,7 +21,10 @@ from swarm.errors import ConfigError
 __all__ = ["OsqpSettings", "StageCost", "LocalQP", "QPResult", "collision_normals", "NON_FINITE"]
 
 _OK = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
+_CAPPED = osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED
 NON_FINITE = "non_finite_input"  # QPResult.status of a solve refused at the boundary
+_NO_LIMIT = 1e10  # OSQP's default time_limit (s): none
+MIN_SOLVE_S = 1e-3  # a solve started at or after its deadline still runs one OSQP iteration
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,7 @@ class QPResult:
     x: np.ndarray = field(repr=False)  # (m, K+1, nx)
     u: np.ndarray = field(repr=False)  # (m, K, nu)
     slack: float = 0.0  # largest collision-row violation the solution accepted (soft rows only)
+    capped: bool = False  # stopped at the deadline: the solver's current iterate, not converged
 
 
 def collision_normals(pa: np.ndarray, pb: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -253,6 +257,13 @@ class LocalQP:
 
         # bounds
         self.refused = 0  # solves refused because their data was not finite
+        # A wall-clock deadline (time.perf_counter() seconds) for the next solves, or None. A
+        # real-time runtime sets it so that a slow solve ends in time for its period: OSQP
+        # stops at the deadline and the current ADMM iterate is used (an inexact local step,
+        # counted in `capped`). The in-process engine never sets it.
+        self.deadline: float | None = None
+        self.capped = 0
+        self._time_limit = _NO_LIMIT
         self.l = np.zeros(self.n_rows)
         self.u = np.zeros(self.n_rows)
         ni = K * nu
@@ -472,8 +483,14 @@ class LocalQP:
         self._dirty_P = self._dirty_A = False
         if warm is not None:
             self._solver.warm_start(x=warm[0], y=warm[1])
+        limit = _NO_LIMIT if self.deadline is None else max(self.deadline - time.perf_counter(), MIN_SOLVE_S)
+        if limit != self._time_limit:
+            self._solver.update_settings(time_limit=limit)
+            self._time_limit = limit
         res = self._solver.solve(raise_error=False)
-        ok = res.info.status_val in _OK and res.x is not None and np.all(np.isfinite(res.x))
+        capped = res.info.status_val == _CAPPED
+        ok = (res.info.status_val in _OK or capped) and res.x is not None and np.all(np.isfinite(res.x))
+        self.capped += int(capped and ok)
         v = res.x if ok else np.full(self.n, np.nan)
         if ok:
             self.last_x = v.copy()
@@ -487,6 +504,7 @@ class LocalQP:
             x=xs,
             u=us,
             slack=slack,
+            capped=bool(capped and ok),
         )
 
     def unpack(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

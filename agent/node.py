@@ -338,6 +338,8 @@ class AgentNode(InboxLoop):
             self._t = t
             self._last_arrival.clear()
             w0 = time.perf_counter()
+            if ph.solve_by is not None:  # the local solves end by this point of the period
+                a.qp.deadline = w0 + (clock.at(t, ph.solve_by) - time.time_ns()) / 1e9
             msgs = a.local_update(t)
             self.send(msgs)
             c_local = time.perf_counter() - w0
@@ -405,6 +407,7 @@ class AgentNode(InboxLoop):
                 "iterations": iterations_done,
                 "late": self.late,
                 "failures": int(self.agent.failures),
+                "capped": int(self.agent.qp.capped),
             },
         )
 

@@ -9,6 +9,7 @@ overruns), so that the period can be chosen on evidence rather than on one run.
 
     python scripts/sweep_up_period.py                      # periods 150 200 300, seeds 0-2
     python scripts/sweep_up_period.py --periods 150 250 --seeds 0 1 2 3
+    python scripts/sweep_up_period.py --periods 150 --solve-by 0.5 --no-inprocess   # solves stopped at T/2
 
 Writes docs/sweeps/up_period.csv (one row per run, resumed by key: a re-run skips what is
 there) and docs/sweeps/up_period.md. Run it on an otherwise idle machine: every run here is
@@ -35,28 +36,34 @@ from swarm.experiments.runner import run_trials  # noqa: E402
 
 CSV = ROOT / "docs" / "sweeps" / "up_period.csv"
 MD = ROOT / "docs" / "sweeps" / "up_period.md"
-FIELDS = ["key", "runtime", "period_ms", "seed", "success", "end", "makespan_s", "steps", "min_separation", "fallbacks",
-          "late_fraction", "stale_over_dmax", "staleness_mean", "staleness_max", "sent", "recorded_total", "wall_s"]
+FIELDS = ["key", "runtime", "period_ms", "solve_by", "seed", "success", "end", "makespan_s", "steps", "min_separation", "fallbacks",
+          "late_fraction", "stale_over_dmax", "staleness_mean", "staleness_max", "capped", "sent", "recorded_total", "wall_s"]
 P_DELAY, D_MAX, N = 0.4, 2, 8
 
 
 @dataclass(frozen=True)
 class PeriodRun:
-    """One run: `zenoh` at an iteration period (ms), or its `in-process` reference (period None)."""
+    """One run: `zenoh` at an iteration period (ms), with the local solves stopped at a fraction
+    `solve_by` of it (None: solves run to convergence), or its `in-process` reference (period None)."""
 
     runtime: str
     period_ms: float | None
     seed: int
     port: int = 7461  # the embedded router's loopback port; not part of the key
+    solve_by: float | None = None
 
     @property
     def key(self) -> str:
-        return f"{self.runtime}-{self.seed}" if self.period_ms is None else f"{self.runtime}-{self.period_ms:g}-{self.seed}"
+        if self.period_ms is None:
+            return f"{self.runtime}-{self.seed}"
+        sb = "" if self.solve_by is None else f"sb{self.solve_by:g}-"
+        return f"{self.runtime}-{self.period_ms:g}-{sb}{self.seed}"
 
 
 def run_one(t: PeriodRun) -> dict:
-    r = run_inprocess(t.seed) if t.period_ms is None else run_deployed(t.period_ms, t.seed, t.port)
-    return {"key": t.key, "runtime": t.runtime, "period_ms": "" if t.period_ms is None else f"{t.period_ms:g}", "seed": t.seed, **r}
+    r = run_inprocess(t.seed) if t.period_ms is None else run_deployed(t.period_ms, t.seed, t.port, t.solve_by)
+    return {"key": t.key, "runtime": t.runtime, "period_ms": "" if t.period_ms is None else f"{t.period_ms:g}",
+            "solve_by": "" if t.solve_by is None else f"{t.solve_by:g}", "seed": t.seed, **r}
 
 
 def _stale_over(hist: dict, d_max: int) -> float:
@@ -64,10 +71,11 @@ def _stale_over(hist: dict, d_max: int) -> float:
     return sum(c for s, c in hist.items() if int(s) > d_max) / total if total else 0.0
 
 
-def run_deployed(period_ms: float, seed: int, port: int) -> dict:
+def run_deployed(period_ms: float, seed: int, port: int, solve_by: float | None = None) -> dict:
     with tempfile.TemporaryDirectory(prefix="upsweep-") as out:
         cmd = ["swarm", "up", "--agents", str(N), "--delay-prob", str(P_DELAY), "--max-delay", str(D_MAX), "--seed", str(seed),
                "--period-ms", str(period_ms), "--quiet", "--out", out, "--listen", f"tcp/127.0.0.1:{port}"]
+        cmd += [] if solve_by is None else ["--solve-by", str(solve_by)]
         t0 = time.time()
         p = subprocess.run(cmd, capture_output=True, text=True)
         wall = time.time() - t0
@@ -82,7 +90,7 @@ def run_deployed(period_ms: float, seed: int, port: int) -> dict:
         "min_separation": round(s["min_separation"], 3), "fallbacks": s["fallbacks"],
         "late_fraction": round(tm["late_iterations"] / done, 4) if done else "",
         "stale_over_dmax": round(_stale_over(st["histogram"], D_MAX), 4),
-        "staleness_mean": round(st["mean"], 3), "staleness_max": st["max"],
+        "staleness_mean": round(st["mean"], 3), "staleness_max": st["max"], "capped": tm.get("capped_solves", ""),
         # sent: the agents' messages; recorded_total: everything in the MCAP (with the Foxglove channels)
         "sent": msg["sent"], "recorded_total": msg["recorded_total"], "wall_s": round(wall, 1),
     }
@@ -101,7 +109,7 @@ def run_inprocess(seed: int) -> dict:
         "makespan_s": s["makespan_s"], "steps": len(s["primal_residual"]),
         "min_separation": round(s["min_separation"], 3), "fallbacks": s["fallbacks"], "late_fraction": 0.0,
         "stale_over_dmax": round(_stale_over(st["histogram"], D_MAX), 4) if "histogram" in st else "",
-        "staleness_mean": round(st["mean"], 3), "staleness_max": st["max"], "sent": "", "recorded_total": "",
+        "staleness_mean": round(st["mean"], 3), "staleness_max": st["max"], "capped": 0, "sent": "", "recorded_total": "",
         "wall_s": round(time.time() - t0, 1),
     }
 
@@ -135,18 +143,19 @@ def write_md(rows: list[dict]) -> None:
         " it the same configuration in-process (`run_mpc`, the paper's delay model on a virtual clock: no overruns).",
         "",
         "late: iterations that overran their period, of all done. stale > d_max: consumed values whose staleness exceeds"
-        " the proxy's largest delay, which only timing can cause.",
+        " the proxy's largest delay, which only timing can cause. solve by: `--solve-by`, the fraction of T at which"
+        " every local solve stops with its current iterate (- : solves run to convergence); capped: solves so stopped.",
         "",
-        "| runtime | T (ms) | seed | result | makespan (s) | min sep (m) | fallbacks | late | stale > d_max | staleness mean / max | wall (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| runtime | T (ms) | solve by | seed | result | makespan (s) | min sep (m) | fallbacks | late | stale > d_max | staleness mean / max | capped | wall (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    key = lambda r: (r["runtime"] != "in-process", float(r["period_ms"] or 0), int(r["seed"]))  # noqa: E731
+    key = lambda r: (r["runtime"] != "in-process", float(r["period_ms"] or 0), float(r["solve_by"] or 0), int(r["seed"]))  # noqa: E731
     for r in sorted(rows, key=key):
         res = "SUCCESS" if r["success"] == "True" else f"FAILURE ({r['end']})"
         late = f"{100 * float(r['late_fraction']):.1f} %" if r["late_fraction"] != "" else ""
         so = f"{100 * float(r['stale_over_dmax']):.1f} %" if r["stale_over_dmax"] != "" else ""
         mk = f"{float(r['makespan_s']):.3f}" if r["makespan_s"] else "-"
-        lines.append(f"| {r['runtime']} | {r['period_ms'] or '-'} | {r['seed']} | {res} | {mk} | {r['min_separation']} | {r['fallbacks']} | {late} | {so} | {r['staleness_mean']} / {r['staleness_max']} | {r['wall_s']} |")
+        lines.append(f"| {r['runtime']} | {r['period_ms'] or '-'} | {r['solve_by'] or '-'} | {r['seed']} | {res} | {mk} | {r['min_separation']} | {r['fallbacks']} | {late} | {so} | {r['staleness_mean']} / {r['staleness_max']} | {r['capped']} | {r['wall_s']} |")
     lines.append("")
     MD.write_text("\n".join(lines))
 
@@ -156,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--periods", type=float, nargs="+", default=[150.0, 200.0, 300.0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--port", type=int, default=7461)
+    ap.add_argument("--solve-by", type=float, nargs="+", default=[None], metavar="FRAC",
+                    help="deployed runs with `swarm up --solve-by FRAC` (each value; default: none, solves run to convergence)")
     ap.add_argument("--no-inprocess", action="store_true")
     ap.add_argument("--no-deployed", action="store_true", help="only the in-process references (need no idle machine)")
     ap.add_argument("--late", metavar="RUN.mcap", help="only print late iterations by position in the step, from a recording")
@@ -165,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
             print(r)
         return 0
     runs = [] if a.no_inprocess else [PeriodRun("in-process", None, s) for s in a.seeds]
-    runs += [] if a.no_deployed else [PeriodRun("zenoh", p, s, a.port) for s in a.seeds for p in a.periods]
+    runs += [] if a.no_deployed else [PeriodRun("zenoh", p, s, a.port, sb) for s in a.seeds for p in a.periods for sb in a.solve_by]
     # one at a time: every deployed run is real time and needs the cores to itself
     fields = ("success", "end", "makespan_s", "late_fraction", "stale_over_dmax", "wall_s")
     run_trials(runs, CSV, workers=1, fn=run_one, fields=FIELDS, progress=lambda n, total, r: print(r["key"], {k: r[k] for k in fields}, flush=True))

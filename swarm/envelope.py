@@ -112,6 +112,7 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "iterations": ("i", True),
         "late": ("i", True),
         "failures": ("i", True),
+        "capped": ("i", False),  # local solves stopped at their deadline (Phases.solve_by)
     },
     "control": {
         "cmd": ("s", True),

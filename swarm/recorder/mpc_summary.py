@@ -234,6 +234,8 @@ def mpc_summary(log: MpcLog) -> dict:
             "wall_s": d.get("wall_s"),
             "period_ms": d.get("period_ms"),
             "late_iterations": int(sum(f["late"] for f in finals.values())),
+            # local solves stopped at their deadline (--solve-by); None when no agent reports it
+            "capped_solves": int(sum(f["capped"] for f in finals.values())) if finals and all("capped" in f for f in finals.values()) else None,
             "iterations_done": {str(i): f["iterations"] for i, f in sorted(finals.items())},
             "solve_ms_median": float(np.median(solve)) if solve else None,
         },

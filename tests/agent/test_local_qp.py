@@ -107,3 +107,42 @@ def test_no_refactorisation_when_nothing_changed(monkeypatch):
     qp.set_pair_rows(-n, 0.5)
     qp.solve()
     assert "Ax" in calls[-1] and "Px" not in calls[-1]
+
+
+def test_a_deadline_stops_the_solve_with_its_iterate_and_clearing_it_converges_again():
+    """A passed deadline: OSQP stops after MIN_SOLVE_S with its current iterate, which is used
+    (ok, capped, counted); without a deadline the same problem solves to the CVXPY answer."""
+    import time
+
+    m, pairs = 3, [(0, 1), (0, 2), (1, 2)]
+    x0 = np.array([[0.0, 0.0, 0, 0], [0.6, 0.1, 0, 0], [0.2, 0.8, 0, 0]])
+    z = x0[:, None, :] + np.linspace(0, 1, K + 1)[None, :, None] * np.array([1.0, 0.5, 0, 0])
+    w, y, lam = np.zeros((m, K, 2)), np.zeros((m, K + 1, 4)), np.zeros((m, K, 2))
+    rho, mu = np.full(m, 0.1), np.full(m, 0.001)
+    normals = collision_normals(z[[0, 0, 1]][:, 1:, :2], z[[1, 2, 2]][:, 1:, :2], np.array([1.0, 0.0]))
+
+    def built():
+        model, cost, qp = _setup(m, pairs)
+        for c in range(m):
+            qp.set_initial_state(c, x0[c])
+        qp.set_penalties(rho, mu)
+        qp.set_linear_terms(z, w, y, lam)
+        qp.set_pair_rows(normals, 0.4)
+        return model, cost, qp
+
+    model, cost, free = built()
+    full = free.solve()
+    assert full.ok and not full.capped and free.capped == 0
+    _, _, qp = built()
+    qp.deadline = time.perf_counter() - 1.0
+    capped = qp.solve()
+    assert capped.ok and capped.capped and capped.status == "run time limit reached", capped.status
+    assert capped.iterations < full.iterations and qp.capped == 1
+    assert np.all(np.isfinite(capped.x))
+    qp.deadline = None
+    res = qp.solve()
+    assert res.ok and not res.capped and res.status == "solved", res.status
+    assert qp.capped == 1
+    xr, ur = _cvxpy_solve(model, cost, m, x0, z, w, y, lam, rho, mu, pairs, normals, 0.4)
+    np.testing.assert_allclose(res.x, xr, atol=QP_ATOL)
+    assert np.max(np.abs(capped.x - xr)) > 10 * QP_ATOL  # the capped iterate was not the answer

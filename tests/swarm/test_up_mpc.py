@@ -33,16 +33,20 @@ def test_circle_end_to_end_with_render(tmp_path):
     counts = summary_counts(os.path.join(out, "run.mcap"))
     assert sum(v for k, v in counts.items() if "/cmd/" in k) == 24 and counts["swarm/e2e/sim/state"] == 7
     assert s["messages"]["recorded"] == s["messages"]["sent"]
+    assert s["timings"]["capped_solves"] == 0  # no --solve-by: every solve ran to its end
     with Image.open(gif) as im:
         assert im.n_frames == 6
 
 
 def test_realtime_paces_to_the_control_period(tmp_path):
-    p, _, out = start_up(tmp_path, "rt", "--agents", "4", "--time-limit", "0.45", "--admm-iters", "2", "--period-ms", "15", "--realtime", "--backend", "kinematic", "-q")
+    p, _, out = start_up(tmp_path, "rt", "--agents", "4", "--time-limit", "0.45", "--admm-iters", "2", "--period-ms", "15", "--realtime", "--backend", "kinematic", "-q", "--solve-by", "0.02")
     rc = finish(p, 120)
     assert rc == 1, p.text
     s = json.loads(open(os.path.join(out, "summary.json")).read())
     assert s["steps"] == 6 and s["timings"]["realtime"] is True
+    # a 0.3 ms deadline: solves stop at it (OSQP's floor MIN_SOLVE_S) with their iterate; 4 agents x 2 iterations x 6 steps
+    assert 0 < s["timings"]["capped_solves"] <= 48, s["timings"]
+    assert any("capped=" in ln for ln in p.lines), p.text
     # a step is never shorter than dt of wall time (lock-step would take ~2 x 15 ms + lead)
     assert s["timings"]["mpc_step_ms_mean"] >= 74.9, s["timings"]
     assert s["missing_commands"] <= s["fallbacks"] <= 24
