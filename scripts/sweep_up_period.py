@@ -9,7 +9,7 @@ overruns), so that the period can be chosen on evidence rather than on one run.
 
     python scripts/sweep_up_period.py                      # periods 150 200 300, seeds 0-2
     python scripts/sweep_up_period.py --periods 150 250 --seeds 0 1 2 3
-    python scripts/sweep_up_period.py --periods 150 --solve-by 0.5 --no-inprocess   # solves stopped at T/2
+    python scripts/sweep_up_period.py --periods 150 --solve-by off 0.65 --no-inprocess   # solves to convergence, and stopped at 0.65 T
 
 Writes docs/sweeps/up_period.csv (one row per run, resumed by key: a re-run skips what is
 there) and docs/sweeps/up_period.md. Run it on an otherwise idle machine: every run here is
@@ -75,7 +75,7 @@ def run_deployed(period_ms: float, seed: int, port: int, solve_by: float | None 
     with tempfile.TemporaryDirectory(prefix="upsweep-") as out:
         cmd = ["swarm", "up", "--agents", str(N), "--delay-prob", str(P_DELAY), "--max-delay", str(D_MAX), "--seed", str(seed),
                "--period-ms", str(period_ms), "--quiet", "--out", out, "--listen", f"tcp/127.0.0.1:{port}"]
-        cmd += [] if solve_by is None else ["--solve-by", str(solve_by)]
+        cmd += ["--solve-by", "off" if solve_by is None else str(solve_by)]
         t0 = time.time()
         p = subprocess.run(cmd, capture_output=True, text=True)
         wall = time.time() - t0
@@ -165,8 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--periods", type=float, nargs="+", default=[150.0, 200.0, 300.0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--port", type=int, default=7461)
-    ap.add_argument("--solve-by", type=float, nargs="+", default=[None], metavar="FRAC",
-                    help="deployed runs with `swarm up --solve-by FRAC` (each value; default: none, solves run to convergence)")
+    ap.add_argument("--solve-by", type=lambda v: None if v == "off" else float(v), nargs="+", default=[None], metavar="FRAC",
+                    help="deployed runs with `swarm up --solve-by FRAC` for each value; `off` (the default): solves run to convergence")
     ap.add_argument("--no-inprocess", action="store_true")
     ap.add_argument("--no-deployed", action="store_true", help="only the in-process references (need no idle machine)")
     ap.add_argument("--late", metavar="RUN.mcap", help="only print late iterations by position in the step, from a recording")

@@ -18,6 +18,10 @@ DEFAULT_PERIOD_MS = 1000.0
 # MPC: one ADMM iteration of one agent (k=3, K=40) is a ~5-15 ms OSQP solve; 8 agents on 2
 # cores, each solve slowed by the others, need 70-175 ms per iteration (docs/deploy.md, "MPC")
 DEFAULT_MPC_PERIOD_MS = 150.0
+# MPC: every local solve stops at 0.65 T with its current iterate, so that solve-time tails
+# (up to ~1.25 s) do not make agents late; chosen from docs/sweeps/up_period.md (seeds 0-7 at
+# 150 ms: late iterations 3-15 % -> 0-0.15 %). trajopt keeps solves to convergence.
+DEFAULT_MPC_SOLVE_BY = 0.65
 DISTRIBUTED = ("da", "lb", "fp", "rb", "fc")
 UP_SCENARIOS = ("circle", "warehouse", "drones", "trajopt")
 
@@ -70,6 +74,21 @@ def _report(res, describe) -> None:
     raise typer.Exit(res.code)
 
 
+def _solve_by(value: str | None, default: float | None, latest: float) -> float | None:
+    """--solve-by: None gives the scenario's default, `off` no deadline, else a fraction in (0, latest]."""
+    if value is None:
+        return default
+    if value.strip().lower() == "off":
+        return None
+    allowed = f"a fraction of the period in (0, {latest}], or off"
+    try:
+        frac = float(value)
+    except ValueError:
+        raise ConfigError("--solve-by", value, allowed) from None
+    _check("--solve-by", 0.0 < frac <= latest, value, allowed)
+    return frac
+
+
 def up(
     scenario: Optional[str] = typer.Option(None, "--scenario", "-s", help="circle (default; Dubins cars, MPC), warehouse, drones (MPC) or trajopt (circle-swap trajectory optimisation; implied by --iterations / --horizon)."),
     agents: Optional[int] = typer.Option(None, "--agents", "-n", help="Agent processes to spawn here (ids 0..n-1); default: the scenario's (8, drones 10)."),
@@ -98,7 +117,7 @@ def up(
     on_agent_loss: str = typer.Option("abort", "--on-agent-loss", help="abort (default): an agent that dies ends the run; continue (MPC only): the run goes on, its robot held in fallback, and `swarm agent --id K` may rejoin it."),
     secure: bool = typer.Option(False, "--secure", help="User/password auth and a per-process ACL on the router; credentials written to <out>/secure/ (TLS too beyond loopback)."),
     tls: bool = typer.Option(False, "--tls", help="With --secure: TLS on the router endpoint also on loopback."),
-    solve_by: Optional[float] = typer.Option(None, "--solve-by", help="Stop every local solve at this fraction of the period, in (0, 0.7], with the solver's current iterate (counted as capped); default: solves run to convergence."),
+    solve_by: Optional[str] = typer.Option(None, "--solve-by", help=f"Stop every local solve at this fraction of the period, in (0, 0.7], with the solver's current iterate (counted as capped), or `off`: solves run to convergence. Default: {DEFAULT_MPC_SOLVE_BY} for MPC scenarios, off for trajopt."),
 ) -> None:
     """Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."""
     if scenario is None:
@@ -107,8 +126,7 @@ def up(
     _check("--on-agent-loss", on_agent_loss in ("abort", "continue"), on_agent_loss, "abort or continue")
     from swarm.runconfig import Phases
 
-    _check("--solve-by", solve_by is None or 0.0 < solve_by <= Phases().global_at, solve_by, f"a fraction of the period in (0, {Phases().global_at}]")
-    phases = Phases(solve_by=solve_by)
+    phases = Phases(solve_by=_solve_by(solve_by, DEFAULT_MPC_SOLVE_BY if scenario != "trajopt" else None, Phases().global_at))
     if scenario != "trajopt":
         return _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
                        admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss, secure, tls, phases)

@@ -34,13 +34,14 @@ def test_lock_step_zero_delay_equals_run_mpc(tmp_path, backend):
     # compare, so the run is repeated once with a longer period (the result must not depend on it)
     for attempt, period in enumerate(("1000", "3000")):
         run = f"mpceq-{backend}-{attempt}"
-        p, _, out = start_up(tmp_path, run, "--agents", "4", "--time-limit", "0.3", "--admm-iters", "2", "--period-ms", period, "--backend", backend, "--seed", "2", "-q")
+        p, _, out = start_up(tmp_path, run, "--agents", "4", "--time-limit", "0.3", "--admm-iters", "2", "--period-ms", period, "--backend", backend, "--seed", "2", "-q", "--solve-by", "off")
         rc = finish(p, 120)
         assert rc in (0, 1), p.text  # 1: four steps do not reach the goals; the run completed
         s = json.loads(open(os.path.join(out, "summary.json")).read())
         if s["timings"]["late_iterations"] == 0 and s["staleness"]["max"] == 0:
             break
     assert s["timings"]["late_iterations"] == 0 and s["staleness"]["max"] == 0, (s["timings"], s["staleness"])
+    assert s["timings"]["capped_solves"] == 0  # off: every solve ran to its end, as in-process
     ref = run_mpc(MPCConfig(scenario="circle", n_agents=4, method="da", delay=DelayConfig(0.0, 2, 0.0, 2), admm_iters=2, backend=backend, time_limit=0.3))
     tr = np.load(os.path.join(out, "trajectories.npz"))
     assert tr["x"].shape == ref.x.shape == (4, 5, 4)

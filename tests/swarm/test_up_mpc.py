@@ -33,7 +33,8 @@ def test_circle_end_to_end_with_render(tmp_path):
     counts = summary_counts(os.path.join(out, "run.mcap"))
     assert sum(v for k, v in counts.items() if "/cmd/" in k) == 24 and counts["swarm/e2e/sim/state"] == 7
     assert s["messages"]["recorded"] == s["messages"]["sent"]
-    assert s["timings"]["capped_solves"] == 0  # no --solve-by: every solve ran to its end
+    # the MPC default bounds every solve at 0.65 T = 78 ms; how many hit it depends on the load
+    assert 0 <= s["timings"]["capped_solves"] <= 4 * 6 * 3 and any("capped=" in ln for ln in p.lines), p.text
     with Image.open(gif) as im:
         assert im.n_frames == 6
 
