@@ -49,12 +49,6 @@ def _window(rec, t_from: Optional[float], t_to: Optional[float]) -> tuple[int | 
     return lo, hi
 
 
-def _differences(a, b, path: str = "") -> list[str]:
-    if isinstance(a, dict) and isinstance(b, dict):
-        return [d for k in sorted(set(a) | set(b)) for d in _differences(a.get(k), b.get(k), f"{path}.{k}" if path else k)]
-    return [] if json.dumps(a) == json.dumps(b) else [path]
-
-
 def _say_skipped(skipped) -> None:
     if skipped:
         typer.echo(f"skipped {sum(skipped.values())} recorded messages that do not decode or make no sense for the run: " + ", ".join(f"{k} {v}" for k, v in sorted(skipped.items())), err=True)
@@ -76,7 +70,7 @@ def replay(
     from swarm.procs import ShutdownFlag, check_endpoint
     from swarm.recorder.reader import open_recording
     from swarm.recorder.mpc_summary import is_mpc_recording, mpc_summary, mpclog_from_recording
-    from swarm.recorder.summary import deployed_summary, runlog_from_recording
+    from swarm.recorder.summary import deployed_summary, runlog_from_recording, summary_differences
 
     rec = open_recording(file)
     lo, hi = _window(rec, t_from, t_to)
@@ -105,7 +99,7 @@ def replay(
             typer.echo(text)
         live = Path(file).with_name("summary.json")
         if live.exists():
-            diff = _differences(s, json.loads(live.read_text()))
+            diff = summary_differences(s, json.loads(live.read_text()))
             typer.echo(f"recomputed summary {'equals' if not diff else 'differs from'} {live}" + (f" in {', '.join(diff)}" if diff else ""), err=True)
     if plot or render:
         if mpc:

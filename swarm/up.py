@@ -853,11 +853,23 @@ class Supervisor:
             metrics=self.metrics, finals=self.finals, proxy_stats=self.proxy_stats, decisions=self.decisions,
             dropped_decisions=self.dropped_decisions, sim_final=self.sim_final, counts=Counter(counts), seq=seq_report(mcap, self.cfg.run),
         )
-        if self.restarts.get(RECORDER):
-            from swarm.recorder.mpc_summary import mpclog_from_recording
+        if not mcap.exists():
+            return mpc_summary(log)
+        # The recording is the source of truth: `swarm replay --summary` must equal summary.json.
+        # The supervisor's own subscription can miss messages the recorder got (a loaded machine,
+        # Zenoh dropping for a slow subscriber), and after a recorder restart the recording lacks
+        # what none recorded (counted: messages.seq.missing). Live data only if the recording
+        # cannot give a summary at all.
+        from swarm.recorder.mpc_summary import mpclog_from_recording
+        from swarm.recorder.summary import summary_differences
 
-            log = self._from_recording(mpclog_from_recording, mcap, log, lambda r: r.sim_final is not None and set(r.finals) == set(self.finals))
-        return mpc_summary(log)
+        rec = self._from_recording(mpclog_from_recording, mcap, log, lambda r: r.sim_final is not None and set(r.finals) == set(self.finals))
+        s = mpc_summary(rec)
+        if rec is not log and not self.restarts.get(RECORDER):
+            diff = summary_differences(s, mpc_summary(log))
+            if diff:
+                print(f"summary from the recording; the supervisor's live data differs in {', '.join(diff)} (messages it missed)", file=sys.stderr)
+        return s
 
     def _from_recording(self, read, mcap: Path, live, complete):
         """After a recorder restart the recording lacks what was published while none listened

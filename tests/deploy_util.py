@@ -123,7 +123,8 @@ def recomputed_summary(run_dir: Path, capsys) -> tuple[dict, dict]:
     live = json.loads((run_dir / "summary.json").read_text())
     out = run_dir / "recomputed.json"
     assert cli_main(["replay", str(run_dir / "run.mcap"), "--summary-out", str(out)]) == 0
-    assert "equals" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "equals" in err, err
     again = json.loads(out.read_text())
     assert json.dumps(again, sort_keys=True) == json.dumps(live, sort_keys=True)
     return live, again

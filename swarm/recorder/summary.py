@@ -16,7 +16,7 @@ from swarm.errors import RecordingError
 from swarm.metrics import evaluate_trajectories, staleness_stats
 from swarm.recorder.iteration import IterationRecord, iteration_record, solve_values, stale_values
 
-__all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "raw_counts", "merge_proxy_stats", "rejections", "not_delivered"]
+__all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "summary_differences", "raw_counts", "merge_proxy_stats", "rejections", "not_delivered"]
 
 
 @dataclass
@@ -44,6 +44,15 @@ class RunLog:
     @property
     def n(self) -> int:
         return self.plan.scenario.n_agents
+
+
+def summary_differences(a, b, path: str = "") -> list[str]:
+    """The dotted keys where two summaries (nested dicts, compared as JSON) differ."""
+    import json
+
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b)) for d in summary_differences(a.get(k), b.get(k), f"{path}.{k}" if path else k)]
+    return [] if json.dumps(a) == json.dumps(b) else [path]
 
 
 def raw_counts(counts: Counter | dict) -> Counter:
