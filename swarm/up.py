@@ -868,7 +868,7 @@ class Supervisor:
         if rec is not log and not self.restarts.get(RECORDER):
             diff = summary_differences(s, mpc_summary(log))
             if diff:
-                print(f"summary from the recording; the supervisor's live data differs in {', '.join(diff)} (messages it missed)", file=sys.stderr)
+                print(f"summary from the recording; the supervisor's live data differs in {', '.join(diff)} (messages one of them did not receive)", file=sys.stderr)
         return s
 
     def _from_recording(self, read, mcap: Path, live, complete):

@@ -6,6 +6,7 @@ received live, `swarm replay --summary` with what the MCAP holds (`runlog_from_r
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,8 +49,6 @@ class RunLog:
 
 def summary_differences(a, b, path: str = "") -> list[str]:
     """The dotted keys where two summaries (nested dicts, compared as JSON) differ."""
-    import json
-
     if isinstance(a, dict) and isinstance(b, dict):
         return [d for k in sorted(set(a) | set(b)) for d in summary_differences(a.get(k), b.get(k), f"{path}.{k}" if path else k)]
     return [] if json.dumps(a) == json.dumps(b) else [path]
