@@ -841,41 +841,42 @@ class Supervisor:
 
     def mpc_summary(self) -> dict:
         """summary.json of an MPC run, computed by the function that recomputes it from the
-        recording (swarm replay --summary), fed with what this supervisor received live."""
+        recording (swarm replay --summary), fed with the recording itself whenever it can give one.
+
+        The recording is the source of truth: `swarm replay --summary` must equal summary.json.
+        The supervisor's own subscription can miss messages the recorder got (a loaded machine,
+        Zenoh dropping for a slow subscriber), and after a recorder restart the recording lacks
+        what none recorded (counted: messages.seq.missing). What this supervisor received live
+        is used only if the recording cannot give a summary at all."""
         from collections import Counter
 
-        from swarm.recorder.mpc_summary import MpcLog, mpc_summary
-
-        mcap = self.cfg.out / "run.mcap"
-        counts = recording_counts(mcap) if mcap.exists() else {}
-        log = MpcLog(
-            mpc=self.mpc, sim=self.cfg.sim, n=self.n, run=self.cfg.run, deploy=self.deploy_facts(),
-            metrics=self.metrics, finals=self.finals, proxy_stats=self.proxy_stats, decisions=self.decisions,
-            dropped_decisions=self.dropped_decisions, sim_final=self.sim_final, counts=Counter(counts), seq=seq_report(mcap, self.cfg.run),
-        )
-        if not mcap.exists():
-            return mpc_summary(log)
-        # The recording is the source of truth: `swarm replay --summary` must equal summary.json.
-        # The supervisor's own subscription can miss messages the recorder got (a loaded machine,
-        # Zenoh dropping for a slow subscriber), and after a recorder restart the recording lacks
-        # what none recorded (counted: messages.seq.missing). Live data only if the recording
-        # cannot give a summary at all.
-        from swarm.recorder.mpc_summary import mpclog_from_recording
+        from swarm.recorder.mpc_summary import MpcLog, mpc_summary, mpclog_from_recording
         from swarm.recorder.summary import summary_differences
 
-        rec = self._from_recording(mpclog_from_recording, mcap, log, lambda r: r.sim_final is not None and set(r.finals) == set(self.finals))
-        s = mpc_summary(rec)
-        if rec is not log and not self.restarts.get(RECORDER):
-            diff = summary_differences(s, mpc_summary(log))
+        mcap = self.cfg.out / "run.mcap"
+        live = MpcLog(
+            mpc=self.mpc, sim=self.cfg.sim, n=self.n, run=self.cfg.run, deploy=self.deploy_facts(),
+            metrics=self.metrics, finals=self.finals, proxy_stats=self.proxy_stats, decisions=self.decisions,
+            dropped_decisions=self.dropped_decisions, sim_final=self.sim_final,
+        )
+        log = self._from_recording(mpclog_from_recording, mcap, live, lambda r: r.sim_final is not None and set(r.finals) == set(self.finals)) if mcap.exists() else live
+        if log is live:  # the file's own facts (counts, sequence tally) still come from the file
+            live.counts, live.seq = Counter(recording_counts(mcap) if mcap.exists() else {}), seq_report(mcap, self.cfg.run)
+            return mpc_summary(live)
+        # the same file facts for both, so that a difference is in the messages received
+        live.counts, live.seq = log.counts, log.seq
+        s = mpc_summary(log)
+        if not self.restarts.get(RECORDER):
+            diff = summary_differences(s, mpc_summary(live))
             if diff:
                 print(f"summary from the recording; the supervisor's live data differs in {', '.join(diff)} (messages one of them did not receive)", file=sys.stderr)
         return s
 
     def _from_recording(self, read, mcap: Path, live, complete):
-        """After a recorder restart the recording lacks what was published while none listened
-        (counted: messages.seq.missing); the summary is then computed from the recording, the source
-        of truth, so `swarm replay --summary` still equals it. Live data only if the recording
-        cannot give a summary at all (the end of the run itself was lost)."""
+        """The run's log read from the recording, the source of truth, so that `swarm replay
+        --summary` equals summary.json (for trajopt only after a recorder restart, whose recording
+        lacks what was published while none listened: messages.seq.missing). `live` if the
+        recording cannot give a summary at all (the end of the run itself was lost)."""
         from swarm.errors import SwarmError
 
         try:
