@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.local_qp import LocalQP, OsqpSettings, StageCost, collision_normals
+from agent.local_qp import LocalQP, SolverConfig, StageCost, collision_normals
 from agent.messages import ConsensusMsg, CopyMsg, Message, PlanMsg
 from agent.models import DynamicsModel
 from agent.policies import ADMM_METHODS, PenaltyPolicy, make_policy
@@ -41,7 +41,7 @@ class ADMMConfig:
     relin_tol: float = 1e-2  # skip a re-linearisation (and its refactorisation) that moves no normal more
     soft_collisions: float | None = None  # None: hard collision rows; w: exact-L1 soft rows (MPC)
     warm_shift: bool = False  # MPC: warm-start the solver at each new step from the shifted plan
-    osqp: OsqpSettings = field(default_factory=OsqpSettings)
+    solver: SolverConfig = field(default_factory=SolverConfig)  # local-QP backend and its settings
 
     def __post_init__(self) -> None:
         from agent.policies import METHODS
@@ -216,7 +216,7 @@ class ADMMAgent(_Base):
             raise ConfigError("holders", holders, f"a list containing the agent itself ({agent_id})")
         self.policy = policy or make_policy(cfg.method, cfg.rho_x, cfg.rho_u, cfg.d_max)
         m = len(self.nbrs)
-        self.qp = LocalQP(model, K, m, {0: cost}, _pairs(m), settings=cfg.osqp, relin_tol=cfg.relin_tol, x_bounds=x_bounds, soft_collisions=cfg.soft_collisions)
+        self.qp = LocalQP(model, K, m, {0: cost}, _pairs(m), solver=cfg.solver, relin_tol=cfg.relin_tol, x_bounds=x_bounds, soft_collisions=cfg.soft_collisions)
         if model.linear:
             self._set_dynamics(self.qp, self.X, self.U, range(m))
         for c in range(m):
@@ -436,7 +436,7 @@ class FCAgent(_Base):
         x_bounds: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         super().__init__(agent_id, model, K, cost, neighbours, x0, x_init, u_init, cfg)
-        self.qp = LocalQP(model, K, 1, {0: cost}, [], n_fixed=len(self.nbrs) - 1, settings=cfg.osqp, x_bounds=x_bounds, soft_collisions=cfg.soft_collisions)
+        self.qp = LocalQP(model, K, 1, {0: cost}, [], n_fixed=len(self.nbrs) - 1, solver=cfg.solver, x_bounds=x_bounds, soft_collisions=cfg.soft_collisions)
         if model.linear:
             self._set_dynamics(self.qp, self.X, self.U, range(1))
         self.qp.set_initial_state(0, self.x0[0])

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.local_qp import LocalQP, OsqpSettings, StageCost, collision_normals
+from agent.local_qp import LocalQP, SolverConfig, StageCost, collision_normals
 from agent.models import DynamicsModel
 
 __all__ = ["CentralResult", "solve_central"]
@@ -34,14 +34,14 @@ def solve_central(
     pairs: list[tuple[int, int]] | None = None,
     max_sqp: int = 150,
     tol: float = 1e-4,
-    settings: OsqpSettings = OsqpSettings(),
+    solver: SolverConfig = SolverConfig(),
 ) -> CentralResult:
     """Sequential QP on the joint problem until the largest change of a knot is below `tol`."""
     t0 = time.perf_counter()
     N = len(costs)
     if pairs is None:
         pairs = [(a, b) for a in range(N) for b in range(a + 1, N)]
-    qp = LocalQP(model, K, N, {i: c for i, c in enumerate(costs)}, pairs, settings=settings)
+    qp = LocalQP(model, K, N, {i: c for i, c in enumerate(costs)}, pairs, solver=solver)
     qp.set_penalties(np.zeros(N), np.zeros(N))
     qp.set_linear_terms(np.zeros_like(x_init), np.zeros_like(u_init), np.zeros_like(x_init), np.zeros_like(u_init))
     for i in range(N):

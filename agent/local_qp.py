@@ -1,9 +1,10 @@
-"""The local consensus QP of one agent, built once in OSQP and then only updated.
+"""The local consensus QP of one agent, built once and then only updated; any backend solves it.
 
 Decision vector: for each copy c (c = 0 is the problem's owner in ADMM) the block
 [x_0 .. x_K, u_0 .. u_{K-1}]. The same class serves the centralised reference (every
 copy carries its own cost, no consensus terms) and FC-Opt (one copy plus rows against
-neighbours' fixed predictions), so all methods share cost, constraints and solver.
+neighbours' fixed predictions), so all methods share cost, constraints and solver. The
+solver is a backend of `agent.qp_solvers` (OSQP, PIQP or their hybrid), chosen per run.
 """
 
 from __future__ import annotations
@@ -12,46 +13,14 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import osqp
-import scipy.sparse as sp
 
 from agent.models import DynamicsModel
+from agent.qp_solvers import ROW_BOX, ROW_EQ, ROW_GENERAL, OsqpSettings, QPBackend, QPData, QPStructure, SolverConfig, make_backend
 from swarm.errors import ConfigError
 
-__all__ = ["OsqpSettings", "StageCost", "LocalQP", "QPResult", "collision_normals", "NON_FINITE"]
+__all__ = ["OsqpSettings", "SolverConfig", "StageCost", "LocalQP", "QPResult", "collision_normals", "NON_FINITE"]
 
-_OK = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
-_CAPPED = osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED
 NON_FINITE = "non_finite_input"  # QPResult.status of a solve refused at the boundary
-_NO_LIMIT = 1e10  # OSQP's default time_limit (s): none
-MIN_SOLVE_S = 1e-3  # a solve started at or after its deadline still runs one OSQP iteration
-
-
-@dataclass(frozen=True)
-class OsqpSettings:
-    """Solver settings, recorded with every run (adaptive_rho_interval fixed for reproducibility)."""
-
-    eps_abs: float = 1e-3
-    eps_rel: float = 1e-3
-    max_iter: int = 100_000
-    adaptive_rho_interval: int = 25
-    check_termination: int = 5
-    scaling: int = 0  # Ruiz scaling off: halves the per-solve time on these problems (docs/sweeps/osqp_settings.md)
-    polish: bool = False
-    warm_starting: bool = True
-
-    def as_kwargs(self) -> dict:
-        return dict(
-            eps_abs=self.eps_abs,
-            eps_rel=self.eps_rel,
-            max_iter=self.max_iter,
-            adaptive_rho_interval=self.adaptive_rho_interval,
-            check_termination=self.check_termination,
-            scaling=self.scaling,
-            polishing=self.polish,
-            warm_starting=self.warm_starting,
-            verbose=False,
-        )
 
 
 @dataclass(frozen=True)
@@ -80,6 +49,7 @@ class QPResult:
     u: np.ndarray = field(repr=False)  # (m, K, nu)
     slack: float = 0.0  # largest collision-row violation the solution accepted (soft rows only)
     capped: bool = False  # stopped at the deadline: the solver's current iterate, not converged
+    fallback: bool = False  # hybrid backend: OSQP hit its cap and PIQP solved this one
 
 
 def collision_normals(pa: np.ndarray, pb: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -106,7 +76,7 @@ class LocalQP:
         costs: dict[int, StageCost],
         pairs: list[tuple[int, int]],
         n_fixed: int = 0,
-        settings: OsqpSettings = OsqpSettings(),
+        solver: SolverConfig = SolverConfig(),
         relin_tol: float = 0.0,
         x_bounds: tuple[np.ndarray, np.ndarray] | None = None,
         soft_collisions: float | None = None,
@@ -122,7 +92,7 @@ class LocalQP:
         self.costs = costs
         self.pairs = list(pairs)
         self.n_fixed = n_fixed
-        self.settings = settings
+        self.solver = solver
         self.relin_tol = relin_tol
         nx, nu = model.nx, model.nu
         self.nx, self.nu = nx, nu
@@ -244,13 +214,9 @@ class LocalQP:
 
         R = np.concatenate(rows)
         C = np.concatenate(cols)
-        order = np.lexsort((R, C))  # CSC: by column, then row
-        self._order = order
         self._coo_rows, self._coo_cols = R, C
         self._vals = np.zeros(len(R))
-        indptr = np.concatenate([[0], np.cumsum(np.bincount(C, minlength=self.n))])
-        self._A_indices = R[order]
-        self._A_indptr = indptr
+        self.structure = QPStructure(self.n, self.n_rows, R, C, self._row_kinds(), self._var_stages())
 
         # constant values: initial identity, dynamics identity on x_{k+1}, input/state box identity
         self._fill_constant_values()
@@ -258,12 +224,12 @@ class LocalQP:
         # bounds
         self.refused = 0  # solves refused because their data was not finite
         # A wall-clock deadline (time.perf_counter() seconds) for the next solves, or None. A
-        # real-time runtime sets it so that a slow solve ends in time for its period: OSQP
-        # stops at the deadline and the current ADMM iterate is used (an inexact local step,
-        # counted in `capped`). The in-process engine never sets it.
+        # real-time runtime sets it so that a slow solve ends in time for its period: the
+        # backend stops at the deadline and its current iterate is used (an inexact local
+        # step, counted in `capped`). The in-process engine never sets it.
         self.deadline: float | None = None
         self.capped = 0
-        self._time_limit = _NO_LIMIT
+        self.fallbacks = 0  # hybrid backend: solves that went on to PIQP
         self.l = np.zeros(self.n_rows)
         self.u = np.zeros(self.n_rows)
         ni = K * nu
@@ -283,11 +249,27 @@ class LocalQP:
             self.l[self._row_slack : self._row_slack + self.n_slack] = 0.0
             self.u[self._row_slack : self._row_slack + self.n_slack] = np.inf
 
-        self._solver: osqp.OSQP | None = None
+        self.backend: QPBackend = make_backend(self.structure, solver)
         self._q = self._q_cost.copy()
         self._dirty_P = True
         self._dirty_A = True
         self.last_x: np.ndarray | None = None
+
+    # ---- structure for the backends ----------------------------------------------------
+    def _row_kinds(self) -> np.ndarray:
+        """Equalities (initial states, dynamics), single-variable boxes (inputs, state bounds,
+        slacks >= 0) and general rows (collision and fixed-other rows), by row."""
+        kind = np.full(self.n_rows, ROW_BOX)
+        kind[: self._row_inp] = ROW_EQ
+        kind[self._row_col : self._row_fix + self.n_fixed * self.K] = ROW_GENERAL
+        return kind
+
+    def _var_stages(self) -> np.ndarray:
+        """The knot of every variable: x_k and u_k of every copy, and the slacks of knot k."""
+        K, nx, nu = self.K, self.nx, self.nu
+        blk = np.concatenate([np.repeat(np.arange(K + 1), nx), np.repeat(np.arange(K), nu)])
+        slack = np.arange(self.n_slack) % K + 1  # slack i sits in collision row i: knot i % K + 1
+        return np.concatenate([np.tile(blk, self.m), slack])
 
     # ---- index helpers -----------------------------------------------------------------
     def _xsl(self, c: int) -> slice:
@@ -402,7 +384,7 @@ class LocalQP:
         # A re-linearisation that moves no normal by more than relin_tol keeps the
         # factorisation: the constraint is the same to that precision.
         old = self._vals[self._col_slice]
-        if self._solver is not None and np.max(np.abs(vals - old)) <= self.relin_tol:
+        if self.backend.is_set_up and np.max(np.abs(vals - old)) <= self.relin_tol:
             return
         self._vals[self._col_slice] = vals
         self._dirty_A = True
@@ -443,13 +425,6 @@ class LocalQP:
         self._q[: self.n_main] += qc.ravel()
 
     # ---- solve -------------------------------------------------------------------------
-    def _csc(self, diag: np.ndarray) -> tuple[sp.csc_matrix, sp.csc_matrix]:
-        P = sp.csc_matrix((diag, np.arange(self.n), np.arange(self.n + 1)), shape=(self.n, self.n))
-        A = sp.csc_matrix(
-            (self._vals[self._order], self._A_indices, self._A_indptr), shape=(self.n_rows, self.n)
-        )
-        return P, A
-
     def finite_input(self, pdiag: np.ndarray) -> bool:
         """The data handed to OSQP is usable: P, q, A finite; bounds not NaN, l < +inf, u > -inf
         (infinite bounds on the open side are how a row says "unbounded")."""
@@ -458,8 +433,8 @@ class LocalQP:
             and not np.any(np.isnan(self.l)) and not np.any(np.isnan(self.u)) and not np.any(self.l == np.inf) and not np.any(self.u == -np.inf)
         )
 
-    def solve(self, warm: tuple[np.ndarray, np.ndarray] | None = None) -> QPResult:
-        """Update what changed, solve warm-started; solve_ms is the wall time of this call.
+    def solve(self) -> QPResult:
+        """Hand what changed to the backend and solve; solve_ms is the wall time of this call.
 
         Non-finite data never reaches the solver: the call is refused (status
         ``non_finite_input``, counted in `refused`), the solver keeps its last good data."""
@@ -469,42 +444,28 @@ class LocalQP:
             self.refused += 1
             xs, us = self.unpack(np.full(self.n, np.nan))
             return QPResult(ok=False, status=NON_FINITE, iterations=0, solve_ms=1e3 * (time.perf_counter() - t0), x=xs, u=us)
-        if self._solver is None:
-            P, A = self._csc(pdiag)
-            self._solver = osqp.OSQP()
-            self._solver.setup(P, self._q, A, self.l, self.u, **self.settings.as_kwargs())
-        else:
-            kw: dict = {"q": self._q, "l": self.l, "u": self.u}
-            if self._dirty_P:
-                kw["Px"] = pdiag.copy()
-            if self._dirty_A:
-                kw["Ax"] = self._vals[self._order]
-            self._solver.update(**kw)
+        data = QPData(pdiag, self._q, self._vals, self.l, self.u, self._dirty_P, self._dirty_A)
+        limit = None if self.deadline is None else self.deadline - time.perf_counter()
+        sol = self.backend.solve(data, limit)
         self._dirty_P = self._dirty_A = False
-        if warm is not None:
-            self._solver.warm_start(x=warm[0], y=warm[1])
-        limit = _NO_LIMIT if self.deadline is None else max(self.deadline - time.perf_counter(), MIN_SOLVE_S)
-        if limit != self._time_limit:
-            self._solver.update_settings(time_limit=limit)
-            self._time_limit = limit
-        res = self._solver.solve(raise_error=False)
-        capped = res.info.status_val == _CAPPED
-        ok = (res.info.status_val in _OK or capped) and res.x is not None and np.all(np.isfinite(res.x))
-        self.capped += int(capped and ok)
-        v = res.x if ok else np.full(self.n, np.nan)
+        ok = sol.x is not None
+        self.capped += int(sol.capped)
+        self.fallbacks += int(sol.fallback and ok)
+        v = sol.x if ok else np.full(self.n, np.nan)
         if ok:
             self.last_x = v.copy()
         xs, us = self.unpack(v)
         slack = float(v[self.n_main :].max()) if self.n_slack and ok else 0.0
         return QPResult(
-            ok=bool(ok),
-            status=str(res.info.status),
-            iterations=int(res.info.iter),
+            ok=ok,
+            status=sol.status,
+            iterations=sol.iterations,
             solve_ms=1e3 * (time.perf_counter() - t0),
             x=xs,
             u=us,
             slack=slack,
-            capped=bool(capped and ok),
+            capped=sol.capped,
+            fallback=sol.fallback,
         )
 
     def unpack(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -517,5 +478,5 @@ class LocalQP:
         return np.concatenate([v, np.zeros(self.n_slack)]) if self.n_slack else v
 
     def warm_start_primal(self, x: np.ndarray, u: np.ndarray) -> None:
-        if self._solver is not None:
-            self._solver.warm_start(x=self.pack(x, u))
+        if self.backend.is_set_up:
+            self.backend.warm_start(self.pack(x, u))

@@ -24,6 +24,7 @@ app = typer.Typer(
     help="Delay-aware distributed multi-robot motion planning (DA-ADMM) and its baselines.",
 )
 
+SOLVER_HELP = "Local-QP solver: osqp, piqp or hybrid (OSQP capped, PIQP for the solves that reach the cap); default: the problem family's (docs/sweeps/solver.md)."
 METHOD_HELP = "da (delay-aware), lb (lower-bound), fp (fixed penalty), rb (residual balancing), fc (fixed-constraint), central (joint QP reference)"
 
 
@@ -46,12 +47,14 @@ def plan(
     global_update: str = typer.Option("full", "--global-update", help="'full' = sum(y + rho x)/sum(rho) (default), 'avg' = the paper's weighted average."),
     margin: Optional[float] = typer.Option(None, "--margin", help="Collision margin over r_min in metres (>= 0); default: the shared configuration."),
     neighbourhood: Optional[int] = typer.Option(None, "--neighbourhood", help="k nearest agents (self included) instead of all agents."),
+    solver: Optional[str] = typer.Option(None, "--solver", help=SOLVER_HELP),
     out: Path = typer.Option(None, "--out", "-o", help="Output folder for summary.json and trajectories.npz (default recordings/plan-<method>-<seed>)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only the output paths."),
 ) -> None:
     """Plan the circle swap once (trajectory optimisation) in the in-process engine."""
     from agent.admm import ADMMConfig
     from agent.policies import METHODS
+    from agent.qp_solvers import with_backend
     from bridge.delay import DelayConfig
     from sim.scenarios.trajopt import CircleSwapConfig
     from swarm.plan import PlanConfig, run_plan, write_outputs
@@ -83,6 +86,7 @@ def plan(
             "sqp_steps": sqp_steps,
             "global_update": global_update,
             "r_min": sc.r_min,
+            "solver": with_backend(SHARED.admm.solver, solver, "--solver"),
             **({"margin": margin} if margin is not None else {}),
         }
     )
@@ -94,7 +98,7 @@ def plan(
         pr = s["primal_residual"][-1] if s["primal_residual"] else float("nan")
         status = "SUCCESS" if s["success"] else "FAILURE"
         typer.echo(
-            f"{status}: {method} N={agents} P_delay={delay_prob} d_max={max_delay} seed={seed}  "
+            f"{status}: {method} N={agents} P_delay={delay_prob} d_max={max_delay} seed={seed} solver={admm.solver.backend}  "
             f"cost={s['cost']:.3f}  min_sep={s['min_separation']:.3f} (r_min={sc.r_min})  collisions={s['collisions']}  "
             f"max_goal_err={max(s['goal_errors']):.3f}  final_primal={pr:.3g}  wall={s['timings']['wall_s']:.1f}s"
         )
@@ -105,11 +109,12 @@ def plan(
 def bench(
     deploy: bool = typer.Option(False, "--deploy", help="Also measure the multi-process system (message round trip, communication share)."),
     quick: bool = typer.Option(False, "--quick", help="Fewer repetitions (for a smoke test; numbers are noisier)."),
+    solvers: bool = typer.Option(False, "--solvers", help="Only the local-QP solver backends (local_solve_ms_by_solver, mpc_step_ms_by_solver)."),
 ) -> None:
     """Print one JSON object of timings measured on this machine."""
     from swarm.bench import run_bench
 
-    res = run_bench(quick=quick)
+    res = run_bench(quick=quick, solvers_only=solvers)
     if deploy:
         from swarm.bench_deploy import bench_deploy
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
@@ -117,6 +118,7 @@ def up(
     on_agent_loss: str = typer.Option("abort", "--on-agent-loss", help="abort (default): an agent that dies ends the run; continue (MPC only): the run goes on, its robot held in fallback, and `swarm agent --id K` may rejoin it."),
     secure: bool = typer.Option(False, "--secure", help="User/password auth and a per-process ACL on the router; credentials written to <out>/secure/ (TLS too beyond loopback)."),
     tls: bool = typer.Option(False, "--tls", help="With --secure: TLS on the router endpoint also on loopback."),
+    solver: Optional[str] = typer.Option(None, "--solver", help="Local-QP solver: osqp, piqp or hybrid; default: the problem family's (docs/sweeps/solver.md)."),
     solve_by: Optional[str] = typer.Option(None, "--solve-by", help=f"Stop every local solve at this fraction of the period, in (0, 0.7], with the solver's current iterate (counted as capped), or `off`: solves run to convergence. Default: {DEFAULT_MPC_SOLVE_BY} for MPC scenarios, off for trajopt."),
 ) -> None:
     """Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."""
@@ -129,12 +131,13 @@ def up(
     phases = Phases(solve_by=_solve_by(solve_by, DEFAULT_MPC_SOLVE_BY if scenario != "trajopt" else None, Phases().global_at))
     if scenario != "trajopt":
         return _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss, secure, tls, phases)
+                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss, secure, tls, phases, solver)
     _check("--on-agent-loss", on_agent_loss == "abort", on_agent_loss, "abort for --scenario trajopt (continue needs an MPC scenario: a trajopt result is every agent's final plan, one lost agent leaves none)")
     agents = 8 if agents is None else agents
     period_ms = DEFAULT_PERIOD_MS if period_ms is None else period_ms
     iterations = 30 if iterations is None else iterations
     from agent.admm import ADMMConfig
+    from agent.qp_solvers import with_backend
     from bridge.delay import DelayConfig
     from sim.scenarios.trajopt import CircleSwapConfig
     from swarm.plan import PlanConfig
@@ -156,7 +159,7 @@ def up(
     delay = DelayConfig(delay_prob, max_delay, drop_prob, seed)
     n = wait_for if wait_for is not None else agents
     sc = CircleSwapConfig(**{**SHARED.scenario_kwargs(), "n_agents": n, "K": K})
-    admm = ADMMConfig(**{**SHARED.admm_kwargs(), "method": method, "d_max": delay.d_max, "r_min": sc.r_min})
+    admm = ADMMConfig(**{**SHARED.admm_kwargs(), "method": method, "d_max": delay.d_max, "r_min": sc.r_min, "solver": with_backend(SHARED.admm.solver, solver, "--solver")})
     plan = PlanConfig(scenario=sc, admm=admm, delay=delay, iterations=iterations)
     out = out or Path("recordings") / run
     cfg = UpConfig(plan=plan, run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls, phases=phases)
@@ -165,7 +168,7 @@ def up(
 
     def describe(s: dict) -> list[str]:
         return [
-            f"{_status(s)}: {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:.0f}ms  "
+            f"{_status(s)}: {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:.0f}ms solver={admm.solver.backend}  "
             f"cost={s['cost']:.3f}  min_sep={s['min_separation']:.3f}  collisions={s['collisions']}  max_goal_err={max(s['goal_errors']):.3f}  "
             f"{_traffic(s)}late={s['timings']['late_iterations']}  wall={s['timings']['wall_s']:.1f}s"
         ]
@@ -174,7 +177,8 @@ def up(
 
 
 def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False, phases=None) -> None:
+            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False, phases=None, solver=None) -> None:
+    from agent.qp_solvers import with_backend
     from bridge.delay import DelayConfig
     from sim.scenarios.mpc import default_agents
     from swarm.mpc import BACKENDS, MPCConfig
@@ -202,6 +206,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     check_run_id(run)
     n = wait_for if wait_for is not None else agents
     mpc = MPCConfig(scenario=scenario, n_agents=n, method=method, delay=DelayConfig(delay_prob, max_delay, drop_prob, seed), admm_iters=admm_iters, k_neighbours=k_neighbours, backend=backend, time_limit=time_limit)
+    mpc = replace(mpc, solver=with_backend(mpc.solver, solver, "--solver"))
     out = out or Path("recordings") / run
     cfg = UpConfig(
         plan=None, mpc=mpc, sim=SimOptions(realtime=realtime, cmd_timeout_s=cmd_timeout), gui=gui, render=render,
@@ -220,7 +225,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
         capped = f"  capped={tm['capped_solves']}" if tm.get("capped_solves") is not None else ""
         extra = f"deliveries={s['deliveries']} deadlocks={s['deadlocks']}  " if "deliveries" in s else f"reached={s.get('reached')}/{len(s['goal_errors'])}  "
         lines = [
-            f"{_status(s)}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:g}ms {'realtime' if realtime else 'lock-step'}  "
+            f"{_status(s)}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:g}ms {'realtime' if realtime else 'lock-step'} solver={mpc.solver.backend}  "
             f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {extra}"
             f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  max_goal_err={max(s['goal_errors']):.3f}  fallbacks={s['fallbacks']}  "
             f"{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}{capped}  wall={tm['wall_s']:.1f}s"

@@ -44,7 +44,10 @@ def run_experiment(spec, out: Path, workers: int, report_only: bool = False, pro
         rows = read_rows(path)
     keys = {t.key for t in trials}
     rows = [r for r in rows if r["key"] in keys]
-    report = write_report(rows, spec, out, wall_s=None if report_only else wall)
+    if len(spec.solver) > 1:  # a solver axis: one report per solver, each like a one-solver experiment
+        for s in spec.solver:
+            write_report([r for r in rows if r["solver"] == s], replace(spec, solver=(s,)), out / f"solver-{s}", wall_s=None)
+    report = write_report(rows if len(spec.solver) <= 1 else [r for r in rows if r["solver"] == spec.solver[0]], spec, out, wall_s=None if report_only else wall)
     return {"ran": ran, "rows": len(rows), "expected": len(trials), "wall_s": wall, "report": report, "csv": path}
 
 
@@ -57,6 +60,7 @@ def experiment(
     report_only: bool = typer.Option(False, "--report-only", help="Write report.md and figures from the trials already run."),
     transport: str = typer.Option("inproc", "--transport", help="inproc (the in-process engine, fast) or zenoh (each trial a real `swarm up` tree: processes, proxy, recorder, sockets)."),
     period_ms: Optional[float] = typer.Option(None, "--period-ms", help="zenoh: iteration period in ms (default swarm up's: trajopt 1000, MPC 150)."),
+    solver: Optional[str] = typer.Option(None, "--solver", help="Local-QP solver of every trial: osqp, piqp or hybrid (replaces the config's `solver` axis; default: the config's, else the problem family's)."),
     keep_recordings: bool = typer.Option(True, "--keep-recordings/--no-keep-recordings", help="zenoh: keep each trial's run.mcap in OUT/runs/ (summary.json is always kept)."),
 ) -> None:
     """Run an experiment: every method x condition x seed, resumable, with a report and figures.
@@ -87,6 +91,12 @@ def experiment(
         if trials < 1:
             raise ConfigError("--trials", trials, ">= 1")
         spec = replace(spec, trials=trials)
+    if solver is not None:
+        from agent.qp_solvers import SOLVERS
+
+        if solver not in SOLVERS:
+            raise ConfigError("--solver", solver, f"one of {', '.join(SOLVERS)}")
+        spec = replace(spec, solver=(solver,))
     out = out or Path("recordings") / (spec.name if transport == "inproc" else f"{spec.name}-zenoh")
     zenoh = ZenohOptions(out.resolve(), period_ms, keep_recordings) if transport == "zenoh" else None
     total = len(build_trials(spec, zenoh))

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent.admm import ADMMConfig, make_agent
-from agent.local_qp import OsqpSettings
+from agent.local_qp import OsqpSettings, SolverConfig
 from bridge.delay import DelayConfig, DelayModel
 from sim.backend import KinematicBackend
 from sim.scenarios.mpc import MPCScenario, make_scenario
@@ -48,10 +48,10 @@ class MPCConfig:
     # exact-L1 weight of the soft collision rows: a local MPC problem is never infeasible
     # because stale copies' plans collide; the sim's separation check stays the judge
     soft_collisions: float | None = 1000.0  # docs/sweeps/mpc_soft_weight.md
-    # solver settings shared by every method in MPC: Ruiz scaling on (the drone QP is badly
-    # scaled: jerk and force inputs), an iteration cap that bounds a control step (a capped
-    # solve counts as a failure: fallback), warm start from the shifted plan at each step
-    osqp: OsqpSettings = field(default_factory=lambda: OsqpSettings(scaling=10, max_iter=4000))
+    # solver settings shared by every method in MPC. OSQP: Ruiz scaling on (the drone QP is
+    # badly scaled: jerk and force inputs), an iteration cap that bounds a control step (a
+    # capped solve counts as a failure: fallback), warm start from the shifted plan at each step
+    solver: SolverConfig = field(default_factory=lambda: SolverConfig(osqp=OsqpSettings(scaling=10, max_iter=4000)))
     warm_shift: bool = True
 
     def __post_init__(self) -> None:
@@ -68,7 +68,7 @@ class MPCConfig:
         return ADMMConfig(
             method=self.method, rho_x=self.rho_x, rho_u=self.rho_u, d_max=self.delay.d_max, sqp_steps=self.sqp_steps,
             global_update=self.global_update, r_min=sc.r_min, margin=sc.margin, soft_collisions=self.soft_collisions,
-            osqp=self.osqp, warm_shift=self.warm_shift,
+            solver=self.solver, warm_shift=self.warm_shift,
         )
 
     @property
@@ -284,6 +284,7 @@ def run_mpc(cfg: MPCConfig, seed: int | None = None, on_step=None) -> MPCResult:
         "timings": {
             "wall_s": wall,
             "mpc_step_ms_mean": float(np.mean(step_ms)) if step_ms else None,
+            "mpc_step_ms": step_ms,
             "mpc_step_ms_p95": float(np.percentile(step_ms, 95)) if step_ms else None,
             "solve_ms_median": float(np.median(solve_ms)) if solve_ms else None,
         },

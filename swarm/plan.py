@@ -103,7 +103,7 @@ def run_plan(cfg: PlanConfig, on_iteration=None) -> PlanResult:
     t0 = time.perf_counter()
     engine = None
     if cfg.admm.method == "central":
-        res = solve_central(problem.model, problem.K, problem.costs, problem.x0, problem.x_init, problem.u_init, cfg.admm.rhs, settings=cfg.admm.osqp)
+        res = solve_central(problem.model, problem.K, problem.costs, problem.x0, problem.x_init, problem.u_init, cfg.admm.rhs, solver=cfg.admm.solver)
         x, u = res.x, res.u
         primal, dual, primal_owner, disagreement, stale = [], [], [], [], []
         failures = 0 if res.ok else 1

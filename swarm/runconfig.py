@@ -6,12 +6,12 @@ method, the delay model and the clock (epoch, period, phase deadlines) from here
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from agent.admm import ADMMConfig
-from agent.local_qp import OsqpSettings
 from bridge.delay import DelayConfig
-from sim.scenarios.trajopt import CircleSwapConfig, CostWeights
+from sim.scenarios.trajopt import CircleSwapConfig
 from swarm.errors import ConfigError
 from swarm.plan import PlanConfig, to_jsonable
 
@@ -77,7 +77,7 @@ def mpc_setup_from_dict(d: dict):
 
     if not is_mpc_setup(d):
         raise ConfigError("config", d, "a map with an 'mpc' entry")
-    mpc = _build(MPCConfig, d["mpc"], "mpc", {"delay": DelayConfig, "osqp": OsqpSettings})
+    mpc = _build(MPCConfig, d["mpc"], "mpc")
     return mpc, _build(SimOptions, d.get("sim", {}), "sim")
 
 
@@ -85,7 +85,20 @@ def plan_config_to_dict(cfg: PlanConfig) -> dict:
     return to_jsonable({"scenario": cfg.scenario, "admm": cfg.admm, "delay": cfg.delay, "iterations": cfg.iterations, "goal_tol": cfg.goal_tol})
 
 
-def _build(cls, d: dict, name: str, nested: dict | None = None):
+def _nested(cls) -> dict:
+    """Fields of dataclass `cls` whose default is itself a dataclass: name -> that class."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        default = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else None
+        )
+        if dataclasses.is_dataclass(default):
+            out[f.name] = type(default)
+    return out
+
+
+def _build(cls, d: dict, name: str):
+    """`cls` from a map of its fields, nested dataclasses (fields whose default is one) included."""
     if not isinstance(d, dict):
         raise ConfigError(name, d, "a map")
     fields = set(cls.__dataclass_fields__)
@@ -93,7 +106,7 @@ def _build(cls, d: dict, name: str, nested: dict | None = None):
     if unknown:
         raise ConfigError(name, sorted(unknown), f"fields of {cls.__name__}: {sorted(fields)}")
     kw = dict(d)
-    for k, sub in (nested or {}).items():
+    for k, sub in _nested(cls).items():
         if k in kw:
             kw[k] = _build(sub, kw[k], f"{name}.{k}")
     try:
@@ -107,8 +120,8 @@ def plan_config_from_dict(d: dict) -> PlanConfig:
     if not isinstance(d, dict):
         raise ConfigError("config", d, "a map")
     return PlanConfig(
-        scenario=_build(CircleSwapConfig, d.get("scenario", {}), "scenario", {"cost": CostWeights}),
-        admm=_build(ADMMConfig, d.get("admm", {}), "admm", {"osqp": OsqpSettings}),
+        scenario=_build(CircleSwapConfig, d.get("scenario", {}), "scenario"),
+        admm=_build(ADMMConfig, d.get("admm", {}), "admm"),
         delay=_build(DelayConfig, d.get("delay", {}), "delay"),
         iterations=d.get("iterations", 30),
         goal_tol=d.get("goal_tol", 0.1),

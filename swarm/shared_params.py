@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from agent.admm import ADMMConfig
-from agent.local_qp import OsqpSettings
+from agent.local_qp import SolverConfig
 from sim.scenarios.trajopt import CircleSwapConfig, CostWeights
 
 __all__ = ["SharedParams", "SHARED"]
@@ -32,5 +32,5 @@ class SharedParams:
 # (every method succeeds at P=0; most successes at P=0.6, 12/12), docs/sweeps
 SHARED = SharedParams(
     scenario=CircleSwapConfig(cost=CostWeights(q_pos=0.3, q_vel=0.0, r=0.03, qf_pos=30.0, qf_vel=30.0)),
-    admm=ADMMConfig(margin=0.05, osqp=OsqpSettings()),
+    admm=ADMMConfig(margin=0.05, solver=SolverConfig()),
 )

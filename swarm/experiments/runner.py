@@ -29,7 +29,7 @@ __all__ = ["Trial", "run_trial", "run_trials", "FIELDS"]
 FIELDS = [
     "key", "tag", "method", "global_update", "delay_prob", "max_delay", "seed", "success", "collisions",
     "min_separation", "max_goal_error", "cost", "final_primal", "final_dual", "final_primal_owner",
-    "final_disagreement", "solver_failures", "staleness_mean", "solve_ms_median", "wall_s",
+    "final_disagreement", "solver_failures", "staleness_mean", "solve_ms_median", "wall_s", "solver",
 ]
 
 
@@ -48,7 +48,7 @@ class Trial:
 
     @property
     def key(self) -> str:
-        k = f"{self.tag}|{self.admm.method}|{self.admm.global_update}|{self.delay.delay_prob}|{self.delay.max_delay}|{self.delay.seed}"
+        k = f"{self.tag}|{self.admm.method}|{self.admm.global_update}|{self.delay.delay_prob}|{self.delay.max_delay}|{self.delay.seed}|{self.admm.solver.backend}"
         return k if self.zenoh is None else f"{k}|zenoh"
 
     @property
@@ -64,12 +64,13 @@ class Trial:
         """
         if self.zenoh is not None:  # over sockets every run has its own timing: never merged
             return self.key
+        solver = self.admm.solver.backend
         if self.admm.method == "central":  # one joint solve, no messages: the delay model plays no part
-            return f"{self.tag}|central|{self.admm.global_update}|-|-|{self.delay.seed}"
+            return f"{self.tag}|central|{self.admm.global_update}|-|-|{self.delay.seed}|{solver}"
         if self.delay.delay_prob > 0 or self.delay.drop_prob > 0:
             return self.key
         method = "da|lb|fp" if self.admm.method in ("da", "lb", "fp") and self.admm.global_update == "full" else self.admm.method
-        return f"{self.tag}|{method}|{self.admm.global_update}|0|-|{self.delay.seed}"
+        return f"{self.tag}|{method}|{self.admm.global_update}|0|-|{self.delay.seed}|{solver}"
 
 
 def run_trial(trial: Trial) -> dict:
@@ -99,6 +100,7 @@ def run_trial(trial: Trial) -> dict:
         "staleness_mean": s["staleness"]["mean"],
         "solve_ms_median": s["timings"]["solve_ms_median"],
         "wall_s": s["timings"]["wall_s"],
+        "solver": admm.solver.backend,
     }
 
 

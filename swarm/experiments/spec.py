@@ -7,6 +7,7 @@ from dataclasses import dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
 
+from agent.qp_solvers import SOLVERS, with_backend
 from bridge.delay import DelayConfig
 from swarm.errors import ConfigError
 
@@ -31,6 +32,7 @@ class ExperimentSpec:
     global_update: tuple[str, ...] = ("full",)
     agents: int = 8
     iterations: int = 30
+    solver: tuple[str, ...] = ()  # local-QP backends as an axis; empty: the problem family's default
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -60,6 +62,9 @@ class ExperimentSpec:
             raise ConfigError("agents", self.agents, ">= 2")
         if self.iterations < 1:
             raise ConfigError("iterations", self.iterations, ">= 1")
+        for s in self.solver:
+            if s not in SOLVERS:
+                raise ConfigError("solver", s, f"one of {', '.join(SOLVERS)}")
 
     @property
     def seeds(self) -> range:
@@ -80,6 +85,8 @@ def _from_dict(d: dict, where: str) -> ExperimentSpec:
         if req not in d:
             raise ConfigError(f"{where}: key", req, "present (it is required)")
     kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+    if isinstance(kw.get("solver"), str):
+        kw["solver"] = (kw["solver"],)
     return ExperimentSpec(**kw)
 
 
@@ -110,22 +117,27 @@ def build_trials(spec: ExperimentSpec, zenoh=None) -> list:
         raise ConfigError("methods", "central", "distributed methods only with --transport zenoh (the centralised reference has no network)")
     if spec.kind == "mpc":
         from swarm.experiments.mpc_trials import MPCTrial
+        from swarm.mpc import MPCConfig
 
+        solvers = [with_backend(MPCConfig().solver, b) for b in spec.solver] or [MPCConfig().solver]
         for s in spec.seeds:
             for d in spec.max_delay:
                 for p in spec.delay_prob:
                     for m in spec.methods:
-                        out.append(MPCTrial(spec.scenario, m, DelayConfig(p, d, 0.0, s), zenoh=zenoh))
+                        for q in solvers:
+                            out.append(MPCTrial(spec.scenario, m, DelayConfig(p, d, 0.0, s), zenoh=zenoh, solver=q))
         return out
     from swarm.experiments.runner import Trial
     from swarm.shared_params import SHARED
 
     sc = replace(SHARED.scenario, n_agents=spec.agents)
+    solvers = [with_backend(SHARED.admm.solver, b) for b in spec.solver] or [SHARED.admm.solver]
     for s in spec.seeds:
         for d in spec.max_delay:
             for p in spec.delay_prob:
                 for m in spec.methods:
                     rules = spec.global_update if m not in ("fc", "central") else spec.global_update[:1]
                     for g in rules:
-                        out.append(Trial("shared", sc, replace(SHARED.admm, method=m, global_update=g), DelayConfig(p, d, 0.0, s), spec.iterations, zenoh=zenoh))
+                        for q in solvers:
+                            out.append(Trial("shared", sc, replace(SHARED.admm, method=m, global_update=g, solver=q), DelayConfig(p, d, 0.0, s), spec.iterations, zenoh=zenoh))
     return out

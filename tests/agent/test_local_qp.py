@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.local_qp import LocalQP, OsqpSettings, StageCost, collision_normals
+from agent.local_qp import LocalQP, OsqpSettings, SolverConfig, StageCost, collision_normals
 from agent.models import DoubleIntegrator2D
 
 cp = pytest.importorskip("cvxpy")
@@ -19,7 +19,7 @@ def _setup(m: int, pairs, a_max=2.0):
     model = DoubleIntegrator2D(0.1, a_max=a_max)
     goal = np.array([1.0, 0.5, 0.0, 0.0])
     cost = StageCost(goal, np.array([1.0, 1.0, 0.1, 0.1]), np.array([0.2, 0.2]), np.array([5.0, 5.0, 5.0, 5.0]))
-    qp = LocalQP(model, K, m, {0: cost}, pairs, settings=TIGHT)
+    qp = LocalQP(model, K, m, {0: cost}, pairs, solver=SolverConfig(osqp=TIGHT))
     A, B, c = model.linearize(np.zeros((K + 1, 4)), np.zeros((K, 2)))
     qp.set_dynamics(A, B, c)
     return model, cost, qp
@@ -95,8 +95,8 @@ def test_no_refactorisation_when_nothing_changed(monkeypatch):
     qp.set_pair_rows(n, 0.5)
     qp.solve()
     calls = []
-    orig = qp._solver.update
-    monkeypatch.setattr(qp._solver, "update", lambda **kw: (calls.append(sorted(kw)), orig(**kw))[1])
+    orig = qp.backend._solver.update
+    monkeypatch.setattr(qp.backend._solver, "update", lambda **kw: (calls.append(sorted(kw)), orig(**kw))[1])
     qp.set_penalties(np.array([0.1, 0.1]), np.array([0.001, 0.001]))  # same values
     qp.set_pair_rows(n, 0.5)  # same normals
     qp.solve()

@@ -30,8 +30,8 @@ def test_nan_consensus_never_reaches_osqp(monkeypatch):
     a.end_iteration()
     X_before, f0 = a.X.copy(), a.failures
     calls = []
-    orig = type(a.qp._solver).update
-    monkeypatch.setattr(type(a.qp._solver), "update", lambda self, **kw: calls.append(kw) or orig(self, **kw))
+    orig = type(a.qp.backend._solver).update
+    monkeypatch.setattr(type(a.qp.backend._solver), "update", lambda self, **kw: calls.append(kw) or orig(self, **kw))
     # bypass the decoder: a NaN z from a neighbour, as if a numerical blow-up produced it
     z = np.full_like(a.Z[1], np.nan)
     a.receive(ConsensusMsg(a.nbrs[1], 0, 1, z, a.W[1].copy()))

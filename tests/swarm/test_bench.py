@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from bridge.delay import DelayConfig
-from agent.local_qp import OsqpSettings
+from agent.local_qp import OsqpSettings, SolverConfig
 from swarm.bench import _cvxpy_replay, _engine, _Recorder
 
 pytest.importorskip("cvxpy")
 
 
 def test_cvxpy_replay_solves_the_same_local_problems():
-    _, agents, eng = _engine(8, 4, DelayConfig(0.4, 2, 0.0, 0), OsqpSettings(eps_abs=1e-8, eps_rel=1e-8))
+    _, agents, eng = _engine(8, 4, DelayConfig(0.4, 2, 0.0, 0), SolverConfig("osqp", OsqpSettings(eps_abs=1e-8, eps_rel=1e-8)))
     rec = _Recorder(agents[0].qp)
     eng.run(1)
     sols: list = []
