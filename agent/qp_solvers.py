@@ -116,10 +116,10 @@ class SolverConfig:
     cap without converging is solved again by PIQP on the same data, and OSQP is warm-started
     from PIQP's solution for the next solve."""
 
-    backend: str = "osqp"
+    backend: str = "piqp"
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
     piqp: PiqpSettings = field(default_factory=PiqpSettings)
-    hybrid_cap: int = 200
+    hybrid_cap: int = 25  # docs/sweeps/solver.md: the trajopt replay's fastest mean (25 and 50 tie; 25 has the lower p95)
 
     def __post_init__(self) -> None:
         if self.backend not in SOLVERS:
@@ -356,8 +356,10 @@ class PiqpBackend:
             self._solver.update(**self._data(data, data.p_changed or self._pending_p, data.a_changed or self._pending_a))
         self._pending_p = self._pending_a = False
         cap = self.settings.max_iter
-        if time_limit_s is not None and self._s_per_iter is not None:
-            cap = int(min(cap, max(1, max(time_limit_s, MIN_SOLVE_S) // self._s_per_iter)))
+        if time_limit_s is not None and time_limit_s <= 0:
+            cap = 1  # the deadline has passed: one step, as OSQP's minimum run
+        elif time_limit_s is not None and self._s_per_iter is not None:
+            cap = int(min(cap, max(1, time_limit_s // self._s_per_iter)))
         self._solver.settings.max_iter = cap
         t0 = time.perf_counter()
         status = self._solver.solve()

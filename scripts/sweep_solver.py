@@ -78,9 +78,9 @@ def _specs():
     from swarm.experiments.spec import ExperimentSpec
 
     return {
-        "mpc": ExperimentSpec(name="solver-e2e-mpc", kind="mpc", scenario="circle", methods=("da", "lb", "fp", "rb", "fc"), delay_prob=(0.2, 0.6), trials=5,
+        "mpc": ExperimentSpec(name="solver-e2e-mpc", kind="mpc", scenario="circle", methods=("da", "rb", "fc"), delay_prob=(0.2, 0.6), trials=3,
                               solver=("osqp", "piqp", "hybrid")),
-        "trajopt": ExperimentSpec(name="solver-e2e-trajopt", kind="trajopt", methods=("da", "lb", "fp", "rb", "fc", "central"), delay_prob=(0.0, 0.4, 0.8),
+        "trajopt": ExperimentSpec(name="solver-e2e-trajopt", kind="trajopt", methods=("da", "rb", "fc", "central"), delay_prob=(0.4, 0.8),
                                   max_delay=(2,), trials=3, solver=("osqp", "piqp", "hybrid")),
     }
 

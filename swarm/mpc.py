@@ -48,10 +48,12 @@ class MPCConfig:
     # exact-L1 weight of the soft collision rows: a local MPC problem is never infeasible
     # because stale copies' plans collide; the sim's separation check stays the judge
     soft_collisions: float | None = 1000.0  # docs/sweeps/mpc_soft_weight.md
-    # solver settings shared by every method in MPC. OSQP: Ruiz scaling on (the drone QP is
-    # badly scaled: jerk and force inputs), an iteration cap that bounds a control step (a
-    # capped solve counts as a failure: fallback), warm start from the shifted plan at each step
-    solver: SolverConfig = field(default_factory=lambda: SolverConfig(osqp=OsqpSettings(scaling=10, max_iter=4000)))
+    # solver shared by every method in MPC: PIQP (docs/sweeps/solver.md: the Dubins local
+    # solve's mean 0.24x and p95 0.06x OSQP's; drones 0.88x and 0.27x). With --solver osqp:
+    # Ruiz scaling on (the drone QP is badly scaled: jerk and force inputs), an iteration cap
+    # that bounds a control step (a capped solve counts as a failure: fallback), warm start
+    # from the shifted plan at each step
+    solver: SolverConfig = field(default_factory=lambda: SolverConfig("piqp", osqp=OsqpSettings(scaling=10, max_iter=4000)))
     warm_shift: bool = True
 
     def __post_init__(self) -> None:

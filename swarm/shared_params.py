@@ -32,5 +32,7 @@ class SharedParams:
 # (every method succeeds at P=0; most successes at P=0.6, 12/12), docs/sweeps
 SHARED = SharedParams(
     scenario=CircleSwapConfig(cost=CostWeights(q_pos=0.3, q_vel=0.0, r=0.03, qf_pos=30.0, qf_vel=30.0)),
-    admm=ADMMConfig(margin=0.05, solver=SolverConfig()),
+    # local QPs: warm OSQP capped at 25 iterations, PIQP for the solves that reach the cap
+    # (docs/sweeps/solver.md: mean 0.58x, p95 0.43x the OSQP path's)
+    admm=ADMMConfig(margin=0.05, solver=SolverConfig("hybrid")),
 )
