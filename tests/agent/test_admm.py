@@ -125,8 +125,8 @@ def test_receive_keeps_newest_and_ignores_foreign():
 def test_distributed_equals_central_when_collisions_inactive():
     """Zero delay, constraints inactive: the ADMM fixed point is the central optimum."""
     p = radial_problem(n=4, K=20)
-    cfg = ADMMConfig(method="da", r_min=p.r_min, solver=SolverConfig(osqp=TIGHT), sqp_steps=1)
-    central = solve_central(p.model, p.K, p.costs, p.x0, p.x_init, p.u_init, cfg.rhs, solver=SolverConfig(osqp=TIGHT))
+    cfg = ADMMConfig(method="da", r_min=p.r_min, solver=SolverConfig("osqp", TIGHT), sqp_steps=1)
+    central = solve_central(p.model, p.K, p.costs, p.x0, p.x_init, p.u_init, cfg.rhs, solver=SolverConfig("osqp", TIGHT))
     assert central.ok
     agents = build_agents(p, cfg)
     Engine(agents, DelayModel(DelayConfig())).run(200)

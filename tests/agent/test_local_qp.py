@@ -19,7 +19,7 @@ def _setup(m: int, pairs, a_max=2.0):
     model = DoubleIntegrator2D(0.1, a_max=a_max)
     goal = np.array([1.0, 0.5, 0.0, 0.0])
     cost = StageCost(goal, np.array([1.0, 1.0, 0.1, 0.1]), np.array([0.2, 0.2]), np.array([5.0, 5.0, 5.0, 5.0]))
-    qp = LocalQP(model, K, m, {0: cost}, pairs, solver=SolverConfig(osqp=TIGHT))
+    qp = LocalQP(model, K, m, {0: cost}, pairs, solver=SolverConfig("osqp", TIGHT))
     A, B, c = model.linearize(np.zeros((K + 1, 4)), np.zeros((K, 2)))
     qp.set_dynamics(A, B, c)
     return model, cost, qp

@@ -17,7 +17,7 @@ def _qp(x0: np.ndarray, rhs: float, soft: float | None) -> tuple[LocalQP, np.nda
     model = DoubleIntegrator2D(0.1, a_max=1.0)
     goals = np.array([[1.0, 0.0, 0, 0], [-1.0, 0.0, 0, 0]])
     costs = {c: StageCost(goals[c], np.array([1.0, 1.0, 0.1, 0.1]), np.array([0.1, 0.1]), np.array([5.0] * 4)) for c in range(2)}
-    qp = LocalQP(model, K, 2, costs, [(0, 1)], solver=SolverConfig(osqp=TIGHT), soft_collisions=soft)
+    qp = LocalQP(model, K, 2, costs, [(0, 1)], solver=SolverConfig("osqp", TIGHT), soft_collisions=soft)
     A, B, c = model.linearize(np.zeros((K + 1, 4)), np.zeros((K, 2)))
     qp.set_dynamics(A, B, c)
     qp.set_penalties(np.full(2, 1e-3), np.full(2, 1e-3))

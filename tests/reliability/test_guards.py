@@ -1,4 +1,4 @@
-"""The guards behind the decoder: non-finite data never reaches OSQP (refused, counted), and an
+"""The guards behind the decoder: non-finite data never reaches the solver (refused, counted), and an
 agent drops iteration counters outside its window as future / stale before they touch its state."""
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ def _agent():
     return build_one(problem, cfg.admm, 0), problem
 
 
-def test_nan_consensus_never_reaches_osqp(monkeypatch):
+def test_nan_consensus_never_reaches_the_solver(monkeypatch):
     a, _ = _agent()
     a.local_update(0)
     a.global_update(0)
@@ -30,14 +30,14 @@ def test_nan_consensus_never_reaches_osqp(monkeypatch):
     a.end_iteration()
     X_before, f0 = a.X.copy(), a.failures
     calls = []
-    orig = type(a.qp.backend._solver).update
-    monkeypatch.setattr(type(a.qp.backend._solver), "update", lambda self, **kw: calls.append(kw) or orig(self, **kw))
+    orig = a.qp.backend.solve
+    monkeypatch.setattr(a.qp.backend, "solve", lambda data, limit: calls.append(data) or orig(data, limit))
     # bypass the decoder: a NaN z from a neighbour, as if a numerical blow-up produced it
     z = np.full_like(a.Z[1], np.nan)
     a.receive(ConsensusMsg(a.nbrs[1], 0, 1, z, a.W[1].copy()))
     a.dual_update(1)
     msgs = a.local_update(2)
-    assert calls == [], "OSQP got data after a NaN came in"
+    assert calls == [], "the solver got data after a NaN came in"
     assert a.qp.refused == 1 and a.last_ok is False and a.failures == f0 + 1
     assert np.array_equal(a.X, X_before) and all(np.all(np.isfinite(m.x)) for m in msgs)
     assert a.qp.solve().status == NON_FINITE

@@ -171,11 +171,14 @@ def test_warehouse_robots_leave_the_belt_for_their_next_task():
     # position sensitivity to heading: carried over, that plan kept every robot parked after
     # its first delivery (1 each before the fix). The new goal restarts the own plan from
     # the steering guess, and each robot makes its second delivery.
-    cfg = mpc.MPCConfig(scenario="warehouse", n_agents=2, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=15.0)
+    # (With exact local solves, PIQP, the two robots meet head-on on the way back and circle
+    # once before they pass: second deliveries by 16.4 s, against 11.9 s with OSQP's inexact
+    # ones; a parked robot makes none at any time limit.)
+    cfg = mpc.MPCConfig(scenario="warehouse", n_agents=2, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=20.0)
     r = mpc.run_mpc(cfg)
     s = r.summary
     assert s["deliveries_per_robot"] == [2, 2] and s["deadlocks"] == 0 and s["collisions"] == 0
-    assert s["success"] and s["makespan_s"] < 15.0
+    assert s["success"] and s["makespan_s"] < 20.0
     # independently of the task logic's counters: each robot was at both belts, within tolerance
     sc, x, g = r.scenario, r.x, r.goals
     for i in range(2):
