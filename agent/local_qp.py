@@ -16,7 +16,7 @@ import numpy as np
 
 from agent.models import DynamicsModel
 from agent.qp_solvers import ROW_BOX, ROW_EQ, ROW_GENERAL, OsqpSettings, QPBackend, QPData, QPStructure, SolverConfig, make_backend
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 __all__ = ["OsqpSettings", "SolverConfig", "StageCost", "LocalQP", "QPResult", "collision_normals", "NON_FINITE"]
 

@@ -6,10 +6,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["CopyMsg", "ConsensusMsg", "PlanMsg", "Message", "ROUND_LG", "ROUND_GL"]
+from swarm.core.errors import MessageError
+from swarm.core.keys import ROUND_GL, ROUND_LG
 
-ROUND_LG = "lg"  # local -> global: copies to their owner
-ROUND_GL = "gl"  # global -> local: consensus values to every holder of a copy
+__all__ = ["CopyMsg", "ConsensusMsg", "PlanMsg", "Message", "ROUND_LG", "ROUND_GL", "from_envelope"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -28,6 +28,9 @@ class CopyMsg:
     round = ROUND_LG
     kind = "copy"
 
+    def payload(self) -> dict:
+        return {"x": self.x, "u": self.u, "y": self.y, "lam": self.lam, "rho": float(self.rho), "mu": float(self.mu)}
+
 
 @dataclass(frozen=True, slots=True)
 class ConsensusMsg:
@@ -40,6 +43,9 @@ class ConsensusMsg:
     w: np.ndarray = field(repr=False)
     round = ROUND_GL
     kind = "consensus"
+
+    def payload(self) -> dict:
+        return {"z": self.z, "w": self.w}
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,5 +60,20 @@ class PlanMsg:
     round = ROUND_LG
     kind = "plan"
 
+    def payload(self) -> dict:
+        return {"x": self.x, "u": self.u}
+
 
 Message = CopyMsg | ConsensusMsg | PlanMsg
+
+
+def from_envelope(env) -> Message:
+    """The agent message carried by a decoded envelope (swarm.core.wire) of kind copy / consensus / plan."""
+    p = env.payload
+    if env.kind == "copy":
+        return CopyMsg(env.src, env.dst, env.it, p["x"], p["u"], p["y"], p["lam"], p["rho"], p["mu"])
+    if env.kind == "consensus":
+        return ConsensusMsg(env.src, env.dst, env.it, p["z"], p["w"])
+    if env.kind == "plan":
+        return PlanMsg(env.src, env.dst, env.it, p["x"], p["u"])
+    raise MessageError("kind", f"{env.kind!r} is not an agent message")

@@ -10,7 +10,7 @@ from typing import Protocol
 
 import numpy as np
 
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 __all__ = [
     "DynamicsModel",

@@ -19,15 +19,19 @@ from dataclasses import dataclass
 
 import zenoh
 
-from agent.admm import ADMMAgent, FCAgent, make_agent
+from agent.admm import ADMMAgent, FCAgent
 from agent.messages import Message
-from swarm.envelope import FUTURE_SLACK, MAX_AGE, SUPERVISOR, RejectCounter, Shapes, Stamper, cmd_key, control_key, decode, metrics_key, out_key, outside_window, roster_key, sim_state_key, to_message
-from swarm.errors import ConfigError, MessageError
-from swarm.procs import InboxLoop, ShutdownFlag, Stopped, client_config, node_main, node_parser, run_lifecycle, undeclare_all
-from swarm.runconfig import Phases, is_mpc_setup, mpc_setup_from_dict, plan_config_from_dict
-from swarm.secure import agent_join
+from agent.messages import from_envelope
+from swarm.core.keys import SUPERVISOR, cmd_key, control_key, metrics_key, out_key, roster_key, sim_state_key
+from swarm.core.wire import FUTURE_SLACK, MAX_AGE, RejectCounter, Shapes, Stamper, decode, outside_window
+from swarm.core.errors import ConfigError, MessageError
+from swarm.core.lifecycle import InboxLoop, ShutdownFlag, Stopped, node_main, node_parser, run_lifecycle
+from swarm.core.transport import client_config, undeclare_all
+from swarm.run.build import build_one
+from swarm.run.spec import OneShot, Phases, RecedingHorizon, RunSpec, is_receding
+from swarm.core.secure import agent_join
 
-__all__ = ["Clock", "AgentNode", "run_node", "build_one", "main", "FUTURE_SLACK", "MAX_AGE"]
+__all__ = ["Clock", "AgentNode", "run_node", "main", "FUTURE_SLACK", "MAX_AGE"]
 
 # The iteration-counter policy (swarm/envelope.py FUTURE_SLACK / MAX_AGE) on this agent's
 # wall-clock counter; MPC: a peer may be one whole step ahead (it waits in _held).
@@ -47,13 +51,6 @@ class Clock:
 
     def at(self, t: int, frac: float = 0.0) -> int:
         return self.epoch_ns + int(round((t + frac) * self.period_ns))
-
-
-def build_one(problem, admm_cfg, i: int):
-    """Agent i exactly as swarm/plan.py::build_agents builds it (both runtimes start equal)."""
-    holders = problem.holders()
-    nb = problem.neighbours[i]
-    return make_agent(i, problem.model, problem.K, problem.costs[i], nb, holders[i], problem.x0[nb], problem.x_init[nb], problem.u_init[nb], admm_cfg)
 
 
 class AgentNode(InboxLoop):
@@ -111,7 +108,7 @@ class AgentNode(InboxLoop):
             return
         try:
             env = decode(sample.payload.to_bytes(), run=self.run, key=key, shapes=shapes)
-            msg = to_message(env)
+            msg = from_envelope(env)
         except MessageError as e:
             self.rejected.add(e)
             return
@@ -213,11 +210,11 @@ class AgentNode(InboxLoop):
 
     # ---- the run ------------------------------------------------------------------------------
     def setup(self, body: dict) -> None:
-        if is_mpc_setup(body.get("config")):
+        if is_receding(body.get("config")):
             return self.setup_mpc(body)
         from sim.scenarios.trajopt import circle_swap
 
-        cfg = plan_config_from_dict(body.get("config", {}))
+        cfg = RunSpec.from_dict(body.get("config", {}), expect=OneShot).schedule
         n = body.get("n_agents", cfg.scenario.n_agents)
         if not (0 <= self.id < n):
             raise ConfigError("agent id", self.id, f"0..{n - 1} for a run of {n} agents")
@@ -249,16 +246,14 @@ class AgentNode(InboxLoop):
 
     def setup_mpc(self, body: dict) -> None:
         """An MPC run: the scenario from the config, this agent as run_mpc builds it."""
-        from sim.scenarios.mpc import make_scenario
-        from swarm.mpc import build_agent, holders_of, neighbourhoods
+        from agent.horizon import build_agent, holders_of, neighbourhoods
+        from swarm.run.build import build_scenario
 
-        mpc, opts = mpc_setup_from_dict(body["config"])
-        n = body.get("n_agents", mpc.n_agents)
-        sc = make_scenario(mpc.scenario, n, mpc.delay.seed)
+        spec = RunSpec.from_dict(body["config"], expect=RecedingHorizon)
+        mpc, opts = spec.schedule, spec.sim
+        sc = build_scenario(mpc, body.get("n_agents", mpc.n_agents))
         if not (0 <= self.id < sc.n):
             raise ConfigError("agent id", self.id, f"0..{sc.n - 1} for a run of {sc.n} agents")
-        if mpc.time_limit is not None:
-            sc.time_limit = mpc.time_limit
         self.mpc, self.sc, self.sim_opts = mpc, sc, opts
         self.admm_cfg = mpc.admm(sc)
         nbrs = neighbourhoods(sc.x0, sc.model.pos_idx, mpc.k_neighbours)
@@ -281,7 +276,7 @@ class AgentNode(InboxLoop):
         """Every sim state: re-choose the neighbourhood from the observed states (every agent
         computes the same), re-base, run the step's ADMM iterations on the wall clock, send
         the command. Ends on the sim's `done` state. Returns the iterations completed."""
-        from swarm.mpc import fallback_rollout, holders_of, neighbourhoods, rebase_agent
+        from agent.horizon import fallback_rollout, holders_of, neighbourhoods, rebase_agent
 
         a, sc, I = self.agent, self.sc, self.mpc.iters_per_step
         timeout = max(60.0, 3 * self.sim_opts.cmd_timeout_s + 2 * I * period_ns / 1e9)

@@ -13,7 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 __all__ = [
     "PenaltyPolicy",

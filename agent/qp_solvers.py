@@ -17,7 +17,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 __all__ = [
     "SOLVERS",

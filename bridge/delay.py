@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 __all__ = ["DelayConfig", "Decision", "DelayModel", "ROUND_IDS"]
 

@@ -20,9 +20,11 @@ from dataclasses import dataclass, field
 import zenoh
 
 from bridge.delay import DelayConfig, DelayModel
-from swarm.envelope import PROXY, SUPERVISOR, RejectCounter, Stamper, control_key, decision_key, decode, in_key, metrics_key, roster_key
-from swarm.errors import ConfigError, MessageError
-from swarm.procs import ShutdownFlag, client_config, node_main, node_parser, parent_alive, undeclare_all
+from swarm.core.keys import PROXY, SUPERVISOR, control_key, decision_key, in_key, metrics_key, roster_key
+from swarm.core.wire import RejectCounter, Stamper, decode
+from swarm.core.errors import ConfigError, MessageError
+from swarm.core.lifecycle import ShutdownFlag, node_main, node_parser, parent_alive
+from swarm.core.transport import client_config, undeclare_all
 
 __all__ = ["ProxyStats", "Proxy", "run_proxy", "main"]
 

@@ -34,11 +34,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
 from bridge.delay import DelayConfig
-from swarm.mpc import MPCConfig, run_mpc
+from swarm.run.inproc import run_mpc
+from swarm.run.spec import RecedingHorizon
 from sim.scenarios.mpc import make_scenario
-from swarm.runconfig import SimOptions
-from swarm.procs import free_loopback_port
-from swarm.up import UpConfig, run_up
+from swarm.run.spec import RunSpec, SimOptions
+from swarm.core.transport import free_loopback_port
+from swarm.deploy import UpConfig, run_up
 
 DEFAULTS = {"circle": {"time_limit": 1.5, "periods": [20.0, 40.0, 60.0]}, "drones": {"time_limit": 0.45, "periods": [150.0, 300.0]}}
 
@@ -62,7 +63,7 @@ def _after_first_step(mcap: Path, iters: int) -> dict:
 
 def in_process(scenario: str, time_limit: float, iters: int, backend: str) -> dict:
     c0 = time.process_time()
-    r = run_mpc(MPCConfig(scenario=scenario, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), admm_iters=iters, backend=backend, time_limit=time_limit))
+    r = run_mpc(RecedingHorizon(scenario=scenario, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), admm_iters=iters, backend=backend, time_limit=time_limit))
     cpu = time.process_time() - c0
     t = r.summary["timings"]
     n, steps = r.u.shape[0], r.u.shape[1]
@@ -74,10 +75,10 @@ def in_process(scenario: str, time_limit: float, iters: int, backend: str) -> di
 
 
 def multi_process(scenario: str, time_limit: float, iters: int, backend: str, period_ms: float) -> dict:
-    mpc = MPCConfig(scenario=scenario, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), admm_iters=iters, backend=backend, time_limit=time_limit)
+    mpc = RecedingHorizon(scenario=scenario, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), admm_iters=iters, backend=backend, time_limit=time_limit)
     n = 10 if scenario == "drones" else 8
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = UpConfig(plan=None, mpc=mpc, sim=SimOptions(), run=f"bench-{scenario}-{int(period_ms)}", out=Path(tmp), agents=n, listen=f"tcp/127.0.0.1:{free_loopback_port()}", period_s=period_ms / 1e3, progress=False)
+        cfg = UpConfig(spec=RunSpec(mpc, SimOptions()), run=f"bench-{scenario}-{int(period_ms)}", out=Path(tmp), agents=n, listen=f"tcp/127.0.0.1:{free_loopback_port()}", period_s=period_ms / 1e3, progress=False)
         w0, c0, k0 = time.monotonic(), time.process_time(), _children_cpu_s()
         res = run_up(cfg)
         wall = time.monotonic() - w0

@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, n
 
 import osqp  # noqa: E402
 
-import swarm.plan as plan  # noqa: E402
+import swarm.run.inproc as inproc  # noqa: E402
 from bridge.delay import DelayConfig  # noqa: E402
 from swarm.experiments.runner import run_trial  # noqa: E402
 from swarm.experiments.spec import build_trials, load_spec  # noqa: E402
@@ -59,7 +59,7 @@ def main() -> int:
     spec = load_spec("trajopt")
     methods = a.methods or list(spec.methods)
     clock = _Clock()
-    clock.wrap(plan, "build_agents", "build")
+    clock.wrap(inproc, "build_agents", "build")
     clock.wrap(osqp.OSQP, "setup", "osqp_setup")  # LocalQP sets OSQP up at its first solve
     clock.wrap(osqp.OSQP, "solve", "osqp_solve")
     clock.wrap(osqp.OSQP, "update", "osqp_update")

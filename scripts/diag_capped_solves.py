@@ -51,7 +51,8 @@ class BudgetRun:
 def run_one(t: BudgetRun) -> dict:
     from agent.local_qp import LocalQP
     from bridge.delay import DelayConfig
-    from swarm.mpc import MPCConfig, run_mpc
+    from swarm.run.inproc import run_mpc
+    from swarm.run.spec import RecedingHorizon
 
     counts = {"solves": 0, "capped": 0}
     solve = LocalQP.solve
@@ -66,7 +67,7 @@ def run_one(t: BudgetRun) -> dict:
     LocalQP.solve = bounded
     try:
         t0 = time.time()
-        r = run_mpc(MPCConfig(scenario="circle", method="da", delay=DelayConfig(delay_prob=P_DELAY, max_delay=D_MAX, seed=t.seed)))
+        r = run_mpc(RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(delay_prob=P_DELAY, max_delay=D_MAX, seed=t.seed)))
     finally:
         LocalQP.solve = solve
     s = r.summary

@@ -26,7 +26,8 @@ sys.path.insert(0, str(ROOT))
 
 from bridge.delay import DelayConfig  # noqa: E402
 from swarm.experiments.runner import run_trials  # noqa: E402
-from swarm.mpc import MPCConfig, run_mpc  # noqa: E402
+from swarm.run.inproc import run_mpc  # noqa: E402
+from swarm.run.spec import RecedingHorizon  # noqa: E402
 
 CSV = ROOT / "docs" / "sweeps" / "drones_hard.csv"
 MD = ROOT / "docs" / "sweeps" / "drones_hard.md"
@@ -46,7 +47,7 @@ class HardTrial:
 
 
 def run_hard(t: HardTrial) -> dict:
-    cfg = MPCConfig(scenario="drones", method=t.method, delay=DelayConfig(t.delay_prob, 2, 0.0, t.seed), backend="kinematic", soft_collisions=None)
+    cfg = RecedingHorizon(scenario="drones", method=t.method, delay=DelayConfig(t.delay_prob, 2, 0.0, t.seed), backend="kinematic", soft_collisions=None)
     s = run_mpc(cfg).summary
     return {
         "key": t.key, "method": t.method, "delay_prob": t.delay_prob, "seed": t.seed, "success": int(s["success"]),
@@ -75,7 +76,7 @@ def probe(method: str, time_limit: float, soft: float | None) -> None:
 
     lq.LocalQP.solve = counted
     t0 = time.time()
-    s = run_mpc(MPCConfig(scenario="drones", method=method, delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", soft_collisions=soft, time_limit=time_limit)).summary
+    s = run_mpc(RecedingHorizon(scenario="drones", method=method, delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", soft_collisions=soft, time_limit=time_limit)).summary
     it = np.array(iters)
     print(f"{method} {'hard' if soft is None else f'soft {soft:g}'} rows, first {time_limit:g} s: {len(it)} solves, OSQP iterations median {np.median(it):.0f}"
           f" p90 {np.percentile(it, 90):.0f}, statuses {dict(status)}; fallbacks {s['fallbacks']}, solver failures {s['solver_failures']},"

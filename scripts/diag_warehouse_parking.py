@@ -20,7 +20,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bridge.delay import DelayConfig  # noqa: E402
-from swarm.mpc import MPCConfig, run_mpc  # noqa: E402
+from swarm.run.inproc import run_mpc  # noqa: E402
+from swarm.run.spec import RecedingHorizon  # noqa: E402
 
 
 def main() -> None:
@@ -32,10 +33,10 @@ def main() -> None:
     ap.add_argument("--restart-at-rest", type=float, nargs=2, metavar=("V", "D"))
     a = ap.parse_args()
     if a.restart_at_rest:
-        import swarm.mpc
+        import swarm.run.inproc
 
         v_max, d_min = a.restart_at_rest
-        base = swarm.mpc.rebase_agent
+        base = swarm.run.inproc.rebase_agent
         restarts = [0]
 
         def rebase(ag, sc, t, states, nb, hold, goal, pinned=frozenset()):
@@ -44,9 +45,9 @@ def main() -> None:
             restarts[0] += int(r)
             base(ag, sc, t, states, nb, hold, goal, pinned, restart=r)
 
-        swarm.mpc.rebase_agent = rebase
+        swarm.run.inproc.rebase_agent = rebase
     goals: list[np.ndarray] = []
-    cfg = MPCConfig(scenario="warehouse", method=a.method, delay=DelayConfig(a.delay_prob, 2, 0.0, a.seed), backend="kinematic", sqp_steps=a.sqp_steps)
+    cfg = RecedingHorizon(scenario="warehouse", method=a.method, delay=DelayConfig(a.delay_prob, 2, 0.0, a.seed), backend="kinematic", sqp_steps=a.sqp_steps)
     r = run_mpc(cfg, on_step=lambda s, states, task: goals.append(task.goals.copy()))
     s = r.summary
     print({k: s.get(k) for k in ("success", "collisions", "deliveries", "deadlocks", "sim_time_s", "fallbacks", "solver_failures")}, "restarts at rest:", restarts[0] if a.restart_at_rest else "off")

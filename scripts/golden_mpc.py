@@ -20,7 +20,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
 from bridge.delay import DelayConfig
-from swarm.mpc import MPCConfig, run_mpc
+from swarm.run.inproc import run_mpc
+from swarm.run.spec import RecedingHorizon
 
 from golden import check  # scripts/golden.py
 
@@ -30,7 +31,7 @@ SERIES = ("primal_residual", "dual_residual", "disagreement")
 
 
 def run_one(method: str, p: float, time_limit: float, backend: str) -> tuple[dict, float, float]:
-    cfg = MPCConfig(scenario="circle", method=method, delay=DelayConfig(p, 2, 0.0, 0), backend=backend, time_limit=time_limit)
+    cfg = RecedingHorizon(scenario="circle", method=method, delay=DelayConfig(p, 2, 0.0, 0), backend=backend, time_limit=time_limit)
     c0, w0 = time.process_time(), time.perf_counter()
     r = run_mpc(cfg)
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0

@@ -20,7 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, n
 
 from bridge.delay import DelayConfig
 from swarm.experiments.spec import load_spec, build_trials
-from swarm.plan import PlanConfig, run_plan
+from swarm.run.inproc import run_plan
+from swarm.run.spec import OneShot
 
 from golden import check  # scripts/golden.py
 
@@ -43,7 +44,7 @@ def golden_trials(methods=METHODS, probs=PROBS, seeds=SEEDS, max_delay=2):
 def run_one(trial):
     admm = replace(trial.admm, d_max=trial.delay.d_max, r_min=trial.scenario.r_min)
     c0 = time.process_time()
-    r = run_plan(PlanConfig(scenario=trial.scenario, admm=admm, delay=trial.delay, iterations=trial.iterations))
+    r = run_plan(OneShot(scenario=trial.scenario, admm=admm, delay=trial.delay, iterations=trial.iterations))
     cpu = time.process_time() - c0
     s = r.summary
     data = {"x": r.x, "u": r.u, "cost": s["cost"], "success": int(s["success"]), "failures": s["solver_failures"]}

@@ -1,7 +1,7 @@
 """Bytes the supervisor keeps per agent-iteration: the decoded `metrics` payload vs IterationRecord.
 
 10 000 synthetic metrics messages (8-agent neighbourhood: 7 links, 8 rho values, 1 solve time),
-encoded and decoded with swarm.envelope as the supervisor receives them; tracemalloc measures what
+encoded and decoded with swarm.core.wire as the supervisor receives them; tracemalloc measures what
 stays allocated when only the kept object is retained."""
 
 from __future__ import annotations
@@ -9,7 +9,8 @@ from __future__ import annotations
 import random
 import tracemalloc
 
-from swarm.envelope import SUPERVISOR, Stamper, decode, metrics_key
+from swarm.core.keys import SUPERVISOR, metrics_key
+from swarm.core.wire import Stamper, decode
 from swarm.recorder.iteration import iteration_record
 
 RUN, N, K = "mem", 10_000, 7

@@ -15,7 +15,8 @@ sys.path.insert(0, str(ROOT))
 
 from bridge.delay import DelayConfig  # noqa: E402
 from sim.render import render_mpc, strip_mpc  # noqa: E402
-from swarm.mpc import MPCConfig, run_mpc  # noqa: E402
+from swarm.run.inproc import run_mpc  # noqa: E402
+from swarm.run.spec import RecedingHorizon  # noqa: E402
 
 
 def main() -> None:
@@ -26,7 +27,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--backend", default="pybullet")
     a = ap.parse_args()
-    r = run_mpc(MPCConfig(scenario=a.scenario, method=a.method, delay=DelayConfig(a.delay_prob, 2, 0.0, a.seed), backend=a.backend))
+    r = run_mpc(RecedingHorizon(scenario=a.scenario, method=a.method, delay=DelayConfig(a.delay_prob, 2, 0.0, a.seed), backend=a.backend))
     out = ROOT / "docs" / "mpc"
     stem = f"{a.scenario}_{a.method}_p{a.delay_prob}_s{a.seed}"
     g, n = render_mpc(r, out / f"{stem}.gif")

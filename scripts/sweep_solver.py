@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agent.qp_solvers import PiqpSettings  # noqa: E402
-from swarm.qp_bench import family_captures, family_solver, replay, summarise  # noqa: E402
+from swarm.bench.solvers import family_captures, family_solver, replay, summarise  # noqa: E402
 
 OUT = ROOT / "docs" / "sweeps"
 REPLAY = OUT / "solver_replay.json"

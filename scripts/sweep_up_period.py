@@ -98,10 +98,11 @@ def run_deployed(period_ms: float, seed: int, port: int, solve_by: float | None 
 
 def run_inprocess(seed: int) -> dict:
     from bridge.delay import DelayConfig
-    from swarm.mpc import MPCConfig, run_mpc
+    from swarm.run.inproc import run_mpc
+    from swarm.run.spec import RecedingHorizon
 
     t0 = time.time()
-    r = run_mpc(MPCConfig(scenario="circle", method="da", delay=DelayConfig(delay_prob=P_DELAY, max_delay=D_MAX, seed=seed)))
+    r = run_mpc(RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(delay_prob=P_DELAY, max_delay=D_MAX, seed=seed)))
     s = r.summary
     st = s["staleness"]
     return {

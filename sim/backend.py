@@ -13,7 +13,9 @@ import numpy as np
 
 from agent.models import DynamicsModel
 
-__all__ = ["SimBackend", "KinematicBackend", "integrate"]
+__all__ = ["SimBackend", "KinematicBackend", "integrate", "BACKENDS"]
+
+BACKENDS = ("pybullet", "kinematic")
 
 
 class SimBackend(Protocol):
@@ -23,6 +25,7 @@ class SimBackend(Protocol):
     def step(self, u: np.ndarray) -> None: ...
     def states(self) -> np.ndarray: ...
     def contacts(self) -> set[tuple[int, int]]: ...
+    def show_goals(self, goals: np.ndarray) -> None: ...
     def shutdown(self) -> None: ...
 
 
@@ -63,6 +66,9 @@ class KinematicBackend:
 
     def contacts(self) -> set[tuple[int, int]]:
         return set()
+
+    def show_goals(self, goals: np.ndarray) -> None:
+        pass  # no scenery to draw them in
 
     def shutdown(self) -> None:
         self._x = None

@@ -21,139 +21,31 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from swarm.envelope import MAX_AGE, SIM, SUPERVISOR, RejectCounter, Shapes, Stamper, control_key, decode, metrics_key, outside_window, roster_key, sim_state_key
-from swarm.errors import MessageError
-from swarm.procs import InboxLoop, ShutdownFlag, client_config, node_main, node_parser, run_lifecycle, undeclare_all
-from swarm.runconfig import SimOptions, mpc_setup_from_dict
+from swarm.core.keys import SIM, SUPERVISOR, control_key, metrics_key, roster_key, sim_state_key
+from swarm.core.wire import MAX_AGE, RejectCounter, Shapes, Stamper, decode, outside_window
+from swarm.core.errors import MessageError
+from swarm.core.lifecycle import InboxLoop, ShutdownFlag, node_main, node_parser, run_lifecycle
+from swarm.core.transport import client_config, undeclare_all
+from sim.episode import Episode
+from swarm.core.config import to_jsonable
+from swarm.run.build import build_scenario, config_record, make_backend
+from swarm.run.spec import RecedingHorizon, RunSpec, SimOptions
 
-__all__ = ["SimStepper", "SimNode", "run_sim", "main", "frame", "FUTURE_SLACK", "MAX_AGE"]
+__all__ = ["sim_episode", "sim_summary", "SimNode", "run_sim", "main", "frame", "FUTURE_SLACK", "MAX_AGE"]
 
 # the counter window (swarm/envelope.py) on commands' steps: at most the next step ahead (an
 # agent that saw the state early); older than MAX_AGE steps is "stale"
 FUTURE_SLACK = 1
 
-class SimStepper:
-    """The sim side of an MPC step, transport-free: apply inputs, step, judge, run the task.
+def sim_episode(mpc, n: int | None, gui: bool = False) -> Episode:
+    """The world of an MPC run as the sim process steps it: the run's scenario, its backend."""
+    sc = build_scenario(mpc, n)
+    return Episode(sc, make_backend(mpc.backend, sc, gui=gui))
 
-    Mirrors swarm/mpc.py::run_mpc step for step (same backend, same collision test, same task
-    logic), so a lock-step deployed run with every command on time executes what run_mpc does.
-    """
 
-    def __init__(self, mpc, n: int | None, gui: bool = False) -> None:
-        from sim.scenarios.mpc import make_scenario
-        from swarm.mpc import make_backend
-
-        self.cfg = mpc
-        self.seed = mpc.delay.seed
-        sc = make_scenario(mpc.scenario, n if n is not None else mpc.n_agents, self.seed)
-        if mpc.time_limit is not None:
-            sc.time_limit = mpc.time_limit
-        self.sc, self.model = sc, sc.model
-        self.pos = list(sc.model.pos_idx)
-        self.sim = make_backend(mpc.backend, sc, gui=gui)
-        self.task = sc.task_logic()
-        self.states = self.sim.states()
-        self.xs, self.us, self.goals = [self.states.copy()], [], []
-        self.fallbacks = 0
-        self.fallbacks_by_robot = np.zeros(sc.n, dtype=int)
-        self.missing = 0
-        self.collisions: set[tuple[int, int]] = set()
-        self.contacts = 0
-        self.min_sep = math.inf
-        self.steps = int(np.ceil(sc.time_limit / sc.model.dt - 1e-9))
-        self.step = 0
-
-    @property
-    def n(self) -> int:
-        return self.sc.n
-
-    @property
-    def over(self) -> bool:
-        return bool(self.task.done or self.collisions or self.step >= self.steps)
-
-    @property
-    def reason(self) -> str:
-        if self.collisions:
-            return "collision"
-        if self.task.done:
-            return "done"
-        return "time limit" if self.step >= self.steps else ""
-
-    def reached(self) -> int:
-        r = getattr(self.task, "reached", None)
-        if r is not None:
-            return int(np.sum(r))
-        return int(self.task.metrics().get("deliveries", 0))
-
-    def apply(self, cmds: list) -> np.ndarray:
-        """cmds[i]: (u, ok) or None (no command in time). Returns the inputs applied."""
-        from swarm.mpc import separation
-
-        u = np.empty((self.n, self.model.nu))
-        for i, c in enumerate(cmds):
-            if c is not None and c[1]:  # the QP meets the input box to solver tolerance: clip (as run_mpc)
-                u[i] = np.clip(c[0], self.model.u_min, self.model.u_max)
-            else:
-                u[i] = self.model.fallback(self.states[i])
-                self.fallbacks += 1
-                self.fallbacks_by_robot[i] += 1
-                self.missing += int(c is None)
-        self.goals.append(self.task.goals.copy())
-        self.sim.step(u)
-        self.states = self.sim.states()
-        self.us.append(u)
-        self.xs.append(self.states.copy())
-        d_min, close = separation(self.states, self.pos, self.sc.r_min)
-        self.min_sep = min(self.min_sep, d_min)
-        touch = self.sim.contacts()
-        self.contacts += len(touch)
-        self.collisions |= close | touch
-        self.task.update(self.states, self.sim.time)
-        if hasattr(self.sim, "show_goals"):
-            self.sim.show_goals(self.task.goals)
-        self.step += 1
-        return u
-
-    def trajectories(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x = np.stack(self.xs, axis=1)
-        u = np.stack(self.us, 1) if self.us else np.zeros((self.n, 0, self.model.nu))
-        g = np.stack(self.goals) if self.goals else np.zeros((0, self.n, self.model.nx))
-        return x, u, g
-
-    def metrics(self) -> dict:
-        """The sim's part of summary.json: the keys of run_mpc's summary that the sim can judge."""
-        from swarm.plan import to_jsonable
-
-        sc, model, cfg = self.sc, self.model, self.cfg
-        x, u, _ = self.trajectories()
-        tm = self.task.metrics()
-        admm = cfg.admm(sc)
-        success = bool(self.task.done and not self.collisions and tm.get("deadlocks", 0) == 0)
-        out = {
-            "method": cfg.method,
-            "seed": self.seed,
-            "scenario": sc.name,
-            "config": to_jsonable({"mpc": cfg, "admm": admm, "scenario": {"n": sc.n, "K": sc.K, "dt": model.dt, "r_min": sc.r_min, "margin": sc.margin, "time_limit": sc.time_limit, "goal_tol": sc.goal_tol, "k_neighbours": cfg.k_neighbours, "q": sc.q, "r": sc.r, "qf": sc.qf, "geometry": sc.geometry, "model": model.name}}),
-            "success": success,
-            "end": self.reason,
-            "collisions": len(self.collisions),
-            "collision_pairs": sorted(self.collisions),
-            "contacts": self.contacts,
-            "min_separation": self.min_sep,
-            "makespan_s": self.task.makespan,
-            "sim_time_s": float(self.sim.time),
-            "steps": self.step,
-            "goal_errors": np.linalg.norm(self.states[:, self.pos] - self.task.goals[:, self.pos], axis=1).tolist(),
-            "cost": float(sum(sc.cost(self.task.goals[i]).value(x[i], u[i]) for i in range(sc.n))) if self.us else None,
-            "fallbacks": self.fallbacks,
-            "fallbacks_by_robot": self.fallbacks_by_robot.tolist(),
-            "missing_commands": self.missing,
-            **tm,
-        }
-        return to_jsonable(out)
-
-    def shutdown(self) -> None:
-        self.sim.shutdown()
+def sim_summary(mpc, ep: Episode) -> dict:
+    """The sim's part of summary.json: what run_mpc's summary holds that the world can judge."""
+    return to_jsonable({"method": mpc.method, "seed": mpc.delay.seed, "scenario": ep.sc.name, "config": config_record(mpc, ep.sc), **ep.judge()})
 
 
 def frame(sc, states: np.ndarray, goals: np.ndarray, plans: dict, step: int, t: float, size: int = 420):
@@ -207,7 +99,8 @@ class SimNode(InboxLoop):
         self.plans: dict[int, np.ndarray] = {}  # latest planned horizon per robot (for pictures)
         self.received = 0
         self.late_cmds = 0
-        self.stepper: SimStepper | None = None
+        self.stepper: Episode | None = None
+        self.mpc = None  # the run's RecedingHorizon, from the setup
         self.frames: list = []
         self.step_ms: list[float] = []
         self._subs: list = []
@@ -332,9 +225,11 @@ class SimNode(InboxLoop):
 
     # ---- the run ---------------------------------------------------------------------------------
     def setup(self, body: dict) -> None:
-        mpc, opts = mpc_setup_from_dict(body.get("config", {}))
+        spec = RunSpec.from_dict(body.get("config", {}), expect=RecedingHorizon)
+        mpc, opts = spec.schedule, spec.sim
         self.opts: SimOptions = opts
-        self.stepper = SimStepper(mpc, body.get("n_agents"), gui=self.gui)
+        self.mpc = mpc
+        self.stepper = sim_episode(mpc, body.get("n_agents"), gui=self.gui)
         sc = self.stepper.sc
         self.n = sc.n
         self.iters = mpc.iters_per_step
@@ -418,7 +313,7 @@ class SimNode(InboxLoop):
     def final(self) -> None:
         st = self.stepper
         x, u, g = st.trajectories()
-        m = st.metrics()
+        m = sim_summary(self.mpc, st)
         sm = self.step_ms
         m["late_commands"] = self.late_cmds
         m["agent_loss"] = {
@@ -452,7 +347,7 @@ def run_sim(connect: str, run: str, parent_pid: int | None = None, gui: bool = F
         def work() -> str:
             node.publish("status", {"state": "joined", "detail": "sim"})
             node.wait_setup(node.setup, setup_timeout_s)
-            node.publish("status", {"state": "ready", "detail": f"{node.stepper.sc.name}, {node.n} robots, {node.stepper.cfg.backend}"})
+            node.publish("status", {"state": "ready", "detail": f"{node.stepper.sc.name}, {node.n} robots, {node.mpc.backend}"})
             start = node.wait_control("start", 60.0)
             node.loop(int(start["period_ns"]))
             node.final()

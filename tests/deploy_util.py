@@ -12,7 +12,7 @@ import threading
 import time
 from pathlib import Path
 
-from swarm.procs import free_loopback_port as free_port  # noqa: F401 - the tests' name for it
+from swarm.core.transport import free_loopback_port as free_port  # noqa: F401 - the tests' name for it
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -109,7 +109,7 @@ def finish(p: Proc, timeout: float) -> int:
 
 def envelopes(mcap: Path, run: str) -> list:
     """Every envelope of a recording, decoded and validated: (topic, log time, envelope)."""
-    from swarm.envelope import decode
+    from swarm.core.wire import decode
     from swarm.recorder import iter_recording
 
     return [(m.topic, m.log_time, decode(m.data, run=run, key=m.topic)) for m in iter_recording(mcap) if m.fmt == "envelope"]

@@ -14,7 +14,7 @@ import numpy as np
 
 from agent.local_qp import StageCost
 from agent.models import Drone3D, DubinsCar, DynamicsModel
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 __all__ = ["Box", "MPCScenario", "TaskLogic", "GoalReaching", "WarehouseTasks", "make_scenario", "default_agents", "SCENARIOS"]
 

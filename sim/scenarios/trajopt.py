@@ -10,11 +10,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from agent.horizon import nearest_neighbourhoods
 from agent.local_qp import StageCost
 from agent.models import DoubleIntegrator2D, DynamicsModel
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
-__all__ = ["CostWeights", "CircleSwapConfig", "TrajoptProblem", "circle_swap", "nearest_neighbourhoods"]
+__all__ = ["CostWeights", "CircleSwapConfig", "TrajoptProblem", "circle_swap"]
 
 
 @dataclass(frozen=True)
@@ -82,16 +83,6 @@ class TrajoptProblem:
                 if j != i:
                     P[j].append(i)
         return P
-
-
-def nearest_neighbourhoods(pos: np.ndarray, k: int) -> list[list[int]]:
-    """k nearest agents to each agent (self first), ties broken by index."""
-    d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
-    out = []
-    for i in range(len(pos)):
-        order = sorted(range(len(pos)), key=lambda j: (j != i, d[i, j], j))
-        out.append(order[:k])
-    return out
 
 
 def circle_swap(cfg: CircleSwapConfig, seed: int = 0) -> TrajoptProblem:

@@ -12,7 +12,8 @@ import numpy as np
 from agent.qp_solvers import SolverConfig
 from bridge.delay import DelayConfig
 from swarm.experiments.zenoh_trials import ZenohOptions, up_trial_summary
-from swarm.mpc import MPCConfig, run_mpc
+from swarm.run.inproc import run_mpc
+from swarm.run.spec import RecedingHorizon
 
 __all__ = ["MPCTrial", "run_mpc_trial", "MPC_FIELDS", "read_mpc_rows"]
 
@@ -31,7 +32,7 @@ class MPCTrial:
     backend: str = "kinematic"
     margin: float | None = None  # None: the scenario's (the shared value)
     zenoh: ZenohOptions | None = None  # None: the in-process engine and sim; else a `swarm up` tree
-    solver: SolverConfig = field(default_factory=lambda: MPCConfig().solver)
+    solver: SolverConfig = field(default_factory=lambda: RecedingHorizon().solver)
 
     @property
     def key(self) -> str:
@@ -52,7 +53,7 @@ class MPCTrial:
 
 
 def run_mpc_trial(t: MPCTrial) -> dict:
-    mpc = MPCConfig(scenario=t.scenario, method=t.method, delay=t.delay, backend=t.backend, margin=t.margin, solver=t.solver)
+    mpc = RecedingHorizon(scenario=t.scenario, method=t.method, delay=t.delay, backend=t.backend, margin=t.margin, solver=t.solver)
     s = run_mpc(mpc).summary if t.zenoh is None else up_trial_summary(t.key, t.zenoh, mpc=mpc)
     tm = s["timings"]
     return {

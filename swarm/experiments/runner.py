@@ -22,7 +22,8 @@ from agent.admm import ADMMConfig
 from bridge.delay import DelayConfig
 from sim.scenarios.trajopt import CircleSwapConfig
 from swarm.experiments.zenoh_trials import ZenohOptions, up_trial_summary
-from swarm.plan import PlanConfig, run_plan
+from swarm.run.inproc import run_plan
+from swarm.run.spec import OneShot
 
 __all__ = ["Trial", "run_trial", "run_trials", "FIELDS"]
 
@@ -75,7 +76,7 @@ class Trial:
 
 def run_trial(trial: Trial) -> dict:
     admm = replace(trial.admm, d_max=trial.delay.d_max, r_min=trial.scenario.r_min)
-    plan = PlanConfig(scenario=trial.scenario, admm=admm, delay=trial.delay, iterations=trial.iterations)
+    plan = OneShot(scenario=trial.scenario, admm=admm, delay=trial.delay, iterations=trial.iterations)
     s = run_plan(plan).summary if trial.zenoh is None else up_trial_summary(trial.key, trial.zenoh, plan=plan)
     last = lambda v: v[-1] if v else float("nan")  # noqa: E731
     return {

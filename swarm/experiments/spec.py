@@ -9,7 +9,7 @@ from pathlib import Path
 
 from agent.qp_solvers import SOLVERS, with_backend
 from bridge.delay import DelayConfig
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 __all__ = ["ExperimentSpec", "load_spec", "builtin_names", "build_trials"]
 
@@ -117,9 +117,9 @@ def build_trials(spec: ExperimentSpec, zenoh=None) -> list:
         raise ConfigError("methods", "central", "distributed methods only with --transport zenoh (the centralised reference has no network)")
     if spec.kind == "mpc":
         from swarm.experiments.mpc_trials import MPCTrial
-        from swarm.mpc import MPCConfig
+        from swarm.run.spec import RecedingHorizon
 
-        solvers = [with_backend(MPCConfig().solver, b) for b in spec.solver] or [MPCConfig().solver]
+        solvers = [with_backend(RecedingHorizon().solver, b) for b in spec.solver] or [RecedingHorizon().solver]
         for s in spec.seeds:
             for d in spec.max_delay:
                 for p in spec.delay_prob:
@@ -128,7 +128,7 @@ def build_trials(spec: ExperimentSpec, zenoh=None) -> list:
                             out.append(MPCTrial(spec.scenario, m, DelayConfig(p, d, 0.0, s), zenoh=zenoh, solver=q))
         return out
     from swarm.experiments.runner import Trial
-    from swarm.shared_params import SHARED
+    from swarm.run.shared import SHARED
 
     sc = replace(SHARED.scenario, n_agents=spec.agents)
     solvers = [with_backend(SHARED.admm.solver, b) for b in spec.solver] or [SHARED.admm.solver]

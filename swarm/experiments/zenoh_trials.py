@@ -11,8 +11,8 @@ import re
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from swarm.errors import ConfigError
-from swarm.procs import free_loopback_port
+from swarm.core.errors import ConfigError
+from swarm.core.transport import free_loopback_port
 
 __all__ = ["ZenohOptions", "up_trial_summary", "TRANSPORTS"]
 
@@ -39,14 +39,14 @@ def _run_id(key: str) -> str:
 
 
 def up_trial_summary(key: str, opts: ZenohOptions, plan=None, mpc=None) -> dict:
-    """Run one trial, a trajopt `plan` (swarm.plan.PlanConfig) or an `mpc` (swarm.mpc.MPCConfig)
+    """Run one trial, a trajopt `plan` (swarm.run.spec.OneShot) or an `mpc` (swarm.run.spec.RecedingHorizon)
     built by the trial exactly as for the in-process engine, as a `swarm up` tree; its summary.
 
     A tree that fails (a process died, a timeout) raises: a trial that did not run is not a
     failed trial, and must not enter the table as one.
     """
-    from swarm.cli_deploy import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS
-    from swarm.up import EXIT_OK, EXIT_PLAN_FAILED, UpConfig, run_up
+    from swarm.deploy import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS, EXIT_OK, EXIT_PLAN_FAILED, UpConfig, run_up
+    from swarm.run.spec import RunSpec
 
     run = _run_id(key)
     out = opts.root / "runs" / run
@@ -56,7 +56,7 @@ def up_trial_summary(key: str, opts: ZenohOptions, plan=None, mpc=None) -> dict:
 
         mpc = replace(mpc, n_agents=default_agents(mpc.scenario))
     agents = plan.scenario.n_agents if mpc is None else mpc.n_agents
-    cfg = UpConfig(plan=plan, mpc=mpc, run=run, out=out, agents=agents, listen=f"tcp/127.0.0.1:{free_loopback_port()}",
+    cfg = UpConfig(spec=RunSpec(plan if mpc is None else mpc), run=run, out=out, agents=agents, listen=f"tcp/127.0.0.1:{free_loopback_port()}",
                    period_s=period_ms / 1e3, wait_timeout_s=opts.wait_timeout_s, progress=False)
     res = run_up(cfg)
     if res.code not in (EXIT_OK, EXIT_PLAN_FAILED) or res.summary is None:

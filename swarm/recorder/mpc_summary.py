@@ -3,7 +3,7 @@
 `MpcLog` is what the recording says about a receding-horizon run: the setup, every `sim/state`,
 every `cmd`, the agents' per-iteration metrics and finals, the sim's `sim_final`, the proxy's
 stats and the supervisor's `finish` facts. `mpc_summary(log)` turns it into summary.json with
-the keys and the arithmetic of `swarm/up.py::Supervisor.mpc_summary`, so `swarm replay --summary`
+the keys and the arithmetic of `swarm/deploy/outputs.py::receding_summary`, so `swarm replay --summary`
 on an MPC recording equals the live file. Keys that are deployment facts carried in a message,
 not recomputed: `deploy`, `pids`, `timings.wall_s` (control `finish`), the sim's verdict and
 metrics and `timings.mpc_step_ms_*` (`sim_final`), `messages.dropped_by_proxy` (`proxy_stats`).
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.errors import RecordingError
-from swarm.metrics import staleness_stats
+from swarm.core.errors import RecordingError
+from swarm.run.metrics import staleness_stats
 from swarm.recorder.iteration import IterationRecord, iteration_record, solve_values, stale_values
 
 __all__ = ["MpcLog", "mpc_summary", "mpclog_from_recording", "is_mpc_recording", "setup_of_recording"]
@@ -26,8 +26,8 @@ __all__ = ["MpcLog", "mpc_summary", "mpclog_from_recording", "is_mpc_recording",
 
 @dataclass
 class MpcLog:
-    mpc: object  # swarm.mpc.MPCConfig (n_agents as run)
-    sim: object  # swarm.runconfig.SimOptions
+    mpc: object  # swarm.run.spec.RecedingHorizon (n_agents as run)
+    sim: object  # swarm.run.spec.SimOptions
     n: int
     run: str
     deploy: dict = field(default_factory=dict)  # the supervisor's `finish` facts (+ start's period)
@@ -48,20 +48,16 @@ class MpcLog:
     @property
     def scenario(self):
         """The scenario as the sim built it (same name, robot count and seed)."""
-        from sim.scenarios.mpc import make_scenario
+        from swarm.run.build import build_scenario
 
-        sc = make_scenario(self.mpc.scenario, self.n, self.mpc.delay.seed)
-        if self.mpc.time_limit is not None:
-            sc.time_limit = self.mpc.time_limit
-        if self.mpc.margin is not None:
-            sc.margin = self.mpc.margin
-        return sc
+        return build_scenario(self.mpc, self.n)
 
 
 def setup_of_recording(rec) -> dict | None:
     """The config of the first valid setup control message, or None."""
-    from swarm.envelope import control_key, decode
-    from swarm.errors import MessageError
+    from swarm.core.keys import control_key
+    from swarm.core.wire import decode
+    from swarm.core.errors import MessageError
 
     key = control_key(rec.run)
     for m in rec.messages(topics=[key]):
@@ -76,10 +72,10 @@ def setup_of_recording(rec) -> dict | None:
 
 
 def is_mpc_recording(rec) -> bool:
-    from swarm.runconfig import is_mpc_setup
+    from swarm.run.spec import is_receding
 
     s = setup_of_recording(rec)
-    return s is not None and is_mpc_setup(s["config"])
+    return s is not None and is_receding(s["config"])
 
 
 def _wanted(parts: list[str]) -> bool:
@@ -90,12 +86,13 @@ def _wanted(parts: list[str]) -> bool:
 def mpclog_from_recording(path: Path, start_ns: int | None = None, end_ns: int | None = None) -> MpcLog:
     """The supervisor's view of an MPC run from its MCAP alone. With a window, only states, commands
     and metrics logged in [start_ns, end_ns) count; setup, finals and the end facts are read wherever."""
-    from swarm.envelope import PROXY, SIM, decode
-    from swarm.errors import ConfigError, MessageError
+    from swarm.core.keys import PROXY, SIM
+    from swarm.core.wire import decode
+    from swarm.core.errors import ConfigError, MessageError
     from swarm.recorder.reader import open_recording
     from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
     from swarm.recorder.summary import merge_proxy_stats
-    from swarm.runconfig import mpc_setup_from_dict
+    from swarm.run.spec import RecedingHorizon, RunSpec
 
     rec = open_recording(path)
     run = rec.run
@@ -103,7 +100,8 @@ def mpclog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
     if setup is None:
         raise RecordingError(f"{path}: no setup message from the supervisor in the recording, so no run configuration")
     try:
-        mpc, sim = mpc_setup_from_dict(setup["config"])
+        spec = RunSpec.from_dict(setup["config"], expect=RecedingHorizon)
+        mpc, sim = spec.schedule, spec.sim
     except ConfigError as e:
         raise RecordingError(f"{path}: the setup message is not an MPC configuration ({e})") from None
     n = setup["n_agents"] if isinstance(setup["n_agents"], int) and setup["n_agents"] >= 1 else mpc.n_agents
@@ -177,7 +175,7 @@ def _fget(d: dict, key: str, default=None):
 def mpc_summary(log: MpcLog) -> dict:
     """summary.json of a completed MPC run: the sim's verdict and metrics, the agents' residuals,
     staleness and message counts, exactly as the supervisor writes it."""
-    from swarm.plan import to_jsonable
+    from swarm.core.config import to_jsonable
     from swarm.recorder.summary import not_delivered, rejections
 
     fin = log.sim_final

@@ -1,7 +1,7 @@
 """The recorder process: subscribes `swarm/<run>/**` and writes every sample to run.mcap.
 
 Zenoh callbacks only enqueue; one writer thread owns the file and, from the same samples,
-adds the Foxglove visualisation channels (`swarm.foxglove.SceneBuilder`). The open chunk is closed
+adds the Foxglove visualisation channels (`swarm.recorder.scene.SceneBuilder`). The open chunk is closed
 every `flush_s` so a killed recorder leaves every completed chunk readable. It ends on
 SIGINT / SIGTERM, on the supervisor's control `finish`, or when its parent is gone, and
 always calls `finish()` on the way out.
@@ -19,10 +19,12 @@ from pathlib import Path
 import msgpack
 import zenoh
 
-from swarm.envelope import RECORDER, SUPERVISOR, control_key, decode, roster_key
-from swarm.errors import MessageError
-from swarm.foxglove import SceneBuilder
-from swarm.procs import ShutdownFlag, client_config, node_main, node_parser, parent_alive
+from swarm.core.keys import RECORDER, SUPERVISOR, control_key, roster_key
+from swarm.core.wire import decode
+from swarm.core.errors import MessageError
+from swarm.recorder.scene import SceneBuilder
+from swarm.core.lifecycle import ShutdownFlag, node_main, node_parser, parent_alive
+from swarm.core.transport import client_config
 from swarm.recorder.seqs import TALLY_METADATA, SeqTally
 from swarm.recorder.writer import McapRecorder
 

@@ -18,7 +18,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Metadata
 from mcap.stream_reader import StreamReader
 
-from swarm.errors import RecordingError
+from swarm.core.errors import RecordingError
 
 __all__ = ["RecordedMessage", "Recording", "ChannelInfo", "open_recording", "iter_recording", "channel_counts", "summary_counts", "recording_parts", "recording_counts", "is_finished", "MAGIC"]
 

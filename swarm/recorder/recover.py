@@ -16,7 +16,7 @@ from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from swarm.errors import RecordingError
+from swarm.core.errors import RecordingError
 from swarm.recorder.reader import _TRUNCATED, MAGIC, recording_parts
 from swarm.recorder.writer import CHUNK_SIZE, PROFILE
 

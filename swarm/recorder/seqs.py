@@ -17,8 +17,8 @@ import json
 from collections import Counter
 from pathlib import Path
 
-from swarm.envelope import decode
-from swarm.errors import MessageError
+from swarm.core.wire import decode
+from swarm.core.errors import MessageError
 from swarm.recorder.reader import recording_parts
 
 __all__ = ["SeqTally", "INCARNATION_SHIFT", "TALLY_METADATA", "tally_of_recording", "seq_report", "recording_parts"]

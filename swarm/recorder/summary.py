@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.errors import RecordingError
-from swarm.metrics import evaluate_trajectories, staleness_stats
+from swarm.core.errors import RecordingError
+from swarm.run.metrics import evaluate_trajectories, staleness_stats
 from swarm.recorder.iteration import IterationRecord, iteration_record, solve_values, stale_values
 
 __all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "summary_differences", "raw_counts", "merge_proxy_stats", "rejections", "not_delivered"]
@@ -24,7 +24,7 @@ __all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "summary_diffe
 class RunLog:
     """What a deployed run's messages say (DESIGN §4): setup, per-iteration metrics, finals."""
 
-    plan: object  # swarm.plan.PlanConfig
+    plan: object  # swarm.run.spec.OneShot
     deploy: dict  # run, listen, period_ms, phases, agents_local, wait_for, pids, wall_s
     metrics: dict[int, dict[int, IterationRecord]] = field(default_factory=dict)  # agent -> t -> compact record of its metrics
     finals: dict[int, dict] = field(default_factory=dict)
@@ -101,7 +101,8 @@ def not_delivered(finals: dict[int, dict], dropped_decisions: int) -> int:
 def deployed_summary(log: RunLog):
     """summary.json of a completed deployed run (DESIGN §7) and its trajectories, as a PlanResult."""
     from sim.scenarios.trajopt import circle_swap
-    from swarm.plan import PlanResult, makespan, to_jsonable
+    from swarm.core.config import to_jsonable
+    from swarm.run.inproc import PlanResult, makespan
 
     plan, n, run = log.plan, log.n, log.deploy["run"]
     missing = [i for i in range(n) if i not in log.finals]
@@ -178,11 +179,12 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
 
     With a window, only metrics, states and plans logged in [start_ns, end_ns) count; the
     run's configuration is read wherever it is."""
-    from swarm.envelope import PROXY, SUPERVISOR, decode
-    from swarm.errors import ConfigError, MessageError
+    from swarm.core.keys import PROXY, SUPERVISOR
+    from swarm.core.wire import decode
+    from swarm.core.errors import ConfigError, MessageError
     from swarm.recorder.reader import open_recording
     from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
-    from swarm.runconfig import is_mpc_setup
+    from swarm.run.spec import is_receding
 
     rec = open_recording(path)
     run = rec.run
@@ -216,7 +218,7 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
         except MessageError:
             continue  # recorded as sent; the live receivers dropped it too
         k = env.kind
-        if k == "control" and env.payload["cmd"] == "setup" and is_mpc_setup(env.payload.get("config")):
+        if k == "control" and env.payload["cmd"] == "setup" and is_receding(env.payload.get("config")):
             raise RecordingError(f"{path}: an MPC run (sim process); its log is read by swarm.recorder.mpc_summary.mpclog_from_recording")
         try:
             plan = _apply(env, parts, m.log_time, plan, deploy, log_metrics, finals, states, plans, links)
@@ -237,13 +239,13 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
 def _apply(env, parts: list[str], log_time: int, plan, deploy: dict, log_metrics: dict, finals: dict, states: dict, plans: dict, links: dict):
     """One decoded message of a trajopt run into the log being built; returns the (maybe new) plan.
     Raises KeyError / ValueError / ConfigError ... for a message that decodes but makes no sense."""
-    from swarm.runconfig import plan_config_from_dict
+    from swarm.run.spec import OneShot, RunSpec
 
     k = env.kind
     if k == "control":
         p = env.payload
         if p["cmd"] == "setup" and "config" in p:
-            plan = plan_config_from_dict(p["config"])
+            plan = RunSpec.from_dict(p["config"], expect=OneShot).schedule
         elif p["cmd"] == "start":
             deploy.setdefault("period_ms", p.get("period_ns", 0) / 1e6)
             deploy.setdefault("phases", p.get("phases"))

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from swarm.envelope import MAX_BYTES
+from swarm.core.wire import MAX_BYTES
 
 __all__ = ["McapRecorder", "CHUNK_SIZE", "PROFILE"]
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import msgpack
 
-from swarm.errors import SwarmError
+from swarm.core.errors import SwarmError
 from swarm.recorder.reader import open_recording
 
 __all__ = ["inspect_recording", "format_report"]

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.render import top_down_axes
-from swarm.errors import RecordingError
+from swarm.core.errors import RecordingError
 from swarm.recorder.mpc_summary import MpcLog
 from swarm.replay.plots import MetricsView, _agent_colors, figure_writer, separation_lines, solve_time_hist, staleness_hist
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.errors import RecordingError
+from swarm.core.errors import RecordingError
 from swarm.recorder.iteration import solve_values
 from swarm.recorder.summary import RunLog
 

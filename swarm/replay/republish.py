@@ -7,8 +7,9 @@ from dataclasses import dataclass
 
 import zenoh
 
-from swarm.errors import ConfigError
-from swarm.procs import ShutdownFlag, client_config
+from swarm.core.errors import ConfigError
+from swarm.core.lifecycle import ShutdownFlag
+from swarm.core.transport import client_config
 from swarm.recorder.reader import Recording
 
 __all__ = ["RepublishResult", "republish"]

@@ -7,7 +7,7 @@ import pytest
 from scipy.linalg import expm
 
 from agent.models import DoubleIntegrator2D, Drone3D, DubinsCar, make_model
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 
 def _zoh(Ac: np.ndarray, Bc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -12,14 +12,16 @@ import time
 
 import numpy as np
 
-from agent.node import AgentNode, Clock, build_one
+from agent.node import AgentNode, Clock
+from swarm.run.build import build_one
 from bridge.delay import DelayConfig, DelayModel
 from sim.scenarios.trajopt import CircleSwapConfig, circle_swap
-from swarm.engine import Engine
-from swarm.envelope import decode
-from swarm.plan import PlanConfig, build_agents
-from swarm.procs import ShutdownFlag
-from swarm.runconfig import Phases, plan_config_to_dict
+from swarm.run.engine import Engine
+from swarm.core.wire import decode
+from swarm.run.build import build_agents
+from swarm.run.spec import OneShot
+from swarm.core.lifecycle import ShutdownFlag
+from swarm.run.spec import Phases, RunSpec
 
 
 class _Payload:
@@ -103,17 +105,17 @@ class FakeSession:
 RUN = "node"
 
 
-def _plan(n=3, iterations=4) -> PlanConfig:
-    return PlanConfig(scenario=CircleSwapConfig(n_agents=n, K=12), iterations=iterations)
+def _plan(n=3, iterations=4) -> OneShot:
+    return OneShot(scenario=CircleSwapConfig(n_agents=n, K=12), iterations=iterations)
 
 
-def _run_nodes(plan: PlanConfig, period_s: float, slow: dict[int, float] | None = None):
+def _run_nodes(plan: OneShot, period_s: float, slow: dict[int, float] | None = None):
     bus = FakeBus()
     stop = ShutdownFlag(install=False)
     nodes = [AgentNode(bus.session(), RUN, i, stop) for i in range(plan.scenario.n_agents)]
     for nd in nodes:
         nd.open()
-        nd.setup({"config": plan_config_to_dict(plan), "n_agents": plan.scenario.n_agents})
+        nd.setup({"config": RunSpec(plan).to_dict(), "n_agents": plan.scenario.n_agents})
         for i, extra in (slow or {}).items():
             if nd.id == i:
                 orig = nd.agent.local_update

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from agent.policies import ResidualBalancing, make_policy
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 
 def test_delay_aware():

@@ -3,7 +3,6 @@ problems captured from the project's own runs (tests/golden/qp_*.npz, tests/gold
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,8 +12,8 @@ import scipy.sparse as sp
 from agent.local_qp import LocalQP, StageCost, collision_normals
 from agent.models import DoubleIntegrator2D
 from agent.qp_solvers import SOLVERS, OsqpSettings, PiqpSettings, QPData, SolverConfig, make_backend
-from swarm.errors import ConfigError
-from swarm.qp_bench import Capture, objective, violation
+from swarm.core.errors import ConfigError
+from swarm.bench.solvers import Capture, objective, violation
 
 clarabel = pytest.importorskip("clarabel")
 

@@ -7,7 +7,7 @@ import pytest
 
 from agent.local_qp import LocalQP, OsqpSettings, SolverConfig, StageCost, collision_normals
 from agent.models import DoubleIntegrator2D
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 TIGHT = OsqpSettings(eps_abs=1e-8, eps_rel=1e-8, polish=True)
 K = 10

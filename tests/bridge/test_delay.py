@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from bridge.delay import DelayConfig, DelayModel
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 
 def _draw(cfg: DelayConfig, n_it: int = 400, n: int = 6):

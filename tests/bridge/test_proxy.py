@@ -14,8 +14,9 @@ import zenoh
 from agent.messages import ConsensusMsg
 from bridge.delay import DelayConfig, DelayModel
 from bridge.proxy import Proxy
-from swarm.envelope import decode, encode_message, out_key
-from swarm.procs import client_config, router_config
+from swarm.core.keys import out_key
+from swarm.core.wire import decode, encode_message
+from swarm.core.transport import client_config, router_config
 from tests.deploy_util import free_port, wait_for
 
 RUN = "px"

@@ -10,21 +10,23 @@ GOLDEN_RUNS = ("trajopt", "mpc")
 def run_golden(name: str, backend: str) -> dict:
     """Outcome of golden run `name` with the local-QP solver `backend` (the family's settings)."""
     from bridge.delay import DelayConfig
-    from swarm.qp_bench import family_solver
+    from swarm.bench.solvers import family_solver
 
     if name == "trajopt":
-        from swarm.plan import PlanConfig, run_plan
-        from swarm.shared_params import SHARED
+        from swarm.run.inproc import run_plan
+        from swarm.run.spec import OneShot
+        from swarm.run.shared import SHARED
 
         d = DelayConfig(0.4, 2, 0.0, 0)
-        cfg = PlanConfig(scenario=replace(SHARED.scenario, n_agents=6), admm=replace(SHARED.admm, d_max=2, solver=family_solver("trajopt", backend)), delay=d)
+        cfg = OneShot(scenario=replace(SHARED.scenario, n_agents=6), admm=replace(SHARED.admm, d_max=2, solver=family_solver("trajopt", backend)), delay=d)
         s = run_plan(cfg).summary
         return {"config": "circle swap N=6 da P_delay=0.4 d_max=2 seed=0, 30 iterations", "success": s["success"], "cost": s["cost"],
                 "min_separation": s["min_separation"], "collisions": s["collisions"]}
     if name == "mpc":
-        from swarm.mpc import MPCConfig, run_mpc
+        from swarm.run.inproc import run_mpc
+        from swarm.run.spec import RecedingHorizon
 
-        cfg = MPCConfig(scenario="circle", n_agents=4, method="da", delay=DelayConfig(0.2, 2, 0.0, 0), backend="kinematic", solver=family_solver("mpc", backend))
+        cfg = RecedingHorizon(scenario="circle", n_agents=4, method="da", delay=DelayConfig(0.2, 2, 0.0, 0), backend="kinematic", solver=family_solver("mpc", backend))
         s = run_mpc(cfg).summary
         return {"config": "MPC circle N=4 da P_delay=0.2 d_max=2 seed=0, kinematic", "success": s["success"], "cost": s["cost"],
                 "makespan_s": s["makespan_s"], "min_separation": s["min_separation"], "collisions": s["collisions"]}

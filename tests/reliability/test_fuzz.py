@@ -21,12 +21,13 @@ import numpy as np
 import zenoh
 
 from agent.messages import CopyMsg
-from swarm.envelope import MAX_BYTES, Stamper, decode, encode, in_key, out_key
-from swarm.errors import MessageError
-from swarm.plan import run_plan
-from swarm.procs import client_config
+from swarm.core.keys import in_key, out_key
+from swarm.core.wire import MAX_BYTES, Stamper, decode, encode
+from swarm.core.errors import MessageError
+from swarm.run.inproc import run_plan
+from swarm.core.transport import client_config
 from swarm.recorder import iter_recording
-from swarm.runconfig import plan_config_from_dict
+from swarm.run.spec import RunSpec
 from tests.deploy_util import Proc, start_up, wait_for
 
 
@@ -209,7 +210,7 @@ def test_trajopt_run_under_attack_drops_and_counts_everything_result_unchanged(t
     assert seq["missing"] == 0 and seq["per_source"]["1"]["duplicates"] == 6, seq
     assert s["timings"]["late_iterations"] == 0, "an agent overran its period: too loaded to compare results"
     c = s["config"]
-    plan = plan_config_from_dict({k: c[k] for k in ("scenario", "admm", "delay", "iterations", "goal_tol")})
+    plan = RunSpec.from_dict({"one_shot": {k: c[k] for k in ("scenario", "admm", "delay", "iterations", "goal_tol")}}).schedule
     assert plan.delay.delay_prob == 0 and plan.delay.drop_prob == 0  # zero delay: the engine is the reference
     ref = run_plan(plan)
     tr = np.load(os.path.join(out, "trajectories.npz"))

@@ -16,9 +16,11 @@ from bridge.delay import DelayConfig
 from sim.node import FUTURE_SLACK, MAX_AGE, SimNode
 from sim.scenarios.mpc import make_scenario
 from swarm.cli import main as cli_main
-from swarm.envelope import SIM, Shapes, Stamper, cmd_key, decode, encode, sim_state_key
-from swarm.mpc import MPCConfig, run_mpc
-from swarm.procs import ShutdownFlag
+from swarm.core.keys import SIM, cmd_key, sim_state_key
+from swarm.core.wire import Shapes, Stamper, decode, encode
+from swarm.run.inproc import run_mpc
+from swarm.run.spec import RecedingHorizon
+from swarm.core.lifecycle import ShutdownFlag
 from tests.deploy_util import start_up
 from tests.reliability.test_fuzz import Attack, _attack_when, _check_recorded, _check_rejections, _env, _pack, control_attacks
 
@@ -97,7 +99,7 @@ def test_mpc_run_under_attack_drops_and_counts_everything_result_unchanged(tmp_p
     assert s["end"] == "time limit" and s["fallbacks"] == 0 and s["missing_commands"] == 0
     # at zero delay any staleness is a missed phase deadline: the machine was too loaded to compare
     assert s["timings"]["late_iterations"] == 0 and s["staleness"]["max"] == 0, (s["timings"], s["staleness"])
-    ref = run_mpc(MPCConfig(scenario="circle", n_agents=N, method="da", delay=DelayConfig(0.0, 2, 0.0, SEED), admm_iters=ITERS, backend="kinematic", time_limit=T_LIMIT))
+    ref = run_mpc(RecedingHorizon(scenario="circle", n_agents=N, method="da", delay=DelayConfig(0.0, 2, 0.0, SEED), admm_iters=ITERS, backend="kinematic", time_limit=T_LIMIT))
     tr = np.load(os.path.join(out, "trajectories.npz"))
     assert tr["x"].shape == ref.x.shape and ref.x.shape[1] == s["steps"] + 1 >= 4
     assert np.abs(ref.u).max() > 0.1  # the cars move: not a comparison of zeros
@@ -146,9 +148,9 @@ def test_forged_setups_are_dropped_counted_and_the_real_one_taken(tmp_path):
 
     import zenoh
 
-    from swarm.envelope import SUPERVISOR, control_key
-    from swarm.procs import router_config
-    from swarm.runconfig import SimOptions, mpc_setup_to_dict
+    from swarm.core.keys import SUPERVISOR, control_key
+    from swarm.core.transport import router_config
+    from swarm.run.spec import SimOptions, RunSpec
     from tests.deploy_util import REPO, free_port, wait_for
 
     run, ep = "forgedsetup", f"tcp/127.0.0.1:{free_port()}"
@@ -176,8 +178,8 @@ def test_forged_setups_are_dropped_counted_and_the_real_one_taken(tmp_path):
     put = lambda body: router.put(control_key(run), up.make("control", "all", -1, body))  # noqa: E731
     try:
         wait_for(lambda: {"0", "sim"} <= roster, 60, "the agent and the sim on the roster")
-        mpc = MPCConfig(scenario="circle", n_agents=2, backend="kinematic", time_limit=0.15, admm_iters=1, delay=DelayConfig(0.0, 2, 0.0, 0))
-        real = mpc_setup_to_dict(mpc, SimOptions(cmd_timeout_s=0.5, lead_ms=1.0))
+        mpc = RecedingHorizon(scenario="circle", n_agents=2, backend="kinematic", time_limit=0.15, admm_iters=1, delay=DelayConfig(0.0, 2, 0.0, 0))
+        real = RunSpec(mpc, SimOptions(cmd_timeout_s=0.5, lead_ms=1.0)).to_dict()
         forged = [{"mpc": {**real["mpc"], "scenario": "nowhere"}}, {"mpc": {**real["mpc"], "bogus": 1}}, {"mpc": {**real["mpc"], "admm_iters": -3}, "sim": real["sim"]}]
         for c in forged:  # one session, in order: every receiver sees the forged ones first
             put({"cmd": "setup", "config": c, "n_agents": 2})

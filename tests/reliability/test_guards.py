@@ -9,15 +9,16 @@ import numpy as np
 
 from agent.local_qp import NON_FINITE
 from agent.messages import ConsensusMsg, CopyMsg
-from agent.node import MAX_AGE, Clock, AgentNode, build_one
+from agent.node import MAX_AGE, Clock, AgentNode
+from swarm.run.build import build_one
 from sim.scenarios.trajopt import CircleSwapConfig, circle_swap
-from swarm.plan import PlanConfig
-from swarm.procs import ShutdownFlag
-from swarm.runconfig import Phases
+from swarm.run.spec import OneShot
+from swarm.core.lifecycle import ShutdownFlag
+from swarm.run.spec import Phases
 
 
 def _agent():
-    cfg = PlanConfig(scenario=CircleSwapConfig(n_agents=3, K=8))
+    cfg = OneShot(scenario=CircleSwapConfig(n_agents=3, K=8))
     problem = circle_swap(cfg.scenario, seed=0)
     return build_one(problem, cfg.admm, 0), problem
 

@@ -7,7 +7,7 @@ import os
 import signal
 
 from swarm.cli import main as cli_main
-from swarm.envelope import decode
+from swarm.core.wire import decode
 from swarm.recorder import iter_recording
 from swarm.recorder.reader import summary_counts
 from swarm.recorder.seqs import seq_report

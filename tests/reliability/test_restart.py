@@ -12,8 +12,8 @@ import threading
 import zenoh
 
 from swarm.cli import main as cli_main
-from swarm.envelope import decode
-from swarm.procs import client_config
+from swarm.core.wire import decode
+from swarm.core.transport import client_config
 from swarm.recorder import iter_recording
 from tests.deploy_util import Proc, free_port, parse_pids, wait_for
 

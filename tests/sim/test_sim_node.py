@@ -20,11 +20,13 @@ import zenoh
 
 from bridge.delay import DelayConfig
 from sim.scenarios.mpc import make_scenario
-from swarm.envelope import SUPERVISOR, Stamper, cmd_key, control_key, decode, encode, sim_state_key
-from swarm.mpc import MPCConfig, run_mpc
-from swarm.procs import client_config, router_config
+from swarm.core.keys import SUPERVISOR, cmd_key, control_key, sim_state_key
+from swarm.core.wire import Stamper, decode, encode
+from swarm.run.inproc import run_mpc
+from swarm.run.spec import RecedingHorizon
+from swarm.core.transport import client_config, router_config
 from swarm.recorder import iter_recording
-from swarm.runconfig import SimOptions, mpc_setup_to_dict
+from swarm.run.spec import SimOptions, RunSpec
 from tests.deploy_util import REPO, finish, free_port, start_up, wait_for
 
 
@@ -42,7 +44,7 @@ def test_lock_step_zero_delay_equals_run_mpc(tmp_path, backend):
             break
     assert s["timings"]["late_iterations"] == 0 and s["staleness"]["max"] == 0, (s["timings"], s["staleness"])
     assert s["timings"]["capped_solves"] == 0  # off: every solve ran to its end, as in-process
-    ref = run_mpc(MPCConfig(scenario="circle", n_agents=4, method="da", delay=DelayConfig(0.0, 2, 0.0, 2), admm_iters=2, backend=backend, time_limit=0.3))
+    ref = run_mpc(RecedingHorizon(scenario="circle", n_agents=4, method="da", delay=DelayConfig(0.0, 2, 0.0, 2), admm_iters=2, backend=backend, time_limit=0.3))
     tr = np.load(os.path.join(out, "trajectories.npz"))
     assert tr["x"].shape == ref.x.shape == (4, 5, 4)
     err = max(np.abs(tr["x"] - ref.x).max(), np.abs(tr["u"] - ref.u).max())
@@ -109,9 +111,9 @@ def test_missing_command_gets_the_fallback_and_bad_messages_are_counted(tmp_path
         wait_for(lambda: "sim" in r.roster, 30, "the sim on the roster")
         robots = [zenoh.open(client_config(r.ep)) for _ in range(4)]
         tokens = [s.liveliness().declare_token(f"swarm/{run}/roster/{i}") for i, s in enumerate(robots)]
-        mpc = MPCConfig(scenario="circle", n_agents=4, backend="kinematic", time_limit=0.225, admm_iters=1, delay=DelayConfig(0.0, 2, 0.0, 0))
+        mpc = RecedingHorizon(scenario="circle", n_agents=4, backend="kinematic", time_limit=0.225, admm_iters=1, delay=DelayConfig(0.0, 2, 0.0, 0))
         wait_for(lambda: {"0", "1", "2", "3"} <= r.roster, 10, "the robots' tokens")
-        r.control("setup", config=mpc_setup_to_dict(mpc, SimOptions(cmd_timeout_s=0.3, lead_ms=1.0)), n_agents=4)
+        r.control("setup", config=RunSpec(mpc, SimOptions(cmd_timeout_s=0.3, lead_ms=1.0)).to_dict(), n_agents=4)
         wait_for(lambda: any(e.payload["state"] == "ready" for e in r.kinds("status")), 30, "the sim ready")
         r.control("start", epoch_ns=0, period_ns=10_000_000, iterations=1, phases=[0.7, 0.9], n_agents=4)
         st = [Stamper(run, i) for i in range(4)]
@@ -167,9 +169,9 @@ def test_agent_drops_bad_state_messages(tmp_path):
     try:
         wait_for(lambda: "0" in roster, 30, "the agent on the roster")
         up, sim, fake = Stamper(run, SUPERVISOR), Stamper(run, "sim"), Stamper(run, "notsim")
-        mpc = MPCConfig(scenario="circle", n_agents=4, backend="kinematic", delay=DelayConfig(0.0, 2, 0.0, 0))
+        mpc = RecedingHorizon(scenario="circle", n_agents=4, backend="kinematic", delay=DelayConfig(0.0, 2, 0.0, 0))
         put = lambda k, d: router.put(k, d)  # noqa: E731
-        wait_for(lambda: (put(control_key(run), up.make("control", "all", -1, {"cmd": "setup", "config": mpc_setup_to_dict(mpc, SimOptions()), "n_agents": 4})) or True)
+        wait_for(lambda: (put(control_key(run), up.make("control", "all", -1, {"cmd": "setup", "config": RunSpec(mpc, SimOptions()).to_dict(), "n_agents": 4})) or True)
                  and any(e.kind == "status" and e.payload["state"] == "ready" for e in finals), 60, "the agent ready", )
         put(control_key(run), up.make("control", "all", -1, {"cmd": "start", "epoch_ns": 0, "period_ns": 10_000_000, "iterations": 10, "phases": [0.7, 0.9], "n_agents": 4}))
         x = np.zeros((4, 4))

@@ -20,18 +20,19 @@ import pytest
 from agent.node import AgentNode
 from sim.scenarios.mpc import make_scenario
 from swarm.cli import main as cli_main
-from swarm.envelope import decode
-from swarm.mpc import MPCConfig, build_agent, fallback_rollout, holders_of, neighbourhoods, rebase_agent
-from swarm.procs import ShutdownFlag
+from swarm.core.wire import decode
+from agent.horizon import build_agent, fallback_rollout, holders_of, neighbourhoods, rebase_agent
+from swarm.run.spec import RecedingHorizon
+from swarm.core.lifecycle import ShutdownFlag
 from swarm.recorder import iter_recording
-from swarm.runconfig import mpc_setup_to_dict, SimOptions
+from swarm.run.spec import RunSpec, SimOptions
 from tests.agent.test_node import FakeBus
 from tests.deploy_util import Proc, parse_pids, pid_alive, start_up, wait_for
 
 
 # ---- in process -----------------------------------------------------------------------------------
 def _circle(n=4, method="da"):
-    cfg = MPCConfig(scenario="circle", n_agents=n, method=method, admm_iters=3, backend="kinematic")
+    cfg = RecedingHorizon(scenario="circle", n_agents=n, method=method, admm_iters=3, backend="kinematic")
     sc = make_scenario("circle", n, 0)
     return cfg, sc, cfg.admm(sc)
 
@@ -81,7 +82,7 @@ def test_a_node_stops_waiting_for_a_peer_whose_token_went():
     bus = FakeBus()
     node = AgentNode(bus.session(), "loss", 0, ShutdownFlag(install=False))
     node.open()
-    node.setup({"config": mpc_setup_to_dict(cfg, SimOptions()), "n_agents": 4})
+    node.setup({"config": RunSpec(cfg, SimOptions()).to_dict(), "n_agents": 4})
     a = node.agent
     peers = [j for j in a.holders if j != 0]
     assert peers and not node._fresh_lg(0) and not node._fresh_gl(0)

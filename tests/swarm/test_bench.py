@@ -7,7 +7,7 @@ import pytest
 
 from bridge.delay import DelayConfig
 from agent.local_qp import OsqpSettings, SolverConfig
-from swarm.bench import _cvxpy_replay, _engine, _Recorder
+from swarm.bench.inproc import _cvxpy_replay, _engine, _Recorder
 
 pytest.importorskip("cvxpy")
 

@@ -17,7 +17,7 @@ import pytest
 
 from bridge.delay import DelayConfig
 from swarm.cli import main
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 from swarm.experiments.report import tables
 from swarm.experiments.spec import ExperimentSpec, build_trials, builtin_names, load_spec
 from swarm.experiments.stats import fisher_p, mannwhitney_p, stars
@@ -200,7 +200,7 @@ def test_sigterm_on_the_sweep_stops_its_workers_and_keeps_its_rows(tmp_path):
 def test_an_mpc_trial_over_zenoh_runs_the_scenarios_team(tmp_path, monkeypatch, scenario, n):
     """An MPC experiment trial leaves the team size to its scenario (n_agents None, as run_mpc
     takes it); the `swarm up` tree it becomes must spawn that many agents, not fail on None."""
-    import swarm.up
+    import swarm.deploy
     from swarm.experiments.mpc_trials import MPCTrial, run_mpc_trial
     from swarm.experiments.zenoh_trials import ZenohOptions
 
@@ -210,13 +210,13 @@ def test_an_mpc_trial_over_zenoh_runs_the_scenarios_team(tmp_path, monkeypatch, 
         seen["cfg"] = cfg
         raise RuntimeError("stop here")
 
-    monkeypatch.setattr(swarm.up, "run_up", fake_run_up)
+    monkeypatch.setattr(swarm.deploy, "run_up", fake_run_up)
     t = MPCTrial(scenario, "da", DelayConfig(0.6, 2, 0.0, 1), zenoh=ZenohOptions(root=tmp_path))
     with pytest.raises(RuntimeError, match="stop here"):
         run_mpc_trial(t)
     cfg = seen["cfg"]
-    assert cfg.agents == n and cfg.mpc.n_agents == n and cfg.n_expected == n
-    assert cfg.mpc.scenario == scenario and cfg.mpc.delay.delay_prob == 0.6 and cfg.mpc.delay.seed == 1
+    assert cfg.agents == n and cfg.schedule.n_agents == n and cfg.n_expected == n
+    assert cfg.schedule.scenario == scenario and cfg.schedule.delay.delay_prob == 0.6 and cfg.schedule.delay.seed == 1
 
 
 def test_zenoh_transport_reproduces_the_in_process_trials(tmp_path):
@@ -276,7 +276,8 @@ def test_mpc_trials_at_zero_delay_share_one_run_for_da_lb_fp(tmp_path, monkeypat
     row is still written with its own key and method."""
     import swarm.experiments.mpc_trials as mt
     from swarm.experiments.runner import run_trials
-    from swarm.mpc import MPCConfig, run_mpc
+    from swarm.run.inproc import run_mpc
+    from swarm.run.spec import RecedingHorizon
 
     spec = ExperimentSpec(name="m", kind="mpc", scenario="circle", methods=("da", "lb", "fp", "rb", "fc"), delay_prob=(0.0, 0.6), max_delay=(1, 2), trials=1)
     trials = build_trials(spec)
@@ -288,12 +289,12 @@ def test_mpc_trials_at_zero_delay_share_one_run_for_da_lb_fp(tmp_path, monkeypat
     assert len(merged) == 1 and sorted((t.method, t.delay.max_delay) for t in merged[0]) == [(m, d) for m in ("da", "fp", "lb") for d in (1, 2)]
     assert all(t.delay.delay_prob == 0 for t in merged[0])
     # the claim itself, on a short 4-car run (independent of the runner): identical arrays
-    runs = [run_mpc(MPCConfig(scenario="circle", n_agents=4, method=m, delay=DelayConfig(0.0, d, 0.0, 3), backend="kinematic", time_limit=0.6)) for m, d in (("da", 2), ("lb", 1), ("fp", 2))]
+    runs = [run_mpc(RecedingHorizon(scenario="circle", n_agents=4, method=m, delay=DelayConfig(0.0, d, 0.0, 3), backend="kinematic", time_limit=0.6)) for m, d in (("da", 2), ("lb", 1), ("fp", 2))]
     for r in runs[1:]:
         np.testing.assert_array_equal(r.x, runs[0].x)
         np.testing.assert_array_equal(r.u, runs[0].u)
         assert r.summary["primal_residual"] == runs[0].summary["primal_residual"]
-    delayed = [run_mpc(MPCConfig(scenario="circle", n_agents=4, method=m, delay=DelayConfig(0.6, 2, 0.0, 3), backend="kinematic", time_limit=0.6)) for m in ("da", "fp")]
+    delayed = [run_mpc(RecedingHorizon(scenario="circle", n_agents=4, method=m, delay=DelayConfig(0.6, 2, 0.0, 3), backend="kinematic", time_limit=0.6)) for m in ("da", "fp")]
     assert not np.array_equal(delayed[0].u, delayed[1].u)  # with delays the methods differ
     # the runner: one call per computation, a row for every trial with its own key and method
     calls = []

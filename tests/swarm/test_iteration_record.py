@@ -7,7 +7,8 @@ import tracemalloc
 
 import pytest
 
-from swarm.envelope import SUPERVISOR, Stamper, decode, metrics_key
+from swarm.core.keys import SUPERVISOR, metrics_key
+from swarm.core.wire import Stamper, decode
 from swarm.recorder.iteration import IterationRecord, iteration_record
 
 RUN = "itrec"

@@ -6,12 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import swarm.mpc as mpc
+import agent.horizon as horizon
+import swarm.run.build as build
+import swarm.run.inproc as inproc
+from swarm.run.spec import RecedingHorizon
 from agent.models import DubinsCar
 from bridge.delay import DelayConfig
 from sim.backend import KinematicBackend, integrate
 from sim.scenarios.mpc import WarehouseTasks, circle, make_scenario, warehouse
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 
 def _small_circle(n: int, x0_patch=None):
@@ -25,9 +28,9 @@ def _small_circle(n: int, x0_patch=None):
 
 
 def test_four_car_circle_reaches_goals_without_collision(monkeypatch):
-    monkeypatch.setattr(mpc, "make_scenario", _small_circle(4))
-    cfg = mpc.MPCConfig(scenario="circle", method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=12.0)
-    r = mpc.run_mpc(cfg)
+    monkeypatch.setattr(build, "make_scenario", _small_circle(4))
+    cfg = RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=12.0)
+    r = inproc.run_mpc(cfg)
     s = r.summary
     assert s["success"] and s["collisions"] == 0 and s["fallbacks"] == 0
     # independent checks from the executed trajectories, not from the summary
@@ -49,9 +52,9 @@ def test_infeasible_local_problem_applies_the_fallback(monkeypatch):
     def fast(sc):
         sc.x0[0, 3] = 3.0
 
-    monkeypatch.setattr(mpc, "make_scenario", _small_circle(3, fast))
-    cfg = mpc.MPCConfig(scenario="circle", method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=1.2)
-    r = mpc.run_mpc(cfg)
+    monkeypatch.setattr(build, "make_scenario", _small_circle(3, fast))
+    cfg = RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=1.2)
+    r = inproc.run_mpc(cfg)
     model = r.scenario.model
     assert r.summary["fallbacks"] >= 1
     assert r.summary["solver_failures"] >= r.summary["fallbacks"]
@@ -121,9 +124,9 @@ def test_reanchored_reference_starts_at_the_state_and_obeys_the_model():
 
 def test_mpc_options_are_validated():
     with pytest.raises(ConfigError, match="backend"):
-        mpc.MPCConfig(backend="unity")
+        RecedingHorizon(backend="unity")
     with pytest.raises(ConfigError, match="admm_iters"):
-        mpc.MPCConfig(admm_iters=0)
+        RecedingHorizon(admm_iters=0)
     with pytest.raises(ConfigError, match="scenario"):
         make_scenario("maze")
 
@@ -133,12 +136,12 @@ def test_rebase_reads_guesses_only_of_neighbours_not_carried(method):
     # rebase_agent computes guesses only where the agent does not carry data over (NaN elsewhere):
     # the agent must end up exactly as when every guess is given
     sc = make_scenario("circle", 6, 0)
-    admm = mpc.MPCConfig(method=method, backend="kinematic").admm(sc)
+    admm = RecedingHorizon(method=method, backend="kinematic").admm(sc)
     states = sc.x0.copy()
-    nbrs = mpc.neighbourhoods(states, sc.model.pos_idx, 3)
-    hold = mpc.holders_of(nbrs)
-    a = mpc.build_agent(0, sc, admm, states, nbrs, hold, sc.goals[0])
-    b = mpc.build_agent(0, sc, admm, states, nbrs, hold, sc.goals[0])
+    nbrs = horizon.neighbourhoods(states, sc.model.pos_idx, 3)
+    hold = horizon.holders_of(nbrs)
+    a = horizon.build_agent(0, sc, admm, states, nbrs, hold, sc.goals[0])
+    b = horizon.build_agent(0, sc, admm, states, nbrs, hold, sc.goals[0])
     rng = np.random.default_rng(1)
     others = [j for j in range(1, 6) if j not in nbrs[0]]
     steps = [
@@ -153,8 +156,8 @@ def test_rebase_reads_guesses_only_of_neighbours_not_carried(method):
         hb = [[i] for i in range(6)]
         for j in nb[1:]:
             hb[j].append(0)
-        mpc.rebase_agent(a, sc, 10 * t, states, nb, hb[0], sc.goals[0], pinned)
-        gx, gu = mpc._guesses(sc, states, nb, pinned)  # every guess, the reference
+        horizon.rebase_agent(a, sc, 10 * t, states, nb, hb[0], sc.goals[0], pinned)
+        gx, gu = horizon._guesses(sc, states, nb, pinned)  # every guess, the reference
         assert np.all(np.isfinite(gx))
         b.rebase(10 * t, nb, hb[0], states[nb], gx, gu, sc.cost(sc.goals[0]), pinned=pinned)
         names = ("X", "U", "Z", "W", "Y", "L", "z_stamp", "x0") if method == "da" else ("X", "U", "pred_stamp", "x0")
@@ -174,8 +177,8 @@ def test_warehouse_robots_leave_the_belt_for_their_next_task():
     # (With exact local solves, PIQP, the two robots meet head-on on the way back and circle
     # once before they pass: second deliveries by 16.4 s, against 11.9 s with OSQP's inexact
     # ones; a parked robot makes none at any time limit.)
-    cfg = mpc.MPCConfig(scenario="warehouse", n_agents=2, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=20.0)
-    r = mpc.run_mpc(cfg)
+    cfg = RecedingHorizon(scenario="warehouse", n_agents=2, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=20.0)
+    r = inproc.run_mpc(cfg)
     s = r.summary
     assert s["deliveries_per_robot"] == [2, 2] and s["deadlocks"] == 0 and s["collisions"] == 0
     assert s["success"] and s["makespan_s"] < 20.0
@@ -190,30 +193,30 @@ def test_warehouse_robots_leave_the_belt_for_their_next_task():
 
 def test_rebase_with_a_new_goal_restarts_the_own_plan_from_the_steering_guess():
     sc = make_scenario("warehouse", 4, 0)
-    admm = mpc.MPCConfig(method="da", backend="kinematic").admm(sc)
+    admm = RecedingHorizon(method="da", backend="kinematic").admm(sc)
     states = sc.x0.copy()
-    nbrs = mpc.neighbourhoods(states, sc.model.pos_idx, 3)
-    hold = mpc.holders_of(nbrs)
-    a = mpc.build_agent(0, sc, admm, states, nbrs, hold, sc.goals[0])
-    mpc.rebase_agent(a, sc, 0, states, nbrs[0], hold[0], sc.goals[0])
+    nbrs = horizon.neighbourhoods(states, sc.model.pos_idx, 3)
+    hold = horizon.holders_of(nbrs)
+    a = horizon.build_agent(0, sc, admm, states, nbrs, hold, sc.goals[0])
+    horizon.rebase_agent(a, sc, 0, states, nbrs[0], hold[0], sc.goals[0])
     a.local_update(0)
     kept = a.X[1:].copy()
     new_goal = sc.goals[0].copy()
     new_goal[0] = -new_goal[0]  # the other belt
     assert not a.carried(nbrs[0], frozenset(), True)[0] and a.carried(nbrs[0], frozenset(), False)[0]
-    mpc.rebase_agent(a, sc, 10, states, nbrs[0], hold[0], new_goal)
-    gx, gu = mpc.goal_guess(sc.model, states[0], new_goal, sc.K)
+    horizon.rebase_agent(a, sc, 10, states, nbrs[0], hold[0], new_goal)
+    gx, gu = horizon.goal_guess(sc.model, states[0], new_goal, sc.K)
     assert np.array_equal(a.X[0], gx) and np.array_equal(a.U[0], gu) and np.array_equal(a.Z[0], gx)
     assert np.all(a.Y[0] == 0) and np.array_equal(a.z_own, gx)
     assert np.array_equal(a.cost.goal, new_goal)
     assert not np.array_equal(a.X[1:], kept)  # the neighbours' copies moved on (shifted), not re-guessed
     # the same goal again: nothing restarts
-    mpc.rebase_agent(a, sc, 20, states, nbrs[0], hold[0], new_goal)
+    horizon.rebase_agent(a, sc, 20, states, nbrs[0], hold[0], new_goal)
     assert not np.array_equal(a.X[0], gx)
 
 
 def _fc_drones(**kw):
-    return mpc.run_mpc(mpc.MPCConfig(scenario="drones", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", **kw))
+    return inproc.run_mpc(RecedingHorizon(scenario="drones", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", **kw))
 
 
 @pytest.fixture(scope="module")

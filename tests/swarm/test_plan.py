@@ -5,13 +5,14 @@ from __future__ import annotations
 from dataclasses import replace
 
 from bridge.delay import DelayConfig
-from swarm.plan import PlanConfig, run_plan
-from swarm.shared_params import SHARED
+from swarm.run.inproc import run_plan
+from swarm.run.spec import OneShot
+from swarm.run.shared import SHARED
 
 
 def test_da_zero_delay_succeeds_and_cost_within_5_percent_of_central():
-    da = run_plan(PlanConfig(scenario=SHARED.scenario, admm=SHARED.admm, delay=DelayConfig(0.0, 0, 0.0, 1))).summary
-    central = run_plan(PlanConfig(scenario=SHARED.scenario, admm=replace(SHARED.admm, method="central"), delay=DelayConfig(0.0, 0, 0.0, 1))).summary
+    da = run_plan(OneShot(scenario=SHARED.scenario, admm=SHARED.admm, delay=DelayConfig(0.0, 0, 0.0, 1))).summary
+    central = run_plan(OneShot(scenario=SHARED.scenario, admm=replace(SHARED.admm, method="central"), delay=DelayConfig(0.0, 0, 0.0, 1))).summary
     assert central["success"] and da["success"]
     assert da["min_separation"] >= SHARED.scenario.r_min
     assert abs(da["cost"] - central["cost"]) <= 0.05 * central["cost"]

@@ -7,7 +7,8 @@ from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
 
 from agent.messages import CopyMsg
-from swarm.envelope import decode, encode_message, out_key
+from swarm.core.keys import out_key
+from swarm.core.wire import decode, encode_message
 from swarm.recorder import CHUNK_SIZE, McapRecorder, channel_counts, iter_recording
 from swarm.recorder.reader import summary_counts
 

@@ -19,10 +19,11 @@ import zstandard
 
 from agent.messages import ConsensusMsg, CopyMsg
 from swarm.cli import main as cli_main
-from swarm.envelope import SUPERVISOR, PROXY, Stamper, control_key, decision_key, in_key, metrics_key, out_key
-from swarm.procs import router_config
+from swarm.core.keys import SUPERVISOR, PROXY, control_key, decision_key, in_key, metrics_key, out_key
+from swarm.core.wire import Stamper
+from swarm.core.transport import router_config
 from swarm.recorder import iter_recording
-from swarm.runconfig import plan_config_to_dict
+from swarm.run.spec import RunSpec
 from tests.deploy_util import Proc, free_port, wait_for
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -117,11 +118,11 @@ def test_recorder_keeps_up_with_32_agents(tmp_path):
     from sim.scenarios.trajopt import CircleSwapConfig
     from agent.admm import ADMMConfig
     from bridge.delay import DelayConfig
-    from swarm.plan import PlanConfig
+    from swarm.run.spec import OneShot
 
     run, ep, N, iters = "swarm32", f"tcp/127.0.0.1:{free_port()}", 32, 3
     path = tmp_path / "run.mcap"
-    plan = PlanConfig(scenario=CircleSwapConfig(n_agents=N), admm=ADMMConfig(d_max=0), delay=DelayConfig(0.0, 0, 0.0, 0))
+    plan = OneShot(scenario=CircleSwapConfig(n_agents=N), admm=ADMMConfig(d_max=0), delay=DelayConfig(0.0, 0, 0.0, 0))
     K = plan.scenario.K
     rng = np.random.default_rng(2)
     x, u = rng.normal(size=(K + 1, 4)), rng.normal(size=(K, 2))
@@ -138,7 +139,7 @@ def test_recorder_keeps_up_with_32_agents(tmp_path):
                 sent[key] += 1
 
             up = Stamper(run, SUPERVISOR)
-            put(control_key(run), up.make("control", "all", -1, {"cmd": "setup", "config": plan_config_to_dict(plan), "n_agents": N}))
+            put(control_key(run), up.make("control", "all", -1, {"cmd": "setup", "config": RunSpec(plan).to_dict(), "n_agents": N}))
             st = {i: Stamper(run, i) for i in range(N)}
             px = Stamper(run, PROXY)
             t0 = time.monotonic()

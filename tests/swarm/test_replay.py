@@ -18,10 +18,10 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from sim.scenarios.trajopt import circle_swap
 from swarm.cli import main as cli_main
-from swarm.foxglove import SCENE_TOPIC, SceneBuilder, staleness_color
-from swarm.procs import router_config
+from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder, staleness_color
+from swarm.core.transport import router_config
 from swarm.recorder import iter_recording
-from swarm.runconfig import plan_config_from_dict
+from swarm.run.spec import OneShot, RunSpec
 from tests.deploy_util import Proc, envelopes, free_port, recomputed_summary, wait_for
 
 RUN = "replay"
@@ -57,7 +57,7 @@ def test_summary_round_trip(run_dir, capsys):
 def test_scene_channels_match_the_raw_messages(run_dir):
     envs = envelopes(run_dir / "run.mcap", RUN)
     setup = next(e.payload for _, _, e in envs if e.kind == "control" and e.payload["cmd"] == "setup")
-    plan = plan_config_from_dict(setup["config"])
+    plan = RunSpec.from_dict(setup["config"], expect=OneShot).schedule
     starts = circle_swap(plan.scenario, seed=plan.seed).x0[:, :2]
     with open(run_dir / "run.mcap", "rb") as fh:
         scenes = [(m.log_time, d) for _, _, m, d in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=[SCENE_TOPIC])]

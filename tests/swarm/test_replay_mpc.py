@@ -15,8 +15,8 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from swarm.cli import main as cli_main
-from swarm.envelope import Stamper
-from swarm.foxglove import SCENE_TOPIC, SceneBuilder
+from swarm.core.wire import Stamper
+from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder
 from swarm.recorder import McapRecorder, iter_recording
 from swarm.recorder.mpc_summary import mpc_summary, mpclog_from_recording
 from swarm.replay.mpc_plots import MPC_PLOTS

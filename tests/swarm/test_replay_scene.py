@@ -12,10 +12,11 @@ from agent.admm import ADMMConfig
 from agent.messages import ConsensusMsg
 from bridge.delay import DelayConfig
 from sim.scenarios.trajopt import CircleSwapConfig
-from swarm.envelope import SUPERVISOR, Stamper, control_key, metrics_key, out_key, state_key
-from swarm.foxglove import SCENE_TOPIC, SceneBuilder, agent_topic, link_topic
-from swarm.plan import PlanConfig
-from swarm.runconfig import plan_config_to_dict
+from swarm.core.keys import SUPERVISOR, control_key, metrics_key, out_key, state_key
+from swarm.core.wire import Stamper
+from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder, agent_topic, link_topic
+from swarm.run.spec import OneShot
+from swarm.run.spec import RunSpec
 
 RUN = "scene"
 
@@ -32,14 +33,14 @@ def _robots(msgs) -> dict[int, tuple[float, float]]:
 
 
 def test_poses_from_sim_state_when_present_else_from_plans():
-    plan = PlanConfig(scenario=CircleSwapConfig(n_agents=2, K=6), admm=ADMMConfig(d_max=0), delay=DelayConfig(0.0, 0, 0.0, 0))
+    plan = OneShot(scenario=CircleSwapConfig(n_agents=2, K=6), admm=ADMMConfig(d_max=0), delay=DelayConfig(0.0, 0, 0.0, 0))
     up, a0, a1, sim = Stamper(RUN, SUPERVISOR), Stamper(RUN, 0), Stamper(RUN, 1), Stamper(RUN, "sim")
     rng = np.random.default_rng(0)
     z0, z1 = rng.normal(size=(7, 4)), rng.normal(size=(7, 4))
     b = SceneBuilder(RUN, scene_period_ns=0)
     msgs = []
     feed = [
-        (control_key(RUN), up.make("control", "all", -1, {"cmd": "setup", "config": plan_config_to_dict(plan), "n_agents": 2})),
+        (control_key(RUN), up.make("control", "all", -1, {"cmd": "setup", "config": RunSpec(plan).to_dict(), "n_agents": 2})),
         (out_key(RUN, 0, 1, "gl"), a0.message(ConsensusMsg(0, 1, 0, z0, np.zeros((6, 2))))),
         (out_key(RUN, 1, 0, "gl"), a1.message(ConsensusMsg(1, 0, 0, z1, np.zeros((6, 2))))),
     ]
@@ -53,9 +54,9 @@ def test_poses_from_sim_state_when_present_else_from_plans():
 
 
 def test_plot_channels_carry_the_metrics():
-    plan = PlanConfig(scenario=CircleSwapConfig(n_agents=3, K=6), admm=ADMMConfig(d_max=2), delay=DelayConfig(0.5, 2, 0.0, 0))
+    plan = OneShot(scenario=CircleSwapConfig(n_agents=3, K=6), admm=ADMMConfig(d_max=2), delay=DelayConfig(0.5, 2, 0.0, 0))
     b = SceneBuilder(RUN)
-    b.feed(control_key(RUN), Stamper(RUN, SUPERVISOR).make("control", "all", -1, {"cmd": "setup", "config": plan_config_to_dict(plan), "n_agents": 3}), 0)
+    b.feed(control_key(RUN), Stamper(RUN, SUPERVISOR).make("control", "all", -1, {"cmd": "setup", "config": RunSpec(plan).to_dict(), "n_agents": 3}), 0)
     out = []
     for i in range(3):
         nb = [j for j in range(3) if j != i]

@@ -19,12 +19,12 @@ import pytest
 import zenoh
 
 from swarm.cli import main as cli_main
-from swarm.envelope import Stamper, decode
-from swarm.plan import run_plan
-from swarm.procs import client_config
+from swarm.core.wire import Stamper, decode
+from swarm.run.inproc import run_plan
+from swarm.core.transport import client_config
 from swarm.recorder import iter_recording
-from swarm.runconfig import plan_config_from_dict
-from swarm.secure import generate, load_credentials, needs_tls, role_keys
+from swarm.run.spec import RunSpec
+from swarm.core.secure import generate, load_credentials, needs_tls, role_keys
 from tests.deploy_util import Proc, start_up, wait_for
 
 ARGS = ["--agents", "2", "--wait-for", "3", "--iterations", "3", "--horizon", "12", "--period-ms", "400", "--wait-timeout", "60"]
@@ -75,7 +75,7 @@ def _recording(out: str, run: str):
 def _engine_equal(out: str) -> dict:
     s = json.loads(open(os.path.join(out, "summary.json")).read())
     c = s["config"]
-    plan = plan_config_from_dict({k: c[k] for k in ("scenario", "admm", "delay", "iterations", "goal_tol")})
+    plan = RunSpec.from_dict({"one_shot": {k: c[k] for k in ("scenario", "admm", "delay", "iterations", "goal_tol")}}).schedule
     ref = run_plan(plan)
     tr = np.load(os.path.join(out, "trajectories.npz"))
     np.testing.assert_allclose(tr["x"], ref.x, atol=1e-6, rtol=0)

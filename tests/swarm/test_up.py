@@ -17,11 +17,11 @@ import pytest
 
 from bridge.delay import DelayModel
 from swarm.cli import main as cli_main
-from swarm.envelope import decode
-from swarm.plan import run_plan
+from swarm.core.wire import decode
+from swarm.run.inproc import run_plan
 from swarm.recorder import iter_recording
 from swarm.recorder.reader import summary_counts
-from swarm.runconfig import plan_config_from_dict
+from swarm.run.spec import RunSpec
 from tests.deploy_util import Proc, finish, parse_pids, pid_alive, start_up, wait_for
 
 
@@ -37,7 +37,7 @@ def _read(out: str, run: str):
 def _config(out: str):
     s = json.loads(open(os.path.join(out, "summary.json")).read())
     c = s["config"]
-    return s, plan_config_from_dict({k: c[k] for k in ("scenario", "admm", "delay", "iterations", "goal_tol")})
+    return s, RunSpec.from_dict({"one_shot": {k: c[k] for k in ("scenario", "admm", "delay", "iterations", "goal_tol")}}).schedule
 
 
 def test_zero_delay_lock_step_equals_engine(tmp_path):

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import zenoh
 
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 __all__ = [
     "Credentials",

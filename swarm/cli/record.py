@@ -1,4 +1,4 @@
-"""`swarm inspect`, `swarm recover`, `swarm replay`: working with recordings (registered into swarm/cli.py)."""
+"""`swarm inspect`, `swarm recover`, `swarm replay`: working with recordings (registered into swarm/cli/__init__.py)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import Optional
 
 import typer
 
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 __all__ = ["inspect", "recover", "replay", "register"]
 
@@ -67,7 +67,8 @@ def replay(
     summary_out: Optional[Path] = typer.Option(None, "--summary-out", help="Write the recomputed summary here instead of printing it."),
 ) -> None:
     """Re-plot, re-render, re-publish or re-summarise a recording."""
-    from swarm.procs import ShutdownFlag, check_endpoint
+    from swarm.core.lifecycle import ShutdownFlag
+    from swarm.core.transport import check_endpoint
     from swarm.recorder.reader import open_recording
     from swarm.recorder.mpc_summary import is_mpc_recording, mpc_summary, mpclog_from_recording
     from swarm.recorder.summary import deployed_summary, runlog_from_recording, summary_differences

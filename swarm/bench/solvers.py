@@ -205,9 +205,10 @@ def capture_mpc(scenario: str = "circle", n_agents: int | None = 8, windows=((10
     """Every local QP of control steps in `windows` (ranges of steps) of one in-process MPC run
     (DA, P_delay, d_max 2, kinematic backend, OSQP as the run's solver), each window primed."""
     from bridge.delay import DelayConfig
-    from swarm.mpc import MPCConfig, run_mpc
+    from swarm.run.inproc import run_mpc
+    from swarm.run.spec import RecedingHorizon
 
-    cfg = MPCConfig(scenario=scenario, n_agents=n_agents, method="da", delay=DelayConfig(delay_prob, 2, 0.0, seed), backend="kinematic",
+    cfg = RecedingHorizon(scenario=scenario, n_agents=n_agents, method="da", delay=DelayConfig(delay_prob, 2, 0.0, seed), backend="kinematic",
                     solver=family_solver("mpc", "osqp"))
     last = max(b for _, b in windows)
     cfg = replace(cfg, time_limit=last * 0.075 + 1e-6)
@@ -223,11 +224,12 @@ def capture_trajopt(agents=(0, 1), delay_prob: float = 0.0, seed: int = 0) -> Ca
     """Every local QP of agents `agents` in one in-process `swarm plan` run (N=8, DA, shared
     configuration, 30 iterations x 5 SQP steps, OSQP as the run's solver)."""
     from bridge.delay import DelayConfig
-    from swarm.plan import PlanConfig, run_plan
-    from swarm.shared_params import SHARED
+    from swarm.run.inproc import run_plan
+    from swarm.run.spec import OneShot
+    from swarm.run.shared import SHARED
 
     d = DelayConfig(delay_prob, 2 if delay_prob > 0 else 0, 0.0, seed)
-    cfg = PlanConfig(scenario=SHARED.scenario, admm=replace(SHARED.admm, d_max=d.d_max, solver=family_solver("trajopt", "osqp")), delay=d)
+    cfg = OneShot(scenario=SHARED.scenario, admm=replace(SHARED.admm, d_max=d.d_max, solver=family_solver("trajopt", "osqp")), delay=d)
     with capture_solves() as seqs:
         run_plan(cfg)
     return Capture("trajopt", f"run_plan circle swap N=8 da P_delay={delay_prob} seed={seed}; agents {list(agents)}", [seqs[i] for i in agents])
@@ -236,10 +238,10 @@ def capture_trajopt(agents=(0, 1), delay_prob: float = 0.0, seed: int = 0) -> Ca
 def family_solver(family: str, backend: str) -> SolverConfig:
     """The solver settings a run of this family uses, with `backend` as its backend."""
     from agent.qp_solvers import with_backend
-    from swarm.mpc import MPCConfig
-    from swarm.shared_params import SHARED
+    from swarm.run.spec import RecedingHorizon
+    from swarm.run.shared import SHARED
 
-    return with_backend(SHARED.admm.solver if family == "trajopt" else MPCConfig().solver, backend)
+    return with_backend(SHARED.admm.solver if family == "trajopt" else RecedingHorizon().solver, backend)
 
 
 def family_captures(quick: bool = False) -> dict[str, Capture]:
@@ -270,12 +272,13 @@ def mpc_step_ms_by_solver(solvers=("osqp", "piqp", "hybrid"), steps: int = 12, r
     circle, DA, P_delay 0.4, kinematic backend) over the first `steps` steps; the backends'
     runs alternate, `repeats` times each."""
     from bridge.delay import DelayConfig
-    from swarm.mpc import MPCConfig, run_mpc
+    from swarm.run.inproc import run_mpc
+    from swarm.run.spec import RecedingHorizon
 
     walls: dict[str, list[float]] = {b: [] for b in solvers}
     for _ in range(repeats):
         for b in solvers:
-            cfg = MPCConfig(scenario="circle", n_agents=8, method="da", delay=DelayConfig(0.4, 2, 0.0, 0), backend="kinematic",
+            cfg = RecedingHorizon(scenario="circle", n_agents=8, method="da", delay=DelayConfig(0.4, 2, 0.0, 0), backend="kinematic",
                             time_limit=steps * 0.075 - 1e-6, solver=family_solver("mpc", b))
             r = run_mpc(cfg)
             walls[b] += r.summary["timings"]["mpc_step_ms"]

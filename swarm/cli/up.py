@@ -1,4 +1,4 @@
-"""`swarm up` and `swarm agent`: the deployed, multi-process runtime (registered into swarm/cli.py)."""
+"""`swarm up` and `swarm agent`: the deployed, multi-process runtime (registered into swarm/cli/__init__.py)."""
 
 from __future__ import annotations
 
@@ -9,19 +9,13 @@ from typing import Optional
 
 import typer
 
-from swarm.errors import ConfigError, SwarmError
+from swarm.core.errors import ConfigError, SwarmError
+from swarm.deploy.config import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS
 
-__all__ = ["up", "agent", "register", "DEFAULT_PERIOD_MS", "DEFAULT_MPC_PERIOD_MS", "UP_SCENARIOS"]
+__all__ = ["up", "agent", "register", "UP_SCENARIOS"]
 
-# 8 agents on 2 cores: an iteration of all agents costs ~0.3-1 s of CPU early in the
-# run (SQP steps over 8 copies, many OSQP iterations), ~0.2 s later; see docs/deploy.md
-DEFAULT_PERIOD_MS = 1000.0
-# MPC: one ADMM iteration of one agent (k=3, K=40) is a ~5-15 ms OSQP solve; 8 agents on 2
-# cores, each solve slowed by the others, need 70-175 ms per iteration (docs/deploy.md, "MPC")
-DEFAULT_MPC_PERIOD_MS = 150.0
-# MPC: every local solve stops at 0.65 T with its current iterate, so that solve-time tails
-# (up to ~1.25 s) do not make agents late; chosen from docs/sweeps/up_period.md (seeds 0-7 at
-# 150 ms: late iterations 3-15 % -> 0-0.15 %). trajopt keeps solves to convergence.
+# MPC: every local solve stops at 0.65 T with its current iterate, so that solve-time tails do
+# not make agents late (docs/sweeps/up_period.md). trajopt keeps solves to convergence.
 DEFAULT_MPC_SOLVE_BY = 0.65
 DISTRIBUTED = ("da", "lb", "fp", "rb", "fc")
 UP_SCENARIOS = ("circle", "warehouse", "drones", "trajopt")
@@ -58,7 +52,7 @@ def _traffic(s: dict) -> str:
 def _report(res, describe) -> None:
     """The end of both `up` paths: the summary line(s) `describe(summary)` makes (or why the run
     failed), the pids, the files written; exits with the run's code."""
-    from swarm.up import EXIT_OK
+    from swarm.deploy import EXIT_OK
 
     s = res.summary
     if s is not None:
@@ -126,7 +120,7 @@ def up(
         scenario = "trajopt" if (iterations is not None or horizon is not None) else "circle"
     _check("--scenario", scenario in UP_SCENARIOS, scenario, f"one of {', '.join(UP_SCENARIOS)}")
     _check("--on-agent-loss", on_agent_loss in ("abort", "continue"), on_agent_loss, "abort or continue")
-    from swarm.runconfig import Phases
+    from swarm.run.spec import Phases
 
     phases = Phases(solve_by=_solve_by(solve_by, DEFAULT_MPC_SOLVE_BY if scenario != "trajopt" else None, Phases().global_at))
     if scenario != "trajopt":
@@ -140,10 +134,11 @@ def up(
     from agent.qp_solvers import with_backend
     from bridge.delay import DelayConfig
     from sim.scenarios.trajopt import CircleSwapConfig
-    from swarm.plan import PlanConfig
-    from swarm.procs import check_endpoint, check_run_id
-    from swarm.shared_params import SHARED
-    from swarm.up import UpConfig, run_up
+    from swarm.run.spec import OneShot
+    from swarm.core.transport import check_endpoint, check_run_id
+    from swarm.run.shared import SHARED
+    from swarm.deploy import UpConfig, run_up
+    from swarm.run.spec import RunSpec
 
     _check_shared(method, agents, wait_for, delay_prob, drop_prob, seed)
     _check("--period-ms", 10.0 <= period_ms <= 600_000.0, period_ms, "[10, 600000] ms")
@@ -160,9 +155,9 @@ def up(
     n = wait_for if wait_for is not None else agents
     sc = CircleSwapConfig(**{**SHARED.scenario_kwargs(), "n_agents": n, "K": K})
     admm = ADMMConfig(**{**SHARED.admm_kwargs(), "method": method, "d_max": delay.d_max, "r_min": sc.r_min, "solver": with_backend(SHARED.admm.solver, solver, "--solver")})
-    plan = PlanConfig(scenario=sc, admm=admm, delay=delay, iterations=iterations)
+    plan = OneShot(scenario=sc, admm=admm, delay=delay, iterations=iterations)
     out = out or Path("recordings") / run
-    cfg = UpConfig(plan=plan, run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls, phases=phases)
+    cfg = UpConfig(spec=RunSpec(plan), run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls, phases=phases)
     if not quiet:
         typer.echo(f"swarm up: run {run}, router on {listen}, output {out}")
 
@@ -181,10 +176,10 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     from agent.qp_solvers import with_backend
     from bridge.delay import DelayConfig
     from sim.scenarios.mpc import default_agents
-    from swarm.mpc import BACKENDS, MPCConfig
-    from swarm.procs import check_endpoint, check_run_id
-    from swarm.runconfig import Phases, SimOptions
-    from swarm.up import UpConfig, run_up
+    from sim.backend import BACKENDS
+    from swarm.core.transport import check_endpoint, check_run_id
+    from swarm.deploy import UpConfig, run_up
+    from swarm.run.spec import Phases, RecedingHorizon, RunSpec, SimOptions
 
     agents = default_agents(scenario) if agents is None else agents
     period_ms = DEFAULT_MPC_PERIOD_MS if period_ms is None else period_ms
@@ -205,11 +200,11 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     run = run or time.strftime("run-%Y%m%d-%H%M%S")
     check_run_id(run)
     n = wait_for if wait_for is not None else agents
-    mpc = MPCConfig(scenario=scenario, n_agents=n, method=method, delay=DelayConfig(delay_prob, max_delay, drop_prob, seed), admm_iters=admm_iters, k_neighbours=k_neighbours, backend=backend, time_limit=time_limit)
+    mpc = RecedingHorizon(scenario=scenario, n_agents=n, method=method, delay=DelayConfig(delay_prob, max_delay, drop_prob, seed), admm_iters=admm_iters, k_neighbours=k_neighbours, backend=backend, time_limit=time_limit)
     mpc = replace(mpc, solver=with_backend(mpc.solver, solver, "--solver"))
     out = out or Path("recordings") / run
     cfg = UpConfig(
-        plan=None, mpc=mpc, sim=SimOptions(realtime=realtime, cmd_timeout_s=cmd_timeout), gui=gui, render=render,
+        spec=RunSpec(mpc, SimOptions(realtime=realtime, cmd_timeout_s=cmd_timeout)), gui=gui, render=render,
         run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, wait_timeout_s=wait_timeout, progress=not quiet,
         on_agent_loss=on_agent_loss,
         secure=secure, tls=tls, phases=phases or Phases(),
@@ -250,8 +245,8 @@ def agent(
     import zenoh
 
     from agent.node import run_node
-    from swarm.procs import check_endpoint, check_run_id, client_config
-    from swarm.secure import agent_join
+    from swarm.core.transport import check_endpoint, check_run_id, client_config
+    from swarm.core.secure import agent_join
 
     check_endpoint("--connect", connect)
     check_run_id(run)
@@ -274,7 +269,7 @@ def register(app: typer.Typer) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Standalone entry (`python -m swarm.cli_deploy up ...`) with the house error handling."""
+    """Standalone entry with the house error handling."""
     from swarm.cli import main as cli_main
 
     return cli_main(argv)

@@ -1,28 +1,15 @@
-"""The `swarm` command line: plan, bench (and, registered from other modules, up/agent/...)."""
+"""`swarm plan`: one trajectory optimisation in the in-process engine."""
 
 from __future__ import annotations
 
-import json
-import sys
 from pathlib import Path
 from typing import Optional
 
 import typer
 
-try:  # typer >= 0.2x vendors click
-    from typer._click import exceptions as _cx
-except ImportError:  # pragma: no cover - older typer on top of click
-    from click import exceptions as _cx
+from swarm.core.errors import ConfigError
 
-from swarm.errors import ConfigError, SwarmError
-
-__all__ = ["app", "main"]
-
-app = typer.Typer(
-    add_completion=False,
-    no_args_is_help=True,
-    help="Delay-aware distributed multi-robot motion planning (DA-ADMM) and its baselines.",
-)
+__all__ = ["plan", "register", "SOLVER_HELP", "METHOD_HELP"]
 
 SOLVER_HELP = "Local-QP solver: osqp, piqp or hybrid (OSQP capped, PIQP for the solves that reach the cap); default: the problem family's (docs/sweeps/solver.md)."
 METHOD_HELP = "da (delay-aware), lb (lower-bound), fp (fixed penalty), rb (residual balancing), fc (fixed-constraint), central (joint QP reference)"
@@ -34,7 +21,6 @@ def _check_range(name: str, value, lo=None, hi=None, lo_open=False, allowed: str
         raise ConfigError(name, value, allowed or f"[{lo}, {hi}]")
 
 
-@app.command()
 def plan(
     agents: int = typer.Option(8, "--agents", "-n", help="Number of robots on the circle (>= 2)."),
     method: str = typer.Option("da", "--method", "-m", help=METHOD_HELP),
@@ -57,8 +43,10 @@ def plan(
     from agent.qp_solvers import with_backend
     from bridge.delay import DelayConfig
     from sim.scenarios.trajopt import CircleSwapConfig
-    from swarm.plan import PlanConfig, run_plan, write_outputs
-    from swarm.shared_params import SHARED
+    from swarm.run.inproc import run_plan
+    from swarm.run.outputs import write_outputs
+    from swarm.run.spec import OneShot
+    from swarm.run.shared import SHARED
 
     if method not in METHODS:
         raise ConfigError("--method", method, f"one of {', '.join(METHODS)}")
@@ -90,7 +78,7 @@ def plan(
             **({"margin": margin} if margin is not None else {}),
         }
     )
-    result = run_plan(PlanConfig(scenario=sc, admm=admm, delay=delay, iterations=iterations))
+    result = run_plan(OneShot(scenario=sc, admm=admm, delay=delay, iterations=iterations))
     out = out or Path("recordings") / f"plan-{method}-{seed}"
     sp, tp = write_outputs(out, result)
     s = result.summary
@@ -105,56 +93,5 @@ def plan(
     typer.echo(f"wrote {sp}\nwrote {tp}")
 
 
-@app.command()
-def bench(
-    deploy: bool = typer.Option(False, "--deploy", help="Also measure the multi-process system (message round trip, communication share)."),
-    quick: bool = typer.Option(False, "--quick", help="Fewer repetitions (for a smoke test; numbers are noisier)."),
-    solvers: bool = typer.Option(False, "--solvers", help="Only the local-QP solver backends (local_solve_ms_by_solver, mpc_step_ms_by_solver)."),
-) -> None:
-    """Print one JSON object of timings measured on this machine."""
-    from swarm.bench import run_bench
-
-    res = run_bench(quick=quick, solvers_only=solvers)
-    if deploy:
-        from swarm.bench_deploy import bench_deploy
-
-        res["deploy"] = bench_deploy()
-    typer.echo(json.dumps(res, indent=2))
-
-
-def _register_optional() -> None:
-    """Commands that live in other modules register themselves here."""
-    for mod in ("swarm.cli_deploy", "swarm.cli_record", "swarm.cli_experiment"):
-        try:
-            m = __import__(mod, fromlist=["register"])
-        except ModuleNotFoundError as e:
-            if e.name != mod:
-                raise
-            continue
-        m.register(app)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Entry point: one-line errors with exit code 2 for bad input, never a traceback."""
-    _register_optional()
-    try:
-        rv = app(args=argv, standalone_mode=False, prog_name="swarm")
-    except _cx.NoArgsIsHelpError:
-        return 0  # typer has printed the help already
-    except _cx.UsageError as e:
-        typer.echo(f"error: {e.format_message()}", err=True)
-        return 2
-    except ConfigError as e:
-        typer.echo(f"error: {e}", err=True)
-        return 2
-    except (_cx.Abort if hasattr(_cx, 'Abort') else typer.Abort, typer.Abort):
-        typer.echo("aborted", err=True)
-        return 130
-    except SwarmError as e:
-        typer.echo(f"error: {e}", err=True)
-        return 1
-    return rv if isinstance(rv, int) else 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+def register(app: typer.Typer) -> None:
+    app.command("plan")(plan)

@@ -1,20 +1,16 @@
-"""What every deployment process shares: Zenoh configs, the shutdown path, parent watching.
+"""The life of a deployment process: the shutdown path, parent watching, the waiting loop.
 
-Each process (`agent/node.py`, `bridge/proxy.py`, `swarm/recorder`, `sim/node.py`, `swarm/up.py`)
-opens its session through `router_config` / `client_config` (explicit endpoints, multicast
-scouting off) and installs `ShutdownFlag` so SIGINT / SIGTERM end its loop cleanly. A node
-process's `main()` is `node_parser` + `node_main`; a node that joins the run's control protocol
-lives through `run_lifecycle`.
+Each process (`agent/node.py`, `bridge/proxy.py`, `swarm/recorder`, `sim/node.py`, `swarm up`)
+installs `ShutdownFlag` so SIGINT / SIGTERM end its loop cleanly. A node process's `main()` is
+`node_parser` + `node_main`; a node that joins the run's control protocol lives through
+`run_lifecycle`.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import re
 import signal
-import socket
 import queue
 import sys
 import threading
@@ -25,58 +21,10 @@ from typing import Callable, Protocol
 
 import zenoh
 
-from swarm.errors import ConfigError, MessageError
+from swarm.core.errors import ConfigError, MessageError
+from swarm.core.transport import check_run_id
 
-__all__ = [
-    "router_config", "client_config", "ShutdownFlag", "check_endpoint", "check_run_id", "parent_alive", "Stopped", "InboxLoop", "POLL_S",
-    "node_parser", "node_main", "LifecycleNode", "run_lifecycle", "free_loopback_port", "undeclare_all",
-]
-
-_ENDPOINT = re.compile(r"^(?:tcp|tls)/([A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(\d{1,5})$")
-_RUN = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
-
-
-def check_endpoint(name: str, ep: str) -> str:
-    m = _ENDPOINT.match(ep)
-    if not m or not (1 <= int(m.group(2)) <= 65535):
-        raise ConfigError(name, ep, "tcp/HOST:PORT (or tls/HOST:PORT on a secure run) with PORT in 1..65535")
-    return ep
-
-
-def check_run_id(run: str) -> str:
-    if not _RUN.match(run):
-        raise ConfigError("run", run, "1-64 characters from [A-Za-z0-9_-] (it is a key-expression chunk)")
-    return run
-
-
-def _base() -> zenoh.Config:
-    conf = zenoh.Config()
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    return conf
-
-
-def router_config(listen: str) -> zenoh.Config:
-    """The embedded router of `swarm up`: listens on one explicit endpoint."""
-    conf = _base()
-    conf.insert_json5("mode", json.dumps("router"))
-    conf.insert_json5("listen/endpoints", json.dumps([check_endpoint("listen", listen)]))
-    return conf
-
-
-def client_config(connect: str, credentials=None, run: str | None = None) -> zenoh.Config:
-    """A client of the router at `connect`; never listens, never scouts. `credentials` (a path
-    or a loaded swarm.secure.Credentials) joins a `swarm up --secure` run."""
-    from swarm.secure import Credentials, apply_client, load_credentials
-
-    conf = _base()
-    conf.insert_json5("mode", json.dumps("client"))
-    conf.insert_json5("connect/endpoints", json.dumps([check_endpoint("connect", connect)]))
-    conf.insert_json5("listen/endpoints", "[]")
-    creds = credentials if credentials is None or isinstance(credentials, Credentials) else load_credentials(credentials)
-    apply_client(conf, connect, creds, run)
-    return conf
-
+__all__ = ["ShutdownFlag", "parent_alive", "Stopped", "InboxLoop", "POLL_S", "node_parser", "node_main", "LifecycleNode", "run_lifecycle"]
 
 class ShutdownFlag:
     """Set by SIGINT / SIGTERM (or by code); loops poll it or wait on it with a timeout."""
@@ -100,22 +48,6 @@ class ShutdownFlag:
 
     def wait(self, timeout: float) -> bool:
         return self.event.wait(timeout)
-
-
-def undeclare_all(*groups) -> None:
-    """Undeclare every zenoh entity (subscriber, publisher, token) in the groups; None is skipped."""
-    for g in groups:
-        for e in g:
-            if e is not None:
-                e.undeclare()
-
-
-def free_loopback_port() -> int:
-    """A TCP port on 127.0.0.1 that the OS reports free now, for a router to listen on a moment
-    later (another process could take it in between only by binding that very port)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def parent_alive(ppid: int | None) -> bool:

@@ -1,4 +1,4 @@
-"""`swarm experiment`: the paper's experiments as one command each (registered into swarm/cli.py)."""
+"""`swarm experiment`: the paper's experiments as one command each (registered into swarm/cli/__init__.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from typing import Optional
 
 import typer
 
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError
 
 __all__ = ["experiment", "run_experiment", "register"]
 

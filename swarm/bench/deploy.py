@@ -21,8 +21,9 @@ import numpy as np
 import zenoh
 
 from agent.messages import CopyMsg
-from swarm.envelope import PROXY, decode, encode_message, out_key, roster_key
-from swarm.procs import client_config, free_loopback_port, router_config
+from swarm.core.keys import PROXY, out_key, roster_key
+from swarm.core.wire import decode, encode_message
+from swarm.core.transport import client_config, free_loopback_port, router_config
 
 __all__ = ["bench_deploy", "proxy_latency", "iteration_shares"]
 
@@ -120,16 +121,17 @@ def deployed_iteration(agents: int = 8, iterations: int = 10, period_ms: float =
     from agent.admm import ADMMConfig
     from bridge.delay import DelayConfig
     from sim.scenarios.trajopt import CircleSwapConfig
-    from swarm.plan import PlanConfig
-    from swarm.shared_params import SHARED
-    from swarm.up import UpConfig, run_up
+    from swarm.run.spec import OneShot
+    from swarm.run.shared import SHARED
+    from swarm.deploy import UpConfig, run_up
+    from swarm.run.spec import RunSpec
 
     sc = CircleSwapConfig(**{**SHARED.scenario_kwargs(), "n_agents": agents})
     admm = ADMMConfig(**{**SHARED.admm_kwargs(), "d_max": 0})
-    plan = PlanConfig(scenario=sc, admm=admm, delay=DelayConfig(), iterations=iterations)
+    plan = OneShot(scenario=sc, admm=admm, delay=DelayConfig(), iterations=iterations)
     with tempfile.TemporaryDirectory() as tmp:
         run = "bench-deploy"
-        cfg = UpConfig(plan=plan, run=run, out=Path(tmp), agents=agents, listen=f"tcp/127.0.0.1:{free_loopback_port()}", period_s=period_ms / 1e3, progress=False)
+        cfg = UpConfig(spec=RunSpec(plan), run=run, out=Path(tmp), agents=agents, listen=f"tcp/127.0.0.1:{free_loopback_port()}", period_s=period_ms / 1e3, progress=False)
         res = run_up(cfg)
         if res.summary is None:
             raise RuntimeError(f"the benchmark run failed: {res.reason}")

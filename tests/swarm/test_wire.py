@@ -7,19 +7,10 @@ import numpy as np
 import pytest
 
 from agent.messages import ConsensusMsg, CopyMsg, PlanMsg
-from swarm.envelope import (
-    MAX_BYTES,
-    Shapes,
-    Stamper,
-    decode,
-    encode,
-    encode_message,
-    in_key,
-    metrics_key,
-    out_key,
-    to_message,
-)
-from swarm.errors import MessageError
+from agent.messages import from_envelope
+from swarm.core.keys import in_key, metrics_key, out_key
+from swarm.core.wire import MAX_BYTES, Shapes, Stamper, decode, encode, encode_message
+from swarm.core.errors import MessageError
 
 RUN = "r1"
 SH = Shapes(K=3, nx=4, nu=2)
@@ -34,7 +25,7 @@ def test_copy_roundtrip_is_bit_exact():
     m = _copy()
     env = decode(encode_message(m, RUN, seq=7), run=RUN, key=out_key(RUN, 1, 2, "lg"), shapes=SH)
     assert (env.src, env.dst, env.it, env.seq, env.kind) == (1, 2, 5, 7, "copy")
-    back = to_message(env)
+    back = from_envelope(env)
     for a in ("x", "u", "y", "lam"):
         np.testing.assert_array_equal(getattr(back, a), getattr(m, a))
     assert (back.rho, back.mu) == (m.rho, m.mu)
@@ -43,9 +34,9 @@ def test_copy_roundtrip_is_bit_exact():
 def test_consensus_and_plan_roundtrip_on_in_keys():
     z, w = np.arange(16.0).reshape(4, 4), np.ones((3, 2))
     env = decode(encode_message(ConsensusMsg(3, 0, 2, z, w), RUN, 1), run=RUN, key=in_key(RUN, 0, 3, "gl"), shapes=SH)
-    np.testing.assert_array_equal(to_message(env).z, z)
+    np.testing.assert_array_equal(from_envelope(env).z, z)
     env = decode(encode_message(PlanMsg(3, 0, 2, z, w), RUN, 1), run=RUN, key=in_key(RUN, 0, 3, "lg"), shapes=SH)
-    assert isinstance(to_message(env), PlanMsg)
+    assert isinstance(from_envelope(env), PlanMsg)
 
 
 def test_stamper_seq_increases():

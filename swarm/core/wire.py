@@ -1,4 +1,4 @@
-"""The wire format of every Zenoh message (DESIGN §4) and the one validating decoder.
+"""The wire format of every Zenoh message and the one validating decoder.
 
 A message is a msgpack map `{v, run, src, dst, it, seq, sent, kind, payload}`; numpy
 arrays travel as `{dtype, shape, data}` with little-endian raw bytes. Every process
@@ -14,13 +14,13 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import msgpack
 import numpy as np
 
-from agent.messages import ROUND_GL, ROUND_LG, ConsensusMsg, CopyMsg, Message, PlanMsg
-from swarm.errors import MessageError
+from swarm.core.errors import MessageError
+from swarm.core.keys import AGENT_KINDS, PROXY, SIM, SUPERVISOR
 
 __all__ = [
     "VERSION",
@@ -34,30 +34,12 @@ __all__ = [
     "RejectCounter",
     "encode",
     "encode_message",
+    "WireMessage",
     "decode",
-    "to_message",
-    "out_key",
-    "in_key",
-    "metrics_key",
-    "control_key",
-    "decision_key",
-    "roster_key",
-    "state_key",
-    "cmd_key",
-    "sim_state_key",
-    "SIM",
-    "AGENT_KINDS",
-    "SUPERVISOR",
-    "PROXY",
-    "RECORDER",
 ]
 
 VERSION = 1
 MAX_BYTES = 1 << 20  # 1 MiB: a copy message of K=40 double integrators is ~4 KiB
-SUPERVISOR = "up"
-PROXY = "proxy"
-RECORDER = "recorder"
-SIM = "sim"
 
 # field type codes: f float (finite), i int, s str, b bool, A float ndarray (finite),
 # li list of int, lf list of finite float, m map with str keys, mi map str -> int
@@ -130,7 +112,6 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
     "proxy_stats": {"received": ("i", True), "forwarded": ("i", True), "dropped": ("i", True), "delayed": ("i", True), "rejected": ("mi", True)},
 }
 
-AGENT_KINDS = {"copy": ROUND_LG, "plan": ROUND_LG, "consensus": ROUND_GL}
 _METRIC_KINDS = {"metrics", "status", "final", "proxy_stats", "sim_final"}
 _ARRAY_DTYPES = {"<f8", "<f4"}
 _HEADER = ("v", "run", "src", "dst", "it", "seq", "sent", "kind", "payload")
@@ -172,45 +153,6 @@ class Envelope:
     payload: dict[str, Any] = field(repr=False)
 
 
-# ---- keys (DESIGN §4) -----------------------------------------------------------------------
-
-
-def out_key(run: str, src: int, dst: int, rnd: str) -> str:
-    return f"swarm/{run}/out/{src}/{dst}/{rnd}"
-
-
-def in_key(run: str, dst: int, src: int, rnd: str) -> str:
-    return f"swarm/{run}/in/{dst}/{src}/{rnd}"
-
-
-def metrics_key(run: str, who: int | str) -> str:
-    return f"swarm/{run}/metrics/{who}"
-
-
-def control_key(run: str) -> str:
-    return f"swarm/{run}/control"
-
-
-def decision_key(run: str, src: int, dst: int, rnd: str) -> str:
-    return f"swarm/{run}/decision/{src}/{dst}/{rnd}"
-
-
-def roster_key(run: str, who: int | str) -> str:
-    return f"swarm/{run}/roster/{who}"
-
-
-def state_key(run: str, who: int) -> str:
-    return f"swarm/{run}/state/{who}"
-
-
-def cmd_key(run: str, who: int) -> str:
-    return f"swarm/{run}/cmd/{who}"
-
-
-def sim_state_key(run: str) -> str:
-    return f"swarm/{run}/sim/state"
-
-
 # ---- encoding ---------------------------------------------------------------------------------
 
 
@@ -249,29 +191,22 @@ def encode(kind: str, run: str, src: int | str, dst: int | str, it: int, seq: in
     return msgpack.packb(env, use_bin_type=True)
 
 
-def encode_message(msg: Message, run: str, seq: int, sent_ns: int | None = None) -> bytes:
+class WireMessage(Protocol):
+    """What an agent message (agent/messages.py) offers the wire: its header and its payload."""
+
+    kind: str
+    src: int
+    dst: int
+    it: int
+
+    def payload(self) -> dict[str, Any]: ...
+
+
+def encode_message(msg: WireMessage, run: str, seq: int, sent_ns: int | None = None) -> bytes:
     """An agent message (copy / consensus / plan) in its envelope."""
-    if isinstance(msg, CopyMsg):
-        p = {"x": msg.x, "u": msg.u, "y": msg.y, "lam": msg.lam, "rho": float(msg.rho), "mu": float(msg.mu)}
-    elif isinstance(msg, ConsensusMsg):
-        p = {"z": msg.z, "w": msg.w}
-    elif isinstance(msg, PlanMsg):
-        p = {"x": msg.x, "u": msg.u}
-    else:
+    if getattr(msg, "kind", None) not in AGENT_KINDS:
         raise MessageError("kind", f"not an agent message: {type(msg).__name__}")
-    return encode(msg.kind, run, msg.src, msg.dst, msg.it, seq, p, sent_ns)
-
-
-def to_message(env: Envelope) -> Message:
-    """The agent message carried by a decoded envelope of kind copy / consensus / plan."""
-    p = env.payload
-    if env.kind == "copy":
-        return CopyMsg(env.src, env.dst, env.it, p["x"], p["u"], p["y"], p["lam"], p["rho"], p["mu"])
-    if env.kind == "consensus":
-        return ConsensusMsg(env.src, env.dst, env.it, p["z"], p["w"])
-    if env.kind == "plan":
-        return PlanMsg(env.src, env.dst, env.it, p["x"], p["u"])
-    raise MessageError("kind", f"{env.kind!r} is not an agent message")
+    return encode(msg.kind, run, msg.src, msg.dst, msg.it, seq, msg.payload(), sent_ns)
 
 
 class Stamper:
@@ -290,7 +225,7 @@ class Stamper:
             self.seq += 1
             return self.seq
 
-    def message(self, msg: Message) -> bytes:
+    def message(self, msg: WireMessage) -> bytes:
         return encode_message(msg, self.run, self._next())
 
     def make(self, kind: str, dst: int | str, it: int, payload: dict[str, Any]) -> bytes:

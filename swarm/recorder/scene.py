@@ -42,8 +42,8 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from swarm.envelope import decode
-from swarm.errors import MessageError
+from swarm.core.wire import decode
+from swarm.core.errors import MessageError
 
 __all__ = ["VizMessage", "SceneBuilder", "SCENE_TOPIC", "RESIDUALS_TOPIC", "agent_topic", "link_topic", "staleness_color", "PALETTE"]
 
@@ -140,20 +140,20 @@ class _Geometry:
 
 def _geometry_from_mpc(config: dict, n_agents: int | None) -> _Geometry:
     """An MPC run's geometry: the scenario as the sim builds it (robots, r_min, goals, scenery)."""
-    from sim.scenarios.mpc import make_scenario
-    from swarm.runconfig import mpc_setup_from_dict
+    from swarm.run.build import build_scenario
+    from swarm.run.spec import RecedingHorizon, RunSpec
 
-    mpc, _ = mpc_setup_from_dict(config)
-    sc = make_scenario(mpc.scenario, n_agents if isinstance(n_agents, int) and n_agents > 0 else mpc.n_agents, mpc.delay.seed)
+    mpc = RunSpec.from_dict(config, expect=RecedingHorizon).schedule
+    sc = build_scenario(mpc, n_agents if isinstance(n_agents, int) and n_agents > 0 else None)
     g = _Geometry(n=sc.n, r_min=float(sc.r_min), goals=np.asarray(sc.goals), mpc=True, boxes=list(sc.boxes))
     g.use_model(sc.model)
     return g
 
 
 def _geometry_from_config(config: dict, n_agents: int | None) -> _Geometry:
-    from swarm.runconfig import is_mpc_setup
+    from swarm.run.spec import is_receding
 
-    if is_mpc_setup(config):
+    if is_receding(config):
         try:
             return _geometry_from_mpc(config, n_agents)
         except Exception:  # an MPC setup this build cannot read: positions are guessed from the state size
@@ -166,9 +166,9 @@ def _geometry_from_config(config: dict, n_agents: int | None) -> _Geometry:
             g.r_min = float(src["r_min"])
     try:
         from sim.scenarios.trajopt import circle_swap
-        from swarm.runconfig import plan_config_from_dict
+        from swarm.run.spec import OneShot, RunSpec
 
-        plan = plan_config_from_dict(config)
+        plan = RunSpec.from_dict(config, expect=OneShot).schedule
         prob = circle_swap(plan.scenario, seed=plan.seed)
     except Exception:  # another scenario's config: positions are guessed from the state size
         return g

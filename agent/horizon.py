@@ -1,0 +1,96 @@
+"""The receding-horizon steps of an agent: neighbourhoods from observed states, holders, initial
+guesses and the re-base at each new step. Both runtimes (the in-process runner and the agent
+process) call these, so they start every step from the same data."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agent.admm import ADMMConfig, make_agent
+
+__all__ = ["nearest_neighbourhoods", "neighbourhoods", "holders_of", "rollout_guess", "fallback_rollout", "goal_guess", "build_agent", "rebase_agent"]
+
+
+def nearest_neighbourhoods(pos: np.ndarray, k: int) -> list[list[int]]:
+    """k nearest agents to each agent (self first), ties broken by index."""
+    d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+    out = []
+    for i in range(len(pos)):
+        order = sorted(range(len(pos)), key=lambda j: (j != i, d[i, j], j))
+        out.append(order[:k])
+    return out
+
+
+def neighbourhoods(states: np.ndarray, pos_idx, k: int) -> list[list[int]]:
+    return nearest_neighbourhoods(states[:, list(pos_idx)], min(k + 1, len(states)))
+
+
+def holders_of(nbrs: list[list[int]], active=None) -> list[list[int]]:
+    """P_j = {i : j in N_i}. With `active` (ids whose agents plan this step), only links between
+    two active agents count: a robot without an agent holds no copies and is held by nobody."""
+    P: list[list[int]] = [[i] for i in range(len(nbrs))]
+    for i, nb in enumerate(nbrs):
+        if active is not None and i not in active:
+            continue
+        for j in nb[1:]:
+            if active is None or j in active:
+                P[j].append(i)
+    return P
+
+
+def fallback_rollout(model, x0: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """A robot without an agent: the sim applies its fallback every step, so predict exactly that
+    (rolled out, then re-anchored so the last braking input keeps the speed in bounds)."""
+    u = np.zeros((K, model.nu))
+    x = np.empty((K + 1, model.nx))
+    x[0] = x0
+    for k in range(K):
+        u[k] = model.fallback(x[k])
+        x[k + 1] = model.step(x[k], u[k])
+    return model.reanchor(x0, x, u)
+
+
+def rollout_guess(model, x0: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """A neighbour's trajectory when nothing better is known: zero input from its state."""
+    u = np.zeros((K, model.nu))
+    x = np.empty((K + 1, model.nx))
+    x[0] = x0
+    for k in range(K):
+        x[k + 1] = model.step(x[k], u[k])
+    return x, u
+
+
+def _guesses(sc, states: np.ndarray, nb: list[int], pinned=frozenset(), need=None):
+    """Initial guesses of neighbours nb; with `need` (bools), only where true, NaN elsewhere
+    (a neighbour whose data the agent carries over never reads its guess)."""
+    m, K, model = len(nb), sc.K, sc.model
+    gx, gu = np.full((m, K + 1, model.nx), np.nan), np.full((m, K, model.nu), np.nan)
+    for c, j in enumerate(nb):
+        if need is None or need[c]:
+            gx[c], gu[c] = (fallback_rollout if j in pinned else rollout_guess)(model, states[j], K)
+    return gx, gu
+
+
+def build_agent(i: int, sc, admm: ADMMConfig, states: np.ndarray, nbrs: list[list[int]], hold: list[list[int]], goal: np.ndarray):
+    """Agent i before the first step, as both runtimes build it (then `rebase_agent` at t=0)."""
+    gx, gu = _guesses(sc, states, nbrs[i])
+    return make_agent(i, sc.model, sc.K, sc.cost(goal), nbrs[i], hold[i], states[nbrs[i]], gx, gu, admm, x_bounds=sc.x_bounds)
+
+
+def goal_guess(model, x0: np.ndarray, goal: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """The own plan's restart when the task logic hands out a new goal: the model's steering
+    guess where it has one (Dubins), else the zero-input rollout (linear models need none)."""
+    steer = getattr(model, "steer_guess", None)
+    return steer(x0, goal, K) if steer is not None else rollout_guess(model, x0, K)
+
+
+def rebase_agent(a, sc, t: int, states: np.ndarray, nb: list[int], hold: list[int], goal: np.ndarray, pinned=frozenset(), restart: bool = False) -> None:
+    """The start of an MPC step for one agent: observed states, this step's neighbourhood, goal;
+    `pinned` neighbours (agent gone) are held to their fallback rollout. A new goal (warehouse
+    task), or `restart`, restarts the agent's own plan from `goal_guess` instead of the shifted
+    old plan, which ends at rest at the old goal."""
+    fresh = restart or (a.cost is not None and not np.array_equal(a.cost.goal, goal))
+    gx, gu = _guesses(sc, states, nb, pinned, need=[not k for k in a.carried(nb, pinned, fresh)])
+    if fresh:
+        gx[0], gu[0] = goal_guess(sc.model, states[nb[0]], goal, sc.K)
+    a.rebase(t, nb, hold, states[nb], gx, gu, sc.cost(goal), pinned=frozenset(pinned), fresh_own=fresh)

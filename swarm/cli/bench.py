@@ -1,0 +1,29 @@
+"""`swarm bench`: timings measured on this machine, as one JSON object."""
+
+from __future__ import annotations
+
+import json
+
+import typer
+
+__all__ = ["bench", "register"]
+
+
+def bench(
+    deploy: bool = typer.Option(False, "--deploy", help="Also measure the multi-process system (message round trip, communication share)."),
+    quick: bool = typer.Option(False, "--quick", help="Fewer repetitions (for a smoke test; numbers are noisier)."),
+    solvers: bool = typer.Option(False, "--solvers", help="Only the local-QP solver backends (local_solve_ms_by_solver, mpc_step_ms_by_solver)."),
+) -> None:
+    """Print one JSON object of timings measured on this machine."""
+    from swarm.bench.inproc import run_bench
+
+    res = run_bench(quick=quick, solvers_only=solvers)
+    if deploy:
+        from swarm.bench.deploy import bench_deploy
+
+        res["deploy"] = bench_deploy()
+    typer.echo(json.dumps(res, indent=2))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("bench")(bench)

@@ -1,0 +1,124 @@
+"""Every key expression of a run, built and parsed here and nowhere else.
+
+`swarm/<run>/<section>/...`: agent messages on `out/<src>/<dst>/<round>` (agent -> proxy) and
+`in/<dst>/<src>/<round>` (proxy -> agent), `metrics/<who>`, `control`, `decision/<src>/<dst>/<round>`,
+`roster/<who>` (liveliness), `state/<id>`, `cmd/<id>`, `sim/state`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = [
+    "SUPERVISOR", "PROXY", "RECORDER", "SIM", "ROUND_LG", "ROUND_GL", "ROUNDS", "AGENT_KINDS", "SECTIONS",
+    "Key", "parse_key", "run_prefix", "run_pattern", "section_pattern",
+    "out_key", "in_key", "metrics_key", "control_key", "decision_key", "roster_key", "state_key", "cmd_key", "sim_state_key",
+    "in_pattern", "roster_pattern",
+]
+
+SUPERVISOR = "up"
+PROXY = "proxy"
+RECORDER = "recorder"
+SIM = "sim"
+ROUND_LG = "lg"  # local -> global: copies (and FC-Opt's plans) to their owners
+ROUND_GL = "gl"  # global -> local: consensus values to the holders
+ROUNDS = (ROUND_LG, ROUND_GL)
+AGENT_KINDS = {"copy": ROUND_LG, "plan": ROUND_LG, "consensus": ROUND_GL}
+SECTIONS = ("out", "in", "metrics", "control", "decision", "roster", "state", "cmd", "sim")
+
+
+@dataclass(frozen=True)
+class Key:
+    """One parsed key: its section and the chunks after it (src / dst / round, or who)."""
+
+    run: str
+    section: str
+    rest: tuple[str, ...] = ()
+
+    def format(self) -> str:
+        return "/".join(("swarm", self.run, self.section, *self.rest))
+
+    @property
+    def who(self) -> str:
+        """The last chunk: the sender or receiver a metrics / roster / state / cmd key names."""
+        return self.rest[-1] if self.rest else ""
+
+    @property
+    def agent_id(self) -> int | None:
+        """`who` as an agent id, None when it is a role name (up, sim, proxy, ...)."""
+        return int(self.who) if self.who.isdigit() else None
+
+    @property
+    def link(self) -> tuple[int, int, str] | None:
+        """(src, dst, round) of an out / in / decision key (as sent: out and decision are
+        src/dst, in is dst/src), None for other sections or malformed chunks."""
+        if self.section not in ("out", "in", "decision") or len(self.rest) != 3 or not all(c.isdigit() for c in self.rest[:2]):
+            return None
+        a, b, rnd = int(self.rest[0]), int(self.rest[1]), self.rest[2]
+        return (b, a, rnd) if self.section == "in" else (a, b, rnd)
+
+
+def parse_key(text: str) -> Key | None:
+    """The key `text` as a Key, or None when it is not `swarm/<run>/<section>/...`."""
+    parts = str(text).split("/")
+    if len(parts) < 3 or parts[0] != "swarm":
+        return None
+    return Key(parts[1], parts[2], tuple(parts[3:]))
+
+
+def run_prefix(run: str) -> str:
+    return f"swarm/{run}"
+
+
+def run_pattern(run: str) -> str:
+    """Every key of the run."""
+    return f"swarm/{run}/**"
+
+
+def section_pattern(run: str, section: str) -> str:
+    return f"swarm/{run}/{section}/**"
+
+
+def out_key(run: str, src: int, dst: int, rnd: str) -> str:
+    return f"swarm/{run}/out/{src}/{dst}/{rnd}"
+
+
+def in_key(run: str, dst: int, src: int, rnd: str) -> str:
+    return f"swarm/{run}/in/{dst}/{src}/{rnd}"
+
+
+def metrics_key(run: str, who: int | str) -> str:
+    return f"swarm/{run}/metrics/{who}"
+
+
+def control_key(run: str) -> str:
+    return f"swarm/{run}/control"
+
+
+def decision_key(run: str, src: int, dst: int, rnd: str) -> str:
+    return f"swarm/{run}/decision/{src}/{dst}/{rnd}"
+
+
+def roster_key(run: str, who: int | str) -> str:
+    return f"swarm/{run}/roster/{who}"
+
+
+def state_key(run: str, who: int) -> str:
+    return f"swarm/{run}/state/{who}"
+
+
+def cmd_key(run: str, who: int) -> str:
+    return f"swarm/{run}/cmd/{who}"
+
+
+def sim_state_key(run: str) -> str:
+    return f"swarm/{run}/sim/state"
+
+
+def in_pattern(run: str, dst: int) -> str:
+    """Every agent message the proxy forwards to agent `dst`."""
+    return f"swarm/{run}/in/{dst}/**"
+
+
+def roster_pattern(run: str) -> str:
+    return f"swarm/{run}/roster/*"

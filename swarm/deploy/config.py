@@ -1,0 +1,104 @@
+"""What `swarm up` is asked to run, and what it answers: the deployment's configuration, its result
+and exit codes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from swarm.core.errors import ConfigError
+from swarm.core.transport import check_endpoint, check_run_id, router_config
+from swarm.deploy.roster import AGENT_LOSS
+from swarm.run.spec import Phases, RunSpec
+
+__all__ = ["UpConfig", "UpResult", "router_of", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "EXIT_INTERRUPTED", "DEFAULT_PERIOD_MS", "DEFAULT_MPC_PERIOD_MS"]
+
+EXIT_OK = 0  # run completed, plan successful
+EXIT_PLAN_FAILED = 1  # run completed, but the plan collides or misses a goal
+EXIT_TREE_FAILED = 3  # a process died, a wait timed out, the router could not listen
+EXIT_INTERRUPTED = 130
+
+# 8 agents on 2 cores: an iteration of all agents costs ~0.3-1 s of CPU early in the
+# run (SQP steps over 8 copies), ~0.2 s later; see docs/deploy.md
+DEFAULT_PERIOD_MS = 1000.0
+# MPC: the default period of the 8-car quick start (docs/sweeps/up_period.md)
+DEFAULT_MPC_PERIOD_MS = 150.0
+
+
+@dataclass(frozen=True)
+class UpConfig:
+    spec: RunSpec
+    run: str
+    out: Path
+    agents: int = 8  # agent processes spawned here (ids 0..agents-1)
+    wait_for: int | None = None  # agents (local + joined) present before the clock starts; None: `agents`
+    listen: str = "tcp/127.0.0.1:7447"
+    period_s: float = 1.0
+    phases: Phases = field(default_factory=Phases)
+    wait_timeout_s: float = 120.0  # for the roster (joiners) and for readiness
+    start_lead_s: float = 0.5  # epoch = start message + this, so every agent has it in time
+    progress: bool = True
+    gui: bool = False  # the sim opens a PyBullet window
+    render: Path | None = None  # the sim writes a GIF of the run here
+    on_agent_loss: str = "abort"  # abort: an agent that dies ends the tree; continue (MPC): held in fallback, may rejoin
+    secure: bool = False  # user/password auth + per-role ACL (swarm/core/secure.py); credentials in <out>/secure
+    tls: bool = False  # TLS on the router endpoint also on loopback (always with --secure beyond loopback)
+
+    def __post_init__(self) -> None:
+        if self.on_agent_loss not in AGENT_LOSS:
+            raise ConfigError("on_agent_loss", self.on_agent_loss, f"one of {', '.join(AGENT_LOSS)}")
+        if self.on_agent_loss == "continue" and not self.spec.receding:
+            # one plan, fixed neighbourhoods, every agent's final is the result: a hole in it is no result
+            raise ConfigError("on_agent_loss", self.on_agent_loss, "abort for trajectory optimisation (continue needs an MPC scenario: circle, warehouse, drones)")
+        check_run_id(self.run)
+        check_endpoint("listen", self.listen)
+        if self.agents < 0:
+            raise ConfigError("agents", self.agents, ">= 0 local agent processes")
+        if self.n_expected < 2:
+            raise ConfigError("wait_for", self.wait_for, ">= 2 agents in the run")
+        if self.wait_for is not None and self.wait_for < self.agents:
+            raise ConfigError("wait_for", self.wait_for, f">= --agents ({self.agents})")
+        if not self.period_s > 0:
+            raise ConfigError("period", self.period_s, "> 0")
+        if not self.wait_timeout_s > 0:
+            raise ConfigError("wait_timeout", self.wait_timeout_s, "> 0")
+        if (self.tls or self.listen.startswith("tls/")) and not self.secure:
+            raise ConfigError("--tls" if self.tls else "--listen", True if self.tls else self.listen, "TLS only with --secure (its certificates are generated per run)")
+
+    @property
+    def schedule(self):
+        return self.spec.schedule
+
+    @property
+    def n_expected(self) -> int:
+        return self.agents if self.wait_for is None else self.wait_for
+
+    @property
+    def connect(self) -> str:
+        """Where local children connect: the listen endpoint, 0.0.0.0 replaced by loopback."""
+        return self.listen.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+
+
+@dataclass
+class UpResult:
+    code: int
+    reason: str
+    summary: dict | None = None
+    paths: list[Path] = field(default_factory=list)
+    pids: dict[str, int] = field(default_factory=dict)
+
+
+def router_of(cfg: UpConfig, say):
+    """The embedded router's config and, with --secure, the run's credentials (generated into
+    <out>/secure: user/password per process, the ACL, TLS beyond loopback): (config, SecureSetup or None)."""
+    if not cfg.secure:
+        return router_config(cfg.listen), None
+    from swarm.core.secure import generate, needs_tls
+
+    tls = cfg.tls or cfg.listen.startswith("tls/") or needs_tls(cfg.listen)
+    sec = generate(cfg.run, cfg.out / "secure", cfg.listen, cfg.connect, range(cfg.n_expected), tls)
+    conf = router_config(sec.listen)
+    sec.apply_router(conf)
+    say(f"secure: user/password + ACL{' + TLS' if tls else ''} on {sec.listen}; credentials in {sec.folder} "
+        f"(join: swarm agent --connect {sec.listen} --run {cfg.run} --credentials {sec.folder}/agent-<id>.json)")
+    return conf, sec

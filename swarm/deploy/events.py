@@ -1,0 +1,103 @@
+"""What reaches the supervisor, as typed events: decoded in the Zenoh callbacks, handled on its thread."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+from swarm.core.errors import MessageError
+from swarm.core.keys import parse_key
+from swarm.core.wire import Envelope, decode
+
+__all__ = ["NodeState", "Rejected", "Report", "Decision", "SimState", "RosterChange", "Event", "Inlet"]
+
+
+class NodeState(StrEnum):
+    """A process as the supervisor knows it: its own reports (status messages), then the loss
+    policy's view of an agent."""
+
+    JOINED = "joined"
+    READY = "ready"
+    FINISHED = "finished"
+    STOPPED = "stopped"
+    ERROR = "error"
+    LOST = "lost"  # an agent gone during a run that continues without it
+    REJOINING = "rejoining"  # a lost agent back on the roster, served the setup until the sim counts it in
+    RUNNING = "running"
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """A message that failed validation (or the window check): counted by reason, never used."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
+class Report:
+    """A metrics-key message: status, iteration metrics, final plan, proxy stats, the sim's final."""
+
+    src: int | str
+    env: Envelope
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One delay decision of the proxy (published only when it logs its decisions)."""
+
+    dropped: bool
+
+
+@dataclass(frozen=True)
+class SimState:
+    payload: dict
+
+
+@dataclass(frozen=True)
+class RosterChange:
+    who: str
+    alive: bool
+
+
+Event = Rejected | Report | Decision | SimState | RosterChange
+
+
+class Inlet:
+    """The supervisor's Zenoh callbacks: each decodes one sample into an event on `queue` (a message
+    that fails validation becomes `Rejected`); all handling happens on the supervisor's thread."""
+
+    def __init__(self, run: str, queue) -> None:
+        self.run, self.queue = run, queue
+        self.state_shapes = None  # MPC: Shapes of the sim's state, pinned once the scenario is known
+
+    def on_metrics(self, sample) -> None:
+        try:
+            env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr))
+        except MessageError as e:
+            self.queue.put(Rejected(e.reason))
+            return
+        self.queue.put(Report(env.src, env))
+
+    def on_decision(self, sample) -> None:
+        try:
+            env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr))
+        except MessageError as e:
+            self.queue.put(Rejected(e.reason))
+            return
+        self.queue.put(Decision(bool(env.payload["dropped"])))
+
+    def on_state(self, sample) -> None:
+        try:
+            env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr), shapes=self.state_shapes)
+            if not isinstance(env.payload.get("step"), int):
+                raise MessageError("schema", "sim state without a step")
+        except MessageError as e:
+            self.queue.put(Rejected(e.reason))
+            return
+        self.queue.put(SimState(env.payload))
+
+    def on_roster(self, sample) -> None:
+        import zenoh
+
+        k = parse_key(str(sample.key_expr))
+        self.queue.put(RosterChange(k.who if k is not None else "", sample.kind == zenoh.SampleKind.PUT))

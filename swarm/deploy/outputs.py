@@ -1,0 +1,192 @@
+"""What a deployed run leaves in its output folder: summary.json (from the recording whenever it can
+give one: `swarm replay --summary` equals it), trajectories.npz, and, for a run that did not
+complete, a summary of what is known and why it failed. Recording parts whose recorder was
+killed are repaired first."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from swarm.core.config import to_jsonable
+from swarm.core.errors import SwarmError
+from swarm.deploy.live import LiveRun
+from swarm.recorder.iteration import stale_values
+from swarm.recorder.reader import recording_counts
+from swarm.recorder.seqs import seq_report
+from swarm.run.build import build_scenario
+from swarm.run.metrics import staleness_stats
+from swarm.run.outputs import write_outputs
+
+__all__ = ["finish", "repair_recordings", "verdict", "mpc_verdict", "write_failure", "write_oneshot", "write_receding"]
+
+
+def repair_recordings(paths: list[Path], say) -> None:
+    """Every recording part whose recorder was killed gets its summary section back (swarm recover,
+    in place), so the run's files read as one finished recording."""
+    from swarm.recorder.reader import is_finished
+    from swarm.recorder.recover import recover
+
+    for p in paths:
+        if p.exists() and not is_finished(p):
+            tmp = p.with_name(p.name + ".recovering")
+            r = recover(p, tmp)
+            os.replace(tmp, p)
+            say(f"repaired {p.name} (its recorder was killed): {r.messages} messages kept, torn tail of {r.bytes_lost} bytes dropped")
+
+
+def verdict(s: dict) -> str:
+    return f"collisions={s['collisions']} min_sep={s['min_separation']:.3f} max_goal_err={max(s['goal_errors']):.3f}"
+
+
+def mpc_verdict(s: dict) -> str:
+    return f"end={s.get('end')} collisions={s['collisions']} min_sep={s['min_separation']:.3f} reached={s.get('reached', '-')} fallbacks={s['fallbacks']}"
+
+
+def write_failure(out: Path, run: str, schedule, sim, live: LiveRun, deploy: dict, reason: str) -> Path:
+    """summary.json of a run that did not complete: what is known, `success` false, and why."""
+    from swarm.run.spec import RecedingHorizon
+
+    allm = [p for m in live.metrics.values() for p in m.values()]
+    mcap = out / "run.mcap"
+    counts = recording_counts(mcap) if mcap.exists() else {}
+    where = {"run": run, "period_ms": deploy["period_ms"]}
+    if isinstance(schedule, RecedingHorizon):
+        head = {"method": schedule.method, "seed": schedule.delay.seed, "scenario": schedule.scenario,
+                "config": to_jsonable({"mpc": schedule, "sim": sim, "deploy": where})}
+        st = live.sim_state or {}
+        head["progress"] = {"step": st.get("step"), "sim_time_s": st.get("t"), "reached": st.get("reached"), "fallbacks": st.get("fallbacks")}
+    else:
+        head = {"method": schedule.admm.method, "seed": schedule.seed, "scenario": "circle_swap",
+                "config": to_jsonable({"scenario": schedule.scenario, "admm": schedule.admm, "delay": schedule.delay, "iterations": schedule.iterations, "deploy": where})}
+    summary = {
+        **head,
+        "success": False,
+        "failure": reason,
+        "staleness": staleness_stats(stale_values(allm)),
+        "messages": {
+            "sent": int(sum(max((p.sent for p in m.values()), default=0) for m in live.metrics.values())),
+            "recorded": int(sum(n for k, n in counts.items() if k.startswith(f"swarm/{run}/out/"))),
+            "recorded_total": int(sum(counts.values())),
+            "decisions": live.decisions,
+            "seq": seq_report(mcap, run) if mcap.exists() else {},
+        },
+        "restarts": deploy["restarts"],
+        "iterations_reported": {str(i): len(m) for i, m in sorted(live.metrics.items())},
+        "pids": deploy["pids"],
+    }
+    sp = out / "summary.json"
+    sp.write_text(json.dumps(to_jsonable(summary), indent=2))
+    return sp
+
+
+def _from_recording(read, mcap: Path, live, complete):
+    """The run's log read from the recording, the source of truth, so that `swarm replay
+    --summary` equals summary.json; `live` if the recording cannot give a summary at all (the end
+    of the run itself was lost)."""
+    try:
+        log = read(mcap)
+    except SwarmError as e:
+        print(f"summary from live data: the recording cannot give one ({e})", file=sys.stderr)
+        return live
+    if not complete(log):
+        print("summary from live data: the recording lost the end of the run (a final result)", file=sys.stderr)
+        return live
+    return log
+
+
+def receding_summary(out: Path, run: str, mpc, sim, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool) -> dict:
+    """summary.json of an MPC run, computed by the function that recomputes it from the recording
+    (swarm replay --summary), fed with the recording itself whenever it can give one.
+
+    The supervisor's own subscription can miss messages the recorder got (a loaded machine,
+    Zenoh dropping for a slow subscriber), and after a recorder restart the recording lacks
+    what none recorded (counted: messages.seq.missing). What this supervisor received live is
+    used only if the recording cannot give a summary at all."""
+    from swarm.recorder.mpc_summary import MpcLog, mpc_summary, mpclog_from_recording
+    from swarm.recorder.summary import summary_differences
+
+    mcap = out / "run.mcap"
+    mine = MpcLog(
+        mpc=mpc, sim=sim, n=n, run=run, deploy=deploy, metrics=live.metrics, finals=live.finals, proxy_stats=live.proxy_stats,
+        decisions=live.decisions, dropped_decisions=live.dropped_decisions, sim_final=live.sim_final,
+    )
+    log = _from_recording(mpclog_from_recording, mcap, mine, lambda r: r.sim_final is not None and set(r.finals) == set(live.finals)) if mcap.exists() else mine
+    if log is mine:  # the file's own facts (counts, sequence tally) still come from the file
+        mine.counts, mine.seq = Counter(recording_counts(mcap) if mcap.exists() else {}), seq_report(mcap, run)
+        return mpc_summary(mine)
+    # the same file facts for both, so that a difference is in the messages received
+    mine.counts, mine.seq = log.counts, log.seq
+    s = mpc_summary(log)
+    if not recorder_restarted:
+        diff = summary_differences(s, mpc_summary(mine))
+        if diff:
+            print(f"summary from the recording; the supervisor's live data differs in {', '.join(diff)} (messages one of them did not receive)", file=sys.stderr)
+    return s
+
+
+def write_receding(out: Path, run: str, mpc, sim, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool, render: Path | None) -> tuple[dict, list[Path]]:
+    fin = live.sim_final
+    summary = receding_summary(out, run, mpc, sim, n, live, deploy, recorder_restarted)
+    sc = build_scenario(mpc, n)
+    sp, tp = out / "summary.json", out / "trajectories.npz"
+    sp.write_text(json.dumps(summary, indent=2))
+    goals = fin["goals"]
+    np.savez(tp, x=fin["x"], u=fin["u"], dt=sc.model.dt, r_min=sc.r_min, u_max=sc.model.u_max, model=sc.model.name, goals=goals[-1], goals_per_step=goals)
+    paths = [out / "run.mcap", sp, tp]
+    if render is not None and Path(render).exists():
+        paths.append(Path(render))
+    return summary, paths
+
+
+def write_oneshot(out: Path, run: str, plan, live: LiveRun, deploy: dict, recorder_restarted: bool) -> tuple[dict, list[Path]]:
+    """summary.json and trajectories.npz of a trajectory optimisation: the same function recomputes
+    this summary from the MCAP alone (swarm replay --summary)."""
+    from swarm.recorder.summary import RunLog, deployed_summary, runlog_from_recording
+
+    mcap = out / "run.mcap"
+    counts = recording_counts(mcap)
+    log = RunLog(plan, deploy, dict(live.metrics), live.finals, live.proxy_stats, live.decisions, live.dropped_decisions, counts, seq=seq_report(mcap, run))
+    if recorder_restarted:
+        log = _from_recording(runlog_from_recording, mcap, log, lambda r: set(r.finals) == set(live.finals))
+    result = deployed_summary(log)
+    sp, tp = write_outputs(out, result)
+    return result.summary, [mcap, sp, tp]
+
+
+def finish(out: Path, run: str, schedule, sim, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool, recordings: list[Path],
+           render: Path | None, code: int, reason: str, say) -> tuple[int, str, dict | None, list[Path]]:
+    """Every output of a run that has ended with `code` (EXIT_OK if the tree did its part):
+    (exit code, reason, summary or None, paths written)."""
+    from swarm.deploy.config import EXIT_OK, EXIT_PLAN_FAILED, EXIT_TREE_FAILED
+    from swarm.run.spec import RecedingHorizon
+
+    try:
+        repair_recordings(recordings, say)
+    except Exception as e:  # a part that cannot be repaired is reported; the summary reads what it can
+        print(f"could not repair a recording part: {type(e).__name__}: {e}", file=sys.stderr)
+    receding = isinstance(schedule, RecedingHorizon)
+    summary, paths = None, []
+    if receding and live.sim_final is not None and code == EXIT_OK:
+        summary, paths = write_receding(out, run, schedule, sim, n, live, deploy, recorder_restarted, render)
+        if not summary["success"]:
+            code, reason = EXIT_PLAN_FAILED, "run failed: " + mpc_verdict(summary)
+    elif receding and code == EXIT_OK:
+        code, reason = EXIT_TREE_FAILED, "the sim reported no final result"
+    elif not receding and live.finals and len(live.finals) == n and code == EXIT_OK:
+        summary, paths = write_oneshot(out, run, schedule, live, deploy, recorder_restarted)
+        if not summary["success"]:
+            code, reason = EXIT_PLAN_FAILED, "plan failed: " + verdict(summary)
+    elif code == EXIT_OK:
+        code, reason = EXIT_TREE_FAILED, f"only {len(live.finals)}/{n} agents reported a final plan"
+    mcap = out / "run.mcap"
+    if summary is None:
+        paths = [write_failure(out, run, schedule, sim, live, deploy, reason)]
+    if mcap.exists() and mcap not in paths:
+        paths.insert(0, mcap)
+    return code, reason or "completed", summary, paths

@@ -1,0 +1,93 @@
+"""Live progress of `swarm up`: a rich table on a terminal, plain lines otherwise."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from swarm.deploy.events import NodeState
+from swarm.deploy.live import LiveRun
+from swarm.recorder.iteration import stale_values
+
+__all__ = ["ProgressView"]
+
+
+class ProgressView:
+    """Shows a LiveRun. `title` is the run's one-line header (scenario, method, N)."""
+
+    def __init__(self, live: LiveRun, run: str, enabled: bool, receding: bool, iterations: int, title: str, pids, console=None) -> None:
+        self.live, self.run, self.enabled, self.receding = live, run, enabled, receding
+        self.iterations, self.title, self.pids, self.console = iterations, title, pids, console
+        self._table = None
+        self._printed = 0
+        self._printed_step = -1
+
+    def say(self, text: str) -> None:
+        if self.enabled:
+            print(text, flush=True)
+
+    def start(self) -> None:
+        """The live table, when the output is a terminal."""
+        if not self.enabled:
+            return
+        from rich.console import Console
+        from rich.live import Live
+
+        console = self.console or Console()
+        if console.is_terminal:
+            self._table = Live(self.render(), console=console, refresh_per_second=4, transient=False)
+            self._table.start()
+
+    def stop(self) -> None:
+        if self._table is not None:
+            self._table.stop()
+            self._table = None
+
+    def update(self) -> None:
+        lv = self.live
+        if self._table is not None:
+            self._table.update(self.render())
+        elif self.enabled and self.receding:
+            st = lv.sim_state
+            if st is not None and "step" in st and (st["step"] // 10 > self._printed_step // 10 or st.get("done")) and st["step"] != self._printed_step:
+                self._printed_step = st["step"]
+                print(f"step {st['step']}  t={st['t']:.2f}s  reached {st.get('reached', 0)}/{lv.n}  fallbacks {st.get('fallbacks', 0)}", flush=True)
+        elif self.enabled:
+            t_done = lv.iteration_done()
+            if t_done > self._printed:
+                self._printed = t_done
+                print(f"iteration {t_done}/{self.iterations}  primal {lv.residual_at(t_done - 1):.3g}", flush=True)
+
+    def render(self):
+        from rich.table import Table
+
+        lv = self.live
+        if self.receding:
+            st = lv.sim_state or {}
+            head = f"step {st.get('step', '-')}  t={st.get('t', 0.0):.2f}s  reached {st.get('reached', 0)}/{lv.n}  fallbacks {st.get('fallbacks', 0)}"
+        else:
+            t_done = lv.iteration_done()
+            head = f"iteration {t_done}/{self.iterations}  primal {lv.residual_at(t_done - 1):.3g}"
+        tab = Table(title=f"swarm up  run={self.run}  {self.title}  {head}")
+        for col in ("agent", "pid", "state", "it", "primal", "dual", "stale mean", "solve ms", "late", "sent"):
+            tab.add_column(col, justify="right")
+        pids = self.pids()
+        for i in range(lv.n):
+            m = lv.metrics.get(i, {})
+            last = m[max(m)] if m else None
+            st = stale_values(m.values())
+            pid = pids.get(f"agent-{i}")
+            tab.add_row(
+                str(i),
+                str(pid) if pid else "remote",
+                (NodeState.RUNNING if m and lv.status.get(str(i)) == NodeState.READY else lv.status.get(str(i), "?")),
+                str(last.t) if last else "-",
+                f"{last.primal:.3g}" if last else "-",
+                f"{last.dual:.3g}" if last else "-",
+                f"{np.mean(st):.2f}" if st else "-",
+                f"{sum(last.solve_ms):.0f}" if last else "-",
+                str(sum(int(p.late) for p in m.values())),
+                str(last.sent) if last else "-",
+            )
+        ps = lv.proxy_stats
+        tab.caption = f"proxy: forwarded {ps.get('forwarded', 0)}  delayed {ps.get('delayed', 0)}  dropped {ps.get('dropped', 0)}   decisions {lv.decisions}"
+        return tab

@@ -1,0 +1,252 @@
+"""`swarm up`: the supervisor that owns a whole deployed run.
+
+It opens the embedded Zenoh router (this process's session, router mode), spawns the recorder,
+the proxy, for a receding horizon the sim process, and N agent processes; waits for the
+roster; sends setup and start on the control key; shows live progress; collects the agents'
+final plans (one-shot) or the sim's executed trajectories (receding horizon) and writes the
+outputs beside run.mcap. The tree ends on completion, on SIGINT / SIGTERM and when any child or
+agent dies (except an agent lost under `--on-agent-loss continue`). Every wait has a deadline.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import zenoh
+
+from swarm.core.keys import PROXY, RECORDER, SIM, SUPERVISOR, control_key, metrics_key, roster_key, roster_pattern, section_pattern, sim_state_key
+from swarm.core.lifecycle import ShutdownFlag
+from swarm.core.wire import Shapes, Stamper
+from swarm.deploy import outputs
+from swarm.deploy.config import EXIT_INTERRUPTED, EXIT_OK, EXIT_TREE_FAILED, UpConfig, UpResult, router_of
+from swarm.deploy.events import Inlet, NodeState
+from swarm.deploy.live import LiveRun
+from swarm.deploy.progress import ProgressView
+from swarm.deploy.roster import AgentLoss
+from swarm.deploy.tree import ProcessTree
+from swarm.deploy.watch import Interrupted, TreeFailure, Watch
+from swarm.run.build import build_scenario
+
+__all__ = ["Supervisor", "run_up", "TreeFailure", "Interrupted"]
+
+class Supervisor:
+    def __init__(self, cfg: UpConfig, stop: ShutdownFlag | None = None, console=None) -> None:
+        self.cfg, self.stop = cfg, stop or ShutdownFlag()
+        self.schedule = cfg.schedule  # with the run's robot count once the roster is known
+        self.receding = cfg.spec.receding
+        self.events: queue.Queue = queue.Queue()
+        self.inlet = Inlet(cfg.run, self.events)
+        self.live = LiveRun(cfg.n_expected)
+        self.tree = ProcessTree(cfg.run, cfg.out / "logs", cfg.connect)
+        self.loss = AgentLoss(cfg.on_agent_loss)
+        self.stamper = Stamper(cfg.run, SUPERVISOR)
+        s = self.schedule
+        title = f"{s.scenario}  {s.method}  N={cfg.n_expected}" if self.receding else f"{s.admm.method}  N={cfg.n_expected}"
+        self.view = ProgressView(self.live, cfg.run, cfg.progress, self.receding, 0 if self.receding else s.iterations, title, self.tree.pids, console)
+        self.session: zenoh.Session | None = None
+        self.t_start = time.monotonic()
+        self.wall_s: float | None = None  # set when the run is over (sent on `finish`)
+        self.security = None  # swarm.core.secure.SecureSetup of a --secure run
+        self.recordings: list[Path] = [cfg.out / "run.mcap"]  # run.mcap, then run.K.mcap of each restarted recorder
+        self._setup_msg: dict | None = None
+        self._start_msg: dict | None = None
+        self.watch = Watch(self.events, self.live, self.tree, self.loss, self.view, self.stop, self.recordings, cfg.out, self._send_to)
+
+    @property
+    def n(self) -> int:
+        return self.live.n
+
+    def control(self, cmd: str, **payload) -> None:
+        self.session.put(control_key(self.cfg.run), self.stamper.make("control", "all", -1, {"cmd": cmd, **payload}), congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def _send_to(self, cmd: str, agent: int) -> None:
+        self.control(cmd, **(self._setup_msg if cmd == "setup" else self._start_msg), to=agent)
+
+    # ---- the run ------------------------------------------------------------------------------------
+    def run(self) -> UpResult:
+        cfg = self.cfg
+        cfg.out.mkdir(parents=True, exist_ok=True)
+        try:
+            self.session = zenoh.open(self._router_config())
+        except Exception as e:  # zenoh raises a plain ZError when the port is taken
+            return UpResult(EXIT_TREE_FAILED, f"cannot open the router on {cfg.listen}: {e}")
+        reason, code = "", EXIT_OK
+        try:
+            s = self.session
+            # held for the whole run: zenoh undeclares a subscriber or token when it is dropped
+            self._declared = [
+                s.declare_subscriber(metrics_key(cfg.run, "*"), self.inlet.on_metrics),
+                s.declare_subscriber(section_pattern(cfg.run, "decision"), self.inlet.on_decision),
+                s.liveliness().declare_subscriber(roster_pattern(cfg.run), self.inlet.on_roster, history=True),
+                s.liveliness().declare_token(roster_key(cfg.run, SUPERVISOR)),
+            ]
+            code, reason = self._receding() if self.receding else self._one_shot()
+        except Interrupted as e:
+            code, reason = EXIT_INTERRUPTED, f"interrupted ({e})"
+        except TreeFailure as e:
+            code, reason = EXIT_TREE_FAILED, str(e)
+        finally:
+            self.shutdown()
+            try:
+                self.session.close()
+            except Exception:
+                pass
+        return self._outputs(code, reason)
+
+    def _outputs(self, code: int, reason: str) -> UpResult:
+        cfg = self.cfg
+        code, reason, summary, paths = outputs.finish(cfg.out, cfg.run, self.schedule, cfg.spec.sim, self.n, self.live, self.deploy_facts(),
+                                                      bool(self.tree.restarts.get(RECORDER)), self.recordings, cfg.render, code, reason, self.view.say)
+        return UpResult(code, reason, summary, paths, self.tree.pids())
+
+    def _router_config(self) -> zenoh.Config:
+        conf, self.security = router_of(self.cfg, self.view.say)
+        self.tree.credentials = self.security
+        return conf
+
+    def _spawn_common(self, with_sim: bool) -> list[int]:
+        """Recorder first (every other process's first message, seq 1, must reach the recording),
+        then the proxy (and the sim), then the agents; returns the agents' ids."""
+        cfg, tree = self.cfg, self.tree
+        tree.spawn(RECORDER, "swarm.recorder.node", ["--out", str(cfg.out / "run.mcap")])
+        self.watch.wait_until(lambda: RECORDER in self.live.roster, 30.0, "the recorder")
+        d = self.schedule.delay
+        tree.spawn(PROXY, "bridge.proxy", ["--delay-prob", repr(d.delay_prob), "--max-delay", str(d.max_delay), "--drop-prob", repr(d.drop_prob),
+                                           "--seed", str(d.seed), "--period-ms", repr(cfg.period_s * 1e3)])
+        roles = {RECORDER, PROXY}
+        if with_sim:
+            tree.spawn(SIM, "sim.node", (["--gui"] if cfg.gui else []) + (["--render", str(Path(cfg.render).resolve())] if cfg.render is not None else []))
+            roles.add(SIM)
+        self.watch.wait_until(lambda: roles <= self.live.roster, 30.0, "the " + ", ".join(sorted(roles)))
+        for i in range(cfg.agents):
+            tree.spawn(f"agent-{i}", "agent.node", ["--id", str(i)])
+        self.view.say("pids: " + ", ".join(f"{r}={p}" for r, p in tree.pids().items()) + f"  (supervisor/router {os.getpid()})")
+        self.watch.wait_until(lambda: len(self.live.agents_present()) >= cfg.n_expected, cfg.wait_timeout_s, f"{cfg.n_expected} agents on the roster")
+        ids = self.live.agents_present()
+        if ids != list(range(len(ids))):
+            raise TreeFailure(f"agent ids {ids} are not 0..{len(ids) - 1}")
+        self.live.n = len(ids)
+        self.loss.expected = {str(i) for i in ids} | ({SIM} if with_sim else set())
+        return ids
+
+    def _setup_until(self, ready, conf: dict, not_ready) -> None:
+        """Repeat the setup until `ready()`: a process that came late, or dropped one, gets the next."""
+        deadline = time.monotonic() + self.cfg.wait_timeout_s
+        self._setup_msg = dict(config=conf, n_agents=self.n)
+        while not ready():
+            self.control("setup", **self._setup_msg)
+            if time.monotonic() >= deadline:
+                raise TreeFailure(not_ready())
+            self.watch.pump(1.0)
+
+    def _one_shot(self) -> tuple[int, str]:
+        cfg, lv = self.cfg, self.live
+        ids = self._spawn_common(with_sim=False)
+        self.schedule = plan = replace(self.schedule, scenario=replace(self.schedule.scenario, n_agents=self.n))
+        ready = lambda: all(lv.status.get(str(i)) in (NodeState.READY, NodeState.FINISHED) or i in lv.metrics for i in ids)  # noqa: E731
+        self._setup_until(ready, replace(cfg.spec, schedule=plan).to_dict(), lambda: f"agents not ready within {cfg.wait_timeout_s:.0f} s: {[i for i in ids if lv.status.get(str(i)) != NodeState.READY]}")
+        epoch = time.time_ns() + int(cfg.start_lead_s * 1e9)
+        period_ns = int(round(cfg.period_s * 1e9))
+        start = dict(epoch_ns=epoch, period_ns=period_ns, iterations=plan.iterations, phases=cfg.phases.as_list(), n_agents=self.n)
+        self.control("start", **start)
+        self.view.say(f"started: {self.n} agents, period {cfg.period_s * 1e3:.0f} ms, {plan.iterations} iterations")
+        self.view.start()
+        end = epoch / 1e9 + plan.iterations * cfg.period_s
+        while len(lv.finals) < self.n:
+            if not lv.metrics and time.time_ns() < epoch + 3 * period_ns:
+                self.control("start", **start)  # idempotent: late receivers simply begin late
+            self.watch.pump(0.2)
+            if time.time() > end + max(10.0, 5 * cfg.period_s):
+                raise TreeFailure(f"no final plan from agents {[i for i in ids if i not in lv.finals]} {max(10.0, 5 * cfg.period_s):.0f} s after the last iteration")
+        return EXIT_OK, ""
+
+    def _receding(self) -> tuple[int, str]:
+        """Receding horizon: the sim publishes every step's state, agents plan and command."""
+        cfg, lv = self.cfg, self.live
+        self._declared.append(self.session.declare_subscriber(sim_state_key(cfg.run), self.inlet.on_state))
+        ids = self._spawn_common(with_sim=True)
+        self.schedule = mpc = replace(self.schedule, n_agents=self.n)
+        sc = build_scenario(mpc, self.n)
+        self.inlet.state_shapes = Shapes(sc.K, sc.model.nx, sc.model.nu, n=sc.n)
+        ready = lambda: lv.status.get(SIM) == NodeState.READY and all(lv.status.get(str(i)) == NodeState.READY for i in ids)  # noqa: E731
+        late = lambda: [w for w in [SIM, *map(str, ids)] if lv.status.get(w) != NodeState.READY]  # noqa: E731
+        self._setup_until(ready, replace(cfg.spec, schedule=mpc).to_dict(), lambda: f"not ready within {cfg.wait_timeout_s:.0f} s: {late()}")
+        period_ns = int(round(cfg.period_s * 1e9))
+        self._start_msg = start = dict(epoch_ns=time.time_ns(), period_ns=period_ns, iterations=mpc.iters_per_step, phases=cfg.phases.as_list(), n_agents=self.n)
+        self.control("start", **start)
+        self.loss.started = True
+        mode = "realtime" if cfg.spec.sim.realtime else "lock-step"
+        self.view.say(f"started: {mpc.scenario} MPC, {self.n} agents, {mpc.method}, {mpc.iters_per_step} iterations per step, period {cfg.period_s * 1e3:.1f} ms, {mode}, {mpc.backend}")
+        self.view.start()
+        # a lock-step is bounded by its iterations plus the command timeout; anything longer is a hang
+        stall_s = 30.0 + cfg.spec.sim.cmd_timeout_s + 2 * mpc.iters_per_step * cfg.period_s
+        last_seen, last_t = -1, time.monotonic()
+        while lv.sim_final is None:
+            self.watch.pump(0.2)
+            step = lv.step if lv.step is not None else -1
+            if step != last_seen:
+                last_seen, last_t = step, time.monotonic()
+            elif time.monotonic() - last_t > stall_s:
+                raise TreeFailure(f"the sim made no progress for {stall_s:.0f} s (last step {step})")
+        # the agents send their finals once they see the last (done) state; a lost one never does
+        deadline = time.monotonic() + 10.0
+        while not {i for i in ids if str(i) not in self.loss.lost} <= set(lv.finals) and time.monotonic() < deadline:
+            self.watch.pump(0.1)
+        return EXIT_OK, ""
+
+    # ---- shutdown -----------------------------------------------------------------------------------
+    def shutdown(self) -> None:
+        """Stop everything in order (agents + proxy + sim, then the recorder); a few seconds in all."""
+        self.view.stop()
+        self.tree.expect_exits()
+        kids = self.tree.children
+        try:
+            self.control("stop", reason="run over")
+        except Exception:
+            pass
+        self.tree.reap([c for r, c in kids.items() if r != RECORDER], grace_s=2.0)
+        self.wall_s = time.monotonic() - self.t_start
+        try:
+            self.control("finish", reason="run over", deploy=self.deploy_facts())
+        except Exception:
+            pass
+        # let the last messages (finals, proxy stats) reach us before the router goes: every agent
+        # that joined sends one final (also when stopped), the proxy its stats; the recorder gets
+        # the same messages, so the live summary must wait for them to equal the recorded one
+        t_min, t_end = time.monotonic() + 0.3, time.monotonic() + 3.0
+        while time.monotonic() < t_end and (time.monotonic() < t_min or not self._last_words_in()):
+            try:
+                self.watch.handle(self.events.get(timeout=0.05))
+            except (queue.Empty, TreeFailure):
+                continue
+        if RECORDER in kids:
+            self.tree.drain(kids[RECORDER], self.recordings[-1])
+
+    def _last_words_in(self) -> bool:
+        joined = {int(w) for w in self.live.ever if w.isdigit() and w not in self.loss.lost}
+        return (PROXY not in self.tree.children or bool(self.live.proxy_stats)) and joined <= set(self.live.finals)
+
+    def deploy_facts(self) -> dict:
+        """What summary.json says about the deployment; sent on `finish` so the recording has it too."""
+        cfg = self.cfg
+        return {
+            "run": cfg.run,
+            "listen": cfg.listen if self.security is None else self.security.listen,
+            "period_ms": cfg.period_s * 1e3,
+            "phases": cfg.phases.as_list(),
+            "agents_local": cfg.agents,
+            "wait_for": cfg.n_expected,
+            "pids": self.tree.pids() | {"supervisor": os.getpid()},
+            "wall_s": self.wall_s if self.wall_s is not None else time.monotonic() - self.t_start,
+            "restarts": dict(self.tree.restarts),
+            "rejected": dict(sorted(self.live.rejected.items())),  # what this supervisor dropped (metrics, decisions, states)
+            "agent_loss": self.loss.facts(),
+        } | ({"secure": self.security.facts()} if self.security is not None else {})
+
+
+def run_up(cfg: UpConfig, stop: ShutdownFlag | None = None) -> UpResult:
+    return Supervisor(cfg, stop).run()

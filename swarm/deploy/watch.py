@@ -1,0 +1,165 @@
+"""The supervisor's event loop: child exits (restart, loss or failure), roster changes, reports,
+the sim's state; with `--on-agent-loss continue`, losses and rejoins. Raises `TreeFailure` when
+the run cannot go on and `Interrupted` on a signal."""
+
+from __future__ import annotations
+
+import queue
+import time
+from pathlib import Path
+
+from swarm.core.keys import PROXY, RECORDER, SIM
+from swarm.core.lifecycle import ShutdownFlag
+from swarm.core.wire import outside_window
+from swarm.deploy.events import Decision, NodeState, Rejected, Report, RosterChange, SimState
+from swarm.deploy.live import LiveRun
+from swarm.deploy.progress import ProgressView
+from swarm.deploy.roster import AgentLoss
+from swarm.deploy.tree import ProcessTree, describe_exit
+from swarm.recorder.iteration import iteration_record
+from swarm.recorder.seqs import INCARNATION_SHIFT
+from swarm.recorder.summary import merge_proxy_stats
+
+__all__ = ["Watch", "TreeFailure", "Interrupted", "DONE"]
+
+DONE = (NodeState.FINISHED, NodeState.STOPPED)
+
+
+class TreeFailure(Exception):
+    pass
+
+
+class Interrupted(Exception):
+    pass
+
+
+class Watch:
+    """Everything the supervisor reacts to while a run goes on."""
+
+    def __init__(self, events: queue.Queue, live: LiveRun, tree: ProcessTree, loss: AgentLoss, view: ProgressView,
+                 stop: ShutdownFlag, recordings: list[Path], out: Path, send_to) -> None:
+        self.events, self.live, self.tree, self.loss, self.view = events, live, tree, loss, view
+        self.stop, self.recordings, self.out = stop, recordings, out
+        self._send_to = send_to  # send_to(cmd, agent): the setup or start, to one rejoining agent
+
+    def pump(self, timeout_s: float) -> None:
+        """Handle events for up to `timeout_s`; raises on child death, agent error or a signal."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self.stop.is_set():
+                raise Interrupted(f"signal {self.stop.signal}")
+            self.check_children()
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            try:
+                self.handle(self.events.get(timeout=min(left, 0.1)))
+            except queue.Empty:
+                pass
+            if self.loss.rejoining:
+                self.loss.serve(self.live.step, set((self.live.sim_state or {}).get("active", [])), self.live.status, self._send_to, print)
+
+    def check_children(self) -> None:
+        for ex in self.tree.poll():
+            c = ex.child
+            if c.role in (PROXY, RECORDER) and self.tree.can_restart(c.role):
+                self._restart(c, ex)
+            elif c.role.startswith("agent-") and self.loss.continues(c.role.removeprefix("agent-")):
+                self._lost(c.role.removeprefix("agent-"), ex.what)
+            else:
+                raise TreeFailure(ex.what)
+
+    def _restart(self, c, ex) -> None:
+        """A dead proxy (agents iterate on stale data meanwhile; its incarnation goes into the seq upper
+        bits) or recorder (the new one writes run.K.mcap; readers take the parts in order) is replaced."""
+        k = self.tree.restarts.get(c.role, 0) + 1
+        if c.role == PROXY:
+            args = [a for i, a in enumerate(c.args) if a != "--incarnation" and (i == 0 or c.args[i - 1] != "--incarnation")] + ["--incarnation", str(k)]
+            n = self.tree.restart(c, args, f"{PROXY}.{k}")
+            self.view.say(f"restarted proxy: pid {c.pid} {describe_exit(ex.code)}; new pid {n.pid} (restart {k})")
+        else:
+            path = self.out / f"run.{k}.mcap"
+            self.recordings.append(path)
+            n = self.tree.restart(c, ["--out", str(path)], f"{RECORDER}.{k}")
+            self.view.say(f"restarted recorder: pid {c.pid} {describe_exit(ex.code)}; new pid {n.pid} (restart {k}) writing {path.name}")
+
+    def _lost(self, who: str, cause: str) -> None:
+        line = self.loss.agent_lost(who, cause, self.live.step, self.live.status, self.live.metrics)
+        self.live.finals.pop(int(who), None)
+        if line:
+            print(line, flush=True)
+
+    def _gone(self, who: str) -> None:
+        """A liveliness token went: fatal unless the process is done or its loss is tolerated."""
+        lv = self.live
+        if who == SIM and who in self.loss.expected and lv.sim_final is None and lv.status.get(SIM) not in DONE:
+            self.tree.wait_exit(SIM, 1.0)
+            self.check_children()  # names the cause when the process is ours
+            raise TreeFailure("the sim left the roster before the run ended (liveliness token gone)")
+        if who.isdigit() and int(who) not in lv.finals and lv.status.get(who) not in DONE:
+            if self.loss.continues(who):
+                self._lost(who, "liveliness token gone")
+            elif who in self.loss.expected:
+                self.tree.wait_exit(f"agent-{who}", 1.0)
+                self.check_children()
+                raise TreeFailure(f"agent {who} left the roster before finishing (liveliness token gone)")
+
+    def handle(self, ev) -> None:
+        lv = self.live
+        match ev:
+            case RosterChange(who, True):
+                lv.roster.add(who)
+                lv.ever.add(who)
+                if who in self.loss.lost and self.loss.continues(who):
+                    print(self.loss.agent_back(who, lv.step, lv.status), flush=True)
+            case RosterChange(who, False):
+                lv.roster.discard(who)
+                self._gone(who)
+            case Rejected(reason):
+                lv.rejected[reason] += 1
+            case Decision(dropped):
+                lv.decisions += 1
+                lv.dropped_decisions += int(dropped)
+            case SimState(p):
+                # the agents' window on the sim's steps: a forged far step is not the run's progress
+                why = outside_window(p["step"], lv.step) if lv.step is not None else None
+                if why is not None:
+                    lv.rejected[why] += 1
+                    return
+                lv.state_msgs += 1
+                lv.sim_state = p
+                self.view.update()
+            case Report(src, env):
+                self._report(str(src), env)
+
+    def _report(self, who: str, env) -> None:
+        lv, p = self.live, env.payload
+        if env.kind == "status":
+            if who in self.loss.lost and who not in self.loss.rejoining:
+                return  # the last words of a life already counted as lost
+            try:
+                lv.status[who] = NodeState(p["state"])
+            except ValueError:  # a state no process reports: not the run's
+                lv.rejected["status"] += 1
+                return
+            if p["state"] == NodeState.ERROR and self.loss.continues(who):
+                self._lost(who, f"reported an error: {p.get('detail', '')}")
+            elif p["state"] == NodeState.ERROR:
+                raise TreeFailure(f"{'agent ' if who.isdigit() else ''}{who} reported an error: {p.get('detail', '')}")
+        elif env.kind == "metrics":
+            lv.metrics[int(who)][p["t"]] = iteration_record(p)  # what the summaries read, not the whole payload
+            self.view.update()
+        elif env.kind == "final":
+            lv.finals[int(who)] = p
+        elif env.kind == "proxy_stats":
+            lv.proxy_stats_by_inc[env.seq >> INCARNATION_SHIFT] = p
+            lv.proxy_stats = merge_proxy_stats(lv.proxy_stats_by_inc)
+        elif env.kind == "sim_final":
+            lv.sim_final = p
+
+    def wait_until(self, cond, timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not cond():
+            if time.monotonic() >= deadline:
+                raise TreeFailure(f"timed out after {timeout_s:.0f} s waiting for {what}")
+            self.pump(0.1)

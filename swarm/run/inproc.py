@@ -1,0 +1,186 @@
+"""Runs in one process: the agents, the paper's delay model on a virtual clock (deterministic for a
+seed) and, for a receding horizon, a sim backend stepping the world.
+
+`run_plan` runs a one-shot schedule (trajectory optimisation: N iterations, then the plans);
+`run_mpc` a receding-horizon one (every control step: observe, re-choose the neighbourhoods,
+re-base, run the step's iterations, apply the first inputs). The deployed runtime runs the same
+agents and the same `sim.episode.Episode` over Zenoh.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.central import solve_central
+from agent.horizon import build_agent, holders_of, neighbourhoods, rebase_agent
+from bridge.delay import DelayModel
+from sim.episode import Episode
+from sim.scenarios.mpc import MPCScenario
+from sim.scenarios.trajopt import TrajoptProblem
+from swarm.core.config import to_jsonable
+from swarm.run.build import build_agents, build_scenario, config_record, make_backend, problem_of
+from swarm.run.engine import Engine
+from swarm.run.metrics import evaluate_trajectories, staleness_stats
+from swarm.run.spec import OneShot, RecedingHorizon
+
+__all__ = ["PlanResult", "MPCResult", "run_plan", "run_mpc", "makespan"]
+
+
+@dataclass
+class PlanResult:
+    summary: dict
+    x: np.ndarray
+    u: np.ndarray
+    problem: TrajoptProblem
+    engine: Engine | None = None
+
+
+def makespan(x: np.ndarray, goals: np.ndarray, pos_idx: tuple[int, ...], dt: float, tol: float) -> float | None:
+    """First time from which every agent stays within `tol` of its goal; None if never."""
+    pos = np.array(pos_idx)
+    err = np.linalg.norm(x[:, :, pos] - goals[:, None, pos], axis=-1).max(axis=0)  # (K+1,)
+    inside = err <= tol
+    if not inside[-1]:
+        return None
+    k = len(inside) - 1
+    while k > 0 and inside[k - 1]:
+        k -= 1
+    return float(k * dt)
+
+
+def run_plan(cfg: OneShot, on_iteration=None) -> PlanResult:
+    """Run one planning problem with the configured method; returns summary and trajectories."""
+    problem = problem_of(cfg)
+    t0 = time.perf_counter()
+    engine = None
+    if cfg.admm.method == "central":
+        res = solve_central(problem.model, problem.K, problem.costs, problem.x0, problem.x_init, problem.u_init, cfg.admm.rhs, solver=cfg.admm.solver)
+        x, u = res.x, res.u
+        primal, dual, primal_owner, disagreement, stale = [], [], [], [], []
+        failures = 0 if res.ok else 1
+        messages = {"sent": 0, "received": 0, "dropped_by_proxy": 0, "rejected": 0, "recorded": 0}
+        solve_ms: list[float] = []
+        extra = {"sqp_iterations": res.sqp_iterations}
+    else:
+        agents = build_agents(problem, cfg.admm)
+        engine = Engine(agents, DelayModel(cfg.delay))
+        engine.run(cfg.iterations, on_iteration)
+        x = np.stack([a.plan()[0] for a in agents])
+        u = np.stack([a.plan()[1] for a in agents])
+        recs = engine.records
+        primal = [r.primal for r in recs]
+        dual = [r.dual for r in recs]
+        primal_owner = [r.primal_owner for r in recs]
+        disagreement = [r.disagreement for r in recs]
+        stale = [v for it in engine.stats for s in it for v in (s.stale_gl + s.stale_lg)]
+        failures = int(sum(a.failures for a in agents))
+        messages = {"sent": engine.sent, "received": engine.delivered, "dropped_by_proxy": engine.dropped, "rejected": 0, "recorded": 0}
+        solve_ms = [v for it in engine.stats for s in it for v in s.solve_ms]
+        extra = {}
+    wall = time.perf_counter() - t0
+    ev = evaluate_trajectories(x, u, problem.goals, problem.model.pos_idx, problem.r_min, problem.costs, cfg.goal_tol)
+    if failures and cfg.admm.method == "central":
+        ev["success"] = False
+    summary = {
+        "method": cfg.admm.method,
+        "seed": cfg.seed,
+        "scenario": problem.name,
+        "config": to_jsonable({"scenario": cfg.scenario, "admm": cfg.admm, "delay": cfg.delay, "iterations": cfg.iterations, "goal_tol": cfg.goal_tol, "geometry": problem.geometry}),
+        **ev,
+        "makespan_s": makespan(x, problem.goals, problem.model.pos_idx, problem.model.dt, cfg.goal_tol),
+        "primal_residual": primal,
+        "dual_residual": dual,
+        "primal_residual_owner": primal_owner,
+        "disagreement": disagreement,
+        "staleness": staleness_stats(stale),
+        "messages": messages,
+        "solver_failures": failures,
+        "timings": {
+            "wall_s": wall,
+            "solve_ms_median": float(np.median(solve_ms)) if solve_ms else None,
+            "solve_ms_p95": float(np.percentile(solve_ms, 95)) if solve_ms else None,
+        },
+        **extra,
+    }
+    return PlanResult(to_jsonable(summary), x, u, problem, engine)
+
+
+@dataclass
+class MPCResult:
+    summary: dict
+    x: np.ndarray  # executed states (N, T+1, nx)
+    u: np.ndarray  # applied inputs (N, T, nu)
+    plans: np.ndarray  # own planned positions per step (T, N, K+1, pdim)
+    goals: np.ndarray  # goals per step (T, N, nx)
+    scenario: MPCScenario
+
+
+def run_mpc(cfg: RecedingHorizon, on_step=None) -> MPCResult:
+    """One receding-horizon run in this process: every control step observe, re-choose the
+    neighbourhoods, re-base, run the step's ADMM iterations, apply the first inputs (the world
+    is a `sim.episode.Episode`). `on_step(s, states, task)` after every step."""
+    sc = build_scenario(cfg)
+    admm = cfg.admm(sc)
+    model, K, N = sc.model, sc.K, sc.n
+    pos = list(model.pos_idx)
+    ep = Episode(sc, make_backend(cfg.backend, sc))
+    states, task = ep.states, ep.task
+    nbrs = neighbourhoods(states, pos, cfg.k_neighbours)
+    hold = holders_of(nbrs)
+    agents = [build_agent(i, sc, admm, states, nbrs, hold, task.goals[i]) for i in range(N)]
+    engine = Engine(agents, DelayModel(cfg.delay, record=False))
+    plans = []
+    step_ms, primal, dual, disagreement = [], [], [], []
+    t = 0
+    t_start = time.perf_counter()
+    try:
+        while not ep.over:
+            states = ep.states
+            nbrs = neighbourhoods(states, pos, cfg.k_neighbours)
+            hold = holders_of(nbrs)
+            for i, a in enumerate(agents):
+                rebase_agent(a, sc, t, states, nbrs[i], hold[i], task.goals[i])
+            w0 = time.perf_counter()
+            for _ in range(cfg.iters_per_step):
+                rec = engine.step(t)
+                t += 1
+            step_ms.append(1e3 * (time.perf_counter() - w0))
+            primal.append(rec.primal)
+            dual.append(rec.dual)
+            disagreement.append(rec.disagreement)
+            plans.append(np.stack([a.plan()[0][:, pos] for a in agents]))
+            ep.apply([(a.plan()[1][0], a.last_ok) for a in agents])
+            if on_step is not None:
+                on_step(ep.step - 1, ep.states, task)
+    finally:
+        ep.shutdown()
+    wall = time.perf_counter() - t_start
+    stale = [v for it in engine.stats for st in it for v in (st.stale_gl + st.stale_lg)]
+    solve_ms = [v for it in engine.stats for st in it for v in st.solve_ms]
+    summary = {
+        "method": cfg.method,
+        "seed": cfg.delay.seed,
+        "scenario": sc.name,
+        "config": config_record(cfg, sc),
+        **ep.judge(),
+        "primal_residual": primal,
+        "dual_residual": dual,
+        "disagreement": disagreement,
+        "mean_primal_residual": float(np.mean(primal)) if primal else None,
+        "mean_dual_residual": float(np.mean(dual)) if dual else None,
+        "solver_failures": int(sum(a.failures for a in agents)),
+        "staleness": staleness_stats(stale),
+        "messages": {"sent": engine.sent, "received": engine.delivered, "dropped_by_proxy": engine.dropped, "rejected": 0, "recorded": 0},
+        "timings": {
+            "wall_s": wall,
+            "mpc_step_ms_mean": float(np.mean(step_ms)) if step_ms else None,
+            "mpc_step_ms_p95": float(np.percentile(step_ms, 95)) if step_ms else None,
+            "mpc_step_ms": step_ms,
+            "solve_ms_median": float(np.median(solve_ms)) if solve_ms else None,
+        },
+    }
+    x, u, goals = ep.trajectories()
+    return MPCResult(to_jsonable(summary), x, u, np.stack(plans) if plans else np.zeros((0, N, K + 1, len(pos))), goals, sc)
