@@ -1,6 +1,6 @@
 """The transport-free ADMM agent: one method per phase, messages in, messages out.
 
-Phases of iteration t (DESIGN §2): `local_update(t)` -> copies to owners (round lg),
+Phases of iteration t (docs/architecture.md §2): `local_update(t)` -> copies to owners (round lg),
 `global_update(t)` -> consensus values to holders (round gl), `dual_update(t)`.
 `receive(msg)` may be called at any time; the agent keeps the newest message per link
 and measures staleness itself when it consumes one. FC-Opt has the same interface.
@@ -13,7 +13,7 @@ import numpy as np
 from agent.base import GLOBAL_UPDATES, PIN_STAMP, ADMMConfig, IterationStats, _Base, _pairs, _shift
 from agent.fc import FCAgent
 from agent.local_qp import LocalQP, StageCost, collision_normals
-from agent.messages import ConsensusMsg, CopyMsg, Message
+from agent.messages import ROUND_LG, ConsensusMsg, CopyMsg, Message
 from agent.models import DynamicsModel
 from agent.policies import ADMM_METHODS, PenaltyPolicy, make_policy
 from swarm.core.errors import ConfigError
@@ -198,6 +198,17 @@ class ADMMAgent(_Base):
             if c is None or msg.dst != self.id or msg.it <= self.z_stamp[c]:
                 return
             self.Z[c], self.W[c], self.z_stamp[c] = msg.z, msg.w, msg.it
+
+    def fresh(self, rnd: str, t: int, dead=frozenset()) -> bool:
+        """Every message of round `rnd` of iteration t is in (a peer in `dead` is not waited for):
+        the copies of me from every holder (lg), the consensus values of every neighbour (gl)."""
+        if rnd == ROUND_LG:
+            return all(s >= t or j in dead for j, s in zip(self.holders, self.c_stamp))
+        return all(s >= t or j in dead for j, s in zip(self.nbrs, self.z_stamp))
+
+    def stale_sources(self, rnd: str) -> list[int]:
+        """Whose messages the staleness values of round `rnd` in IterationStats refer to."""
+        return [j for j in self.holders if j != self.id] if rnd == ROUND_LG else list(self.nbrs[1:])
 
     # ---- phase 2: global update (as owner) ----------------------------------------------------
     def global_update(self, t: int) -> list[ConsensusMsg]:

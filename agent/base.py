@@ -160,6 +160,10 @@ class _Base:
             self.step_failed = True
         return res.ok and not res.capped
 
+    def set_deadline(self, perf_s: float | None) -> None:
+        """Stop the next local solves at this time.perf_counter() value (None: no deadline)."""
+        self.qp.deadline = perf_s
+
     def plan(self) -> tuple[np.ndarray, np.ndarray]:
         """The agent's own trajectory (its copy of itself): what it would execute."""
         return self.X[0].copy(), self.U[0].copy()

@@ -6,7 +6,7 @@ import numpy as np
 
 from agent.base import PIN_STAMP, ADMMConfig, _Base, _shift
 from agent.local_qp import LocalQP, StageCost, collision_normals
-from agent.messages import Message, PlanMsg
+from agent.messages import ROUND_LG, Message, PlanMsg
 from agent.models import DynamicsModel
 
 __all__ = ["FCAgent"]
@@ -109,6 +109,15 @@ class FCAgent(_Base):
             if c is None or c == 0 or msg.it <= self.pred_stamp[c]:
                 return
             self.X[c], self.U[c], self.pred_stamp[c] = msg.x, msg.u, msg.it
+
+    def fresh(self, rnd: str, t: int, dead=frozenset()) -> bool:
+        """Every neighbour's prediction of iteration t is in (lg); FC-Opt has no gl round."""
+        if rnd == ROUND_LG:
+            return all(s >= t or j in dead for j, s in zip(self.nbrs[1:], self.pred_stamp[1:]))
+        return True
+
+    def stale_sources(self, rnd: str) -> list[int]:
+        return [] if rnd == ROUND_LG else list(self.nbrs[1:])
 
     def global_update(self, t: int) -> list:
         return []

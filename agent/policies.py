@@ -1,4 +1,4 @@
-"""Penalty policies: the one seam where the ADMM methods differ (DESIGN §2 table).
+"""Penalty policies: the one seam where the ADMM methods differ (docs/architecture.md §2 table).
 
 Every method answers two questions: which (rho, mu) agent i uses for its copy of j in
 the local and dual updates, given the staleness d of z_j at i; and which weight owner l

@@ -1,4 +1,4 @@
-"""The delay-and-drop proxy: every agent message passes through here (DESIGN §3-4).
+"""The delay-and-drop proxy: every agent message passes through here (docs/architecture.md §3-4).
 
 Subscribes `swarm/<run>/out/**`, asks the paper's delay model (bridge/delay.py) about
 each message with the message's own iteration counter, holds it `d * T` of wall time and

@@ -1,4 +1,4 @@
-"""The simulation as its own OS process: one world, the MPC steps, the run's verdict (DESIGN §5).
+"""The simulation as its own OS process: one world, the MPC steps, the run's verdict (docs/architecture.md §5).
 
 Every control step the sim publishes the observation on `swarm/<run>/sim/state` (step, sim
 time, every robot's state, goals, the wall time at which the step's first ADMM iteration

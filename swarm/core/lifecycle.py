@@ -75,6 +75,10 @@ class InboxLoop:
     def _handle(self, item, control: list | None) -> None:
         raise NotImplementedError
 
+    def now_ns(self) -> int:
+        """The node's clock (the wall's unless the node has another)."""
+        return time.time_ns()
+
     def _check_alive(self) -> None:
         if self.stop.is_set() or self.stop_cmd:
             raise Stopped("stop requested")
@@ -96,7 +100,7 @@ class InboxLoop:
             if cond is not None and cond():
                 return True
             self._check_alive()
-            now = time.time_ns()
+            now = self.now_ns()
             if now >= deadline_ns:
                 return cond() if cond is not None else True
             try:
@@ -127,16 +131,16 @@ class InboxLoop:
         # dropped by wait_setup must not cost the valid one that came with it)
         got: list[dict] = getattr(self, "_control_backlog", [])
         self._control_backlog = []
-        deadline = time.time_ns() + int(timeout_s * 1e9)
+        deadline = self.now_ns() + int(timeout_s * 1e9)
         while True:
             if not got:
-                self.pump(min(deadline, time.time_ns() + int(POLL_S * 1e9)), control=got)
+                self.pump(min(deadline, self.now_ns() + int(POLL_S * 1e9)), control=got)
             for k, body in enumerate(got):
                 if body.get("cmd") == cmd:
                     self._control_backlog = got[k + 1 :]
                     return body
             got.clear()
-            if time.time_ns() >= deadline:
+            if self.now_ns() >= deadline:
                 raise Stopped(f"no control {cmd!r} within {timeout_s:.0f} s")
 
 

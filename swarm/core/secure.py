@@ -5,7 +5,7 @@ recorder, sim) into `<out>/secure/` (0600 files in a 0700 folder): one credentia
 role for the clients, the router's password dictionary, and with TLS a fresh CA (its key is
 never written) and the router's certificate. `router_acl()` is the Zenoh `access_control`
 block (default deny) that lets each username put, subscribe and declare liveliness only on
-its own keys (DESIGN §4). The supervisor is the router's own session: Zenoh applies neither
+its own keys (docs/architecture.md §4). The supervisor is the router's own session: Zenoh applies neither
 authentication nor the ACL to it (it is no transport), so it has no credentials.
 """
 

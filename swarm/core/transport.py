@@ -1,18 +1,25 @@
 """How a process reaches the run: endpoint and run-id checks, the Zenoh configs of the router and
-its clients (explicit endpoints, multicast and gossip scouting off), loopback ports."""
+its clients (explicit endpoints, multicast and gossip scouting off), loopback ports, and the
+`Bus` a node talks through: Zenoh, or an in-memory loopback for tests."""
 
 from __future__ import annotations
 
 import json
 import re
 import socket
+import threading
+from collections.abc import Callable
+from typing import Protocol
 
 import zenoh
 
 from swarm.core.errors import ConfigError
 from swarm.core.secure import Credentials, apply_client, load_credentials
 
-__all__ = ["check_endpoint", "check_run_id", "router_config", "client_config", "undeclare_all", "free_loopback_port"]
+__all__ = [
+    "check_endpoint", "check_run_id", "router_config", "client_config", "undeclare_all", "free_loopback_port",
+    "Bus", "ZenohBus", "LoopbackHub", "LoopbackBus", "key_matches",
+]
 
 _ENDPOINT = re.compile(r"^(?:tcp|tls)/([A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(\d{1,5})$")
 _RUN = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
@@ -72,3 +79,136 @@ def free_loopback_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+# ---- the bus: what a node needs of the transport ---------------------------------------------------
+
+
+class Bus(Protocol):
+    """Publish and subscribe on key expressions, and liveliness tokens for the roster. Callbacks
+    run on the transport's threads: they must only decode and enqueue."""
+
+    def put(self, key: str, data: bytes) -> None: ...
+
+    def subscribe(self, pattern: str, callback: Callable[[str, bytes], None]) -> None: ...
+
+    def roster(self, pattern: str, callback: Callable[[str, bool], None], history: bool = False) -> None:
+        """`callback(key, alive)` when a token matching `pattern` appears or goes."""
+        ...
+
+    def token(self, key: str) -> None: ...
+
+    def close(self) -> None:
+        """Undeclare everything this bus declared (its tokens go: the roster sees it leave)."""
+        ...
+
+
+def key_matches(pattern: str, key: str) -> bool:
+    """Zenoh's key-expression match for the patterns the project uses: `*` is one chunk, `**` any."""
+
+    def match(p: list[str], k: list[str]) -> bool:
+        if not p:
+            return not k
+        if p[0] == "**":
+            return any(match(p[1:], k[i:]) for i in range(len(k) + 1))
+        return bool(k) and (p[0] == "*" or p[0] == k[0]) and match(p[1:], k[1:])
+
+    return match(pattern.split("/"), key.split("/"))
+
+
+class ZenohBus:
+    """The Bus over a zenoh.Session (which the caller opens and closes): publishers per key with
+    congestion control BLOCK (Zenoh's DROP would lose messages silently under bursts)."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._declared: list = []
+
+    def put(self, key: str, data: bytes) -> None:
+        p = self._pubs.get(key)
+        if p is None:
+            p = self._pubs[key] = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        p.put(data)
+
+    def subscribe(self, pattern: str, callback: Callable[[str, bytes], None]) -> None:
+        self._declared.append(self.session.declare_subscriber(pattern, lambda s: callback(str(s.key_expr), s.payload.to_bytes())))
+
+    def roster(self, pattern: str, callback: Callable[[str, bool], None], history: bool = False) -> None:
+        cb = lambda s: callback(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)  # noqa: E731
+        self._declared.append(self.session.liveliness().declare_subscriber(pattern, cb, history=history))
+
+    def token(self, key: str) -> None:
+        self._declared.append(self.session.liveliness().declare_token(key))
+
+    def close(self) -> None:
+        undeclare_all(reversed(self._declared), self._pubs.values())
+        self._declared.clear()
+        self._pubs.clear()
+
+
+class LoopbackHub:
+    """An in-memory router for LoopbackBus endpoints: every put reaches, at once and on the
+    caller's thread, every matching subscriber of every endpoint (tests, examples, one process)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.RLock()
+        self.endpoints: list[LoopbackBus] = []
+        self.log: list[tuple[str, bytes]] = []
+
+    def bus(self) -> "LoopbackBus":
+        b = LoopbackBus(self)
+        with self.lock:
+            self.endpoints.append(b)
+        return b
+
+    def _tokens(self) -> list[str]:
+        return [k for b in self.endpoints for k in b._tokens]
+
+    def _put(self, key: str, data: bytes) -> None:
+        with self.lock:
+            self.log.append((key, data))
+            subs = [cb for b in self.endpoints for p, cb in b._subs if key_matches(p, key)]
+        for cb in subs:
+            cb(key, data)
+
+    def _liveliness(self, key: str, alive: bool) -> None:
+        with self.lock:
+            subs = [cb for b in self.endpoints for p, cb in b._rosters if key_matches(p, key)]
+        for cb in subs:
+            cb(key, alive)
+
+
+class LoopbackBus:
+    def __init__(self, hub: LoopbackHub) -> None:
+        self.hub = hub
+        self._subs: list[tuple[str, Callable]] = []
+        self._rosters: list[tuple[str, Callable]] = []
+        self._tokens: list[str] = []
+
+    def put(self, key: str, data: bytes) -> None:
+        self.hub._put(key, data)
+
+    def subscribe(self, pattern: str, callback: Callable[[str, bytes], None]) -> None:
+        with self.hub.lock:
+            self._subs.append((pattern, callback))
+
+    def roster(self, pattern: str, callback: Callable[[str, bool], None], history: bool = False) -> None:
+        with self.hub.lock:
+            self._rosters.append((pattern, callback))
+            present = [k for k in self.hub._tokens() if key_matches(pattern, k)] if history else []
+        for k in present:
+            callback(k, True)
+
+    def token(self, key: str) -> None:
+        with self.hub.lock:
+            self._tokens.append(key)
+        self.hub._liveliness(key, True)
+
+    def close(self) -> None:
+        with self.hub.lock:
+            gone, self._tokens = self._tokens, []
+            self._subs.clear()
+            self._rosters.clear()
+        for k in gone:
+            self.hub._liveliness(k, False)

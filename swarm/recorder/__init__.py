@@ -1,4 +1,4 @@
-"""The MCAP recorder (DESIGN §6): every message of a run, one channel per key expression.
+"""The MCAP recorder (docs/architecture.md §6): every message of a run, one channel per key expression.
 
 `McapRecorder` is the transport-free writer; `swarm.recorder.node` is the process that
 feeds it from Zenoh; `swarm.recorder.reader` reads a recording back (also a truncated one).

@@ -1,4 +1,4 @@
-"""Foxglove visualisation channels derived from a run's raw messages (DESIGN §6).
+"""Foxglove visualisation channels derived from a run's raw messages (docs/architecture.md §6).
 
 `SceneBuilder` sees the recorded envelopes one by one (live in the recorder, or offline
 from a file) and returns the messages to add beside them:

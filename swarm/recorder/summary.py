@@ -22,7 +22,7 @@ __all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "summary_diffe
 
 @dataclass
 class RunLog:
-    """What a deployed run's messages say (DESIGN §4): setup, per-iteration metrics, finals."""
+    """What a deployed run's messages say (docs/architecture.md §4): setup, per-iteration metrics, finals."""
 
     plan: object  # swarm.run.spec.OneShot
     deploy: dict  # run, listen, period_ms, phases, agents_local, wait_for, pids, wall_s
@@ -99,7 +99,7 @@ def not_delivered(finals: dict[int, dict], dropped_decisions: int) -> int:
 
 
 def deployed_summary(log: RunLog):
-    """summary.json of a completed deployed run (DESIGN §7) and its trajectories, as a PlanResult."""
+    """summary.json of a completed deployed run (docs/architecture.md §7) and its trajectories, as a PlanResult."""
     from sim.scenarios.trajopt import circle_swap
     from swarm.core.config import to_jsonable
     from swarm.run.inproc import PlanResult, makespan

@@ -1,1 +1,1 @@
-"""Working with recordings after the run: plots, GIF, republishing, inspection (DESIGN §6)."""
+"""Working with recordings after the run: plots, GIF, republishing, inspection (docs/architecture.md §6)."""

@@ -11,7 +11,7 @@ __all__ = ["write_outputs"]
 
 
 def write_outputs(out: Path, result) -> tuple[Path, Path]:
-    """summary.json and trajectories.npz in the format of DESIGN §7."""
+    """summary.json and trajectories.npz in the format of docs/architecture.md §7."""
     out.mkdir(parents=True, exist_ok=True)
     sp = out / "summary.json"
     sp.write_text(json.dumps(result.summary, indent=2))

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from agent.admm import ADMMConfig
+from agent.schedule import Phases
 from agent.qp_solvers import OsqpSettings, SolverConfig
 from bridge.delay import DelayConfig
 from sim.backend import BACKENDS
@@ -98,28 +99,6 @@ class RecedingHorizon:
 
 Schedule = OneShot | RecedingHorizon
 _SCHEDULES = {"one_shot": OneShot, "receding_horizon": RecedingHorizon}
-
-
-@dataclass(frozen=True)
-class Phases:
-    """Deadlines inside one period, as fractions of T: the global update starts at the latest
-    at `global_at`, the dual update at `dual_at` (earlier when every fresh message is in).
-    `solve_by`: the local solves stop at this fraction with the solver's current iterate
-    (an inexact local step, counted as capped), so that a slow solve does not make its
-    agent late; None lets every solve run to convergence, however long it takes."""
-
-    global_at: float = 0.7
-    dual_at: float = 0.9
-    solve_by: float | None = None
-
-    def __post_init__(self) -> None:
-        if not (0.0 < self.global_at < self.dual_at < 1.0):
-            raise ConfigError("phases", (self.global_at, self.dual_at), "0 < global_at < dual_at < 1")
-        if self.solve_by is not None and not (0.0 < self.solve_by <= self.global_at):
-            raise ConfigError("solve_by", self.solve_by, f"a fraction of the period in (0, global_at = {self.global_at}], or None")
-
-    def as_list(self) -> list[float]:
-        return [self.global_at, self.dual_at] + ([self.solve_by] if self.solve_by is not None else [])
 
 
 @dataclass(frozen=True)

@@ -9,12 +9,12 @@ import numpy as np
 
 from agent.local_qp import NON_FINITE
 from agent.messages import ConsensusMsg, CopyMsg
-from agent.node import MAX_AGE, Clock, AgentNode
+from agent.node import MAX_AGE, AgentNode
+from swarm.core.clock import RunClock
 from swarm.run.build import build_one
 from sim.scenarios.trajopt import CircleSwapConfig, circle_swap
 from swarm.run.spec import OneShot
 from swarm.core.lifecycle import ShutdownFlag
-from swarm.run.spec import Phases
 
 
 def _agent():
@@ -49,7 +49,7 @@ def test_agent_drops_counters_outside_its_window():
     node = AgentNode(None, "r", 0, ShutdownFlag(install=False))
     node.agent = a
     period = 100_000_000
-    node.clock = Clock(time.time_ns() - 100 * period - period // 2, period, Phases())  # counter 100
+    node.run_clock = RunClock(time.time_ns() - 100 * period - period // 2, period)  # counter 100
     nb = a.nbrs[1]
     K = problem.K
 

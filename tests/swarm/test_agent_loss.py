@@ -26,7 +26,8 @@ from swarm.run.spec import RecedingHorizon
 from swarm.core.lifecycle import ShutdownFlag
 from swarm.recorder import iter_recording
 from swarm.run.spec import RunSpec, SimOptions
-from tests.agent.test_node import FakeBus
+from swarm.core.keys import ROUND_GL, ROUND_LG, roster_key
+from swarm.core.transport import LoopbackHub
 from tests.deploy_util import Proc, parse_pids, pid_alive, start_up, wait_for
 
 
@@ -79,34 +80,30 @@ def test_a_lost_neighbour_is_held_to_its_fallback_and_gets_no_messages(method):
 
 def test_a_node_stops_waiting_for_a_peer_whose_token_went():
     cfg, sc, _ = _circle()
-    bus = FakeBus()
-    node = AgentNode(bus.session(), "loss", 0, ShutdownFlag(install=False))
+    hub = LoopbackHub()
+    node = AgentNode(hub.bus(), "loss", 0, ShutdownFlag(install=False))
     node.open()
     node.setup({"config": RunSpec(cfg, SimOptions()).to_dict(), "n_agents": 4})
     a = node.agent
+    fresh = lambda: (a.fresh(ROUND_LG, 0, node.dead), a.fresh(ROUND_GL, 0, node.dead))  # noqa: E731
     peers = [j for j in a.holders if j != 0]
-    assert peers and not node._fresh_lg(0) and not node._fresh_gl(0)
+    assert peers and fresh() == (False, False)
     for j in peers:  # some peers' messages are in, one peer's token goes
         a.c_stamp[a.hindex[j]] = 0
         a.z_stamp[a.index[j]] = 0
     gone = peers[0]
     a.c_stamp[a.hindex[gone]] = a.z_stamp[a.index[gone]] = -1
     a.c_stamp[a.hindex[0]] = a.z_stamp[0] = 0  # own link
-    assert not node._fresh_lg(0) and not node._fresh_gl(0)
-
-    class _S:
-        def __init__(self, key, kind):
-            self.key_expr, self.kind = key, kind
-
-    import zenoh
-
-    (_, cb), = bus.roster_subs
-    cb(_S(f"swarm/loss/roster/{gone}", zenoh.SampleKind.DELETE))
+    assert fresh() == (False, False)
+    peer = hub.bus()
+    peer.token(roster_key("loss", gone))
+    peer.close()  # its token goes
     node.pump(0)  # the roster change is handled on the node's thread
-    assert gone in node.dead and node._fresh_lg(0) and node._fresh_gl(0)
-    cb(_S(f"swarm/loss/roster/{gone}", zenoh.SampleKind.PUT))
+    assert gone in node.dead and fresh() == (True, True)
+    peer = hub.bus()
+    peer.token(roster_key("loss", gone))
     node.pump(0)
-    assert gone not in node.dead and not node._fresh_lg(0)
+    assert gone not in node.dead and fresh()[0] is False
 
 
 def test_continue_is_refused_for_trajopt(capsys):

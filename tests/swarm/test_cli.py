@@ -1,4 +1,4 @@
-"""`swarm plan`: outputs in the DESIGN §7 format, and one-line errors for bad options."""
+"""`swarm plan`: outputs in the docs/architecture.md §7 format, and one-line errors for bad options."""
 
 from __future__ import annotations
 

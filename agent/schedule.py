@@ -1,0 +1,166 @@
+"""An agent's iterations on a run clock, transport-free: what is due at each moment of a period.
+
+Iteration t starts at epoch + t T: the local update. The global update follows once every fresh
+copy is in, at the latest at `global_at` T; the dual update once every fresh z is in, at the
+latest at `dual_at` T. An agent whose iteration overruns its period really is late: it skips to
+the current counter. `PhaseScheduler.advance()` does what is due and says when it next needs
+to run; `deliver` hands it a message. The agent process drives it on the wall clock, tests on a
+virtual one (several agents in one thread, in no time).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+
+from swarm.core.clock import RunClock
+from swarm.core.errors import ConfigError
+from swarm.core.keys import ROUND_GL, ROUND_LG
+
+__all__ = ["Phases", "IterationReport", "PhaseScheduler"]
+
+
+@dataclass(frozen=True)
+class Phases:
+    """Deadlines inside one period, as fractions of T: the global update starts at the latest
+    at `global_at`, the dual update at `dual_at` (earlier when every fresh message is in).
+    `solve_by`: the local solves stop at this fraction with the solver's current iterate
+    (an inexact local step, counted as capped), so that a slow solve does not make its
+    agent late; None lets every solve run to convergence, however long it takes."""
+
+    global_at: float = 0.7
+    dual_at: float = 0.9
+    solve_by: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.global_at < self.dual_at < 1.0):
+            raise ConfigError("phases", (self.global_at, self.dual_at), "0 < global_at < dual_at < 1")
+        if self.solve_by is not None and not (0.0 < self.solve_by <= self.global_at):
+            raise ConfigError("solve_by", self.solve_by, f"a fraction of the period in (0, global_at = {self.global_at}], or None")
+
+    def as_list(self) -> list[float]:
+        return [self.global_at, self.dual_at] + ([self.solve_by] if self.solve_by is not None else [])
+
+
+@dataclass
+class IterationReport:
+    """What one iteration measured, for the metrics message."""
+
+    t: int
+    stats: object  # the agent's IterationStats
+    stale_gl_src: list[int]
+    stale_lg_src: list[int]
+    compute_ms: float  # local + global + dual update
+    comm_ms: float  # transport the agent waited on: to the last fresh message of each round
+    wait_ms: float  # waiting for messages or the phase deadline
+    late: bool  # the iteration overran the period
+    skipped: int  # iterations skipped because this one overran
+
+
+class _Phase(Enum):
+    LOCAL = "local"
+    GLOBAL = "global"
+    DUAL = "dual"
+
+
+@dataclass
+class PhaseScheduler:
+    """Iterations t_first .. t_end-1 of `agent` (an ADMMAgent or FCAgent) on `clock`."""
+
+    agent: object
+    clock: RunClock
+    phases: Phases
+    t_end: int
+    t: int
+    now: Callable[[], int]  # the clock's now (ns): read again after every phase
+    send: Callable[[list], None]  # the messages of a phase, to their destinations
+    report: Callable[[IterationReport], None]
+    dead: set[int] = field(default_factory=set)  # peers whose token went: never waited for
+    done: int = 0
+    late: int = 0
+
+    def __post_init__(self) -> None:
+        a = self.agent
+        self._lg_src, self._gl_src = a.stale_sources(ROUND_LG), a.stale_sources(ROUND_GL)
+        self._phase = _Phase.LOCAL
+        self._arrival: dict[str, tuple[int, int]] = {}  # round -> (recv, sent) of the newest fresh message
+        self._compute = 0.0
+        self._wait_ns = 0
+        self._since = 0  # when the current wait began (clock ns)
+
+    @property
+    def finished(self) -> bool:
+        return self.t >= self.t_end
+
+    def ready(self) -> bool:
+        """The current phase may run before its deadline: every fresh message it waits for is in."""
+        if self._phase is _Phase.GLOBAL:
+            return self.agent.fresh(ROUND_LG, self.t, self.dead)
+        if self._phase is _Phase.DUAL:
+            return self.agent.fresh(ROUND_GL, self.t, self.dead)
+        return False
+
+    def deliver(self, msg, recv_ns: int, sent_ns: int) -> None:
+        if self._phase is not _Phase.LOCAL and msg.it >= self.t:
+            self._arrival[msg.round] = (recv_ns, sent_ns)
+        self.agent.receive(msg)
+
+    def _comm_ms(self, rnd: str, wait_start_ns: int) -> float:
+        """Transport time waited on: from max(sent, wait start) to the arrival of the round's last
+        fresh message. Zero if everything was in before the wait began."""
+        v = self._arrival.get(rnd)
+        if v is None or v[0] <= wait_start_ns:
+            return 0.0
+        return (v[0] - max(v[1], wait_start_ns)) / 1e6
+
+    def _timed(self, fn):
+        w = time.perf_counter()
+        out = fn()
+        self._compute += time.perf_counter() - w
+        return out
+
+    def advance(self) -> int | None:
+        """Do what is due now; the time (ns) it next needs to run, or None when it is done."""
+        a, clock, ph = self.agent, self.clock, self.phases
+        while not self.finished:
+            t = self.t
+            now_ns = self.now()
+            if self._phase is _Phase.LOCAL:
+                start = clock.at(t)
+                if now_ns < start:
+                    return start
+                self._arrival.clear()
+                self._compute, self._wait_ns = 0.0, 0
+                if ph.solve_by is not None:  # the local solves end by this point of the period
+                    a.set_deadline(time.perf_counter() + (clock.at(t, ph.solve_by) - now_ns) / 1e9)
+                self.send(self._timed(lambda: a.local_update(t)))
+                self._phase, self._since = _Phase.GLOBAL, now_ns
+                self._lg_wait_start = now_ns
+            elif self._phase is _Phase.GLOBAL:
+                due = clock.at(t, ph.global_at)
+                if now_ns < due and not a.fresh(ROUND_LG, t, self.dead):
+                    return due
+                self._wait_ns += now_ns - self._since
+                self.send(self._timed(lambda: a.global_update(t)))
+                self._phase, self._since = _Phase.DUAL, now_ns
+                self._gl_wait_start = now_ns
+            else:
+                due = clock.at(t, ph.dual_at)
+                if now_ns < due and not a.fresh(ROUND_GL, t, self.dead):
+                    return due
+                self._wait_ns += now_ns - self._since
+                self._timed(lambda: a.dual_update(t))
+                st = a.end_iteration()
+                self.done += 1
+                late = now_ns > clock.at(t + 1)
+                self.late += int(late)
+                t_next = max(t + 1, clock.counter(now_ns))
+                self.report(IterationReport(
+                    t, st, self._gl_src, self._lg_src, 1e3 * self._compute,
+                    self._comm_ms(ROUND_LG, self._lg_wait_start) + self._comm_ms(ROUND_GL, self._gl_wait_start),
+                    self._wait_ns / 1e6, late, t_next - t - 1,
+                ))
+                self.t, self._phase = t_next, _Phase.LOCAL
+        return None
