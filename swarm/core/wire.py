@@ -36,6 +36,7 @@ __all__ = [
     "encode_message",
     "WireMessage",
     "decode",
+    "peek_header",
 ]
 
 VERSION = 1
@@ -398,6 +399,21 @@ def _check_key(env: Envelope, key: str, run: str) -> None:
             raise MessageError("key", f"{env.kind!r} from {env.src!r} on {key!r}")
     else:
         raise MessageError("key", f"unknown section {section!r} in {key!r}")
+
+
+def peek_header(data: bytes, max_bytes: int = MAX_BYTES) -> dict[str, Any]:
+    """The envelope's header fields (src, dst, it, seq, sent, kind) without validating its payload:
+    what the recorder keeps of a message it already has (a proxy delivery of an `out` message).
+    Raises MessageError when the bytes are no envelope at all."""
+    if not isinstance(data, (bytes, bytearray, memoryview)) or len(data) > max_bytes:
+        raise MessageError("malformed", "not an envelope of allowed size")
+    try:
+        raw = msgpack.unpackb(bytes(data), raw=False, strict_map_key=False)
+    except (ValueError, TypeError, msgpack.UnpackException, msgpack.ExtraData) as e:
+        raise MessageError("malformed", f"not msgpack: {e}") from None
+    if not isinstance(raw, dict) or not all(k in raw for k in ("src", "dst", "it", "seq", "sent", "kind")):
+        raise MessageError("schema", "no envelope header")
+    return {k: raw[k] for k in ("src", "dst", "it", "seq", "sent", "kind")}
 
 
 def decode(data: bytes, *, run: str, key: str | None = None, shapes: Shapes | None = None, max_bytes: int = MAX_BYTES) -> Envelope:

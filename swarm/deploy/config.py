@@ -43,6 +43,7 @@ class UpConfig:
     on_agent_loss: str = "abort"  # abort: an agent that dies ends the tree; continue (MPC): held in fallback, may rejoin
     secure: bool = False  # user/password auth + per-role ACL (swarm/core/secure.py); credentials in <out>/secure
     tls: bool = False  # TLS on the router endpoint also on loopback (always with --secure beyond loopback)
+    log_decisions: bool = False  # the proxy publishes every delay decision (replay recomputes them otherwise)
 
     def __post_init__(self) -> None:
         if self.on_agent_loss not in AGENT_LOSS:

@@ -116,7 +116,7 @@ class Supervisor:
         self.watch.wait_until(lambda: RECORDER in self.live.roster, 30.0, "the recorder")
         d = self.schedule.delay
         tree.spawn(PROXY, "bridge.proxy", ["--delay-prob", repr(d.delay_prob), "--max-delay", str(d.max_delay), "--drop-prob", repr(d.drop_prob),
-                                           "--seed", str(d.seed), "--period-ms", repr(cfg.period_s * 1e3)])
+                                           "--seed", str(d.seed), "--period-ms", repr(cfg.period_s * 1e3)] + (["--log-decisions"] if cfg.log_decisions else []))
         roles = {RECORDER, PROXY}
         if with_sim:
             tree.spawn(SIM, "sim.node", (["--gui"] if cfg.gui else []) + (["--render", str(Path(cfg.render).resolve())] if cfg.render is not None else []))

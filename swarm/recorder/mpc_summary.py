@@ -217,7 +217,7 @@ def mpc_summary(log: MpcLog) -> dict:
             "received": int(sum(f["received"] for f in finals.values())),
             "dropped_by_proxy": int(ps.get("dropped", 0)),
             **rej,
-            "not_delivered": not_delivered(finals, log.dropped_decisions),
+            "not_delivered": not_delivered(finals, int(ps.get("dropped", log.dropped_decisions))),
             "seq": log.seq,
             "recorded": rec("out/"),
             "recorded_total": int(sum(c for k, c in counts.items() if k.startswith("swarm/"))),

@@ -20,12 +20,13 @@ import msgpack
 import zenoh
 
 from swarm.core.keys import RECORDER, SUPERVISOR, control_key, roster_key
-from swarm.core.wire import decode
+from swarm.core.wire import decode, peek_header
 from swarm.core.errors import MessageError
 from swarm.recorder.scene import SceneBuilder
 from swarm.core.lifecycle import ShutdownFlag, node_main, node_parser, parent_alive
 from swarm.core.transport import client_config
 from swarm.recorder.seqs import TALLY_METADATA, SeqTally
+from swarm.recorder.reader import ARRIVAL
 from swarm.recorder.writer import McapRecorder
 
 __all__ = ["run_recorder", "main"]
@@ -61,10 +62,23 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
     finish_seen = threading.Event()
     ckey = control_key(run)
 
+    in_prefix = f"swarm/{run}/in/"
+
     def on_sample(sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
-        q.put((key, data, time.time_ns(), "envelope"))
+        now = time.time_ns()
+        if key.startswith(in_prefix):
+            # the proxy's delivery of an `out` message the recording already holds: its arrival,
+            # not a second copy of the payload
+            try:
+                h = peek_header(data)
+            except MessageError:
+                q.put((key, data, now, "envelope"))  # not an envelope: kept as sent, the readers reject it
+                return
+            q.put((key, msgpack.packb({"it": h["it"], "seq": h["seq"], "sent": h["sent"]}), now, ARRIVAL))
+            return
+        q.put((key, data, now, "envelope"))
         if key == ckey:
             try:
                 env = decode(data, run=run, key=key)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
+import msgpack
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Metadata
@@ -20,7 +21,7 @@ from mcap.stream_reader import StreamReader
 
 from swarm.core.errors import RecordingError
 
-__all__ = ["RecordedMessage", "Recording", "ChannelInfo", "open_recording", "iter_recording", "channel_counts", "summary_counts", "recording_parts", "recording_counts", "is_finished", "MAGIC"]
+__all__ = ["RecordedMessage", "Arrival", "arrival", "ARRIVAL", "Recording", "ChannelInfo", "open_recording", "iter_recording", "channel_counts", "summary_counts", "recording_parts", "recording_counts", "is_finished", "MAGIC"]
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -35,6 +36,38 @@ class RecordedMessage:
     publish_time: int
     data: bytes
     fmt: str
+
+
+ARRIVAL = "arrival"  # the format of an `in` channel: when a delivery arrived, not its payload again
+
+
+@dataclass(frozen=True)
+class Arrival:
+    """A proxy delivery as recorded: the `out` message of (src, dst, round) with this seq and
+    iteration arrived at `log_time` (its payload is the `out` record's, byte for byte)."""
+
+    src: int
+    dst: int
+    round: str
+    it: int
+    seq: int
+    sent: int
+    log_time: int
+
+
+def arrival(m: RecordedMessage) -> Arrival | None:
+    """The Arrival an `in` record stands for (None for any other record, or a malformed one)."""
+    from swarm.core.keys import parse_key
+
+    k = parse_key(m.topic)
+    if m.fmt != ARRIVAL or k is None or k.section != "in" or k.link is None:
+        return None
+    try:
+        h = msgpack.unpackb(m.data, raw=False)
+        src, dst, rnd = k.link
+        return Arrival(src, dst, rnd, int(h["it"]), int(h["seq"]), int(h["sent"]), m.log_time)
+    except (ValueError, TypeError, KeyError, msgpack.UnpackException):
+        return None
 
 
 def iter_recording(path: Path) -> Iterator[RecordedMessage]:

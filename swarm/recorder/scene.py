@@ -42,6 +42,7 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from swarm.recorder.reader import ARRIVAL, RecordedMessage, arrival
 from swarm.core.wire import decode
 from swarm.core.errors import MessageError
 
@@ -192,6 +193,9 @@ class SceneBuilder:
         self.plan: dict[int, np.ndarray] = {}  # planned horizon (K+1, nx): z_i, FC's own plan, cmd's plan, the final plan
         self.plan_it: dict[int, int] = {}
         self.received: dict[int, dict[int, np.ndarray]] = {}  # i -> j -> latest prediction of j at i
+        # (j, iteration) -> what j sent its holders then (z_j, or FC's plan): an `in` record is only
+        # the arrival of that message, its payload is the `out` one's
+        self.sent: dict[tuple[int, int], np.ndarray] = {}
         self.link_stale: dict[tuple[int, int], int] = {}  # (i, j): staleness at i of the latest z_j
         self.iter_metrics: dict[int, dict[int, tuple[float, float]]] = {}  # t -> agent -> (primal, dual)
         self.dirty: set[str] = set()
@@ -203,7 +207,12 @@ class SceneBuilder:
     # ---- input ----------------------------------------------------------------------------------
     def feed(self, topic: str, data: bytes, log_time: int, fmt: str = "envelope") -> list[VizMessage]:
         out: list[VizMessage] = []
-        if fmt == "envelope":
+        if fmt == ARRIVAL:
+            a = arrival(RecordedMessage(topic, log_time, log_time, data, fmt))
+            if a is not None and a.src != a.dst and a.round == ("lg" if self.method == "fc" else "gl") and (a.src, a.it) in self.sent:
+                self.received.setdefault(a.dst, {})[a.src] = self.sent[(a.src, a.it)]
+                self.dirty.add(f"received/{a.dst}")
+        elif fmt == "envelope":
             parts = topic.split("/")
             if len(parts) >= 3 and parts[0] == "swarm" and parts[1] == self.run and self._wanted(parts[2:]):
                 try:
@@ -220,9 +229,9 @@ class SceneBuilder:
 
     def _wanted(self, rest: list[str]) -> bool:
         sec = rest[0]
-        if sec == "out":  # what agent i sends about itself: z_i (ADMM) or its own plan (FC); MPC: the cmd's plan instead
-            return not self.geo.mpc and len(rest) == 4 and rest[3] == ("lg" if self.method == "fc" else "gl")
-        if sec == "in":  # what an agent received from others (z, or plans for FC)
+        if sec == "out":  # what agent i sends about itself: z_i (ADMM) or its own plan (FC), what its holders receive
+            return len(rest) == 4 and rest[3] == ("lg" if self.method == "fc" else "gl")
+        if sec == "in":  # a message recorded in full on an `in` key (an older recording): what an agent received
             return len(rest) == 4 and rest[1] != rest[2] and rest[3] == ("lg" if self.method == "fc" else "gl")
         return sec in ("metrics", "state", "cmd", "control") or rest == ["sim", "state"]
 
@@ -241,7 +250,11 @@ class SceneBuilder:
             i = int(env.src)
             if env.it > self.plan_it.get(i, -2):  # z_i goes to every holder: take each iteration's once
                 self.plan_it[i] = env.it
-                self._set_plan(i, p["z"] if k == "consensus" else p["x"])
+                self.sent[(i, env.it)] = v = p["z"] if k == "consensus" else p["x"]
+                if not self.geo.mpc:  # MPC: the plan drawn is the cmd's
+                    self._set_plan(i, v)
+                for key in [key for key in self.sent if key[0] == i and key[1] < env.it - 64]:  # older than any delivery
+                    del self.sent[key]
         elif k in ("cmd", "final") and "x" in p:
             self._set_plan(int(env.src), p["x"])
         elif k == "state":

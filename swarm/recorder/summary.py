@@ -91,11 +91,11 @@ def rejections(finals: dict[int, dict], proxy_stats: dict, sim_rejected: dict | 
     return {"rejected": int(sum(total.values())), "rejected_by_reason": dict(sorted(total.items())), "rejected_by_process": by}
 
 
-def not_delivered(finals: dict[int, dict], dropped_decisions: int) -> int:
-    """Agent messages sent but neither dropped by the delay model nor taken in by their receiver:
-    in flight when the run ended, or lost with a dead proxy (sent while it was down, or held in
-    it when it died). Hostile messages count in neither `sent` nor `received`."""
-    return int(sum(f["sent"] for f in finals.values()) - sum(f["received"] for f in finals.values()) - dropped_decisions)
+def not_delivered(finals: dict[int, dict], dropped: int) -> int:
+    """Agent messages sent but neither dropped by the delay model (the proxy's count) nor taken in
+    by their receiver: in flight when the run ended, or lost with a dead proxy (sent while it was
+    down, or held in it when it died). Hostile messages count in neither `sent` nor `received`."""
+    return int(sum(f["sent"] for f in finals.values()) - sum(f["received"] for f in finals.values()) - dropped)
 
 
 def deployed_summary(log: RunLog):
@@ -148,7 +148,7 @@ def deployed_summary(log: RunLog):
             "delayed_by_proxy": ps.get("delayed"),
             "forwarded_by_proxy": ps.get("forwarded"),
             **rejections(log.finals, ps, None, log.seq, d.get("rejected")),
-            "not_delivered": not_delivered(log.finals, log.dropped_decisions),
+            "not_delivered": not_delivered(log.finals, ps.get("dropped", log.dropped_decisions)),
             "seq": log.seq,
             "recorded": sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/out/")),
             "recorded_in": sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/in/")),

@@ -9,7 +9,7 @@ from pathlib import Path
 import msgpack
 
 from swarm.core.errors import SwarmError
-from swarm.recorder.reader import open_recording
+from swarm.recorder.reader import ARRIVAL, open_recording
 
 __all__ = ["inspect_recording", "format_report"]
 
@@ -34,6 +34,8 @@ def inspect_recording(path: Path) -> dict:
             kinds[_kind(m.data)] += 1
         elif m.fmt == "liveliness":
             kinds["liveliness"] += 1
+        elif m.fmt == ARRIVAL:
+            kinds["arrival"] += 1
         else:
             kinds["viz:" + m.topic.split("/")[2] if m.topic.count("/") >= 2 else "viz"] += 1
     groups: dict[str, list] = {}
@@ -52,6 +54,7 @@ def inspect_recording(path: Path) -> dict:
         "duration_s": rec.duration_s,
         "messages": rec.message_count,
         "raw_messages": sum(c.count for c in rec.channels if c.fmt != "viz"),
+        "arrivals": sum(c.count for c in rec.channels if c.fmt == ARRIVAL),  # proxy deliveries: header only
         "viz_messages": sum(c.count for c in rec.channels if c.fmt == "viz"),
         "kinds": dict(sorted(kinds.items())),
         "channel_groups": {g: {"channels": v[0], "messages": v[1], "encoding": v[2], "schema": v[3]} for g, v in sorted(groups.items())},

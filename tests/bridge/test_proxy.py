@@ -16,7 +16,7 @@ from bridge.delay import DelayConfig, DelayModel
 from bridge.proxy import Proxy
 from swarm.core.keys import out_key
 from swarm.core.wire import decode, encode_message
-from swarm.core.transport import client_config, router_config
+from swarm.core.transport import ZenohBus, client_config, router_config
 from tests.deploy_util import free_port, wait_for
 
 RUN = "px"
@@ -47,7 +47,7 @@ def _run_proxy(proxy: Proxy, stop: threading.Event) -> threading.Thread:
 def test_decisions_delays_and_drops(sessions):
     router, proxy_s, agent_s = sessions
     cfg = DelayConfig(delay_prob=0.5, max_delay=2, drop_prob=0.2, seed=11)
-    proxy = Proxy(proxy_s, RUN, cfg, T)
+    proxy = Proxy(ZenohBus(proxy_s), RUN, cfg, T, log_decisions=True)
     proxy.start()
     arrivals: dict[tuple, float] = {}
     decisions: list[dict] = []
@@ -97,15 +97,15 @@ def test_decisions_delays_and_drops(sessions):
     for d, lat in by_delay.items():
         assert min(lat) >= d * T - 1e-3, (d, min(lat))
         assert max(lat) < d * T + 0.5 * T + 0.2, (d, max(lat))  # loose upper bound: 2 loaded cores
-    st = proxy.stats
-    assert (st.received, st.dropped, st.forwarded) == (total, total - n_arrive, n_arrive)
-    assert st.delayed == sum(e.delay > 0 and not e.dropped for e in expect.values())
-    proxy.close()
+    st = proxy.stats()
+    assert (st["received"], st["dropped"], st["forwarded"]) == (total, total - n_arrive, n_arrive)
+    assert st["delayed"] == sum(e.delay > 0 and not e.dropped for e in expect.values())
+    proxy.bus.close()
 
 
 def test_bad_messages_are_counted_not_forwarded(sessions):
     router, proxy_s, agent_s = sessions
-    proxy = Proxy(proxy_s, RUN, DelayConfig(), T)
+    proxy = Proxy(ZenohBus(proxy_s), RUN, DelayConfig(), T)
     proxy.start()
     got = []
     sub = agent_s.declare_subscriber(f"swarm/{RUN}/in/**", lambda s: got.append(str(s.key_expr)))
@@ -122,10 +122,35 @@ def test_bad_messages_are_counted_not_forwarded(sessions):
     bad_z[0, 0] = np.inf
     agent_s.put(out_key(RUN, 0, 1, "gl"), encode_message(ConsensusMsg(0, 1, 0, bad_z, w), RUN, 2))
     agent_s.put(out_key(RUN, 0, 1, "gl"), good)
-    wait_for(lambda: proxy.stats.received == 5 and len(got) == 1, 5, "the proxy to handle five messages")
+    wait_for(lambda: proxy.stats()["received"] == 5 and len(got) == 1, 5, "the proxy to handle five messages")
     stop.set()
     th.join(2)
     sub.undeclare()
+    proxy.bus.close()
     assert got == [f"swarm/{RUN}/in/1/0/gl"]
-    assert proxy.stats.rejected.as_dict() == {"malformed": 1, "key": 2, "non_finite": 1}
+    assert proxy.stats()["rejected"] == {"malformed": 1, "key": 2, "non_finite": 1}
     proxy.close()
+
+
+def test_decisions_are_published_only_when_asked(sessions):
+    """Without --log-decisions the proxy publishes no decision: they are the delay model's, a
+    function of the seed and the message, and replay recomputes them."""
+    router, proxy_s, agent_s = sessions
+    proxy = Proxy(ZenohBus(proxy_s), RUN, DelayConfig(delay_prob=0.5, max_delay=2, seed=3), T)
+    proxy.start()
+    got, dec = [], []
+    subs = [agent_s.declare_subscriber(f"swarm/{RUN}/in/**", lambda s: got.append(1)), agent_s.declare_subscriber(f"swarm/{RUN}/decision/**", lambda s: dec.append(1))]
+    stop = threading.Event()
+    th = _run_proxy(proxy, stop)
+    pub = agent_s.declare_publisher(out_key(RUN, 0, 1, "gl"), congestion_control=zenoh.CongestionControl.BLOCK)
+    wait_for(lambda: pub.matching_status, 5, "the proxy's subscription")
+    z, w = np.zeros((3, 4)), np.zeros((2, 2))
+    for it in range(10):
+        pub.put(encode_message(ConsensusMsg(0, 1, it, z, w), RUN, it + 1))
+    wait_for(lambda: len(got) == 10, 5, "ten deliveries")
+    stop.set()
+    th.join(2)
+    for s in subs:
+        s.undeclare()
+    proxy.bus.close()
+    assert dec == [] and proxy.stats()["delayed"] > 0

@@ -15,6 +15,7 @@ from swarm.cli import main as cli_main
 from swarm.core.wire import decode
 from swarm.core.transport import client_config
 from swarm.recorder import iter_recording
+from swarm.recorder.reader import arrival
 from tests.deploy_util import Proc, free_port, parse_pids, wait_for
 
 
@@ -50,10 +51,12 @@ def test_proxy_killed_mid_run_is_restarted_and_the_loss_counted(tmp_path, capsys
     # from the recording alone: agent messages sent on out/ that never came back on in/
     outs, ins = set(), set()
     for r in iter_recording(out / "run.mcap"):
-        if r.fmt != "envelope" or ("/out/" not in r.topic and "/in/" not in r.topic):
-            continue
-        e = decode(r.data, run=run, key=r.topic)
-        (outs if "/out/" in r.topic else ins).add((r.topic.rsplit("/", 1)[-1], e.src, e.dst, e.it))
+        a = arrival(r)
+        if a is not None:
+            ins.add((a.round, a.src, a.dst, a.it))
+        elif r.fmt == "envelope" and "/out/" in r.topic:
+            e = decode(r.data, run=run, key=r.topic)
+            outs.add((r.topic.rsplit("/", 1)[-1], e.src, e.dst, e.it))
     lost = outs - ins
     assert len(outs) == m["sent"] and ins <= outs
     assert m["dropped_by_proxy"] == 0 and len(lost) == m["not_delivered"] > 0, (len(lost), m)

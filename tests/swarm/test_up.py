@@ -20,6 +20,7 @@ from swarm.cli import main as cli_main
 from swarm.core.wire import decode
 from swarm.run.inproc import run_plan
 from swarm.recorder import iter_recording
+from swarm.recorder.reader import arrival
 from swarm.recorder.reader import summary_counts
 from swarm.run.spec import RunSpec
 from tests.deploy_util import Proc, finish, parse_pids, pid_alive, start_up, wait_for
@@ -58,8 +59,9 @@ def test_zero_delay_lock_step_equals_engine(tmp_path):
     assert len(finals) == 4
     assert n_out == sum(f["sent"] for f in finals.values()) == 4 * 4 * 3 * 2
     assert s["messages"]["recorded"] == s["messages"]["sent"] == n_out
-    decisions = [e.payload for t, e in msgs if e.kind == "decision"]
-    assert len(decisions) == n_out and not any(d["delay"] or d["dropped"] for d in decisions)
+    # decisions are not published unless asked (replay recomputes them); the proxy's counters say
+    assert not any(e.kind == "decision" for t, e in msgs)
+    assert s["messages"]["forwarded_by_proxy"] == n_out and s["messages"]["delayed_by_proxy"] == 0
     pids = s["pids"]
     assert len(set(pids.values())) == len(pids) == 4 + 3  # 4 agents, proxy, recorder, supervisor
 
@@ -72,7 +74,7 @@ def _expected_staleness(delivered: dict, src: int, dst: int, rnd: str, t: int) -
 
 def test_recording_is_complete_and_staleness_matches_the_proxy(tmp_path):
     run = "delays"
-    args = ["--agents", "4", "--iterations", "8", "--horizon", "20", "--period-ms", "700", "--delay-prob", "0.4", "--max-delay", "2", "--drop-prob", "0.1", "--seed", "5"]
+    args = ["--agents", "4", "--iterations", "8", "--horizon", "20", "--period-ms", "700", "--delay-prob", "0.4", "--max-delay", "2", "--drop-prob", "0.1", "--seed", "5", "--log-decisions"]
     p, _, out = start_up(tmp_path, run, *args)
     rc = finish(p, 120)
     assert rc in (0, 1), p.text
@@ -98,7 +100,7 @@ def test_recording_is_complete_and_staleness_matches_the_proxy(tmp_path):
         assert abs(k - prob * n) <= 4 * np.sqrt(n * prob * (1 - prob)) + 1, (k, prob, n)
     assert {d["delay"] for d in dec.values() if d["delay"]} == {1, 2}
     # what the proxy forwarded: exactly the undropped messages (minus any still held at the stop)
-    ins = Counter((t.rsplit("/", 1)[-1], e.src, e.dst, e.it) for t, e in msgs if "/in/" in t)
+    ins = Counter((a.round, a.src, a.dst, a.it) for a in map(arrival, iter_recording(os.path.join(out, "run.mcap"))) if a is not None)
     undropped = {k for k, d in dec.items() if not d["dropped"]}
     assert set(ins) <= undropped and max(ins.values()) == 1
     assert {k for k in undropped if k[3] + dec[k]["delay"] < plan.iterations - 1} <= set(ins)
