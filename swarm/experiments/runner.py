@@ -59,7 +59,7 @@ class Trial:
         With nothing delayed or dropped every message is fresh (staleness 0), so max_delay
         plays no part, d_max is 0 and DA, LB and FP all use rho_base everywhere; under the
         `full` global update their arithmetic is then the same operation for operation
-        (tests/swarm/test_experiment.py checks it). `avg` is not merged: DA's weighted
+        (tests/swarm/experiments/test_runner.py checks it). `avg` is not merged: DA's weighted
         average equals LB/FP's plain one only up to rounding. The centralised reference
         never sees the delay model.
         """

@@ -28,7 +28,7 @@ from swarm.run.inproc import run_plan
 from swarm.core.transport import client_config
 from swarm.recorder import iter_recording
 from swarm.run.spec import RunSpec
-from tests.deploy_util import Proc, start_up, wait_for
+from tests.integration.util import Proc, start_up, wait_for
 
 
 FRAGMENTED = 64 * 1024  # larger than one Zenoh batch: sent in fragments

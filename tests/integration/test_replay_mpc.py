@@ -20,7 +20,7 @@ from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder
 from swarm.recorder import McapRecorder, iter_recording
 from swarm.recorder.mpc_summary import mpc_summary, mpclog_from_recording
 from swarm.replay.mpc_plots import MPC_PLOTS
-from tests.deploy_util import Proc, envelopes, free_port, recomputed_summary
+from tests.integration.util import Proc, envelopes, free_port, recomputed_summary
 
 COMMON = ["--admm-iters", "2", "--period-ms", "60", "--delay-prob", "0.5", "--seed", "1", "--backend", "kinematic", "-q"]
 RUNS = {

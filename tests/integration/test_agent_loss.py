@@ -5,7 +5,7 @@ messages to or from it), holders leave it out, a node stops waiting for a peer o
 token goes. As processes on loopback (kinematic backend, 3 cars): kill -9 of an agent mid-run ->
 the run goes to its end, the sim holds that robot in fallback (counted), the other agents keep
 stepping, summary.json records the loss; restarting it with `swarm agent --id 1` -> it rejoins
-and its commands are applied again. The default (abort) is tests/swarm/test_up.py's kill -9 test.
+and its commands are applied again. The default (abort) is tests/integration/test_up.py's kill -9 test.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from swarm.recorder import iter_recording
 from swarm.run.spec import RunSpec, SimOptions
 from swarm.core.keys import ROUND_GL, ROUND_LG, roster_key
 from swarm.core.transport import LoopbackHub
-from tests.deploy_util import Proc, parse_pids, pid_alive, start_up, wait_for
+from tests.integration.util import Proc, parse_pids, pid_alive, start_up, wait_for
 
 
 # ---- in process -----------------------------------------------------------------------------------

@@ -20,7 +20,7 @@ from swarm.core.transport import client_config
 from swarm.recorder.reader import is_finished, open_recording
 from swarm.recorder.seqs import SeqTally, seq_report
 from swarm.replay.inspect import inspect_recording
-from tests.deploy_util import Proc, free_port, parse_pids, wait_for
+from tests.integration.util import Proc, free_port, parse_pids, wait_for
 
 
 def _ident(key: str, data: bytes, run: str) -> tuple[str, int] | None:

@@ -10,7 +10,7 @@ import numpy as np
 from PIL import Image
 
 from swarm.recorder.reader import summary_counts
-from tests.deploy_util import finish, parse_pids, pid_alive, start_up, wait_for
+from tests.integration.util import finish, parse_pids, pid_alive, start_up, wait_for
 
 
 def test_circle_end_to_end_with_render(tmp_path):

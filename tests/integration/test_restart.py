@@ -16,7 +16,7 @@ from swarm.core.wire import decode
 from swarm.core.transport import client_config
 from swarm.recorder import iter_recording
 from swarm.recorder.reader import arrival
-from tests.deploy_util import Proc, free_port, parse_pids, wait_for
+from tests.integration.util import Proc, free_port, parse_pids, wait_for
 
 
 def test_proxy_killed_mid_run_is_restarted_and_the_loss_counted(tmp_path, capsys):

@@ -27,7 +27,7 @@ from swarm.run.spec import RecedingHorizon
 from swarm.core.transport import client_config, router_config
 from swarm.recorder import iter_recording
 from swarm.run.spec import SimOptions, RunSpec
-from tests.deploy_util import REPO, finish, free_port, start_up, wait_for
+from tests.integration.util import REPO, finish, free_port, start_up, wait_for
 
 
 @pytest.mark.parametrize("backend", ["kinematic", "pybullet"])

@@ -22,7 +22,7 @@ from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder, staleness_color
 from swarm.core.transport import router_config
 from swarm.recorder import iter_recording
 from swarm.run.spec import OneShot, RunSpec
-from tests.deploy_util import Proc, envelopes, free_port, recomputed_summary, wait_for
+from tests.integration.util import Proc, envelopes, free_port, recomputed_summary, wait_for
 
 RUN = "replay"
 

@@ -17,7 +17,7 @@ from bridge.proxy import Proxy
 from swarm.core.keys import out_key
 from swarm.core.wire import decode, encode_message
 from swarm.core.transport import ZenohBus, client_config, router_config
-from tests.deploy_util import free_port, wait_for
+from tests.integration.util import free_port, wait_for
 
 RUN = "px"
 T = 0.05  # period of the test: delays of 1..2 periods are 50..100 ms

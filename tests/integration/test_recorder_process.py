@@ -24,7 +24,7 @@ from swarm.core.wire import Stamper
 from swarm.core.transport import router_config
 from swarm.recorder import iter_recording
 from swarm.run.spec import RunSpec
-from tests.deploy_util import Proc, free_port, wait_for
+from tests.integration.util import Proc, free_port, wait_for
 
 MAGIC = b"\x89MCAP0\r\n"
 

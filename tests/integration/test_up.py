@@ -23,7 +23,7 @@ from swarm.recorder import iter_recording
 from swarm.recorder.reader import arrival
 from swarm.recorder.reader import summary_counts
 from swarm.run.spec import RunSpec
-from tests.deploy_util import Proc, finish, parse_pids, pid_alive, start_up, wait_for
+from tests.integration.util import Proc, finish, parse_pids, pid_alive, start_up, wait_for
 
 
 def _read(out: str, run: str):

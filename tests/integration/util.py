@@ -14,7 +14,7 @@ from pathlib import Path
 
 from swarm.core.transport import free_loopback_port as free_port  # noqa: F401 - the tests' name for it
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def wait_for(cond, timeout: float, what: str, poll: threading.Event | None = None) -> None:

@@ -1,5 +1,5 @@
 """The scene builder on synthetic envelopes: sim state wins over plans for poses, plans otherwise;
-the plot channels carry the metrics' numbers (the offline rebuild of a live run: tests/swarm/test_replay.py)."""
+the plot channels carry the metrics' numbers (the offline rebuild of a live run: tests/integration/test_replay.py)."""
 
 from __future__ import annotations
 

@@ -25,7 +25,7 @@ from swarm.core.transport import client_config
 from swarm.recorder import iter_recording
 from swarm.run.spec import RunSpec
 from swarm.core.secure import generate, load_credentials, needs_tls, role_keys
-from tests.deploy_util import Proc, start_up, wait_for
+from tests.integration.util import Proc, start_up, wait_for
 
 ARGS = ["--agents", "2", "--wait-for", "3", "--iterations", "3", "--horizon", "12", "--period-ms", "400", "--wait-timeout", "60"]
 
