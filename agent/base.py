@@ -11,6 +11,7 @@ import numpy as np
 
 from agent.local_qp import LocalQP, SolverConfig, StageCost
 from agent.models import DynamicsModel
+from agent.policies import METHODS
 from swarm.core.errors import ConfigError
 
 __all__ = ["ADMMConfig", "IterationStats", "GLOBAL_UPDATES", "PIN_STAMP"]
@@ -39,8 +40,6 @@ class ADMMConfig:
     solver: SolverConfig = field(default_factory=SolverConfig)  # local-QP backend and its settings
 
     def __post_init__(self) -> None:
-        from agent.policies import METHODS
-
         if self.method not in METHODS:
             raise ConfigError("method", self.method, f"one of {', '.join(METHODS)}")
         if self.global_update not in GLOBAL_UPDATES:

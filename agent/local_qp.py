@@ -15,7 +15,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent.models import DynamicsModel
-from agent.qp_solvers import ROW_BOX, ROW_EQ, ROW_GENERAL, OsqpSettings, QPBackend, QPData, QPStructure, SolverConfig, make_backend
+from agent.qp_solvers import (
+    ROW_BOX,
+    ROW_EQ,
+    ROW_GENERAL,
+    OsqpSettings,
+    QPBackend,
+    QPData,
+    QPStructure,
+    SolverConfig,
+    make_backend,
+)
 from swarm.core.errors import ConfigError
 
 __all__ = ["OsqpSettings", "SolverConfig", "StageCost", "LocalQP", "QPResult", "collision_normals", "NON_FINITE"]

@@ -23,7 +23,18 @@ from agent.messages import Message, from_envelope
 from agent.schedule import IterationReport, Phases, PhaseScheduler
 from swarm.core.clock import Clock, RunClock, WallClock
 from swarm.core.errors import ConfigError, MessageError
-from swarm.core.keys import SUPERVISOR, cmd_key, control_key, in_pattern, metrics_key, out_key, parse_key, roster_key, roster_pattern, sim_state_key
+from swarm.core.keys import (
+    SUPERVISOR,
+    cmd_key,
+    control_key,
+    in_pattern,
+    metrics_key,
+    out_key,
+    parse_key,
+    roster_key,
+    roster_pattern,
+    sim_state_key,
+)
 from swarm.core.lifecycle import InboxLoop, ShutdownFlag, Stopped, node_main, node_parser, run_lifecycle
 from swarm.core.secure import agent_join
 from swarm.core.transport import Bus, ZenohBus, client_config

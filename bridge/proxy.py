@@ -21,7 +21,17 @@ import zenoh
 from bridge.delay import DelayConfig
 from bridge.queue import DelayQueue
 from swarm.core.errors import ConfigError, MessageError
-from swarm.core.keys import PROXY, SUPERVISOR, control_key, decision_key, in_key, metrics_key, parse_key, roster_key, section_pattern
+from swarm.core.keys import (
+    PROXY,
+    SUPERVISOR,
+    control_key,
+    decision_key,
+    in_key,
+    metrics_key,
+    parse_key,
+    roster_key,
+    section_pattern,
+)
 from swarm.core.lifecycle import ShutdownFlag, node_main, node_parser, parent_alive
 from swarm.core.transport import Bus, ZenohBus, client_config
 from swarm.core.wire import RejectCounter, Stamper, decode

@@ -34,12 +34,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
 from bridge.delay import DelayConfig
-from swarm.run.inproc import run_mpc
-from swarm.run.spec import RecedingHorizon
 from sim.scenarios.mpc import make_scenario
-from swarm.run.spec import RunSpec, SimOptions
 from swarm.core.transport import free_loopback_port
 from swarm.deploy import UpConfig, run_up
+from swarm.run.inproc import run_mpc
+from swarm.run.spec import RecedingHorizon, RunSpec, SimOptions
 
 DEFAULTS = {"circle": {"time_limit": 1.5, "periods": [20.0, 40.0, 60.0]}, "drones": {"time_limit": 0.45, "periods": [150.0, 300.0]}}
 

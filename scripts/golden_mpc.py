@@ -19,11 +19,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
+from golden import check  # scripts/golden.py
+
 from bridge.delay import DelayConfig
 from swarm.run.inproc import run_mpc
 from swarm.run.spec import RecedingHorizon
-
-from golden import check  # scripts/golden.py
 
 METHODS = ("da", "lb", "fp", "rb", "fc")
 PROBS = (0.0, 0.6)

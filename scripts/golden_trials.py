@@ -18,12 +18,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
+from golden import check  # scripts/golden.py
+
 from bridge.delay import DelayConfig
-from swarm.experiments.spec import load_spec, build_trials
+from swarm.experiments.spec import build_trials, load_spec
 from swarm.run.inproc import run_plan
 from swarm.run.spec import OneShot
-
-from golden import check  # scripts/golden.py
 
 METHODS = ("da", "lb", "fp", "rb", "fc")
 PROBS = (0.0, 0.4)

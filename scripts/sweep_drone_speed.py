@@ -25,9 +25,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import sim.scenarios.mpc as scenarios  # noqa: E402
+from agent.horizon import neighbourhoods  # noqa: E402
 from bridge.delay import DelayConfig  # noqa: E402
 from swarm.experiments.runner import run_trials  # noqa: E402
-from agent.horizon import neighbourhoods  # noqa: E402
 from swarm.run.inproc import run_mpc  # noqa: E402
 from swarm.run.spec import RecedingHorizon  # noqa: E402
 

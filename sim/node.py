@@ -21,13 +21,14 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from swarm.core.keys import SIM, SUPERVISOR, control_key, metrics_key, roster_key, sim_state_key
-from swarm.core.wire import MAX_AGE, RejectCounter, Shapes, Stamper, decode, outside_window
+from sim.episode import Episode
+from sim.world import Z_CAR, _colour
+from swarm.core.config import to_jsonable
 from swarm.core.errors import MessageError
+from swarm.core.keys import SIM, SUPERVISOR, control_key, metrics_key, roster_key, sim_state_key
 from swarm.core.lifecycle import InboxLoop, ShutdownFlag, node_main, node_parser, run_lifecycle
 from swarm.core.transport import client_config, undeclare_all
-from sim.episode import Episode
-from swarm.core.config import to_jsonable
+from swarm.core.wire import MAX_AGE, RejectCounter, Shapes, Stamper, decode, outside_window
 from swarm.run.build import build_scenario, config_record, make_backend
 from swarm.run.spec import RecedingHorizon, RunSpec, SimOptions
 
@@ -52,7 +53,6 @@ def frame(sc, states: np.ndarray, goals: np.ndarray, plans: dict, step: int, t: 
     """A top-down picture of one step (robots, headings, goals, planned horizons) as a PIL image."""
     from PIL import Image, ImageDraw
 
-    from sim.world import _colour
 
     pos = list(sc.model.pos_idx)[:2]
     ext = float(max(np.abs(sc.x0[:, pos]).max(), np.abs(sc.goals[:, pos]).max())) + 1.0
@@ -297,7 +297,6 @@ class SimNode(InboxLoop):
 
     def _draw_plans(self) -> None:
         """Each robot's planned horizon as debug lines in the PyBullet window."""
-        from sim.world import Z_CAR, _colour
 
         st = self.stepper
         p, cid = st.sim.p, st.sim.cid

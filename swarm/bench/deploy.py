@@ -20,10 +20,17 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from agent.admm import ADMMConfig
 from agent.messages import CopyMsg
+from bridge.delay import DelayConfig
+from sim.scenarios.trajopt import CircleSwapConfig
 from swarm.core.keys import PROXY, out_key, roster_key
-from swarm.core.wire import decode, encode_message
 from swarm.core.transport import client_config, free_loopback_port, router_config
+from swarm.core.wire import decode, encode_message
+from swarm.deploy import UpConfig, run_up
+from swarm.recorder import iter_recording
+from swarm.run.shared import SHARED
+from swarm.run.spec import OneShot, RunSpec
 
 __all__ = ["bench_deploy", "proxy_latency", "iteration_shares"]
 
@@ -90,7 +97,6 @@ def proxy_latency(n: int = 500, K: int = 40, timeout_s: float = 30.0) -> dict:
 
 def iteration_shares(out: Path, run: str) -> dict:
     """Solve / transport / peer-wait shares of the active part of each agent-iteration, from run.mcap."""
-    from swarm.recorder import iter_recording
 
     rows = []
     for m in iter_recording(out / "run.mcap"):
@@ -118,14 +124,6 @@ def iteration_shares(out: Path, run: str) -> dict:
 
 
 def deployed_iteration(agents: int = 8, iterations: int = 10, period_ms: float = 2000.0) -> dict:
-    from agent.admm import ADMMConfig
-    from bridge.delay import DelayConfig
-    from sim.scenarios.trajopt import CircleSwapConfig
-    from swarm.run.spec import OneShot
-    from swarm.run.shared import SHARED
-    from swarm.deploy import UpConfig, run_up
-    from swarm.run.spec import RunSpec
-
     sc = CircleSwapConfig(**{**SHARED.scenario_kwargs(), "n_agents": agents})
     admm = ADMMConfig(**{**SHARED.admm_kwargs(), "d_max": 0})
     plan = OneShot(scenario=sc, admm=admm, delay=DelayConfig(), iterations=iterations)

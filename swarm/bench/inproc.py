@@ -29,8 +29,9 @@ from agent.central import solve_central
 from agent.local_qp import SolverConfig
 from bridge.delay import DelayConfig, DelayModel
 from sim.scenarios.trajopt import circle_swap
-from swarm.run.engine import Engine
+from swarm.bench.solvers import family_captures, local_solve_ms_by_solver, mpc_step_ms_by_solver
 from swarm.run.build import build_agents
+from swarm.run.engine import Engine
 from swarm.run.shared import SHARED
 
 __all__ = ["run_bench"]
@@ -128,7 +129,6 @@ def _engine(n: int, k: int | None, delay: DelayConfig, solver: SolverConfig | No
 
 def bench_solvers(quick: bool = False) -> dict:
     """The local-QP backends on the same captured problems, and one in-process MPC step with each."""
-    from swarm.bench.solvers import family_captures, local_solve_ms_by_solver, mpc_step_ms_by_solver
 
     caps = family_captures(quick)
     return {

@@ -17,7 +17,11 @@ from pathlib import Path
 import numpy as np
 
 import agent.local_qp as local_qp
-from agent.qp_solvers import QPBackend, QPData, QPStructure, SolverConfig, make_backend
+from agent.qp_solvers import QPBackend, QPData, QPStructure, SolverConfig, make_backend, with_backend
+from bridge.delay import DelayConfig
+from swarm.run.inproc import run_mpc, run_plan
+from swarm.run.shared import SHARED
+from swarm.run.spec import OneShot, RecedingHorizon
 
 __all__ = ["Sequence", "Capture", "capture_solves", "replay", "objective", "violation", "capture_mpc", "capture_trajopt", "FAMILIES"]
 
@@ -204,9 +208,6 @@ FAMILIES = ("mpc", "trajopt", "drones")
 def capture_mpc(scenario: str = "circle", n_agents: int | None = 8, windows=((10, 12), (25, 27), (40, 42)), delay_prob: float = 0.4, seed: int = 0) -> Capture:
     """Every local QP of control steps in `windows` (ranges of steps) of one in-process MPC run
     (DA, P_delay, d_max 2, kinematic backend, OSQP as the run's solver), each window primed."""
-    from bridge.delay import DelayConfig
-    from swarm.run.inproc import run_mpc
-    from swarm.run.spec import RecedingHorizon
 
     cfg = RecedingHorizon(scenario=scenario, n_agents=n_agents, method="da", delay=DelayConfig(delay_prob, 2, 0.0, seed), backend="kinematic",
                     solver=family_solver("mpc", "osqp"))
@@ -223,10 +224,6 @@ def capture_mpc(scenario: str = "circle", n_agents: int | None = 8, windows=((10
 def capture_trajopt(agents=(0, 1), delay_prob: float = 0.0, seed: int = 0) -> Capture:
     """Every local QP of agents `agents` in one in-process `swarm plan` run (N=8, DA, shared
     configuration, 30 iterations x 5 SQP steps, OSQP as the run's solver)."""
-    from bridge.delay import DelayConfig
-    from swarm.run.inproc import run_plan
-    from swarm.run.spec import OneShot
-    from swarm.run.shared import SHARED
 
     d = DelayConfig(delay_prob, 2 if delay_prob > 0 else 0, 0.0, seed)
     cfg = OneShot(scenario=SHARED.scenario, admm=replace(SHARED.admm, d_max=d.d_max, solver=family_solver("trajopt", "osqp")), delay=d)
@@ -237,9 +234,6 @@ def capture_trajopt(agents=(0, 1), delay_prob: float = 0.0, seed: int = 0) -> Ca
 
 def family_solver(family: str, backend: str) -> SolverConfig:
     """The solver settings a run of this family uses, with `backend` as its backend."""
-    from agent.qp_solvers import with_backend
-    from swarm.run.spec import RecedingHorizon
-    from swarm.run.shared import SHARED
 
     return with_backend(SHARED.admm.solver if family == "trajopt" else RecedingHorizon().solver, backend)
 
@@ -271,9 +265,6 @@ def mpc_step_ms_by_solver(solvers=("osqp", "piqp", "hybrid"), steps: int = 12, r
     """Per backend: wall ms of one control step (8 agents x 10 ADMM iterations, in-process,
     circle, DA, P_delay 0.4, kinematic backend) over the first `steps` steps; the backends'
     runs alternate, `repeats` times each."""
-    from bridge.delay import DelayConfig
-    from swarm.run.inproc import run_mpc
-    from swarm.run.spec import RecedingHorizon
 
     walls: dict[str, list[float]] = {b: [] for b in solvers}
     for _ in range(repeats):

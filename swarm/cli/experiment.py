@@ -69,7 +69,14 @@ def experiment(
     stopped. OUT/report.md has the paper's tables with Fisher / Mann-Whitney tests against
     DA-ADMM; box_*.png and trend.png are its figures.
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     from swarm.experiments.spec import build_trials, load_spec
 

@@ -45,8 +45,8 @@ def plan(
     from sim.scenarios.trajopt import CircleSwapConfig
     from swarm.run.inproc import run_plan
     from swarm.run.outputs import write_outputs
-    from swarm.run.spec import OneShot
     from swarm.run.shared import SHARED
+    from swarm.run.spec import OneShot
 
     if method not in METHODS:
         raise ConfigError("--method", method, f"one of {', '.join(METHODS)}")

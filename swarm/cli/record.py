@@ -69,8 +69,8 @@ def replay(
     """Re-plot, re-render, re-publish or re-summarise a recording."""
     from swarm.core.lifecycle import ShutdownFlag
     from swarm.core.transport import check_endpoint
-    from swarm.recorder.reader import open_recording
     from swarm.recorder.mpc_summary import is_mpc_recording, mpc_summary, mpclog_from_recording
+    from swarm.recorder.reader import open_recording
     from swarm.recorder.summary import deployed_summary, runlog_from_recording, summary_differences
 
     rec = open_recording(file)
@@ -104,7 +104,8 @@ def replay(
             typer.echo(f"recomputed summary {'equals' if not diff else 'differs from'} {live}" + (f" in {', '.join(diff)}" if diff else ""), err=True)
     if plot or render:
         if mpc:
-            from swarm.replay.mpc_plots import render_mpc_gif as render_gif, write_mpc_plots as write_plots
+            from swarm.replay.mpc_plots import render_mpc_gif as render_gif
+            from swarm.replay.mpc_plots import write_mpc_plots as write_plots
 
             log = mpclog_from_recording(file, lo, hi)
             if not (summary or summary_out):

@@ -135,11 +135,10 @@ def up(
     from agent.qp_solvers import with_backend
     from bridge.delay import DelayConfig
     from sim.scenarios.trajopt import CircleSwapConfig
-    from swarm.run.spec import OneShot
     from swarm.core.transport import check_endpoint, check_run_id
-    from swarm.run.shared import SHARED
     from swarm.deploy import UpConfig, run_up
-    from swarm.run.spec import RunSpec
+    from swarm.run.shared import SHARED
+    from swarm.run.spec import OneShot, RunSpec
 
     _check_shared(method, agents, wait_for, delay_prob, drop_prob, seed)
     _check("--period-ms", 10.0 <= period_ms <= 600_000.0, period_ms, "[10, 600000] ms")
@@ -176,8 +175,8 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
             admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False, phases=None, solver=None, log_decisions=False) -> None:
     from agent.qp_solvers import with_backend
     from bridge.delay import DelayConfig
-    from sim.scenarios.mpc import default_agents
     from sim.backend import BACKENDS
+    from sim.scenarios.mpc import default_agents
     from swarm.core.transport import check_endpoint, check_run_id
     from swarm.deploy import UpConfig, run_up
     from swarm.run.spec import Phases, RecedingHorizon, RunSpec, SimOptions
@@ -246,8 +245,8 @@ def agent(
     import zenoh
 
     from agent.node import run_node
-    from swarm.core.transport import check_endpoint, check_run_id, client_config
     from swarm.core.secure import agent_join
+    from swarm.core.transport import check_endpoint, check_run_id, client_config
 
     check_endpoint("--connect", connect)
     check_run_id(run)

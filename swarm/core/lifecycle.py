@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import queue
+import signal
 import sys
 import threading
 import time

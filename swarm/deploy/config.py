@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from swarm.core.errors import ConfigError
+from swarm.core.secure import generate, needs_tls
 from swarm.core.transport import check_endpoint, check_run_id, router_config
 from swarm.deploy.roster import AGENT_LOSS
 from swarm.run.spec import Phases, RunSpec
@@ -94,7 +95,6 @@ def router_of(cfg: UpConfig, say):
     <out>/secure: user/password per process, the ACL, TLS beyond loopback): (config, SecureSetup or None)."""
     if not cfg.secure:
         return router_config(cfg.listen), None
-    from swarm.core.secure import generate, needs_tls
 
     tls = cfg.tls or cfg.listen.startswith("tls/") or needs_tls(cfg.listen)
     sec = generate(cfg.run, cfg.out / "secure", cfg.listen, cfg.connect, range(cfg.n_expected), tls)

@@ -15,13 +15,18 @@ import numpy as np
 
 from swarm.core.config import to_jsonable
 from swarm.core.errors import SwarmError
+from swarm.deploy.config import EXIT_OK, EXIT_PLAN_FAILED, EXIT_TREE_FAILED
 from swarm.deploy.live import LiveRun
 from swarm.recorder.iteration import stale_values
-from swarm.recorder.reader import recording_counts
+from swarm.recorder.mpc_summary import MpcLog, mpc_summary, mpclog_from_recording
+from swarm.recorder.reader import is_finished, recording_counts
+from swarm.recorder.recover import recover
 from swarm.recorder.seqs import seq_report
+from swarm.recorder.summary import RunLog, deployed_summary, runlog_from_recording, summary_differences
 from swarm.run.build import build_scenario
 from swarm.run.metrics import staleness_stats
 from swarm.run.outputs import write_outputs
+from swarm.run.spec import RecedingHorizon
 
 __all__ = ["finish", "repair_recordings", "verdict", "mpc_verdict", "write_failure", "write_oneshot", "write_receding"]
 
@@ -29,8 +34,6 @@ __all__ = ["finish", "repair_recordings", "verdict", "mpc_verdict", "write_failu
 def repair_recordings(paths: list[Path], say) -> None:
     """Every recording part whose recorder was killed gets its summary section back (swarm recover,
     in place), so the run's files read as one finished recording."""
-    from swarm.recorder.reader import is_finished
-    from swarm.recorder.recover import recover
 
     for p in paths:
         if p.exists() and not is_finished(p):
@@ -50,7 +53,6 @@ def mpc_verdict(s: dict) -> str:
 
 def write_failure(out: Path, run: str, schedule, sim, live: LiveRun, deploy: dict, reason: str) -> Path:
     """summary.json of a run that did not complete: what is known, `success` false, and why."""
-    from swarm.run.spec import RecedingHorizon
 
     allm = [p for m in live.metrics.values() for p in m.values()]
     mcap = out / "run.mcap"
@@ -108,8 +110,6 @@ def receding_summary(out: Path, run: str, mpc, sim, n: int, live: LiveRun, deplo
     Zenoh dropping for a slow subscriber), and after a recorder restart the recording lacks
     what none recorded (counted: messages.seq.missing). What this supervisor received live is
     used only if the recording cannot give a summary at all."""
-    from swarm.recorder.mpc_summary import MpcLog, mpc_summary, mpclog_from_recording
-    from swarm.recorder.summary import summary_differences
 
     mcap = out / "run.mcap"
     mine = MpcLog(
@@ -147,7 +147,6 @@ def write_receding(out: Path, run: str, mpc, sim, n: int, live: LiveRun, deploy:
 def write_oneshot(out: Path, run: str, plan, live: LiveRun, deploy: dict, recorder_restarted: bool) -> tuple[dict, list[Path]]:
     """summary.json and trajectories.npz of a trajectory optimisation: the same function recomputes
     this summary from the MCAP alone (swarm replay --summary)."""
-    from swarm.recorder.summary import RunLog, deployed_summary, runlog_from_recording
 
     mcap = out / "run.mcap"
     counts = recording_counts(mcap)
@@ -163,8 +162,6 @@ def finish(out: Path, run: str, schedule, sim, n: int, live: LiveRun, deploy: di
            render: Path | None, code: int, reason: str, say) -> tuple[int, str, dict | None, list[Path]]:
     """Every output of a run that has ended with `code` (EXIT_OK if the tree did its part):
     (exit code, reason, summary or None, paths written)."""
-    from swarm.deploy.config import EXIT_OK, EXIT_PLAN_FAILED, EXIT_TREE_FAILED
-    from swarm.run.spec import RecedingHorizon
 
     try:
         repair_recordings(recordings, say)

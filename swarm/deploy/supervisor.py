@@ -18,7 +18,18 @@ from pathlib import Path
 
 import zenoh
 
-from swarm.core.keys import PROXY, RECORDER, SIM, SUPERVISOR, control_key, metrics_key, roster_key, roster_pattern, section_pattern, sim_state_key
+from swarm.core.keys import (
+    PROXY,
+    RECORDER,
+    SIM,
+    SUPERVISOR,
+    control_key,
+    metrics_key,
+    roster_key,
+    roster_pattern,
+    section_pattern,
+    sim_state_key,
+)
 from swarm.core.lifecycle import ShutdownFlag
 from swarm.core.wire import Shapes, Stamper
 from swarm.deploy import outputs

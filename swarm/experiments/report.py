@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.experiments.spec import ExperimentSpec
+from swarm.experiments.spec import ExperimentSpec, build_trials
 from swarm.experiments.stats import fisher_p, mannwhitney_p, stars
 
 __all__ = ["write_report", "label_of", "METRICS"]
@@ -268,7 +268,6 @@ def compute_time(rows: list[dict], trials: list) -> str:
 def write_report(rows: list[dict], spec: ExperimentSpec, out: Path, wall_s: float | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     figs = box_plots(rows, spec, out) + [trend_plot(rows, spec, out)] if rows else []
-    from swarm.experiments.spec import build_trials
 
     trials = build_trials(spec)
     n_expected = len(trials)

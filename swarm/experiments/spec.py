@@ -10,6 +10,10 @@ from pathlib import Path
 from agent.qp_solvers import SOLVERS, with_backend
 from bridge.delay import DelayConfig
 from swarm.core.errors import ConfigError
+from swarm.experiments.mpc_trials import MPCTrial
+from swarm.experiments.runner import Trial
+from swarm.run.shared import SHARED
+from swarm.run.spec import RecedingHorizon
 
 __all__ = ["ExperimentSpec", "load_spec", "builtin_names", "build_trials"]
 
@@ -116,8 +120,6 @@ def build_trials(spec: ExperimentSpec, zenoh=None) -> list:
     if zenoh is not None and "central" in spec.methods:
         raise ConfigError("methods", "central", "distributed methods only with --transport zenoh (the centralised reference has no network)")
     if spec.kind == "mpc":
-        from swarm.experiments.mpc_trials import MPCTrial
-        from swarm.run.spec import RecedingHorizon
 
         solvers = [with_backend(RecedingHorizon().solver, b) for b in spec.solver] or [RecedingHorizon().solver]
         for s in spec.seeds:
@@ -127,8 +129,6 @@ def build_trials(spec: ExperimentSpec, zenoh=None) -> list:
                         for q in solvers:
                             out.append(MPCTrial(spec.scenario, m, DelayConfig(p, d, 0.0, s), zenoh=zenoh, solver=q))
         return out
-    from swarm.experiments.runner import Trial
-    from swarm.run.shared import SHARED
 
     sc = replace(SHARED.scenario, n_agents=spec.agents)
     solvers = [with_backend(SHARED.admm.solver, b) for b in spec.solver] or [SHARED.admm.solver]

@@ -11,8 +11,11 @@ import re
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from sim.scenarios.mpc import default_agents
 from swarm.core.errors import ConfigError
 from swarm.core.transport import free_loopback_port
+from swarm.deploy import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS, EXIT_OK, EXIT_PLAN_FAILED, UpConfig, run_up
+from swarm.run.spec import RunSpec
 
 __all__ = ["ZenohOptions", "up_trial_summary", "TRANSPORTS"]
 
@@ -45,14 +48,11 @@ def up_trial_summary(key: str, opts: ZenohOptions, plan=None, mpc=None) -> dict:
     A tree that fails (a process died, a timeout) raises: a trial that did not run is not a
     failed trial, and must not enter the table as one.
     """
-    from swarm.deploy import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS, EXIT_OK, EXIT_PLAN_FAILED, UpConfig, run_up
-    from swarm.run.spec import RunSpec
 
     run = _run_id(key)
     out = opts.root / "runs" / run
     period_ms = opts.period_ms or (DEFAULT_PERIOD_MS if mpc is None else DEFAULT_MPC_PERIOD_MS)
     if mpc is not None and mpc.n_agents is None:  # the trial's scenario default, as run_mpc takes it
-        from sim.scenarios.mpc import default_agents
 
         mpc = replace(mpc, n_agents=default_agents(mpc.scenario))
     agents = plan.scenario.n_agents if mpc is None else mpc.n_agents

@@ -17,9 +17,17 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.core.errors import RecordingError
-from swarm.run.metrics import staleness_stats
+from swarm.core.config import to_jsonable
+from swarm.core.errors import ConfigError, MessageError, RecordingError
+from swarm.core.keys import PROXY, SIM, control_key
+from swarm.core.wire import decode
 from swarm.recorder.iteration import IterationRecord, iteration_record, solve_values, stale_values
+from swarm.recorder.reader import open_recording
+from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
+from swarm.recorder.summary import merge_proxy_stats, not_delivered, rejections
+from swarm.run.build import build_scenario
+from swarm.run.metrics import staleness_stats
+from swarm.run.spec import RecedingHorizon, RunSpec, is_receding
 
 __all__ = ["MpcLog", "mpc_summary", "mpclog_from_recording", "is_mpc_recording", "setup_of_recording"]
 
@@ -48,16 +56,12 @@ class MpcLog:
     @property
     def scenario(self):
         """The scenario as the sim built it (same name, robot count and seed)."""
-        from swarm.run.build import build_scenario
 
         return build_scenario(self.mpc, self.n)
 
 
 def setup_of_recording(rec) -> dict | None:
     """The config of the first valid setup control message, or None."""
-    from swarm.core.keys import control_key
-    from swarm.core.wire import decode
-    from swarm.core.errors import MessageError
 
     key = control_key(rec.run)
     for m in rec.messages(topics=[key]):
@@ -72,8 +76,6 @@ def setup_of_recording(rec) -> dict | None:
 
 
 def is_mpc_recording(rec) -> bool:
-    from swarm.run.spec import is_receding
-
     s = setup_of_recording(rec)
     return s is not None and is_receding(s["config"])
 
@@ -86,13 +88,6 @@ def _wanted(parts: list[str]) -> bool:
 def mpclog_from_recording(path: Path, start_ns: int | None = None, end_ns: int | None = None) -> MpcLog:
     """The supervisor's view of an MPC run from its MCAP alone. With a window, only states, commands
     and metrics logged in [start_ns, end_ns) count; setup, finals and the end facts are read wherever."""
-    from swarm.core.keys import PROXY, SIM
-    from swarm.core.wire import decode
-    from swarm.core.errors import ConfigError, MessageError
-    from swarm.recorder.reader import open_recording
-    from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
-    from swarm.recorder.summary import merge_proxy_stats
-    from swarm.run.spec import RecedingHorizon, RunSpec
 
     rec = open_recording(path)
     run = rec.run
@@ -175,8 +170,6 @@ def _fget(d: dict, key: str, default=None):
 def mpc_summary(log: MpcLog) -> dict:
     """summary.json of a completed MPC run: the sim's verdict and metrics, the agents' residuals,
     staleness and message counts, exactly as the supervisor writes it."""
-    from swarm.core.config import to_jsonable
-    from swarm.recorder.summary import not_delivered, rejections
 
     fin = log.sim_final
     if fin is None:

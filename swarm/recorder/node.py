@@ -19,14 +19,14 @@ from pathlib import Path
 import msgpack
 import zenoh
 
-from swarm.core.keys import RECORDER, SUPERVISOR, control_key, roster_key
-from swarm.core.wire import decode, peek_header
 from swarm.core.errors import MessageError
-from swarm.recorder.scene import SceneBuilder
+from swarm.core.keys import RECORDER, SUPERVISOR, control_key, roster_key
 from swarm.core.lifecycle import ShutdownFlag, node_main, node_parser, parent_alive
 from swarm.core.transport import client_config
-from swarm.recorder.seqs import TALLY_METADATA, SeqTally
+from swarm.core.wire import decode, peek_header
 from swarm.recorder.reader import ARRIVAL
+from swarm.recorder.scene import SceneBuilder
+from swarm.recorder.seqs import TALLY_METADATA, SeqTally
 from swarm.recorder.writer import McapRecorder
 
 __all__ = ["run_recorder", "main"]

@@ -20,6 +20,7 @@ from mcap.records import Metadata
 from mcap.stream_reader import StreamReader
 
 from swarm.core.errors import RecordingError
+from swarm.core.keys import parse_key
 
 __all__ = ["RecordedMessage", "Arrival", "arrival", "ARRIVAL", "Recording", "ChannelInfo", "open_recording", "iter_recording", "channel_counts", "summary_counts", "recording_parts", "recording_counts", "is_finished", "MAGIC"]
 
@@ -57,7 +58,6 @@ class Arrival:
 
 def arrival(m: RecordedMessage) -> Arrival | None:
     """The Arrival an `in` record stands for (None for any other record, or a malformed one)."""
-    from swarm.core.keys import parse_key
 
     k = parse_key(m.topic)
     if m.fmt != ARRIVAL or k is None or k.section != "in" or k.link is None:

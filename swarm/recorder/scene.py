@@ -42,9 +42,12 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from swarm.recorder.reader import ARRIVAL, RecordedMessage, arrival
-from swarm.core.wire import decode
+from sim.scenarios.trajopt import circle_swap
 from swarm.core.errors import MessageError
+from swarm.core.wire import decode
+from swarm.recorder.reader import ARRIVAL, RecordedMessage, arrival
+from swarm.run.build import build_scenario
+from swarm.run.spec import OneShot, RecedingHorizon, RunSpec, is_receding
 
 __all__ = ["VizMessage", "SceneBuilder", "SCENE_TOPIC", "RESIDUALS_TOPIC", "agent_topic", "link_topic", "staleness_color", "PALETTE"]
 
@@ -141,8 +144,6 @@ class _Geometry:
 
 def _geometry_from_mpc(config: dict, n_agents: int | None) -> _Geometry:
     """An MPC run's geometry: the scenario as the sim builds it (robots, r_min, goals, scenery)."""
-    from swarm.run.build import build_scenario
-    from swarm.run.spec import RecedingHorizon, RunSpec
 
     mpc = RunSpec.from_dict(config, expect=RecedingHorizon).schedule
     sc = build_scenario(mpc, n_agents if isinstance(n_agents, int) and n_agents > 0 else None)
@@ -152,8 +153,6 @@ def _geometry_from_mpc(config: dict, n_agents: int | None) -> _Geometry:
 
 
 def _geometry_from_config(config: dict, n_agents: int | None) -> _Geometry:
-    from swarm.run.spec import is_receding
-
     if is_receding(config):
         try:
             return _geometry_from_mpc(config, n_agents)
@@ -166,8 +165,6 @@ def _geometry_from_config(config: dict, n_agents: int | None) -> _Geometry:
         if isinstance(src, dict) and isinstance(src.get("r_min"), (int, float)):
             g.r_min = float(src["r_min"])
     try:
-        from sim.scenarios.trajopt import circle_swap
-        from swarm.run.spec import OneShot, RunSpec
 
         plan = RunSpec.from_dict(config, expect=OneShot).schedule
         prob = circle_swap(plan.scenario, seed=plan.seed)

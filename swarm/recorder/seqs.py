@@ -17,9 +17,9 @@ import json
 from collections import Counter
 from pathlib import Path
 
-from swarm.core.wire import decode
 from swarm.core.errors import MessageError
-from swarm.recorder.reader import recording_parts
+from swarm.core.wire import decode
+from swarm.recorder.reader import _TRUNCATED, MAGIC, iter_recording, recording_parts
 
 __all__ = ["SeqTally", "INCARNATION_SHIFT", "TALLY_METADATA", "tally_of_recording", "seq_report", "recording_parts"]
 
@@ -159,7 +159,6 @@ def tally_of_recording(path: Path, run: str) -> SeqTally:
     """The recorder's tally from the file's metadata; a file without it (killed recorder) is tallied from its messages."""
     from mcap.reader import make_reader
 
-    from swarm.recorder.reader import _TRUNCATED, MAGIC, iter_recording
 
     def finished(p: Path) -> bool:
         with open(p, "rb") as fh:

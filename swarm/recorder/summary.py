@@ -13,9 +13,17 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.core.errors import RecordingError
-from swarm.run.metrics import evaluate_trajectories, staleness_stats
+from sim.scenarios.trajopt import circle_swap
+from swarm.core.config import to_jsonable
+from swarm.core.errors import ConfigError, MessageError, RecordingError
+from swarm.core.keys import PROXY, SUPERVISOR
+from swarm.core.wire import decode
 from swarm.recorder.iteration import IterationRecord, iteration_record, solve_values, stale_values
+from swarm.recorder.reader import open_recording
+from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
+from swarm.run.inproc import PlanResult, makespan
+from swarm.run.metrics import evaluate_trajectories, staleness_stats
+from swarm.run.spec import OneShot, RunSpec, is_receding
 
 __all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "summary_differences", "raw_counts", "merge_proxy_stats", "rejections", "not_delivered"]
 
@@ -100,9 +108,6 @@ def not_delivered(finals: dict[int, dict], dropped: int) -> int:
 
 def deployed_summary(log: RunLog):
     """summary.json of a completed deployed run (docs/architecture.md §7) and its trajectories, as a PlanResult."""
-    from sim.scenarios.trajopt import circle_swap
-    from swarm.core.config import to_jsonable
-    from swarm.run.inproc import PlanResult, makespan
 
     plan, n, run = log.plan, log.n, log.deploy["run"]
     missing = [i for i in range(n) if i not in log.finals]
@@ -179,12 +184,6 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
 
     With a window, only metrics, states and plans logged in [start_ns, end_ns) count; the
     run's configuration is read wherever it is."""
-    from swarm.core.keys import PROXY, SUPERVISOR
-    from swarm.core.wire import decode
-    from swarm.core.errors import ConfigError, MessageError
-    from swarm.recorder.reader import open_recording
-    from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
-    from swarm.run.spec import is_receding
 
     rec = open_recording(path)
     run = rec.run
@@ -239,7 +238,6 @@ def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int |
 def _apply(env, parts: list[str], log_time: int, plan, deploy: dict, log_metrics: dict, finals: dict, states: dict, plans: dict, links: dict):
     """One decoded message of a trajopt run into the log being built; returns the (maybe new) plan.
     Raises KeyError / ValueError / ConfigError ... for a message that decodes but makes no sense."""
-    from swarm.run.spec import OneShot, RunSpec
 
     k = env.kind
     if k == "control":

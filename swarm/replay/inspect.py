@@ -9,7 +9,9 @@ from pathlib import Path
 import msgpack
 
 from swarm.core.errors import SwarmError
+from swarm.recorder.mpc_summary import is_mpc_recording, mpc_summary, mpclog_from_recording
 from swarm.recorder.reader import ARRIVAL, open_recording
+from swarm.recorder.summary import deployed_summary, runlog_from_recording
 
 __all__ = ["inspect_recording", "format_report"]
 
@@ -24,8 +26,6 @@ def _kind(data: bytes) -> str:
 
 def inspect_recording(path: Path) -> dict:
     """A JSON-able report; raises RecordingError for a file that is not a finished MCAP."""
-    from swarm.recorder.mpc_summary import is_mpc_recording
-    from swarm.recorder.summary import deployed_summary, runlog_from_recording
 
     rec = open_recording(path)
     kinds: Counter = Counter()
@@ -99,7 +99,6 @@ def inspect_recording(path: Path) -> dict:
 
 def _inspect_mpc(report: dict, path: Path) -> dict:
     """The MPC part of the report: the run's setup, and the sim's verdict when the run completed."""
-    from swarm.recorder.mpc_summary import mpc_summary, mpclog_from_recording
 
     try:
         log = mpclog_from_recording(path)

@@ -14,7 +14,14 @@ import numpy as np
 from sim.render import top_down_axes
 from swarm.core.errors import RecordingError
 from swarm.recorder.mpc_summary import MpcLog
-from swarm.replay.plots import MetricsView, _agent_colors, figure_writer, separation_lines, solve_time_hist, staleness_hist
+from swarm.replay.plots import (
+    MetricsView,
+    _agent_colors,
+    figure_writer,
+    separation_lines,
+    solve_time_hist,
+    staleness_hist,
+)
 
 __all__ = ["MpcView", "write_mpc_plots", "render_mpc_gif", "MPC_PLOTS"]
 

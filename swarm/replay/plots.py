@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.scenarios.trajopt import circle_swap
 from swarm.core.errors import RecordingError
 from swarm.recorder.iteration import solve_values
 from swarm.recorder.summary import RunLog
@@ -30,8 +31,6 @@ class RunView(MetricsView):
     """Arrays the figures need, derived from a RunLog: positions over time, metrics by iteration."""
 
     def __init__(self, log: RunLog) -> None:
-        from sim.scenarios.trajopt import circle_swap
-
         self.log = log
         plan = log.plan
         self.problem = circle_swap(plan.scenario, seed=plan.seed)

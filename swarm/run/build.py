@@ -58,7 +58,7 @@ def config_record(cfg: RecedingHorizon, sc: MPCScenario) -> dict:
 def make_backend(backend: str, sc: MPCScenario, gui: bool = False) -> SimBackend:
     """The world a receding-horizon run is stepped in: PyBullet, or the kinematic integrator."""
     if backend == "pybullet":
-        from sim.world import PyBulletWorld
+        from sim.world import PyBulletWorld  # here, not above: pybullet loads a large library and prints a banner
 
         return PyBulletWorld(sc, gui=gui)
     b = KinematicBackend(sc.model, sc.model.dt)

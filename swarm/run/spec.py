@@ -8,8 +8,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from agent.admm import ADMMConfig
-from agent.schedule import Phases
 from agent.qp_solvers import OsqpSettings, SolverConfig
+from agent.schedule import Phases
 from bridge.delay import DelayConfig
 from sim.backend import BACKENDS
 from sim.scenarios.trajopt import CircleSwapConfig

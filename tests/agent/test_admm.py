@@ -10,8 +10,8 @@ from agent.central import solve_central
 from agent.local_qp import OsqpSettings, SolverConfig
 from agent.messages import ConsensusMsg, CopyMsg
 from bridge.delay import DelayConfig, DelayModel
-from swarm.run.engine import Engine
 from swarm.run.build import build_agents
+from swarm.run.engine import Engine
 from tests.conftest import ATOL, radial_problem
 
 TIGHT = OsqpSettings(eps_abs=1e-8, eps_rel=1e-8, polish=True)

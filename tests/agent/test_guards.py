@@ -10,11 +10,11 @@ import numpy as np
 from agent.local_qp import NON_FINITE
 from agent.messages import ConsensusMsg, CopyMsg
 from agent.node import MAX_AGE, AgentNode
-from swarm.core.clock import RunClock
-from swarm.run.build import build_one
 from sim.scenarios.trajopt import CircleSwapConfig, circle_swap
-from swarm.run.spec import OneShot
+from swarm.core.clock import RunClock
 from swarm.core.lifecycle import ShutdownFlag
+from swarm.run.build import build_one
+from swarm.run.spec import OneShot
 
 
 def _agent():

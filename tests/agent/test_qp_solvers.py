@@ -12,8 +12,8 @@ import scipy.sparse as sp
 from agent.local_qp import LocalQP, StageCost, collision_normals
 from agent.models import DoubleIntegrator2D
 from agent.qp_solvers import SOLVERS, OsqpSettings, PiqpSettings, QPData, SolverConfig, make_backend
-from swarm.core.errors import ConfigError
 from swarm.bench.solvers import Capture, objective, violation
+from swarm.core.errors import ConfigError
 
 clarabel = pytest.importorskip("clarabel")
 

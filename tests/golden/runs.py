@@ -14,8 +14,8 @@ def run_golden(name: str, backend: str) -> dict:
 
     if name == "trajopt":
         from swarm.run.inproc import run_plan
-        from swarm.run.spec import OneShot
         from swarm.run.shared import SHARED
+        from swarm.run.spec import OneShot
 
         d = DelayConfig(0.4, 2, 0.0, 0)
         cfg = OneShot(scenario=replace(SHARED.scenario, n_agents=6), admm=replace(SHARED.admm, d_max=2, solver=family_solver("trajopt", backend)), delay=d)

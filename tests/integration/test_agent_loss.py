@@ -17,17 +17,16 @@ import signal
 import numpy as np
 import pytest
 
+from agent.horizon import build_agent, fallback_rollout, holders_of, neighbourhoods, rebase_agent
 from agent.node import AgentNode
 from sim.scenarios.mpc import make_scenario
 from swarm.cli import main as cli_main
-from swarm.core.wire import decode
-from agent.horizon import build_agent, fallback_rollout, holders_of, neighbourhoods, rebase_agent
-from swarm.run.spec import RecedingHorizon
-from swarm.core.lifecycle import ShutdownFlag
-from swarm.recorder import iter_recording
-from swarm.run.spec import RunSpec, SimOptions
 from swarm.core.keys import ROUND_GL, ROUND_LG, roster_key
+from swarm.core.lifecycle import ShutdownFlag
 from swarm.core.transport import LoopbackHub
+from swarm.core.wire import decode
+from swarm.recorder import iter_recording
+from swarm.run.spec import RecedingHorizon, RunSpec, SimOptions
 from tests.integration.util import Proc, parse_pids, pid_alive, start_up, wait_for
 
 

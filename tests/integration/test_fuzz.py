@@ -21,15 +21,14 @@ import numpy as np
 import zenoh
 
 from agent.messages import CopyMsg
-from swarm.core.keys import in_key, out_key
-from swarm.core.wire import MAX_BYTES, Stamper, decode, encode
 from swarm.core.errors import MessageError
-from swarm.run.inproc import run_plan
+from swarm.core.keys import in_key, out_key
 from swarm.core.transport import client_config
+from swarm.core.wire import MAX_BYTES, Stamper, decode, encode
 from swarm.recorder import iter_recording
+from swarm.run.inproc import run_plan
 from swarm.run.spec import RunSpec
 from tests.integration.util import Proc, start_up, wait_for
-
 
 FRAGMENTED = 64 * 1024  # larger than one Zenoh batch: sent in fragments
 BIG_GAP_S = 0.1

@@ -17,12 +17,20 @@ from sim.node import FUTURE_SLACK, MAX_AGE, SimNode
 from sim.scenarios.mpc import make_scenario
 from swarm.cli import main as cli_main
 from swarm.core.keys import SIM, cmd_key, sim_state_key
+from swarm.core.lifecycle import ShutdownFlag
 from swarm.core.wire import Shapes, Stamper, decode, encode
 from swarm.run.inproc import run_mpc
 from swarm.run.spec import RecedingHorizon
-from swarm.core.lifecycle import ShutdownFlag
+from tests.integration.test_fuzz import (
+    Attack,
+    _attack_when,
+    _check_recorded,
+    _check_rejections,
+    _env,
+    _pack,
+    control_attacks,
+)
 from tests.integration.util import start_up
-from tests.integration.test_fuzz import Attack, _attack_when, _check_recorded, _check_rejections, _env, _pack, control_attacks
 
 N, SEED, T_LIMIT, ITERS = 3, 2, 0.3, 2
 
@@ -150,7 +158,7 @@ def test_forged_setups_are_dropped_counted_and_the_real_one_taken(tmp_path):
 
     from swarm.core.keys import SUPERVISOR, control_key
     from swarm.core.transport import router_config
-    from swarm.run.spec import SimOptions, RunSpec
+    from swarm.run.spec import RunSpec, SimOptions
     from tests.integration.util import REPO, free_port, wait_for
 
     run, ep = "forgedsetup", f"tcp/127.0.0.1:{free_port()}"

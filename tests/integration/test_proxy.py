@@ -15,8 +15,8 @@ from agent.messages import ConsensusMsg
 from bridge.delay import DelayConfig, DelayModel
 from bridge.proxy import Proxy
 from swarm.core.keys import out_key
-from swarm.core.wire import decode, encode_message
 from swarm.core.transport import ZenohBus, client_config, router_config
+from swarm.core.wire import decode, encode_message
 from tests.integration.util import free_port, wait_for
 
 RUN = "px"

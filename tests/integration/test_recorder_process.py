@@ -19,9 +19,9 @@ import zstandard
 
 from agent.messages import ConsensusMsg, CopyMsg
 from swarm.cli import main as cli_main
-from swarm.core.keys import SUPERVISOR, PROXY, control_key, decision_key, in_key, metrics_key, out_key
-from swarm.core.wire import Stamper
+from swarm.core.keys import PROXY, SUPERVISOR, control_key, decision_key, in_key, metrics_key, out_key
 from swarm.core.transport import router_config
+from swarm.core.wire import Stamper
 from swarm.recorder import iter_recording
 from swarm.run.spec import RunSpec
 from tests.integration.util import Proc, free_port, wait_for
@@ -115,9 +115,9 @@ def test_kill_9_then_recover_keeps_every_completed_chunk(tmp_path, capsys):
 
 def test_recorder_keeps_up_with_32_agents(tmp_path):
     """Three iterations of the message mix of 32 all-to-all agents, sent in bursts; nothing may be lost."""
-    from sim.scenarios.trajopt import CircleSwapConfig
     from agent.admm import ADMMConfig
     from bridge.delay import DelayConfig
+    from sim.scenarios.trajopt import CircleSwapConfig
     from swarm.run.spec import OneShot
 
     run, ep, N, iters = "swarm32", f"tcp/127.0.0.1:{free_port()}", 32, 3

@@ -15,8 +15,8 @@ import threading
 import zenoh
 
 from swarm.cli import main as cli_main
-from swarm.core.wire import decode
 from swarm.core.transport import client_config
+from swarm.core.wire import decode
 from swarm.recorder.reader import is_finished, open_recording
 from swarm.recorder.seqs import SeqTally, seq_report
 from swarm.replay.inspect import inspect_recording

@@ -11,8 +11,8 @@ from swarm.core.wire import decode
 from swarm.recorder import iter_recording
 from swarm.recorder.reader import summary_counts
 from swarm.recorder.seqs import seq_report
-from tests.integration.util import Proc, free_port, parse_pids, pid_alive, wait_for
 from tests.integration.test_recorder_process import complete_chunk_messages
+from tests.integration.util import Proc, free_port, parse_pids, pid_alive, wait_for
 
 
 def test_sigkilled_tree_leaves_a_recoverable_mcap(tmp_path, capsys):

@@ -18,9 +18,9 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from sim.scenarios.trajopt import circle_swap
 from swarm.cli import main as cli_main
-from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder, staleness_color
 from swarm.core.transport import router_config
 from swarm.recorder import iter_recording
+from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder, staleness_color
 from swarm.run.spec import OneShot, RunSpec
 from tests.integration.util import Proc, envelopes, free_port, recomputed_summary, wait_for
 

@@ -16,9 +16,9 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from swarm.cli import main as cli_main
 from swarm.core.wire import Stamper
-from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder
 from swarm.recorder import McapRecorder, iter_recording
 from swarm.recorder.mpc_summary import mpc_summary, mpclog_from_recording
+from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder
 from swarm.replay.mpc_plots import MPC_PLOTS
 from tests.integration.util import Proc, envelopes, free_port, recomputed_summary
 

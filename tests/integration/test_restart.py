@@ -12,8 +12,8 @@ import threading
 import zenoh
 
 from swarm.cli import main as cli_main
-from swarm.core.wire import decode
 from swarm.core.transport import client_config
+from swarm.core.wire import decode
 from swarm.recorder import iter_recording
 from swarm.recorder.reader import arrival
 from tests.integration.util import Proc, free_port, parse_pids, wait_for

@@ -19,12 +19,12 @@ import pytest
 import zenoh
 
 from swarm.cli import main as cli_main
-from swarm.core.wire import Stamper, decode
-from swarm.run.inproc import run_plan
-from swarm.core.transport import client_config
-from swarm.recorder import iter_recording
-from swarm.run.spec import RunSpec
 from swarm.core.secure import generate, load_credentials, needs_tls, role_keys
+from swarm.core.transport import client_config
+from swarm.core.wire import Stamper, decode
+from swarm.recorder import iter_recording
+from swarm.run.inproc import run_plan
+from swarm.run.spec import RunSpec
 from tests.integration.util import Proc, start_up, wait_for
 
 ARGS = ["--agents", "2", "--wait-for", "3", "--iterations", "3", "--horizon", "12", "--period-ms", "400", "--wait-timeout", "60"]

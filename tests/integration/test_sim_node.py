@@ -21,12 +21,11 @@ import zenoh
 from bridge.delay import DelayConfig
 from sim.scenarios.mpc import make_scenario
 from swarm.core.keys import SUPERVISOR, cmd_key, control_key, sim_state_key
-from swarm.core.wire import Stamper, decode, encode
-from swarm.run.inproc import run_mpc
-from swarm.run.spec import RecedingHorizon
 from swarm.core.transport import client_config, router_config
+from swarm.core.wire import Stamper, decode, encode
 from swarm.recorder import iter_recording
-from swarm.run.spec import SimOptions, RunSpec
+from swarm.run.inproc import run_mpc
+from swarm.run.spec import RecedingHorizon, RunSpec, SimOptions
 from tests.integration.util import REPO, finish, free_port, start_up, wait_for
 
 

@@ -18,10 +18,9 @@ import pytest
 from bridge.delay import DelayModel
 from swarm.cli import main as cli_main
 from swarm.core.wire import decode
-from swarm.run.inproc import run_plan
 from swarm.recorder import iter_recording
-from swarm.recorder.reader import arrival
-from swarm.recorder.reader import summary_counts
+from swarm.recorder.reader import arrival, summary_counts
+from swarm.run.inproc import run_plan
 from swarm.run.spec import RunSpec
 from tests.integration.util import Proc, finish, parse_pids, pid_alive, start_up, wait_for
 

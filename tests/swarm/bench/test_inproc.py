@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bridge.delay import DelayConfig
 from agent.local_qp import OsqpSettings, SolverConfig
+from bridge.delay import DelayConfig
 from swarm.bench.inproc import _cvxpy_replay, _engine, _Recorder
 
 pytest.importorskip("cvxpy")

@@ -9,9 +9,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from agent.messages import CopyMsg
+from swarm.core.errors import MessageError
 from swarm.core.keys import in_key, metrics_key, out_key
 from swarm.core.wire import MAX_BYTES, Envelope, Shapes, Stamper, decode, encode
-from swarm.core.errors import MessageError
 
 RUN = "fz"
 SH = Shapes(K=3, nx=4, nu=2)

@@ -6,11 +6,10 @@ import msgpack
 import numpy as np
 import pytest
 
-from agent.messages import ConsensusMsg, CopyMsg, PlanMsg
-from agent.messages import from_envelope
+from agent.messages import ConsensusMsg, CopyMsg, PlanMsg, from_envelope
+from swarm.core.errors import MessageError
 from swarm.core.keys import in_key, metrics_key, out_key
 from swarm.core.wire import MAX_BYTES, Shapes, Stamper, decode, encode, encode_message
-from swarm.core.errors import MessageError
 
 RUN = "r1"
 SH = Shapes(K=3, nx=4, nu=2)

@@ -15,8 +15,7 @@ from sim.scenarios.trajopt import CircleSwapConfig
 from swarm.core.keys import SUPERVISOR, control_key, metrics_key, out_key, state_key
 from swarm.core.wire import Stamper
 from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder, agent_topic, link_topic
-from swarm.run.spec import OneShot
-from swarm.run.spec import RunSpec
+from swarm.run.spec import OneShot, RunSpec
 
 RUN = "scene"
 

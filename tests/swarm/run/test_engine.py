@@ -6,8 +6,8 @@ import numpy as np
 
 from agent.admm import ADMMConfig
 from bridge.delay import DelayConfig, DelayModel
-from swarm.run.engine import Engine
 from swarm.run.build import build_agents
+from swarm.run.engine import Engine
 from tests.conftest import radial_problem
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.run.metrics import evaluate_trajectories, pairwise_min_distance
 from swarm.run.inproc import makespan
+from swarm.run.metrics import evaluate_trajectories, pairwise_min_distance
 
 
 def test_segment_distance_matches_dense_sampling():

@@ -6,8 +6,8 @@ from dataclasses import replace
 
 from bridge.delay import DelayConfig
 from swarm.run.inproc import run_plan
-from swarm.run.spec import OneShot
 from swarm.run.shared import SHARED
+from swarm.run.spec import OneShot
 
 
 def test_da_zero_delay_succeeds_and_cost_within_5_percent_of_central():

@@ -9,12 +9,12 @@ import pytest
 import agent.horizon as horizon
 import swarm.run.build as build
 import swarm.run.inproc as inproc
-from swarm.run.spec import RecedingHorizon
 from agent.models import DubinsCar
 from bridge.delay import DelayConfig
 from sim.backend import KinematicBackend, integrate
 from sim.scenarios.mpc import WarehouseTasks, circle, make_scenario, warehouse
 from swarm.core.errors import ConfigError
+from swarm.run.spec import RecedingHorizon
 
 
 def _small_circle(n: int, x0_patch=None):
