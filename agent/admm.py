@@ -20,6 +20,7 @@ from swarm.core.errors import ConfigError
 
 __all__ = ["ADMMConfig", "ADMMAgent", "FCAgent", "IterationStats", "make_agent", "GLOBAL_UPDATES", "PIN_STAMP"]
 
+
 class ADMMAgent(_Base):
     """Consensus-ADMM agent for DA, LB, FP and RB (the policy is the only difference)."""
 

@@ -36,7 +36,7 @@ from swarm.experiments.runner import run_trials  # noqa: E402
 
 CSV = ROOT / "docs" / "sweeps" / "up_period.csv"
 MD = ROOT / "docs" / "sweeps" / "up_period.md"
-FIELDS = ["key", "runtime", "period_ms", "solve_by", "seed", "success", "end", "makespan_s", "steps", "min_separation", "fallbacks",
+FIELDS = ["key", "runtime", "period_ms", "solve_by", "solver", "seed", "success", "end", "makespan_s", "steps", "min_separation", "fallbacks",
           "late_fraction", "stale_over_dmax", "staleness_mean", "staleness_max", "capped", "sent", "recorded_total", "wall_s"]
 P_DELAY, D_MAX, N = 0.4, 2, 8
 
@@ -51,19 +51,21 @@ class PeriodRun:
     seed: int
     port: int = 7461  # the embedded router's loopback port; not part of the key
     solve_by: float | None = None
+    solver: str = "piqp"  # the local-QP backend; the rows before it existed ran OSQP (their keys name none)
 
     @property
     def key(self) -> str:
+        sv = "" if self.solver == "osqp" else f"{self.solver}-"
         if self.period_ms is None:
-            return f"{self.runtime}-{self.seed}"
+            return f"{self.runtime}-{sv}{self.seed}"
         sb = "" if self.solve_by is None else f"sb{self.solve_by:g}-"
-        return f"{self.runtime}-{self.period_ms:g}-{sb}{self.seed}"
+        return f"{self.runtime}-{self.period_ms:g}-{sb}{sv}{self.seed}"
 
 
 def run_one(t: PeriodRun) -> dict:
-    r = run_inprocess(t.seed) if t.period_ms is None else run_deployed(t.period_ms, t.seed, t.port, t.solve_by)
+    r = run_inprocess(t.seed, t.solver) if t.period_ms is None else run_deployed(t.period_ms, t.seed, t.port, t.solve_by, t.solver)
     return {"key": t.key, "runtime": t.runtime, "period_ms": "" if t.period_ms is None else f"{t.period_ms:g}",
-            "solve_by": "" if t.solve_by is None else f"{t.solve_by:g}", "seed": t.seed, **r}
+            "solve_by": "" if t.solve_by is None else f"{t.solve_by:g}", "solver": t.solver, "seed": t.seed, **r}
 
 
 def _stale_over(hist: dict, d_max: int) -> float:
@@ -71,11 +73,11 @@ def _stale_over(hist: dict, d_max: int) -> float:
     return sum(c for s, c in hist.items() if int(s) > d_max) / total if total else 0.0
 
 
-def run_deployed(period_ms: float, seed: int, port: int, solve_by: float | None = None) -> dict:
+def run_deployed(period_ms: float, seed: int, port: int, solve_by: float | None = None, solver: str = "piqp") -> dict:
     with tempfile.TemporaryDirectory(prefix="upsweep-") as out:
         cmd = ["swarm", "up", "--agents", str(N), "--delay-prob", str(P_DELAY), "--max-delay", str(D_MAX), "--seed", str(seed),
                "--period-ms", str(period_ms), "--quiet", "--out", out, "--listen", f"tcp/127.0.0.1:{port}"]
-        cmd += ["--solve-by", "off" if solve_by is None else str(solve_by)]
+        cmd += ["--solve-by", "off" if solve_by is None else str(solve_by), "--solver", solver]
         t0 = time.time()
         p = subprocess.run(cmd, capture_output=True, text=True)
         wall = time.time() - t0
@@ -96,13 +98,17 @@ def run_deployed(period_ms: float, seed: int, port: int, solve_by: float | None 
     }
 
 
-def run_inprocess(seed: int) -> dict:
+def run_inprocess(seed: int, solver: str = "piqp") -> dict:
+    from dataclasses import replace
+
+    from agent.qp_solvers import with_backend
     from bridge.delay import DelayConfig
     from swarm.run.inproc import run_mpc
     from swarm.run.spec import RecedingHorizon
 
     t0 = time.time()
-    r = run_mpc(RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(delay_prob=P_DELAY, max_delay=D_MAX, seed=seed)))
+    cfg = RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(delay_prob=P_DELAY, max_delay=D_MAX, seed=seed))
+    r = run_mpc(replace(cfg, solver=with_backend(cfg.solver, solver)))
     s = r.summary
     st = s["staleness"]
     return {
@@ -147,16 +153,16 @@ def write_md(rows: list[dict]) -> None:
         " the proxy's largest delay, which only timing can cause. solve by: `--solve-by`, the fraction of T at which"
         " every local solve stops with its current iterate (- : solves run to convergence); capped: solves so stopped.",
         "",
-        "| runtime | T (ms) | solve by | seed | result | makespan (s) | min sep (m) | fallbacks | late | stale > d_max | staleness mean / max | capped | wall (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| runtime | solver | T (ms) | solve by | seed | result | makespan (s) | min sep (m) | fallbacks | late | stale > d_max | staleness mean / max | capped | wall (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    key = lambda r: (r["runtime"] != "in-process", float(r["period_ms"] or 0), float(r["solve_by"] or 0), int(r["seed"]))  # noqa: E731
+    key = lambda r: (r.get("solver") or "osqp", r["runtime"] != "in-process", float(r["period_ms"] or 0), float(r["solve_by"] or 0), int(r["seed"]))  # noqa: E731
     for r in sorted(rows, key=key):
         res = "SUCCESS" if r["success"] == "True" else f"FAILURE ({r['end']})"
         late = f"{100 * float(r['late_fraction']):.1f} %" if r["late_fraction"] != "" else ""
         so = f"{100 * float(r['stale_over_dmax']):.1f} %" if r["stale_over_dmax"] != "" else ""
         mk = f"{float(r['makespan_s']):.3f}" if r["makespan_s"] else "-"
-        lines.append(f"| {r['runtime']} | {r['period_ms'] or '-'} | {r['solve_by'] or '-'} | {r['seed']} | {res} | {mk} | {r['min_separation']} | {r['fallbacks']} | {late} | {so} | {r['staleness_mean']} / {r['staleness_max']} | {r['capped']} | {r['wall_s']} |")
+        lines.append(f"| {r['runtime']} | {r.get('solver') or 'osqp'} | {r['period_ms'] or '-'} | {r['solve_by'] or '-'} | {r['seed']} | {res} | {mk} | {r['min_separation']} | {r['fallbacks']} | {late} | {so} | {r['staleness_mean']} / {r['staleness_max']} | {r['capped']} | {r['wall_s']} |")
     lines.append("")
     MD.write_text("\n".join(lines))
 
@@ -168,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--port", type=int, default=7461)
     ap.add_argument("--solve-by", type=lambda v: None if v == "off" else float(v), nargs="+", default=[None], metavar="FRAC",
                     help="deployed runs with `swarm up --solve-by FRAC` for each value; `off` (the default): solves run to convergence")
+    ap.add_argument("--solver", default="piqp", choices=("osqp", "piqp", "hybrid"), help="local-QP backend of every run (default: the MPC default, piqp)")
     ap.add_argument("--no-inprocess", action="store_true")
     ap.add_argument("--no-deployed", action="store_true", help="only the in-process references (need no idle machine)")
     ap.add_argument("--late", metavar="RUN.mcap", help="only print late iterations by position in the step, from a recording")
@@ -176,8 +183,8 @@ def main(argv: list[str] | None = None) -> int:
         for r in late_by_position(a.late):
             print(r)
         return 0
-    runs = [] if a.no_inprocess else [PeriodRun("in-process", None, s) for s in a.seeds]
-    runs += [] if a.no_deployed else [PeriodRun("zenoh", p, s, a.port, sb) for s in a.seeds for p in a.periods for sb in a.solve_by]
+    runs = [] if a.no_inprocess else [PeriodRun("in-process", None, s, solver=a.solver) for s in a.seeds]
+    runs += [] if a.no_deployed else [PeriodRun("zenoh", p, s, a.port, sb, a.solver) for s in a.seeds for p in a.periods for sb in a.solve_by]
     # one at a time: every deployed run is real time and needs the cores to itself
     fields = ("success", "end", "makespan_s", "late_fraction", "stale_over_dmax", "wall_s")
     run_trials(runs, CSV, workers=1, fn=run_one, fields=FIELDS, progress=lambda n, total, r: print(r["key"], {k: r[k] for k in fields}, flush=True))
