@@ -50,11 +50,11 @@ def _children_cpu_s() -> float:
 
 def _after_first_step(mcap: Path, iters: int) -> dict:
     """Late iterations and staleness of the agents' iteration metrics from step 1 on (recording)."""
-    from swarm.recorder.mpc_summary import mpclog_from_recording
+    from swarm.recorder.log import read_log
 
     if not mcap.exists():
         return {}
-    log = mpclog_from_recording(mcap)
+    log = read_log(mcap)
     rows = [p for per in log.metrics.values() for t, p in per.items() if t >= iters]
     stale = [v for p in rows for v in p.stale_gl + p.stale_lg]
     return {"late_after_step0": int(sum(bool(p.late) for p in rows)), "skipped_after_step0": int(sum(p.skipped for p in rows)), "staleness_max_after_step0": max(stale, default=0), "staleness_mean_after_step0": float(np.mean(stale)) if stale else 0.0}

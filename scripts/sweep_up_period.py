@@ -126,13 +126,13 @@ def late_by_position(mcap: str) -> list[dict]:
     many iterations were late, and the wall time of their compute (local + global + dual)."""
     import numpy as np
 
-    from swarm.recorder.mpc_summary import mpclog_from_recording
+    from swarm.recorder.log import read_log
 
-    log = mpclog_from_recording(Path(mcap))
+    log = read_log(Path(mcap))
     by: dict[int, list] = {}
     for records in log.metrics.values():
         for t, r in records.items():
-            by.setdefault(t % log.mpc.iters_per_step, []).append(r)
+            by.setdefault(t % log.schedule.iters_per_step, []).append(r)
     out = []
     for k in sorted(by):
         c = np.array([r.compute_ms for r in by[k]])

@@ -69,9 +69,9 @@ def replay(
     """Re-plot, re-render, re-publish or re-summarise a recording."""
     from swarm.core.lifecycle import ShutdownFlag
     from swarm.core.transport import check_endpoint
-    from swarm.recorder.mpc_summary import is_mpc_recording, mpc_summary, mpclog_from_recording
+    from swarm.recorder.log import is_receding_recording, read_log
     from swarm.recorder.reader import open_recording
-    from swarm.recorder.summary import deployed_summary, runlog_from_recording, summary_differences
+    from swarm.recorder.summary import summarize, summary_differences
 
     rec = open_recording(file)
     lo, hi = _window(rec, t_from, t_to)
@@ -83,14 +83,12 @@ def replay(
         check_endpoint("--connect", connect)
         if not speed > 0:
             raise ConfigError("--speed", speed, "> 0")
-    mpc = is_mpc_recording(rec)
+    mpc = is_receding_recording(rec)
     if summary or summary_out:
+        whole = read_log(file)
         if mpc:
-            mlog = mpclog_from_recording(file)
-            _say_skipped(mlog.skipped)
-            s = mpc_summary(mlog)
-        else:
-            s = deployed_summary(runlog_from_recording(file)).summary
+            _say_skipped(whole.skipped)
+        s = summarize(whole)
         text = json.dumps(s, indent=2)
         if summary_out:
             summary_out.parent.mkdir(parents=True, exist_ok=True)
@@ -107,14 +105,14 @@ def replay(
             from swarm.replay.mpc_plots import render_mpc_gif as render_gif
             from swarm.replay.mpc_plots import write_mpc_plots as write_plots
 
-            log = mpclog_from_recording(file, lo, hi)
+            log = read_log(file, lo, hi)
             if not (summary or summary_out):
                 _say_skipped(log.skipped)
         else:
             from swarm.replay.plots import write_plots
             from swarm.replay.render import render_gif
 
-            log = runlog_from_recording(file, lo, hi)
+            log = read_log(file, lo, hi)
         if plot:
             for p in write_plots(log, plot):
                 typer.echo(f"wrote {p}")

@@ -18,17 +18,17 @@ from swarm.core.errors import SwarmError
 from swarm.deploy.config import EXIT_OK, EXIT_PLAN_FAILED, EXIT_TREE_FAILED
 from swarm.deploy.live import LiveRun
 from swarm.recorder.iteration import stale_values
-from swarm.recorder.mpc_summary import MpcLog, mpc_summary, mpclog_from_recording
 from swarm.recorder.reader import is_finished, recording_counts
 from swarm.recorder.recover import recover
 from swarm.recorder.seqs import seq_report
-from swarm.recorder.summary import RunLog, deployed_summary, runlog_from_recording, summary_differences
+from swarm.recorder.log import RunLog, read_log
+from swarm.recorder.summary import one_shot_result, summarize, summary_differences
 from swarm.run.build import build_scenario
 from swarm.run.metrics import staleness_stats
 from swarm.run.outputs import write_outputs
 from swarm.run.spec import RecedingHorizon
 
-__all__ = ["finish", "repair_recordings", "verdict", "mpc_verdict", "write_failure", "write_oneshot", "write_receding"]
+__all__ = ["finish", "run_summary", "repair_recordings", "verdict", "mpc_verdict", "write_failure", "write_oneshot", "write_receding"]
 
 
 def repair_recordings(paths: list[Path], say) -> None:
@@ -102,38 +102,35 @@ def _from_recording(read, mcap: Path, live, complete):
     return log
 
 
-def receding_summary(out: Path, run: str, mpc, sim, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool) -> dict:
-    """summary.json of an MPC run, computed by the function that recomputes it from the recording
-    (swarm replay --summary), fed with the recording itself whenever it can give one.
+def run_summary(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool):
+    """summary.json of a run, computed by the function that recomputes it from the recording
+    (swarm replay --summary), fed with the recording itself whenever it can give one; returns
+    (summary, the log it came from).
 
     The supervisor's own subscription can miss messages the recorder got (a loaded machine,
     Zenoh dropping for a slow subscriber), and after a recorder restart the recording lacks
     what none recorded (counted: messages.seq.missing). What this supervisor received live is
     used only if the recording cannot give a summary at all."""
-
     mcap = out / "run.mcap"
-    mine = MpcLog(
-        mpc=mpc, sim=sim, n=n, run=run, deploy=deploy, metrics=live.metrics, finals=live.finals, proxy_stats=live.proxy_stats,
-        decisions=live.decisions, dropped_decisions=live.dropped_decisions, sim_final=live.sim_final,
-    )
-    log = _from_recording(mpclog_from_recording, mcap, mine, lambda r: r.sim_final is not None and set(r.finals) == set(live.finals)) if mcap.exists() else mine
-    if log is mine:  # the file's own facts (counts, sequence tally) still come from the file
-        mine.counts, mine.seq = Counter(recording_counts(mcap) if mcap.exists() else {}), seq_report(mcap, run)
-        return mpc_summary(mine)
-    # the same file facts for both, so that a difference is in the messages received
-    mine.counts, mine.seq = log.counts, log.seq
-    s = mpc_summary(log)
-    if not recorder_restarted:
-        diff = summary_differences(s, mpc_summary(mine))
+    mine = RunLog(spec, n, run, deploy=deploy, metrics=dict(live.metrics), finals=live.finals, proxy_stats=live.proxy_stats,
+                  decisions=live.decisions, dropped_decisions=live.dropped_decisions, sim_final=live.sim_final)
+    # the file's own facts (counts, sequence tally) come from the file, for either log
+    mine.counts, mine.seq = Counter(recording_counts(mcap) if mcap.exists() else {}), seq_report(mcap, run) if mcap.exists() else {}
+    done = lambda r: set(r.finals) == set(live.finals) and (r.sim_final is not None or not spec.receding)  # noqa: E731
+    log = _from_recording(read_log, mcap, mine, done) if mcap.exists() else mine
+    s = summarize(log)
+    if log is not mine and not recorder_restarted:
+        mine.counts, mine.seq = log.counts, log.seq
+        diff = summary_differences(s, summarize(mine))
         if diff:
             print(f"summary from the recording; the supervisor's live data differs in {', '.join(diff)} (messages one of them did not receive)", file=sys.stderr)
-    return s
+    return s, log
 
 
-def write_receding(out: Path, run: str, mpc, sim, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool, render: Path | None) -> tuple[dict, list[Path]]:
+def write_receding(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool, render: Path | None) -> tuple[dict, list[Path]]:
+    summary, _ = run_summary(out, run, spec, n, live, deploy, recorder_restarted)
     fin = live.sim_final
-    summary = receding_summary(out, run, mpc, sim, n, live, deploy, recorder_restarted)
-    sc = build_scenario(mpc, n)
+    sc = build_scenario(spec.schedule, n)
     sp, tp = out / "summary.json", out / "trajectories.npz"
     sp.write_text(json.dumps(summary, indent=2))
     goals = fin["goals"]
@@ -144,21 +141,15 @@ def write_receding(out: Path, run: str, mpc, sim, n: int, live: LiveRun, deploy:
     return summary, paths
 
 
-def write_oneshot(out: Path, run: str, plan, live: LiveRun, deploy: dict, recorder_restarted: bool) -> tuple[dict, list[Path]]:
-    """summary.json and trajectories.npz of a trajectory optimisation: the same function recomputes
-    this summary from the MCAP alone (swarm replay --summary)."""
-
-    mcap = out / "run.mcap"
-    counts = recording_counts(mcap)
-    log = RunLog(plan, deploy, dict(live.metrics), live.finals, live.proxy_stats, live.decisions, live.dropped_decisions, counts, seq=seq_report(mcap, run))
-    if recorder_restarted:
-        log = _from_recording(runlog_from_recording, mcap, log, lambda r: set(r.finals) == set(live.finals))
-    result = deployed_summary(log)
+def write_oneshot(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool) -> tuple[dict, list[Path]]:
+    """summary.json and trajectories.npz of a trajectory optimisation (the agents' final plans)."""
+    _, log = run_summary(out, run, spec, n, live, deploy, recorder_restarted)
+    result = one_shot_result(log)
     sp, tp = write_outputs(out, result)
-    return result.summary, [mcap, sp, tp]
+    return result.summary, [out / "run.mcap", sp, tp]
 
 
-def finish(out: Path, run: str, schedule, sim, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool, recordings: list[Path],
+def finish(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool, recordings: list[Path],
            render: Path | None, code: int, reason: str, say) -> tuple[int, str, dict | None, list[Path]]:
     """Every output of a run that has ended with `code` (EXIT_OK if the tree did its part):
     (exit code, reason, summary or None, paths written)."""
@@ -167,23 +158,23 @@ def finish(out: Path, run: str, schedule, sim, n: int, live: LiveRun, deploy: di
         repair_recordings(recordings, say)
     except Exception as e:  # a part that cannot be repaired is reported; the summary reads what it can
         print(f"could not repair a recording part: {type(e).__name__}: {e}", file=sys.stderr)
-    receding = isinstance(schedule, RecedingHorizon)
+    receding, schedule = spec.receding, spec.schedule
     summary, paths = None, []
     if receding and live.sim_final is not None and code == EXIT_OK:
-        summary, paths = write_receding(out, run, schedule, sim, n, live, deploy, recorder_restarted, render)
+        summary, paths = write_receding(out, run, spec, n, live, deploy, recorder_restarted, render)
         if not summary["success"]:
             code, reason = EXIT_PLAN_FAILED, "run failed: " + mpc_verdict(summary)
     elif receding and code == EXIT_OK:
         code, reason = EXIT_TREE_FAILED, "the sim reported no final result"
     elif not receding and live.finals and len(live.finals) == n and code == EXIT_OK:
-        summary, paths = write_oneshot(out, run, schedule, live, deploy, recorder_restarted)
+        summary, paths = write_oneshot(out, run, spec, n, live, deploy, recorder_restarted)
         if not summary["success"]:
             code, reason = EXIT_PLAN_FAILED, "plan failed: " + verdict(summary)
     elif code == EXIT_OK:
         code, reason = EXIT_TREE_FAILED, f"only {len(live.finals)}/{n} agents reported a final plan"
     mcap = out / "run.mcap"
     if summary is None:
-        paths = [write_failure(out, run, schedule, sim, live, deploy, reason)]
+        paths = [write_failure(out, run, schedule, spec.sim, live, deploy, reason)]
     if mcap.exists() and mcap not in paths:
         paths.insert(0, mcap)
     return code, reason or "completed", summary, paths

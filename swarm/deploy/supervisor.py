@@ -110,7 +110,7 @@ class Supervisor:
 
     def _outputs(self, code: int, reason: str) -> UpResult:
         cfg = self.cfg
-        code, reason, summary, paths = outputs.finish(cfg.out, cfg.run, self.schedule, cfg.spec.sim, self.n, self.live, self.deploy_facts(),
+        code, reason, summary, paths = outputs.finish(cfg.out, cfg.run, replace(cfg.spec, schedule=self.schedule), self.n, self.live, self.deploy_facts(),
                                                       bool(self.tree.restarts.get(RECORDER)), self.recordings, cfg.render, code, reason, self.view.say)
         return UpResult(code, reason, summary, paths, self.tree.pids())
 

@@ -18,7 +18,7 @@ from swarm.deploy.roster import AgentLoss
 from swarm.deploy.tree import ProcessTree, describe_exit
 from swarm.recorder.iteration import iteration_record
 from swarm.recorder.seqs import INCARNATION_SHIFT
-from swarm.recorder.summary import merge_proxy_stats
+from swarm.recorder.log import merge_proxy_stats
 
 __all__ = ["Watch", "TreeFailure", "Interrupted", "DONE"]
 

@@ -5,7 +5,7 @@ agent and iteration and keeps them all for the end-of-run summary, so a long MPC
 supervisor by tens of MiB. `IterationRecord` keeps only the fields that summary.json, the failure
 summary and the progress display read, with the lists as tuples (the staleness values are small
 ints, shared by the interpreter). `iteration_record` is the one constructor: the live supervisor
-(swarm/deploy) and the recording readers (`runlog_from_recording`, `mpclog_from_recording`) both
+(swarm/deploy) and the recording reader (`swarm.recorder.log.read_log`) both
 build their logs with it, so the live summary and `swarm replay --summary` read the same values
 in the same order and cannot drift.
 """

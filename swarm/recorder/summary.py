@@ -1,58 +1,28 @@
-"""The summary of a deployed run, computed from the messages the run produced.
+"""summary.json of a deployed run, computed from a RunLog: one function for both schedules and for
+both sides of the round trip (the supervisor's live log, and `swarm replay --summary`'s log read
+from the recording), so the two agree.
 
-One function for both sides of the round trip: the supervisor calls it with what it
-received live, `swarm replay --summary` with what the MCAP holds (`runlog_from_recording`).
+Keys that are deployment facts carried in a message, not recomputed: `deploy`, `pids`,
+`timings.wall_s` (control `finish`), a receding-horizon run's verdict, world metrics and
+`timings.mpc_step_ms_*` (`sim_final`), `messages.dropped_by_proxy` (`proxy_stats`).
 """
 
 from __future__ import annotations
 
 import json
 from collections import Counter
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from sim.scenarios.trajopt import circle_swap
 from swarm.core.config import to_jsonable
-from swarm.core.errors import ConfigError, MessageError, RecordingError
-from swarm.core.keys import PROXY, SUPERVISOR
-from swarm.core.wire import decode
-from swarm.recorder.iteration import IterationRecord, iteration_record, solve_values, stale_values
-from swarm.recorder.reader import open_recording
-from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
+from swarm.core.errors import RecordingError
+from swarm.recorder.iteration import solve_values, stale_values
+from swarm.recorder.log import RunLog
+from swarm.run.build import problem_of
 from swarm.run.inproc import PlanResult, makespan
 from swarm.run.metrics import evaluate_trajectories, staleness_stats
-from swarm.run.spec import OneShot, RunSpec, is_receding
 
-__all__ = ["RunLog", "deployed_summary", "runlog_from_recording", "summary_differences", "raw_counts", "merge_proxy_stats", "rejections", "not_delivered"]
-
-
-@dataclass
-class RunLog:
-    """What a deployed run's messages say (docs/architecture.md §4): setup, per-iteration metrics, finals."""
-
-    plan: object  # swarm.run.spec.OneShot
-    deploy: dict  # run, listen, period_ms, phases, agents_local, wait_for, pids, wall_s
-    metrics: dict[int, dict[int, IterationRecord]] = field(default_factory=dict)  # agent -> t -> compact record of its metrics
-    finals: dict[int, dict] = field(default_factory=dict)
-    proxy_stats: dict = field(default_factory=dict)
-    decisions: int = 0
-    dropped_decisions: int = 0
-    counts: Counter = field(default_factory=Counter)  # recorded messages per raw topic
-    # for plots and replays: observed sim states (agent -> [(log_ns, x)]), each agent's latest own plan
-    states: dict[int, list] = field(default_factory=dict)
-    plans: dict[int, np.ndarray] = field(default_factory=dict)
-    start_ns: int = 0
-    end_ns: int = 0
-    skipped: int = 0  # messages that decode but make no sense for the run (counted, not used)
-    seq: dict = field(default_factory=dict)  # swarm.recorder.seqs.seq_report of the recording
-    # for plots, from a recording only: agent -> t -> (stale_gl_src, rho) of its metrics (ρ over its neighbourhood, itself first)
-    links: dict[int, dict[int, tuple[tuple[int, ...], tuple[float, ...]]]] = field(default_factory=dict)
-
-    @property
-    def n(self) -> int:
-        return self.plan.scenario.n_agents
+__all__ = ["summarize", "one_shot_result", "summary_differences", "raw_counts", "rejections", "not_delivered"]
 
 
 def summary_differences(a, b, path: str = "") -> list[str]:
@@ -65,22 +35,6 @@ def summary_differences(a, b, path: str = "") -> list[str]:
 def raw_counts(counts: Counter | dict) -> Counter:
     """Only the recorded Zenoh traffic (swarm/...), not the visualisation channels derived from it."""
     return Counter({k: v for k, v in counts.items() if k.startswith("swarm/")})
-
-
-def merge_proxy_stats(by_incarnation: dict[int, dict]) -> dict:
-    """The proxy's counts over all its incarnations (swarm up restarts a dead proxy; each one
-    counts from zero and is told apart by its seq's upper bits)."""
-    if not by_incarnation:
-        return {}
-    out: dict = {k: 0 for k in ("received", "forwarded", "dropped", "delayed")}
-    rej: Counter = Counter()
-    for _, p in sorted(by_incarnation.items()):
-        for k in out:
-            out[k] += int(p.get(k, 0))
-        rej.update(p.get("rejected", {}))
-    out["rejected"] = dict(sorted(rej.items()))
-    out["incarnations"] = len(by_incarnation)
-    return out
 
 
 def rejections(finals: dict[int, dict], proxy_stats: dict, sim_rejected: dict | None, seq: dict, supervisor: dict | None = None) -> dict:
@@ -106,14 +60,40 @@ def not_delivered(finals: dict[int, dict], dropped: int) -> int:
     return int(sum(f["sent"] for f in finals.values()) - sum(f["received"] for f in finals.values()) - dropped)
 
 
-def deployed_summary(log: RunLog):
-    """summary.json of a completed deployed run (docs/architecture.md §7) and its trajectories, as a PlanResult."""
+def _messages(log: RunLog, sim_rejected: dict | None) -> dict:
+    """The messages section both schedules share: what agents sent and took in, what the proxy
+    forwarded, delayed and dropped, every process's rejections, the sequence tally, the recording."""
+    finals, ps, counts, run = log.finals, log.proxy_stats, raw_counts(log.counts), log.run
+    rec = lambda sec: int(sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/{sec}")))  # noqa: E731
+    dropped = int(ps.get("dropped", log.dropped_decisions))
+    return {
+        "sent": int(sum(f["sent"] for f in finals.values())),
+        "received": int(sum(f["received"] for f in finals.values())),
+        "dropped_by_proxy": dropped,
+        "delayed_by_proxy": ps.get("delayed"),
+        "forwarded_by_proxy": ps.get("forwarded"),
+        **rejections(finals, ps, sim_rejected, log.seq, log.deploy.get("rejected")),
+        "not_delivered": not_delivered(finals, dropped),
+        "seq": log.seq,
+        "recorded": rec("out/"),
+        "recorded_in": rec("in/"),  # the proxy's deliveries, kept as arrival headers
+        "recorded_total": int(sum(counts.values())),
+        "decisions": log.decisions,
+    }
 
-    plan, n, run = log.plan, log.n, log.deploy["run"]
+
+def summarize(log: RunLog) -> dict:
+    """summary.json of a completed deployed run (docs/outputs.md); RecordingError if it did not complete."""
+    return _receding(log) if log.receding else one_shot_result(log).summary
+
+
+def one_shot_result(log: RunLog) -> PlanResult:
+    """A completed trajectory optimisation: its summary and the agents' final plans (what executes)."""
+    plan, n = log.schedule, log.n
     missing = [i for i in range(n) if i not in log.finals]
     if missing:
         raise RecordingError(f"no final plan from agents {missing}: the run did not complete, there is no summary to compute")
-    problem = circle_swap(plan.scenario, seed=plan.seed)
+    problem = problem_of(plan)
     x = np.stack([log.finals[i]["x"] for i in range(n)])
     u = np.stack([log.finals[i]["u"] for i in range(n)])
     ev = evaluate_trajectories(x, u, problem.goals, problem.model.pos_idx, problem.r_min, problem.costs, plan.goal_tol)
@@ -121,45 +101,23 @@ def deployed_summary(log: RunLog):
     primal = [float(np.sqrt(sum(p.primal**2 for p in ps))) if ps else None for ps in per_t]
     dual = [float(np.sqrt(sum(p.dual**2 for p in ps))) if ps else None for ps in per_t]
     allm = [p for i in sorted(log.metrics) for _, p in sorted(log.metrics[i].items())]
-    stale = stale_values(allm)
     solve = solve_values(allm)
-    counts = raw_counts(log.counts)
-    ps = log.proxy_stats
     d = log.deploy
     summary = {
         "method": plan.admm.method,
         "seed": plan.seed,
         "scenario": problem.name,
-        "config": to_jsonable(
-            {
-                "scenario": plan.scenario,
-                "admm": plan.admm,
-                "delay": plan.delay,
-                "iterations": plan.iterations,
-                "goal_tol": plan.goal_tol,
-                "geometry": problem.geometry,
-                "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "phases", "agents_local", "wait_for", "secure")},
-            }
-        ),
+        "config": to_jsonable({
+            "scenario": plan.scenario, "admm": plan.admm, "delay": plan.delay, "iterations": plan.iterations, "goal_tol": plan.goal_tol,
+            "geometry": problem.geometry,
+            "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "phases", "agents_local", "wait_for", "secure")},
+        }),
         **ev,
         "makespan_s": makespan(x, problem.goals, problem.model.pos_idx, problem.model.dt, plan.goal_tol),
         "primal_residual": primal,
         "dual_residual": dual,
-        "staleness": staleness_stats(stale),
-        "messages": {
-            "sent": sum(f["sent"] for f in log.finals.values()),
-            "received": sum(f["received"] for f in log.finals.values()),
-            "dropped_by_proxy": ps.get("dropped", log.dropped_decisions),
-            "delayed_by_proxy": ps.get("delayed"),
-            "forwarded_by_proxy": ps.get("forwarded"),
-            **rejections(log.finals, ps, None, log.seq, d.get("rejected")),
-            "not_delivered": not_delivered(log.finals, ps.get("dropped", log.dropped_decisions)),
-            "seq": log.seq,
-            "recorded": sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/out/")),
-            "recorded_in": sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/in/")),
-            "recorded_total": int(sum(counts.values())),
-            "decisions": log.decisions,
-        },
+        "staleness": staleness_stats(stale_values(allm)),
+        "messages": _messages(log, None),
         "solver_failures": int(sum(f["failures"] for f in log.finals.values())),
         "timings": {
             "wall_s": d.get("wall_s"),
@@ -179,89 +137,72 @@ def deployed_summary(log: RunLog):
     return PlanResult(to_jsonable(summary), x, u, problem)
 
 
-def runlog_from_recording(path: Path, start_ns: int | None = None, end_ns: int | None = None) -> RunLog:
-    """Rebuild the supervisor's view of a run from its MCAP alone.
+def _receding(log: RunLog) -> dict:
+    """A completed MPC run: the sim's verdict and world metrics, the agents' residuals (per step:
+    its last iteration), staleness and message counts."""
+    fin = log.sim_final
+    if fin is None:
+        raise RecordingError("no sim_final message in the recording: the MPC run did not complete, there is no summary to compute")
+    I = log.schedule.iters_per_step
+    steps = fin["metrics"]["steps"]
+    allm = [p for i in sorted(log.metrics) for _, p in sorted(log.metrics[i].items())]
 
-    With a window, only metrics, states and plans logged in [start_ns, end_ns) count; the
-    run's configuration is read wherever it is."""
+    def per_step(key: str) -> list:
+        out = []
+        for s in range(steps):
+            vals = [getattr(log.metrics[a][s * I + I - 1], key) for a in sorted(log.metrics) if s * I + I - 1 in log.metrics[a]]  # agent order: sums are exact across runtimes
+            out.append(float(np.sqrt(np.sum(np.square(vals)))) if vals else None)
+        return out
 
-    rec = open_recording(path)
-    run = rec.run
-    plan = None
-    deploy: dict = {"run": run, "listen": rec.metadata.get("connect")}
-    log_metrics: dict[int, dict[int, IterationRecord]] = {}
-    links: dict[int, dict[int, tuple]] = {}
-    finals: dict[int, dict] = {}
-    proxy_by_inc: dict[int, dict] = {}
-    decisions = dropped = 0
-    counts: Counter = Counter()
-    states: dict[int, list] = {}
-    plans: dict[int, np.ndarray] = {}
-    skipped = 0
-    lo = start_ns if start_ns is not None else -1
-    hi = end_ns if end_ns is not None else 1 << 63
-    for m in rec.messages():
-        if not m.topic.startswith("swarm/"):
-            continue
-        counts[m.topic] += 1
-        if m.fmt != "envelope":
-            continue
-        inside = lo <= m.log_time < hi
-        parts = m.topic.split("/")
-        if len(parts) < 3 or (not inside and parts[2] != "control"):
-            continue
-        if parts[2] == "in" or (parts[2] == "out" and (len(parts) != 6 or parts[5] != ("lg" if plan is not None and plan.admm.method == "fc" else "gl"))):
-            continue  # what agents receive, and copies of others' trajectories: counted, not decoded
-        try:
-            env = decode(m.data, run=run, key=m.topic)
-        except MessageError:
-            continue  # recorded as sent; the live receivers dropped it too
-        k = env.kind
-        if k == "control" and env.payload["cmd"] == "setup" and is_receding(env.payload.get("config")):
-            raise RecordingError(f"{path}: an MPC run (sim process); its log is read by swarm.recorder.mpc_summary.mpclog_from_recording")
-        try:
-            plan = _apply(env, parts, m.log_time, plan, deploy, log_metrics, finals, states, plans, links)
-        except (KeyError, ValueError, TypeError, IndexError, AttributeError, ConfigError):
-            skipped += 1  # decodes, but makes no sense for this run (a hostile or buggy sender): skipped, never a crash
-            continue
-        if k == "proxy_stats" and env.src == PROXY:
-            proxy_by_inc[env.seq >> INCARNATION_SHIFT] = env.payload
-        elif k == "decision":
-            decisions += 1
-            dropped += int(env.payload["dropped"])
-    if plan is None:
-        raise RecordingError(f"{path}: no setup message from {SUPERVISOR!r} in the recording, so no run configuration")
-    seq = seq_report(path, run)
-    return RunLog(plan, deploy, log_metrics, finals, merge_proxy_stats(proxy_by_inc), decisions, dropped, counts, states, plans, max(lo, rec.start_ns), min(hi, rec.end_ns), skipped, seq, links)
-
-
-def _apply(env, parts: list[str], log_time: int, plan, deploy: dict, log_metrics: dict, finals: dict, states: dict, plans: dict, links: dict):
-    """One decoded message of a trajopt run into the log being built; returns the (maybe new) plan.
-    Raises KeyError / ValueError / ConfigError ... for a message that decodes but makes no sense."""
-
-    k = env.kind
-    if k == "control":
-        p = env.payload
-        if p["cmd"] == "setup" and "config" in p:
-            plan = RunSpec.from_dict(p["config"], expect=OneShot).schedule
-        elif p["cmd"] == "start":
-            deploy.setdefault("period_ms", p.get("period_ns", 0) / 1e6)
-            deploy.setdefault("phases", p.get("phases"))
-            deploy.setdefault("wait_for", p.get("n_agents"))
-        elif p["cmd"] == "finish" and "deploy" in p:
-            deploy.update(p["deploy"])
-    elif k == "metrics":
-        p = env.payload
-        rec = iteration_record(p)
-        i = int(env.src)
-        log_metrics.setdefault(i, {})[p["t"]] = rec
-        links.setdefault(i, {})[p["t"]] = (tuple(p["stale_gl_src"]), tuple(p["rho"]))
-    elif k == "final":
-        finals[int(env.src)] = env.payload
-    elif k == "state":
-        states.setdefault(int(env.dst), []).append((log_time, env.payload["x"]))
-    elif parts[2] == "out" and k in ("consensus", "plan"):  # what i plans for itself: z_i, or FC's plan
-        plans[int(env.src)] = env.payload["z"] if k == "consensus" else env.payload["x"]
-    elif k == "cmd" and "x" in env.payload:
-        plans[int(env.src)] = env.payload["x"]
-    return plan
+    primal, dual = per_step("primal"), per_step("dual")
+    finals, d, run = log.finals, log.deploy, log.run
+    solve = solve_values(allm)
+    m = dict(fin["metrics"])
+    sim_t = m.pop("timings", {})
+    sm = m.get("sim_messages", {})
+    counts = raw_counts(log.counts)
+    rec = lambda sec: int(sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/{sec}")))  # noqa: E731
+    summary = {
+        **m,
+        "primal_residual": primal,
+        "dual_residual": dual,
+        "mean_primal_residual": float(np.mean([v for v in primal if v is not None])) if any(v is not None for v in primal) else None,
+        "mean_dual_residual": float(np.mean([v for v in dual if v is not None])) if any(v is not None for v in dual) else None,
+        "solver_failures": int(sum(f["failures"] for f in finals.values())),
+        "staleness": staleness_stats(stale_values(allm)),
+        "messages": {
+            **_messages(log, dict(fin.get("rejected", {}))),
+            "commands_received_by_sim": sm.get("received_cmds"),
+            "commands_recorded": rec("cmd/"),
+            "states_sent": sm.get("sent_states"),
+            "states_recorded": rec("sim/state"),
+        },
+        "timings": {
+            **sim_t,
+            "wall_s": d.get("wall_s"),
+            "period_ms": d.get("period_ms"),
+            "late_iterations": int(sum(f["late"] for f in finals.values())),
+            # local solves stopped at their deadline (--solve-by); None when no agent reports it
+            "capped_solves": int(sum(f["capped"] for f in finals.values())) if finals and all("capped" in f for f in finals.values()) else None,
+            "iterations_done": {str(i): f["iterations"] for i, f in sorted(finals.items())},
+            "solve_ms_median": float(np.median(solve)) if solve else None,
+        },
+        "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "phases", "agents_local", "wait_for", "pids", "wall_s", "agent_loss", "secure")},
+        "pids": dict(d.get("pids") or {}),
+        "restarts": dict(d.get("restarts") or {}),
+    }
+    al = d.get("agent_loss") or {}
+    lives = [e for e in al.get("events", []) if isinstance(e, dict) and e.get("event") == "lost"]
+    if lives:
+        # a killed agent sends no final: what its lost life sent up to its last reported iteration,
+        # and what the recording holds beyond every count (its unreported last iteration)
+        msg = summary["messages"]
+        msg["sent_by_lost_lives"] = int(sum(int(e.get("sent_reported") or 0) for e in lives))
+        msg["recorded_not_reported_sent"] = msg["recorded"] - msg["sent"] - msg["sent_by_lost_lives"]
+        # forwarded by the proxy but in no receiver's count: at most the messages in flight to a
+        # dying agent (delivered after its last report, or to nobody while its token was gone)
+        msg["received_by_lost_lives"] = int(sum(int(e.get("received_reported") or 0) for e in lives))
+        if "forwarded" in log.proxy_stats:
+            msg["forwarded_not_reported_received"] = int(log.proxy_stats["forwarded"]) - msg["received"] - msg["received_by_lost_lives"]
+    summary["config"] = {**summary["config"], "sim": to_jsonable(log.spec.sim), "deploy": {"run": run, "period_ms": d.get("period_ms"), "phases": d.get("phases")}}
+    return to_jsonable(summary)

@@ -9,9 +9,9 @@ from pathlib import Path
 import msgpack
 
 from swarm.core.errors import SwarmError
-from swarm.recorder.mpc_summary import is_mpc_recording, mpc_summary, mpclog_from_recording
 from swarm.recorder.reader import ARRIVAL, open_recording
-from swarm.recorder.summary import deployed_summary, runlog_from_recording
+from swarm.recorder.log import read_log
+from swarm.recorder.summary import one_shot_result, summarize
 
 __all__ = ["inspect_recording", "format_report"]
 
@@ -63,14 +63,14 @@ def inspect_recording(path: Path) -> dict:
         "seed": None,
         "success": None,
     }
-    if is_mpc_recording(rec):
-        return _inspect_mpc(report, path)
     try:
-        log = runlog_from_recording(path)
+        log = read_log(path)
     except SwarmError as e:
         report["note"] = str(e)
         return report
-    plan = log.plan
+    if log.receding:
+        return _inspect_mpc(report, log)
+    plan = log.schedule
     sc, ad, de = plan.scenario, plan.admm, plan.delay
     report["config"] = {
         "method": ad.method,
@@ -88,7 +88,7 @@ def inspect_recording(path: Path) -> dict:
     report["seed"] = plan.seed
     report["finals"] = f"{len(log.finals)}/{log.n}"
     try:
-        s = deployed_summary(log).summary
+        s = one_shot_result(log).summary
     except SwarmError as e:
         report["note"] = str(e)
         return report
@@ -97,15 +97,9 @@ def inspect_recording(path: Path) -> dict:
     return report
 
 
-def _inspect_mpc(report: dict, path: Path) -> dict:
+def _inspect_mpc(report: dict, log) -> dict:
     """The MPC part of the report: the run's setup, and the sim's verdict when the run completed."""
-
-    try:
-        log = mpclog_from_recording(path)
-    except SwarmError as e:
-        report["note"] = str(e)
-        return report
-    mpc, sim, sc = log.mpc, log.sim, log.scenario
+    mpc, sim, sc = log.schedule, log.spec.sim, log.scenario
     de = mpc.delay
     report["mpc"] = True
     report["config"] = {
@@ -133,7 +127,7 @@ def _inspect_mpc(report: dict, path: Path) -> dict:
     if log.skipped:
         report["skipped"] = dict(sorted(log.skipped.items()))
     try:
-        s = mpc_summary(log)
+        s = summarize(log)
     except SwarmError as e:
         report["note"] = str(e)
         last = log.states[-1][1] if log.states else {}

@@ -13,7 +13,7 @@ import numpy as np
 
 from sim.render import top_down_axes
 from swarm.core.errors import RecordingError
-from swarm.recorder.mpc_summary import MpcLog
+from swarm.recorder.log import RunLog
 from swarm.replay.plots import (
     MetricsView,
     _agent_colors,
@@ -31,7 +31,7 @@ MPC_PLOTS = ("trajectories", "separation", "residuals", "staleness", "solve_time
 class MpcView(MetricsView):
     """Arrays the MPC figures need: states, goals and plans per step, metrics per iteration and per step."""
 
-    def __init__(self, log: MpcLog) -> None:
+    def __init__(self, log: RunLog) -> None:
         self.log = log
         sc = self.sc = log.scenario
         self.n = log.n
@@ -39,7 +39,7 @@ class MpcView(MetricsView):
         self.dt = float(sc.model.dt)
         self.r_min = float(sc.r_min)
         self.margin = float(sc.margin)
-        self.I = log.mpc.iters_per_step
+        self.I = log.schedule.iters_per_step
         # one state per step (the newest if a step was published twice)
         by_step: dict[int, dict] = {}
         for _, p in log.states:
@@ -75,10 +75,10 @@ class MpcView(MetricsView):
 
     @property
     def method(self) -> str:
-        return self.log.mpc.method
+        return self.log.schedule.method
 
     def title(self, what: str) -> str:
-        d = self.log.mpc.delay
+        d = self.log.schedule.delay
         name = f"{self.method.upper()}-ADMM" if self.method != "fc" else "FC-Opt"
         verdict = ""
         fin = self.log.sim_final
@@ -128,7 +128,7 @@ def _boxes(ax, sc) -> None:
         ax.add_patch(Rectangle((b.center[0] - b.half[0], b.center[1] - b.half[1]), 2 * b.half[0], 2 * b.half[1], color=b.color[:3], alpha=0.35, lw=0))
 
 
-def write_mpc_plots(log: MpcLog, out_dir: Path, dpi: int = 110) -> list[Path]:
+def write_mpc_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
     from matplotlib.lines import Line2D
     from matplotlib.patches import Circle, Patch
 
@@ -272,7 +272,7 @@ def write_mpc_plots(log: MpcLog, out_dir: Path, dpi: int = 110) -> list[Path]:
     return paths
 
 
-def render_mpc_gif(log: MpcLog, out: Path, max_frames: int = 150, dpi: int = 90) -> tuple[Path, int]:
+def render_mpc_gif(log: RunLog, out: Path, max_frames: int = 150, dpi: int = 90) -> tuple[Path, int]:
     """Robots (from sim/state), their goals (as the states say), the planned horizons (from cmd)."""
     import matplotlib
 

@@ -9,7 +9,7 @@ import numpy as np
 from sim.scenarios.trajopt import circle_swap
 from swarm.core.errors import RecordingError
 from swarm.recorder.iteration import solve_values
-from swarm.recorder.summary import RunLog
+from swarm.recorder.log import RunLog
 
 __all__ = ["RunView", "write_plots", "PLOTS", "staleness_hist", "solve_time_hist", "figure_writer", "separation_lines"]
 
@@ -32,7 +32,7 @@ class RunView(MetricsView):
 
     def __init__(self, log: RunLog) -> None:
         self.log = log
-        plan = log.plan
+        plan = log.schedule
         self.problem = circle_swap(plan.scenario, seed=plan.seed)
         m = self.problem.model
         self.pos_idx = list(m.pos_idx)
@@ -42,24 +42,15 @@ class RunView(MetricsView):
         self.goals = np.asarray(self.problem.goals)[:, self.pos_idx]
         self.starts = np.asarray(self.problem.x0)[:, self.pos_idx]
         self.method = plan.admm.method
-        # positions (N, T, d) over time (s): the simulator's observed states when the run has
-        # them, else the exported plans (trajectory optimisation: the plan is what executes)
-        if log.states and len(log.states) == self.n:
-            L = min(len(v) for v in log.states.values())
-            self.source = "observed states"
-            t0 = min(v[0][0] for v in log.states.values())
-            self.t = np.array([(log.states[0][k][0] - t0) / 1e9 for k in range(L)])
-            self.p = np.stack([np.stack([x for _, x in log.states[i][:L]])[:, self.pos_idx] for i in range(self.n)])
-        else:
-            xs = {i: log.finals[i]["x"] for i in log.finals} or log.plans
-            if len(xs) < self.n:
-                xs = {**log.plans, **xs}
-            if len(xs) < self.n:
-                raise RecordingError(f"plans of {len(xs)}/{self.n} agents in the chosen window: nothing to draw for the others (widen --from/--to)")
-            ids = sorted(xs)
-            self.source = "final plans" if len(log.finals) == self.n else "latest plans"
-            self.p = np.stack([xs[i][:, self.pos_idx] for i in ids])
-            self.t = np.arange(self.p.shape[1]) * self.dt
+        # positions (N, T, d) over time (s): the exported plans (trajectory optimisation: the plan is what executes)
+        xs = {i: log.finals[i]["x"] for i in log.finals} or log.plans
+        if len(xs) < self.n:
+            xs = {**log.plans, **xs}
+        if len(xs) < self.n:
+            raise RecordingError(f"plans of {len(xs)}/{self.n} agents in the chosen window: nothing to draw for the others (widen --from/--to)")
+        self.source = "final plans" if len(log.finals) == self.n else "latest plans"
+        self.p = np.stack([xs[i][:, self.pos_idx] for i in sorted(xs)])
+        self.t = np.arange(self.p.shape[1]) * self.dt
         # per-iteration metrics
         self.iters = sorted({t for m_ in log.metrics.values() for t in m_})
 
@@ -101,7 +92,7 @@ def _agent_colors(n: int):
 
 
 def _title(v: RunView, what: str) -> str:
-    d = v.log.plan.delay
+    d = v.log.schedule.delay
     return f"{what}\n{v.method.upper()}-ADMM, N={v.n}, P_delay={d.delay_prob:g}, d_max={d.max_delay}, seed={d.seed}  (run {v.log.deploy.get('run', '')})"
 
 
@@ -243,7 +234,7 @@ def write_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
     keys = sorted(links)
     T_all = sorted({t for ts, _ in links.values() for t in ts})
     fig, (ax, axh) = plt.subplots(2, 1, figsize=(7.0, 6.0), sharex=True, gridspec_kw={"height_ratios": [1, 2.2]})
-    rb = v.log.plan.admm.rho_x
+    rb = v.log.schedule.admm.rho_x
     if keys:
         M = np.full((len(keys), len(T_all)), np.nan)
         col = {t: k for k, t in enumerate(T_all)}

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.render import top_down_axes
-from swarm.recorder.summary import RunLog
+from swarm.recorder.log import RunLog
 from swarm.replay.plots import RunView, _agent_colors, _title
 
 __all__ = ["render_gif"]

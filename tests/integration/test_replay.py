@@ -133,15 +133,15 @@ def test_republish_puts_every_envelope_back(run_dir, capsys):
 
 def test_from_to_cuts_by_log_time(run_dir, capsys):
     from swarm.recorder.reader import open_recording
-    from swarm.recorder.summary import runlog_from_recording
+    from swarm.recorder.log import read_log
 
     rec = open_recording(run_dir / "run.mcap")
     envs = envelopes(run_dir / "run.mcap", RUN)
     t_metrics = sorted(lt for _, lt, e in envs if e.kind == "metrics")
     lo, hi = t_metrics[3], t_metrics[9]  # a window holding metrics 3..8 (log-time order)
-    log = runlog_from_recording(run_dir / "run.mcap", lo, hi)
+    log = read_log(run_dir / "run.mcap", lo, hi)
     assert sum(len(m) for m in log.metrics.values()) == 6
-    assert log.plan.scenario.n_agents == 3  # the setup before the window still counts
+    assert log.schedule.scenario.n_agents == 3  # the setup before the window still counts
     # the CLI takes seconds from the start of the recording and rejects an empty window
     a, b = (lo - rec.start_ns) / 1e9, (hi - rec.start_ns) / 1e9
     assert cli_main(["replay", str(run_dir / "run.mcap"), "--plot", str(run_dir / "cut"), "--from", f"{a:.9f}", "--to", f"{b:.9f}"]) == 0

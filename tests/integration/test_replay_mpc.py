@@ -17,7 +17,8 @@ from mcap_protobuf.decoder import DecoderFactory
 from swarm.cli import main as cli_main
 from swarm.core.wire import Stamper
 from swarm.recorder import McapRecorder, iter_recording
-from swarm.recorder.mpc_summary import mpc_summary, mpclog_from_recording
+from swarm.recorder.log import read_log
+from swarm.recorder.summary import summarize
 from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder
 from swarm.replay.mpc_plots import MPC_PLOTS
 from tests.integration.util import Proc, envelopes, free_port, recomputed_summary
@@ -191,10 +192,10 @@ def test_hostile_messages_are_skipped_and_counted(runs, tmp_path, capsys):
     d = runs["circle"]
     src, dst = d / "run.mcap", tmp_path / "hostile.mcap"
     n_bad = _hostile_copy(src, dst, "mcircle")
-    log = mpclog_from_recording(dst)
+    log = read_log(dst)
     assert sum(log.skipped.values()) == n_bad - 1  # the 3-knot cmd decodes and counts; only its plan is not drawn
-    clean = mpc_summary(mpclog_from_recording(src))
-    again = mpc_summary(log)
+    clean = summarize(read_log(src))
+    again = summarize(log)
     for k in ("success", "steps", "min_separation", "primal_residual", "staleness", "goal_errors"):
         assert again[k] == clean[k], k
     assert cli_main(["inspect", str(dst)]) == 0
