@@ -19,8 +19,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bridge.delay import DelayConfig  # noqa: E402
-from swarm.experiments.mpc_trials import MPC_FIELDS, MPCTrial, read_mpc_rows, run_mpc_trial  # noqa: E402
+from agent.qp_solvers import with_backend  # noqa: E402
 from swarm.experiments.runner import run_trials  # noqa: E402
+from swarm.experiments.trials import Trial, read_rows  # noqa: E402
+from swarm.run.spec import RecedingHorizon  # noqa: E402
+
+OSQP = with_backend(RecedingHorizon().solver, "osqp")  # the local-QP solver when this sweep was run
 
 MARGINS = (0.1, 0.2, 0.3)
 METHODS = ("da", "fp", "rb", "fc")
@@ -32,9 +36,10 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1)
     a = ap.parse_args()
     path = ROOT / "docs" / "sweeps" / "mpc_margin.csv"
-    trials = [MPCTrial("circle", m, DelayConfig(0.6, 2, 0.0, s), margin=g) for s in SEEDS for g in MARGINS for m in METHODS]
-    run_trials(trials, path, workers=a.workers, fn=run_mpc_trial, fields=MPC_FIELDS, progress=lambda n, t, r: print(f"{n}/{t} {r['key']} success={r['success']}", flush=True))
-    rows = read_mpc_rows(path)
+    trials = [Trial(RecedingHorizon(scenario="circle", method=m, delay=DelayConfig(0.6, 2, 0.0, s), backend="kinematic", margin=g, solver=OSQP))
+              for s in SEEDS for g in MARGINS for m in METHODS]
+    run_trials(trials, path, workers=a.workers, progress=lambda n, t, r: print(f"{n}/{t} {r['key']} success={r['success']}", flush=True))
+    rows = read_rows(path)
     lines = ["| margin (m) | successes at P=0.6 (DA+FP+RB+FC, 2 seeds) | min separation (median, m) | makespan of successes (mean, s) |", "|---|---|---|---|"]
     best = None
     for g in MARGINS:

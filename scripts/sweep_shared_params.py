@@ -18,9 +18,14 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agent.admm import ADMMConfig  # noqa: E402
+from agent.qp_solvers import SolverConfig  # noqa: E402
 from bridge.delay import DelayConfig  # noqa: E402
 from sim.scenarios.trajopt import CircleSwapConfig, CostWeights  # noqa: E402
-from swarm.experiments.runner import Trial, read_rows, run_trials  # noqa: E402
+from swarm.experiments.runner import run_trials  # noqa: E402
+from swarm.experiments.trials import Trial, read_rows  # noqa: E402
+from swarm.run.spec import OneShot  # noqa: E402
+
+OSQP = SolverConfig("osqp")  # the local-QP solver when this sweep was run
 
 SCALES = (0.03, 0.1, 0.3)
 MARGINS = (0.05, 0.1, 0.2)
@@ -39,10 +44,12 @@ def trials():
             tag = f"scale={s},margin={m}"
             sc = CircleSwapConfig(cost=weights(s))
             for meth in ("da", "rb"):
-                yield Trial(tag, sc, ADMMConfig(method=meth, margin=m), DelayConfig(0.0, 2, 0.0, SEEDS[0]))
+                d = DelayConfig(0.0, 2, 0.0, SEEDS[0])
+                yield Trial(OneShot(sc, ADMMConfig(method=meth, margin=m, d_max=d.d_max, r_min=sc.r_min, solver=OSQP), d), tag)
             for meth in METHODS:
                 for seed in SEEDS:
-                    yield Trial(tag, sc, ADMMConfig(method=meth, margin=m), DelayConfig(0.6, 2, 0.0, seed))
+                    d = DelayConfig(0.6, 2, 0.0, seed)
+                    yield Trial(OneShot(sc, ADMMConfig(method=meth, margin=m, d_max=d.d_max, r_min=sc.r_min, solver=OSQP), d), tag)
 
 
 def main() -> None:

@@ -86,13 +86,11 @@ def _specs():
 
 
 def part_e2e(workers: int) -> None:
-    from swarm.experiments.mpc_trials import MPC_FIELDS, run_mpc_trial
-    from swarm.experiments.runner import FIELDS, run_trial, run_trials
+    from swarm.experiments.runner import run_trials
     from swarm.experiments.spec import build_trials
 
     for fam, spec in _specs().items():
-        fn, fields = (run_mpc_trial, MPC_FIELDS) if fam == "mpc" else (run_trial, FIELDS)
-        n = run_trials(build_trials(spec), E2E[fam], workers=workers, fn=fn, fields=fields,
+        n = run_trials(build_trials(spec), E2E[fam], workers=workers,
                        progress=lambda k, tot, row: print(f"{fam} {k}/{tot} {row['key']} success={row['success']}", flush=True))
         print(f"{fam}: {n} trials run", flush=True)
 

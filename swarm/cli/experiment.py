@@ -19,29 +19,20 @@ def run_experiment(spec, out: Path, workers: int, report_only: bool = False, pro
     """Run what is missing from out/trials.csv, then write report.md and figures. Returns facts.
     `zenoh` (a ZenohOptions): every trial through the real multi-process system."""
     from swarm.experiments.report import write_report
-    from swarm.experiments.runner import FIELDS, read_rows, run_trial, run_trials
+    from swarm.experiments.runner import run_trials
     from swarm.experiments.spec import build_trials
+    from swarm.experiments.trials import read_rows
 
     path = out / "trials.csv"
     trials = build_trials(spec, zenoh)
     t0 = time.time()
     ran = 0
     if not report_only:
-        if spec.kind == "mpc":
-            from swarm.experiments.mpc_trials import MPC_FIELDS, run_mpc_trial
-
-            ran = run_trials(trials, path, workers=workers, progress=progress, fn=run_mpc_trial, fields=MPC_FIELDS)
-        else:
-            ran = run_trials(trials, path, workers=workers, progress=progress, fn=run_trial, fields=FIELDS)
+        ran = run_trials(trials, path, workers=workers, progress=progress)
     wall = time.time() - t0
     if not path.exists():
         raise ConfigError("trials.csv", str(path), "an existing results file (run without --report-only first)")
-    if spec.kind == "mpc":
-        from swarm.experiments.mpc_trials import read_mpc_rows
-
-        rows = read_mpc_rows(path)
-    else:
-        rows = read_rows(path)
+    rows = read_rows(path)
     keys = {t.key for t in trials}
     rows = [r for r in rows if r["key"] in keys]
     if len(spec.solver) > 1:  # a solver axis: one report per solver, each like a one-solver experiment

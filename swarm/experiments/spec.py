@@ -10,10 +10,9 @@ from pathlib import Path
 from agent.qp_solvers import SOLVERS, with_backend
 from bridge.delay import DelayConfig
 from swarm.core.errors import ConfigError
-from swarm.experiments.mpc_trials import MPCTrial
-from swarm.experiments.runner import Trial
+from swarm.experiments.trials import Trial
 from swarm.run.shared import SHARED
-from swarm.run.spec import RecedingHorizon
+from swarm.run.spec import OneShot, RecedingHorizon
 
 __all__ = ["ExperimentSpec", "load_spec", "builtin_names", "build_trials"]
 
@@ -120,24 +119,24 @@ def build_trials(spec: ExperimentSpec, zenoh=None) -> list:
     if zenoh is not None and "central" in spec.methods:
         raise ConfigError("methods", "central", "distributed methods only with --transport zenoh (the centralised reference has no network)")
     if spec.kind == "mpc":
-
         solvers = [with_backend(RecedingHorizon().solver, b) for b in spec.solver] or [RecedingHorizon().solver]
         for s in spec.seeds:
             for d in spec.max_delay:
                 for p in spec.delay_prob:
                     for m in spec.methods:
                         for q in solvers:
-                            out.append(MPCTrial(spec.scenario, m, DelayConfig(p, d, 0.0, s), zenoh=zenoh, solver=q))
+                            out.append(Trial(RecedingHorizon(scenario=spec.scenario, method=m, delay=DelayConfig(p, d, 0.0, s), backend="kinematic", solver=q), zenoh=zenoh))
         return out
-
     sc = replace(SHARED.scenario, n_agents=spec.agents)
     solvers = [with_backend(SHARED.admm.solver, b) for b in spec.solver] or [SHARED.admm.solver]
     for s in spec.seeds:
         for d in spec.max_delay:
             for p in spec.delay_prob:
+                delay = DelayConfig(p, d, 0.0, s)
                 for m in spec.methods:
                     rules = spec.global_update if m not in ("fc", "central") else spec.global_update[:1]
                     for g in rules:
                         for q in solvers:
-                            out.append(Trial("shared", sc, replace(SHARED.admm, method=m, global_update=g, solver=q), DelayConfig(p, d, 0.0, s), spec.iterations, zenoh=zenoh))
+                            admm = replace(SHARED.admm, method=m, global_update=g, solver=q, d_max=delay.d_max, r_min=sc.r_min)
+                            out.append(Trial(OneShot(scenario=sc, admm=admm, delay=delay, iterations=spec.iterations), zenoh=zenoh))
     return out

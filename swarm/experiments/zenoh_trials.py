@@ -15,7 +15,7 @@ from sim.scenarios.mpc import default_agents
 from swarm.core.errors import ConfigError
 from swarm.core.transport import free_loopback_port
 from swarm.deploy import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS, EXIT_OK, EXIT_PLAN_FAILED, UpConfig, run_up
-from swarm.run.spec import RunSpec
+from swarm.run.spec import RecedingHorizon, RunSpec
 
 __all__ = ["ZenohOptions", "up_trial_summary", "TRANSPORTS"]
 
@@ -41,9 +41,9 @@ def _run_id(key: str) -> str:
     return re.sub(r"[^A-Za-z0-9_\-]", "_", key)[:64]
 
 
-def up_trial_summary(key: str, opts: ZenohOptions, plan=None, mpc=None) -> dict:
-    """Run one trial, a trajopt `plan` (swarm.run.spec.OneShot) or an `mpc` (swarm.run.spec.RecedingHorizon)
-    built by the trial exactly as for the in-process engine, as a `swarm up` tree; its summary.
+def up_trial_summary(key: str, opts: ZenohOptions, schedule) -> dict:
+    """Run one trial's schedule (OneShot or RecedingHorizon), built exactly as for the in-process
+    engine, as a `swarm up` tree; its summary.
 
     A tree that fails (a process died, a timeout) raises: a trial that did not run is not a
     failed trial, and must not enter the table as one.
@@ -51,12 +51,12 @@ def up_trial_summary(key: str, opts: ZenohOptions, plan=None, mpc=None) -> dict:
 
     run = _run_id(key)
     out = opts.root / "runs" / run
-    period_ms = opts.period_ms or (DEFAULT_PERIOD_MS if mpc is None else DEFAULT_MPC_PERIOD_MS)
-    if mpc is not None and mpc.n_agents is None:  # the trial's scenario default, as run_mpc takes it
-
-        mpc = replace(mpc, n_agents=default_agents(mpc.scenario))
-    agents = plan.scenario.n_agents if mpc is None else mpc.n_agents
-    cfg = UpConfig(spec=RunSpec(plan if mpc is None else mpc), run=run, out=out, agents=agents, listen=f"tcp/127.0.0.1:{free_loopback_port()}",
+    receding = isinstance(schedule, RecedingHorizon)
+    period_ms = opts.period_ms or (DEFAULT_MPC_PERIOD_MS if receding else DEFAULT_PERIOD_MS)
+    if receding and schedule.n_agents is None:  # the trial's scenario default, as run_mpc takes it
+        schedule = replace(schedule, n_agents=default_agents(schedule.scenario))
+    agents = schedule.n_agents if receding else schedule.scenario.n_agents
+    cfg = UpConfig(spec=RunSpec(schedule), run=run, out=out, agents=agents, listen=f"tcp/127.0.0.1:{free_loopback_port()}",
                    period_s=period_ms / 1e3, wait_timeout_s=opts.wait_timeout_s, progress=False)
     res = run_up(cfg)
     if res.code not in (EXIT_OK, EXIT_PLAN_FAILED) or res.summary is None:

@@ -200,9 +200,9 @@ def test_sigterm_on_the_sweep_stops_its_workers_and_keeps_its_rows(tmp_path):
 def test_an_mpc_trial_over_zenoh_runs_the_scenarios_team(tmp_path, monkeypatch, scenario, n):
     """An MPC experiment trial leaves the team size to its scenario (n_agents None, as run_mpc
     takes it); the `swarm up` tree it becomes must spawn that many agents, not fail on None."""
-    import swarm.deploy
-    from swarm.experiments.mpc_trials import MPCTrial, run_mpc_trial
-    from swarm.experiments.zenoh_trials import ZenohOptions
+    import swarm.experiments.zenoh_trials as zt
+    from swarm.experiments.trials import Trial, run_trial
+    from swarm.run.spec import RecedingHorizon
 
     seen = {}
 
@@ -210,10 +210,10 @@ def test_an_mpc_trial_over_zenoh_runs_the_scenarios_team(tmp_path, monkeypatch, 
         seen["cfg"] = cfg
         raise RuntimeError("stop here")
 
-    monkeypatch.setattr(swarm.deploy, "run_up", fake_run_up)
-    t = MPCTrial(scenario, "da", DelayConfig(0.6, 2, 0.0, 1), zenoh=ZenohOptions(root=tmp_path))
+    monkeypatch.setattr(zt, "run_up", fake_run_up)
+    t = Trial(RecedingHorizon(scenario=scenario, method="da", delay=DelayConfig(0.6, 2, 0.0, 1), backend="kinematic"), zenoh=zt.ZenohOptions(root=tmp_path))
     with pytest.raises(RuntimeError, match="stop here"):
-        run_mpc_trial(t)
+        run_trial(t)
     cfg = seen["cfg"]
     assert cfg.agents == n and cfg.schedule.n_agents == n and cfg.n_expected == n
     assert cfg.schedule.scenario == scenario and cfg.schedule.delay.delay_prob == 0.6 and cfg.schedule.delay.seed == 1
@@ -249,7 +249,7 @@ def test_trials_sharing_a_computation_key_give_identical_rows():
     """The runner runs one trial per computation key: each must equal what its own run gives."""
     from dataclasses import replace
 
-    from swarm.experiments.runner import run_trial
+    from swarm.experiments.trials import run_trial
 
     spec = ExperimentSpec(name="eq", kind="trajopt", methods=("da", "lb", "fp", "rb"), delay_prob=(0.0, 0.5), max_delay=(1, 2), trials=1, agents=3, iterations=6)
     trials = build_trials(spec)
@@ -265,17 +265,18 @@ def test_trials_sharing_a_computation_key_give_identical_rows():
         strip = [{k: v for k, v in r.items() if k not in _TIMING} for r in rows]
         assert all(s == strip[0] for s in strip[1:]), g[0].computation_key
     # a delayed trial is its own computation, and differs from the zero-delay one
-    delayed = next(t for t in trials if t.delay.delay_prob > 0 and t.admm.method == "lb")
+    delayed = next(t for t in trials if t.delay.delay_prob > 0 and t.method == "lb")
     assert delayed.computation_key == delayed.key
-    zero = replace(delayed, delay=replace(delayed.delay, delay_prob=0.0))
+    z, s = replace(delayed.delay, delay_prob=0.0), delayed.schedule
+    zero = replace(delayed, schedule=replace(s, delay=z, admm=replace(s.admm, d_max=z.d_max)))
     assert run_trial(delayed)["final_primal"] != run_trial(zero)["final_primal"]
 
 
 def test_mpc_trials_at_zero_delay_share_one_run_for_da_lb_fp(tmp_path, monkeypatch):
     """The MPC runner merges DA, LB and FP at P = 0: their runs must be bit-identical, and every
     row is still written with its own key and method."""
-    import swarm.experiments.mpc_trials as mt
     from swarm.experiments.runner import run_trials
+    from swarm.experiments.trials import RECEDING_FIELDS
     from swarm.run.inproc import run_mpc
     from swarm.run.spec import RecedingHorizon
 
@@ -301,10 +302,10 @@ def test_mpc_trials_at_zero_delay_share_one_run_for_da_lb_fp(tmp_path, monkeypat
 
     def fake(t):
         calls.append(t.key)
-        return {f: "" for f in mt.MPC_FIELDS} | {"key": t.key, "method": t.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay, "wall_s": len(calls)}
+        return {f: "" for f in RECEDING_FIELDS} | {"key": t.key, "method": t.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay, "wall_s": len(calls)}
 
     path = tmp_path / "trials.csv"
-    assert run_trials(trials, path, workers=1, fn=fake, fields=mt.MPC_FIELDS) == len(trials)
+    assert run_trials(trials, path, workers=1, fn=fake, fields=RECEDING_FIELDS) == len(trials)
     rows = _rows(path)
     assert len(calls) == len(trials) - 5  # 6 zero-delay DA/LB/FP trials in one run
     assert sorted((r["key"], r["method"], r["max_delay"]) for r in rows) == sorted((t.key, t.method, str(t.delay.max_delay)) for t in trials)
@@ -312,7 +313,8 @@ def test_mpc_trials_at_zero_delay_share_one_run_for_da_lb_fp(tmp_path, monkeypat
 
 
 def test_run_trials_runs_each_computation_once_and_writes_every_row(tmp_path):
-    from swarm.experiments.runner import FIELDS, run_trials
+    from swarm.experiments.runner import run_trials
+    from swarm.experiments.trials import ONE_SHOT_FIELDS as FIELDS
 
     spec = ExperimentSpec(name="eq", kind="trajopt", methods=("da", "lb", "fp", "fc", "central"), delay_prob=(0.0, 0.5), max_delay=(1, 2), trials=2, agents=3, iterations=2)
     trials = build_trials(spec)
@@ -320,7 +322,7 @@ def test_run_trials_runs_each_computation_once_and_writes_every_row(tmp_path):
 
     def fake(t):
         calls.append(t.key)
-        return {f: "" for f in FIELDS} | {"key": t.key, "method": t.admm.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay, "cost": len(calls)}
+        return {f: "" for f in FIELDS} | {"key": t.key, "method": t.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay, "cost": len(calls)}
 
     path = tmp_path / "trials.csv"
     assert run_trials(trials, path, workers=1, fn=fake) == len(trials)
@@ -332,7 +334,7 @@ def test_run_trials_runs_each_computation_once_and_writes_every_row(tmp_path):
     by_key = {r["key"]: r for r in rows}
     for t in trials:
         r = by_key[t.key]
-        assert (r["method"], int(r["max_delay"]), float(r["delay_prob"])) == (t.admm.method, t.delay.max_delay, t.delay.delay_prob)
+        assert (r["method"], int(r["max_delay"]), float(r["delay_prob"])) == (t.method, t.delay.max_delay, t.delay.delay_prob)
         rep = by_key[next(u.key for u in trials if u.computation_key == t.computation_key)]
         assert r["cost"] == rep["cost"]
 

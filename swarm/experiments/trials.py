@@ -1,0 +1,136 @@
+"""One trial type for every experiment: a schedule (one-shot or receding horizon) to run, in-process
+or as a `swarm up` tree, and the row of trials.csv it gives.
+
+Keys name everything that makes a trial (and stay as the published trials.csv files have them,
+so a sweep resumes by key); trials with equal computation keys compute bit-identical results
+and share one run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from swarm.experiments.zenoh_trials import ZenohOptions, up_trial_summary
+from swarm.run.inproc import run_mpc, run_plan
+from swarm.run.spec import OneShot, RecedingHorizon
+
+__all__ = ["Trial", "run_trial", "ONE_SHOT_FIELDS", "RECEDING_FIELDS", "read_rows"]
+
+ONE_SHOT_FIELDS = [
+    "key", "tag", "method", "global_update", "delay_prob", "max_delay", "seed", "success", "collisions",
+    "min_separation", "max_goal_error", "cost", "final_primal", "final_dual", "final_primal_owner",
+    "final_disagreement", "solver_failures", "staleness_mean", "solve_ms_median", "wall_s", "solver",
+]
+RECEDING_FIELDS = [
+    "key", "scenario", "method", "delay_prob", "max_delay", "seed", "success", "collisions", "min_separation",
+    "makespan_s", "sim_time_s", "fallbacks", "solver_failures", "deliveries", "deadlocks", "mean_primal", "mean_dual",
+    "staleness_mean", "solve_ms_median", "mpc_step_ms_mean", "wall_s", "solver",
+]
+_TEXT = {"key", "tag", "method", "global_update", "scenario", "solver"}
+
+
+@dataclass(frozen=True)
+class Trial:
+    schedule: OneShot | RecedingHorizon
+    tag: str = "shared"  # one-shot trials: names the shared configuration (e.g. a sweep point)
+    zenoh: ZenohOptions | None = None  # None: the in-process engine; else a `swarm up` tree per trial
+
+    @property
+    def receding(self) -> bool:
+        return isinstance(self.schedule, RecedingHorizon)
+
+    @property
+    def method(self) -> str:
+        return self.schedule.method if self.receding else self.schedule.admm.method
+
+    @property
+    def delay(self):
+        return self.schedule.delay
+
+    @property
+    def fields(self) -> list[str]:
+        return RECEDING_FIELDS if self.receding else ONE_SHOT_FIELDS
+
+    @property
+    def key(self) -> str:
+        s, d = self.schedule, self.delay
+        if self.receding:
+            k = f"{s.scenario}|{s.method}|{d.delay_prob}|{d.max_delay}|{d.seed}|{s.backend}|{s.solver.backend}"
+            k = k if s.margin is None else f"{k}|margin={s.margin}"
+        else:
+            k = f"{self.tag}|{s.admm.method}|{s.admm.global_update}|{d.delay_prob}|{d.max_delay}|{d.seed}|{s.admm.solver.backend}"
+        return k if self.zenoh is None else f"{k}|zenoh"
+
+    @property
+    def computation_key(self) -> str:
+        """Trials with equal computation keys compute bit-identical results (one run serves all).
+
+        With nothing delayed or dropped every message is fresh (staleness 0), so max_delay plays
+        no part, d_max is 0 and DA, LB and FP all use rho_base everywhere; under the `full` global
+        update their arithmetic is then the same operation for operation
+        (tests/swarm/experiments/test_runner.py checks it). `avg` is not merged: DA's weighted
+        average equals LB/FP's plain one only up to rounding. The centralised reference never sees
+        the delay model. Over sockets every run has its own timing: never merged."""
+        s, d = self.schedule, self.delay
+        if self.zenoh is not None:
+            return self.key
+        if self.receding:
+            if d.delay_prob > 0 or d.drop_prob > 0 or s.method not in ("da", "lb", "fp"):
+                return self.key
+            k = f"{s.scenario}|da|lb|fp|0|-|{d.seed}|{s.backend}|{s.solver.backend}"
+            return k if s.margin is None else f"{k}|margin={s.margin}"
+        a, solver = s.admm, s.admm.solver.backend
+        if a.method == "central":
+            return f"{self.tag}|central|{a.global_update}|-|-|{d.seed}|{solver}"
+        if d.delay_prob > 0 or d.drop_prob > 0:
+            return self.key
+        method = "da|lb|fp" if a.method in ("da", "lb", "fp") and a.global_update == "full" else a.method
+        return f"{self.tag}|{method}|{a.global_update}|0|-|{d.seed}|{solver}"
+
+
+def run_trial(t: Trial) -> dict:
+    """Run one trial; its row of trials.csv."""
+    s, d = t.schedule, t.delay
+    summary = (run_mpc(s) if t.receding else run_plan(s)).summary if t.zenoh is None else up_trial_summary(t.key, t.zenoh, s)
+    tm = summary["timings"]
+    if t.receding:
+        return {
+            "key": t.key, "scenario": s.scenario, "method": s.method, "delay_prob": d.delay_prob, "max_delay": d.max_delay, "seed": d.seed,
+            "success": int(summary["success"]), "collisions": summary["collisions"], "min_separation": summary["min_separation"],
+            "makespan_s": summary["makespan_s"], "sim_time_s": summary["sim_time_s"], "fallbacks": summary["fallbacks"],
+            "solver_failures": summary["solver_failures"], "deliveries": summary.get("deliveries"), "deadlocks": summary.get("deadlocks"),
+            "mean_primal": summary["mean_primal_residual"], "mean_dual": summary["mean_dual_residual"],
+            "staleness_mean": (summary.get("staleness") or {}).get("mean"), "solve_ms_median": tm["solve_ms_median"],
+            "mpc_step_ms_mean": tm["mpc_step_ms_mean"], "wall_s": tm["wall_s"], "solver": s.solver.backend,
+        }
+    last = lambda v: v[-1] if v else float("nan")  # noqa: E731
+    return {
+        "key": t.key, "tag": t.tag, "method": s.admm.method, "global_update": s.admm.global_update, "delay_prob": d.delay_prob,
+        "max_delay": d.max_delay, "seed": d.seed, "success": int(summary["success"]), "collisions": summary["collisions"],
+        "min_separation": summary["min_separation"], "max_goal_error": max(summary["goal_errors"]), "cost": summary["cost"],
+        "final_primal": last(summary["primal_residual"]), "final_dual": last(summary["dual_residual"]),
+        # the deployed summary has no owner-residual / disagreement series (agents do not share them)
+        "final_primal_owner": last(summary.get("primal_residual_owner", [])), "final_disagreement": last(summary.get("disagreement", [])),
+        "solver_failures": summary["solver_failures"], "staleness_mean": summary["staleness"]["mean"],
+        "solve_ms_median": tm["solve_ms_median"], "wall_s": tm["wall_s"], "solver": s.admm.solver.backend,
+    }
+
+
+def _num(v: str):
+    if v in ("", "None", "nan"):
+        return np.nan
+    try:
+        return json.loads(v)
+    except ValueError:
+        return v
+
+
+def read_rows(path: Path) -> list[dict]:
+    """The rows of a trials.csv, numbers as numbers (nan where empty), text columns as text."""
+    with Path(path).open() as f:
+        return [{k: (v if k in _TEXT else _num(v)) for k, v in r.items()} for r in csv.DictReader(f)]
