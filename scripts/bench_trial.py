@@ -26,8 +26,8 @@ import osqp  # noqa: E402
 
 import swarm.run.inproc as inproc  # noqa: E402
 from bridge.delay import DelayConfig  # noqa: E402
-from swarm.experiments.trials import run_trial  # noqa: E402
 from swarm.experiments.spec import build_trials, load_spec  # noqa: E402
+from swarm.experiments.trials import run_trial  # noqa: E402
 
 
 class _Clock:

@@ -14,7 +14,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bridge.delay import DelayConfig  # noqa: E402
-from sim.render import render_mpc, strip_mpc  # noqa: E402
+from swarm.replay.render import render_gif, render_strip  # noqa: E402
+from swarm.replay.view import RunView  # noqa: E402
 from swarm.run.inproc import run_mpc  # noqa: E402
 from swarm.run.spec import RecedingHorizon  # noqa: E402
 
@@ -30,8 +31,9 @@ def main() -> None:
     r = run_mpc(RecedingHorizon(scenario=a.scenario, method=a.method, delay=DelayConfig(a.delay_prob, 2, 0.0, a.seed), backend=a.backend))
     out = ROOT / "docs" / "mpc"
     stem = f"{a.scenario}_{a.method}_p{a.delay_prob}_s{a.seed}"
-    g, n = render_mpc(r, out / f"{stem}.gif")
-    p = strip_mpc(r, out / f"{stem}.png")
+    v = RunView.of_result(r)
+    g, n = render_gif(v, out / f"{stem}.gif", max_frames=100)
+    p = render_strip(v, out / f"{stem}.png")
     s = r.summary
     print(json.dumps({"gif": str(g.relative_to(ROOT)), "frames": n, "png": str(p.relative_to(ROOT)), "success": s["success"], "makespan_s": s["makespan_s"], "collisions": s["collisions"], "min_separation": s["min_separation"], "fallbacks": s["fallbacks"]}))
 

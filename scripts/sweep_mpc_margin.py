@@ -18,8 +18,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bridge.delay import DelayConfig  # noqa: E402
 from agent.qp_solvers import with_backend  # noqa: E402
+from bridge.delay import DelayConfig  # noqa: E402
 from swarm.experiments.runner import run_trials  # noqa: E402
 from swarm.experiments.trials import Trial, read_rows  # noqa: E402
 from swarm.run.spec import RecedingHorizon  # noqa: E402

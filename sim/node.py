@@ -12,11 +12,9 @@ trajectories.npz from it). Lock-step by default; `realtime` paces the steps to t
 
 from __future__ import annotations
 
-import math
 import queue
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -32,7 +30,7 @@ from swarm.core.wire import MAX_AGE, RejectCounter, Shapes, Stamper, decode, out
 from swarm.run.build import build_scenario, config_record, make_backend
 from swarm.run.spec import RecedingHorizon, RunSpec, SimOptions
 
-__all__ = ["sim_episode", "sim_summary", "SimNode", "run_sim", "main", "frame", "FUTURE_SLACK", "MAX_AGE"]
+__all__ = ["sim_episode", "sim_summary", "SimNode", "run_sim", "main", "FUTURE_SLACK", "MAX_AGE"]
 
 # the counter window (swarm/envelope.py) on commands' steps: at most the next step ahead (an
 # agent that saw the state early); older than MAX_AGE steps is "stale"
@@ -49,46 +47,12 @@ def sim_summary(mpc, ep: Episode) -> dict:
     return to_jsonable({"method": mpc.method, "seed": mpc.delay.seed, "scenario": ep.sc.name, "config": config_record(mpc, ep.sc), **ep.judge()})
 
 
-def frame(sc, states: np.ndarray, goals: np.ndarray, plans: dict, step: int, t: float, size: int = 420):
-    """A top-down picture of one step (robots, headings, goals, planned horizons) as a PIL image."""
-    from PIL import Image, ImageDraw
-
-
-    pos = list(sc.model.pos_idx)[:2]
-    ext = float(max(np.abs(sc.x0[:, pos]).max(), np.abs(sc.goals[:, pos]).max())) + 1.0
-    s = size / (2 * ext)
-
-    def px(p) -> tuple[float, float]:
-        return ((p[0] + ext) * s, (ext - p[1]) * s)
-
-    img = Image.new("RGB", (size, size + 18), (250, 250, 250))
-    d = ImageDraw.Draw(img)
-    for b in sc.boxes:
-        (x0, y0), (x1, y1) = px((b.center[0] - b.half[0], b.center[1] + b.half[1])), px((b.center[0] + b.half[0], b.center[1] - b.half[1]))
-        d.rectangle([x0, y0, x1, y1], fill=(90, 90, 110))
-    r = 0.5 * sc.r_min * s
-    for i in range(sc.n):
-        c = tuple(int(255 * v) for v in _colour(i, sc.n)[:3])
-        g = px(goals[i, pos])
-        d.line([g[0] - 5, g[1] - 5, g[0] + 5, g[1] + 5], fill=c, width=2)
-        d.line([g[0] - 5, g[1] + 5, g[0] + 5, g[1] - 5], fill=c, width=2)
-        if i in plans:
-            d.line([px(p) for p in plans[i][:, pos]], fill=c, width=1)
-        p = px(states[i, pos])
-        d.ellipse([p[0] - r, p[1] - r, p[0] + r, p[1] + r], outline=c, width=2)
-        if sc.model.name == "dubins":
-            h = states[i, 2]
-            d.line([p, (p[0] + r * math.cos(h), p[1] - r * math.sin(h))], fill=(20, 20, 20), width=2)
-    d.text((4, size + 3), f"{sc.name}  step {step}  t = {t:.2f} s", fill=(0, 0, 0))
-    return img
-
-
 class SimNode(InboxLoop):
     """The loop of the sim process. Zenoh callbacks only enqueue; the world lives on one thread."""
 
-    def __init__(self, session: zenoh.Session, run: str, stop: ShutdownFlag, parent_pid: int | None = None, gui: bool = False, render: Path | None = None) -> None:
+    def __init__(self, session: zenoh.Session, run: str, stop: ShutdownFlag, parent_pid: int | None = None, gui: bool = False) -> None:
         self.session, self.run, self.stop, self.parent_pid = session, run, stop, parent_pid
-        self.gui, self.render_path = gui, render
+        self.gui = gui
         self.inbox: queue.Queue = queue.Queue()
         self.rejected = RejectCounter()
         self.stamper = Stamper(run, SIM)
@@ -101,7 +65,6 @@ class SimNode(InboxLoop):
         self.late_cmds = 0
         self.stepper: Episode | None = None
         self.mpc = None  # the run's RecedingHorizon, from the setup
-        self.frames: list = []
         self.step_ms: list[float] = []
         self._subs: list = []
         self._token = None
@@ -287,8 +250,6 @@ class SimNode(InboxLoop):
 
     def _picture(self) -> None:
         st = self.stepper
-        if self.render_path is not None:
-            self.frames.append(frame(st.sc, st.states, st.task.goals, dict(self.plans), st.step, float(st.sim.time)))
         if self.gui and hasattr(st.sim, "p"):
             try:
                 self._draw_plans()
@@ -328,19 +289,14 @@ class SimNode(InboxLoop):
             "mpc_step_ms_p95": float(np.percentile(sm, 95)) if sm else None,
             "realtime": self.opts.realtime,
         }
-        if self.render_path is not None and self.frames:
-            self.render_path.parent.mkdir(parents=True, exist_ok=True)
-            ms = int(round(st.model.dt * 1e3))
-            self.frames[0].save(self.render_path, save_all=True, append_images=self.frames[1:], duration=ms, loop=0, optimize=False)
-            m["render"] = {"path": str(self.render_path), "frames": len(self.frames)}
         self.publish("sim_final", {"x": x, "u": u, "goals": g if len(g) else st.task.goals[None], "metrics": m, "rejected": self.rejected.as_dict()})
 
 
-def run_sim(connect: str, run: str, parent_pid: int | None = None, gui: bool = False, render: Path | None = None, setup_timeout_s: float = 600.0, stop: ShutdownFlag | None = None, credentials=None) -> int:
+def run_sim(connect: str, run: str, parent_pid: int | None = None, gui: bool = False, setup_timeout_s: float = 600.0, stop: ShutdownFlag | None = None, credentials=None) -> int:
     """Join run `run` as its simulation and step it until the run ends. Exit code."""
     stop = stop or ShutdownFlag()
     with zenoh.open(client_config(connect, credentials, run)) as session:
-        node = SimNode(session, run, stop, parent_pid, gui, render)
+        node = SimNode(session, run, stop, parent_pid, gui)
         node.open()
 
         def work() -> str:
@@ -362,9 +318,8 @@ def run_sim(connect: str, run: str, parent_pid: int | None = None, gui: bool = F
 def main(argv: list[str] | None = None) -> int:
     ap = node_parser("swarm-sim", __doc__)
     ap.add_argument("--gui", action="store_true")
-    ap.add_argument("--render", type=Path, default=None)
     ap.add_argument("--setup-timeout", type=float, default=600.0)
-    return node_main(ap, argv, lambda a: run_sim(a.connect, a.run, a.parent_pid, a.gui, a.render, a.setup_timeout, credentials=a.credentials))
+    return node_main(ap, argv, lambda a: run_sim(a.connect, a.run, a.parent_pid, a.gui, a.setup_timeout, credentials=a.credentials))
 
 
 if __name__ == "__main__":

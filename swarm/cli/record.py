@@ -101,23 +101,18 @@ def replay(
             diff = summary_differences(s, json.loads(live.read_text()))
             typer.echo(f"recomputed summary {'equals' if not diff else 'differs from'} {live}" + (f" in {', '.join(diff)}" if diff else ""), err=True)
     if plot or render:
-        if mpc:
-            from swarm.replay.mpc_plots import render_mpc_gif as render_gif
-            from swarm.replay.mpc_plots import write_mpc_plots as write_plots
+        from swarm.replay.plots import write_plots
+        from swarm.replay.render import render_gif
+        from swarm.replay.view import RunView
 
-            log = read_log(file, lo, hi)
-            if not (summary or summary_out):
-                _say_skipped(log.skipped)
-        else:
-            from swarm.replay.plots import write_plots
-            from swarm.replay.render import render_gif
-
-            log = read_log(file, lo, hi)
+        log = read_log(file, lo, hi)
+        if mpc and not (summary or summary_out):
+            _say_skipped(log.skipped)
         if plot:
             for p in write_plots(log, plot):
                 typer.echo(f"wrote {p}")
         if render:
-            p, n = render_gif(log, render)
+            p, n = render_gif(RunView.of_log(log), render)
             typer.echo(f"wrote {p} ({n} frames)")
     if republish:
         import zenoh

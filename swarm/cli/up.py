@@ -108,7 +108,7 @@ def up(
     backend: str = typer.Option("pybullet", "--backend", help="MPC sim backend: pybullet or kinematic."),
     time_limit: Optional[float] = typer.Option(None, "--time-limit", help="MPC: sim seconds before the run ends (> 0; default: the scenario's)."),
     gui: bool = typer.Option(False, "--gui", help="MPC: open the PyBullet window (needs a display)."),
-    render: Optional[Path] = typer.Option(None, "--render", help="MPC: write a GIF of the run (robots, goals, planned horizons) here, e.g. out.gif."),
+    render: Optional[Path] = typer.Option(None, "--render", help="Write a GIF of the run (robots, goals, planned horizons), drawn from the recording when the run ends, e.g. out.gif."),
     on_agent_loss: str = typer.Option("abort", "--on-agent-loss", help="abort (default): an agent that dies ends the run; continue (MPC only): the run goes on, its robot held in fallback, and `swarm agent --id K` may rejoin it."),
     secure: bool = typer.Option(False, "--secure", help="User/password auth and a per-process ACL on the router; credentials written to <out>/secure/ (TLS too beyond loopback)."),
     tls: bool = typer.Option(False, "--tls", help="With --secure: TLS on the router endpoint also on loopback."),

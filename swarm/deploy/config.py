@@ -40,7 +40,7 @@ class UpConfig:
     start_lead_s: float = 0.5  # epoch = start message + this, so every agent has it in time
     progress: bool = True
     gui: bool = False  # the sim opens a PyBullet window
-    render: Path | None = None  # the sim writes a GIF of the run here
+    render: Path | None = None  # a GIF of the run, drawn from the recording when it ends
     on_agent_loss: str = "abort"  # abort: an agent that dies ends the tree; continue (MPC): held in fallback, may rejoin
     secure: bool = False  # user/password auth + per-role ACL (swarm/core/secure.py); credentials in <out>/secure
     tls: bool = False  # TLS on the router endpoint also on loopback (always with --secure beyond loopback)

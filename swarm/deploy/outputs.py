@@ -18,17 +18,19 @@ from swarm.core.errors import SwarmError
 from swarm.deploy.config import EXIT_OK, EXIT_PLAN_FAILED, EXIT_TREE_FAILED
 from swarm.deploy.live import LiveRun
 from swarm.recorder.iteration import stale_values
+from swarm.recorder.log import RunLog, read_log
 from swarm.recorder.reader import is_finished, recording_counts
 from swarm.recorder.recover import recover
 from swarm.recorder.seqs import seq_report
-from swarm.recorder.log import RunLog, read_log
 from swarm.recorder.summary import one_shot_result, summarize, summary_differences
+from swarm.replay.render import render_gif
+from swarm.replay.view import RunView
 from swarm.run.build import build_scenario
 from swarm.run.metrics import staleness_stats
 from swarm.run.outputs import write_outputs
 from swarm.run.spec import RecedingHorizon
 
-__all__ = ["finish", "run_summary", "repair_recordings", "verdict", "mpc_verdict", "write_failure", "write_oneshot", "write_receding"]
+__all__ = ["finish", "run_summary", "repair_recordings", "verdict", "mpc_verdict", "write_failure", "write_oneshot", "write_receding", "write_render"]
 
 
 def repair_recordings(paths: list[Path], say) -> None:
@@ -127,26 +129,35 @@ def run_summary(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, 
     return s, log
 
 
-def write_receding(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool, render: Path | None) -> tuple[dict, list[Path]]:
-    summary, _ = run_summary(out, run, spec, n, live, deploy, recorder_restarted)
+def write_receding(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool) -> tuple[dict, list[Path], RunLog]:
+    """summary.json and trajectories.npz of a receding-horizon run (the sim's final)."""
+    summary, log = run_summary(out, run, spec, n, live, deploy, recorder_restarted)
     fin = live.sim_final
     sc = build_scenario(spec.schedule, n)
     sp, tp = out / "summary.json", out / "trajectories.npz"
     sp.write_text(json.dumps(summary, indent=2))
     goals = fin["goals"]
     np.savez(tp, x=fin["x"], u=fin["u"], dt=sc.model.dt, r_min=sc.r_min, u_max=sc.model.u_max, model=sc.model.name, goals=goals[-1], goals_per_step=goals)
-    paths = [out / "run.mcap", sp, tp]
-    if render is not None and Path(render).exists():
-        paths.append(Path(render))
-    return summary, paths
+    return summary, [out / "run.mcap", sp, tp], log
 
 
-def write_oneshot(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool) -> tuple[dict, list[Path]]:
+def write_oneshot(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool) -> tuple[dict, list[Path], RunLog]:
     """summary.json and trajectories.npz of a trajectory optimisation (the agents' final plans)."""
     _, log = run_summary(out, run, spec, n, live, deploy, recorder_restarted)
     result = one_shot_result(log)
     sp, tp = write_outputs(out, result)
-    return result.summary, [out / "run.mcap", sp, tp]
+    return result.summary, [out / "run.mcap", sp, tp], log
+
+
+def write_render(log: RunLog, render: Path) -> Path | None:
+    """The run's animation, drawn from the log the summary came from (the recording's, unless it
+    could not give one); None, said why, if that log holds nothing to draw."""
+    try:
+        path, _ = render_gif(RunView.of_log(log), render)
+    except SwarmError as e:
+        print(f"no animation written: {e}", file=sys.stderr)
+        return None
+    return path
 
 
 def finish(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool, recordings: list[Path],
@@ -161,17 +172,19 @@ def finish(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recor
     receding, schedule = spec.receding, spec.schedule
     summary, paths = None, []
     if receding and live.sim_final is not None and code == EXIT_OK:
-        summary, paths = write_receding(out, run, spec, n, live, deploy, recorder_restarted, render)
+        summary, paths, log = write_receding(out, run, spec, n, live, deploy, recorder_restarted)
         if not summary["success"]:
             code, reason = EXIT_PLAN_FAILED, "run failed: " + mpc_verdict(summary)
     elif receding and code == EXIT_OK:
         code, reason = EXIT_TREE_FAILED, "the sim reported no final result"
     elif not receding and live.finals and len(live.finals) == n and code == EXIT_OK:
-        summary, paths = write_oneshot(out, run, spec, n, live, deploy, recorder_restarted)
+        summary, paths, log = write_oneshot(out, run, spec, n, live, deploy, recorder_restarted)
         if not summary["success"]:
             code, reason = EXIT_PLAN_FAILED, "plan failed: " + verdict(summary)
     elif code == EXIT_OK:
         code, reason = EXIT_TREE_FAILED, f"only {len(live.finals)}/{n} agents reported a final plan"
+    if summary is not None and render is not None and (gif := write_render(log, render)) is not None:
+        paths.append(gif)
     mcap = out / "run.mcap"
     if summary is None:
         paths = [write_failure(out, run, schedule, spec.sim, live, deploy, reason)]

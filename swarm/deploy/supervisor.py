@@ -130,7 +130,7 @@ class Supervisor:
                                            "--seed", str(d.seed), "--period-ms", repr(cfg.period_s * 1e3)] + (["--log-decisions"] if cfg.log_decisions else []))
         roles = {RECORDER, PROXY}
         if with_sim:
-            tree.spawn(SIM, "sim.node", (["--gui"] if cfg.gui else []) + (["--render", str(Path(cfg.render).resolve())] if cfg.render is not None else []))
+            tree.spawn(SIM, "sim.node", ["--gui"] if cfg.gui else [])
             roles.add(SIM)
         self.watch.wait_until(lambda: roles <= self.live.roster, 30.0, "the " + ", ".join(sorted(roles)))
         for i in range(cfg.agents):

@@ -17,8 +17,8 @@ from swarm.deploy.progress import ProgressView
 from swarm.deploy.roster import AgentLoss
 from swarm.deploy.tree import ProcessTree, describe_exit
 from swarm.recorder.iteration import iteration_record
-from swarm.recorder.seqs import INCARNATION_SHIFT
 from swarm.recorder.log import merge_proxy_stats
+from swarm.recorder.seqs import INCARNATION_SHIFT
 
 __all__ = ["Watch", "TreeFailure", "Interrupted", "DONE"]
 

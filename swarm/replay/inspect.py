@@ -9,8 +9,8 @@ from pathlib import Path
 import msgpack
 
 from swarm.core.errors import SwarmError
-from swarm.recorder.reader import ARRIVAL, open_recording
 from swarm.recorder.log import read_log
+from swarm.recorder.reader import ARRIVAL, open_recording
 from swarm.recorder.summary import one_shot_result, summarize
 
 __all__ = ["inspect_recording", "format_report"]

@@ -1,4 +1,10 @@
-"""Figures of one run, from its recording alone: trajectories, separation, residuals, ρ, staleness, solve times."""
+"""The figures of one run, from its recording alone, for either schedule.
+
+Every run: trajectories, separation over time, primal and dual residuals, staleness of the
+consumed messages, local solve times. One-shot runs add the penalty of every link by iteration
+(ρ, what DA-ADMM adapts); receding-horizon runs the residuals and solve times per control step and
+the fallbacks per step. Positions, goals and plans come from `swarm.replay.view.RunView`.
+"""
 
 from __future__ import annotations
 
@@ -6,94 +12,16 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.scenarios.trajopt import circle_swap
-from swarm.core.errors import RecordingError
-from swarm.recorder.iteration import solve_values
 from swarm.recorder.log import RunLog
+from swarm.replay.render import agent_colors, draw_boxes
+from swarm.replay.view import RunView
 
-__all__ = ["RunView", "write_plots", "PLOTS", "staleness_hist", "solve_time_hist", "figure_writer", "separation_lines"]
-
-PLOTS = ("trajectories", "separation", "residuals", "rho", "staleness", "solve_time")
-
-
-class MetricsView:
-    """What both replay views read from the agents' iteration records (``self.log.metrics``)."""
-
-    def staleness(self) -> tuple[list[int], list[int]]:
-        ps = [p for m in self.log.metrics.values() for p in m.values()]
-        return [v for p in ps for v in p.stale_gl], [v for p in ps for v in p.stale_lg]
-
-    def solve_ms(self) -> list[float]:
-        return solve_values(p for m in self.log.metrics.values() for p in m.values())
+__all__ = ["write_plots", "plot_names", "staleness_hist", "solve_time_hist", "figure_writer", "separation_lines"]
 
 
-class RunView(MetricsView):
-    """Arrays the figures need, derived from a RunLog: positions over time, metrics by iteration."""
-
-    def __init__(self, log: RunLog) -> None:
-        self.log = log
-        plan = log.schedule
-        self.problem = circle_swap(plan.scenario, seed=plan.seed)
-        m = self.problem.model
-        self.pos_idx = list(m.pos_idx)
-        self.dt = float(m.dt)
-        self.r_min = float(self.problem.r_min)
-        self.n = log.n
-        self.goals = np.asarray(self.problem.goals)[:, self.pos_idx]
-        self.starts = np.asarray(self.problem.x0)[:, self.pos_idx]
-        self.method = plan.admm.method
-        # positions (N, T, d) over time (s): the exported plans (trajectory optimisation: the plan is what executes)
-        xs = {i: log.finals[i]["x"] for i in log.finals} or log.plans
-        if len(xs) < self.n:
-            xs = {**log.plans, **xs}
-        if len(xs) < self.n:
-            raise RecordingError(f"plans of {len(xs)}/{self.n} agents in the chosen window: nothing to draw for the others (widen --from/--to)")
-        self.source = "final plans" if len(log.finals) == self.n else "latest plans"
-        self.p = np.stack([xs[i][:, self.pos_idx] for i in sorted(xs)])
-        self.t = np.arange(self.p.shape[1]) * self.dt
-        # per-iteration metrics
-        self.iters = sorted({t for m_ in log.metrics.values() for t in m_})
-
-    def separations(self) -> tuple[np.ndarray, np.ndarray]:
-        """(T,) smallest distance between any two robots at each time, (N, T) each robot's nearest."""
-        d = np.linalg.norm(self.p[:, None] - self.p[None, :], axis=-1)  # (N, N, T)
-        d[np.arange(self.n), np.arange(self.n)] = np.inf
-        return d.min(axis=(0, 1)), d.min(axis=1)
-
-    def residuals(self) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Iterations, overall primal/dual (2-norm over agents) and per-agent (N, T) arrays (nan where missing)."""
-        T = self.iters
-        pa = np.full((self.n, len(T)), np.nan)
-        da = np.full((self.n, len(T)), np.nan)
-        for i, m in self.log.metrics.items():
-            for k, t in enumerate(T):
-                if t in m:
-                    pa[i, k], da[i, k] = m[t].primal, m[t].dual
-        return T, np.sqrt(np.nansum(pa**2, axis=0)), np.sqrt(np.nansum(da**2, axis=0)), pa, da
-
-    def rho_links(self) -> dict[tuple[int, int], tuple[list[int], list[float]]]:
-        """ρ^i_j by iteration for every link i -> j (j != i): ρ is over i's neighbourhood, itself first."""
-        out: dict[tuple[int, int], tuple[list[int], list[float]]] = {}
-        for i, m in sorted(self.log.links.items()):
-            for t, (src, rho) in sorted(m.items()):
-                for j, r in zip([i] + list(src), rho):
-                    if j != i:
-                        ts, rs = out.setdefault((i, j), ([], []))
-                        ts.append(t)
-                        rs.append(r)
-        return out
-
-
-def _agent_colors(n: int):
-    import matplotlib
-
-    cmap = matplotlib.colormaps["tab10" if n <= 10 else "turbo"]
-    return [cmap(i % 10) if n <= 10 else cmap(i / max(1, n - 1)) for i in range(n)]
-
-
-def _title(v: RunView, what: str) -> str:
-    d = v.log.schedule.delay
-    return f"{what}\n{v.method.upper()}-ADMM, N={v.n}, P_delay={d.delay_prob:g}, d_max={d.max_delay}, seed={d.seed}  (run {v.log.deploy.get('run', '')})"
+def plot_names(receding: bool) -> tuple[str, ...]:
+    """The figures `write_plots` draws for a run of either schedule (file names without .png)."""
+    return ("trajectories", "separation", "residuals") + (("staleness", "solve_time", "fallbacks") if receding else ("rho", "staleness", "solve_time"))
 
 
 def staleness_hist(ax, gl: list[int], lg: list[int]) -> None:
@@ -120,7 +48,7 @@ def solve_time_hist(ax, sm: np.ndarray) -> None:
         med, p95 = np.median(sm), np.percentile(sm, 95)
         ax.axvline(med, color="k", ls="--", lw=1.2, label=f"median {med:.2f} ms")
         ax.axvline(p95, color="red", ls=":", lw=1.5, label=f"p95 {p95:.2f} ms")
-    ax.set_xlabel("OSQP solve time per local QP [ms] (log scale)")
+    ax.set_xlabel("solve time per local QP [ms] (log scale)")
     ax.set_ylabel("solves")
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=8)
@@ -163,111 +91,187 @@ def separation_lines(ax, t: np.ndarray, dmin: np.ndarray, nearest: np.ndarray, c
 
 
 def write_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
+    """Every figure of `plot_names(log.receding)` as out_dir/<name>.png; returns the paths."""
     from matplotlib.lines import Line2D
-    from matplotlib.patches import Circle
+    from matplotlib.patches import Circle, Patch
 
-    v = RunView(log)
+    v = RunView.of_log(log)
     plt, save, paths = figure_writer(out_dir, dpi)
-    cols = _agent_colors(v.n)
+    cols = agent_colors(v.n)
+    when = "sim time [s]" if v.receding else "time [s]"
 
-    # ---- trajectories --------------------------------------------------------------------------
-    three_d = v.p.shape[-1] == 3
-    fig = plt.figure(figsize=(6.4, 6.0))
-    ax = fig.add_subplot(projection="3d") if three_d else fig.add_subplot()
+    # ---- trajectories: top-down (and altitude over time for drones) ------------------------------
+    if v.is_3d:
+        fig, (ax, axz) = plt.subplots(1, 2, figsize=(11.5, 5.4), gridspec_kw={"width_ratios": [1.15, 1]})
+    else:
+        fig, ax = plt.subplots(figsize=(6.6, 6.2))
+    draw_boxes(ax, v.boxes)
     for i in range(v.n):
         c = cols[i]
-        ax.plot(*v.p[i].T, color=c, lw=1.6)
-        ax.scatter(*v.starts[i], color=c, marker="o", s=28)
-        ax.scatter(*v.goals[i], color=c, marker="x", s=40)
-        if not three_d:
-            ax.add_patch(Circle(v.starts[i], v.r_min / 2, fill=False, color=c, lw=0.8, ls=":"))
-            ax.annotate(str(i), v.starts[i], textcoords="offset points", xytext=(4, 4), fontsize=8, color=c)
+        xy = v.p[i, :, :2]
+        ax.plot(*xy.T, color=c, lw=1.6)
+        ax.add_patch(Circle(xy[0], v.r_min / 2, fill=False, color=c, lw=0.9, ls=":"))
+        ax.add_patch(Circle(xy[-1], v.r_min / 2, color=c, alpha=0.5, lw=0))
+        ax.annotate(str(i), xy[0], textcoords="offset points", xytext=(4, 4), fontsize=8, color=c)
+        g = v.goals[:, i, :2]
+        keep = np.r_[True, np.any(np.abs(np.diff(g, axis=0)) > 1e-9, axis=1)]  # each goal once, in order
+        gs = g[keep]
+        ax.scatter(gs[:, 0], gs[:, 1], color=c, marker="x", s=44, zorder=3)
+        if len(gs) > 1:
+            for k, q in enumerate(gs):
+                ax.annotate(f"{i}.{k}", q, textcoords="offset points", xytext=(3, -9), fontsize=6, color=c)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    if three_d:
-        ax.set_zlabel("z [m]")
-    else:
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(alpha=0.3)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3)
     handles = [
         Line2D([], [], color="k", lw=1.6, label=f"trajectory ({v.source})"),
-        Line2D([], [], color="k", marker="o", ls="", label="start"),
-        Line2D([], [], color="k", marker="x", ls="", label="goal"),
+        Line2D([], [], color="k", ls=":", label=f"start, footprint Ø r_min = {v.r_min:g} m"),
+        Patch(color="grey", alpha=0.5, label="last position"),
+        Line2D([], [], color="k", marker="x", ls="", label="goal" + (" (i.k: robot i's k-th)" if np.any(np.abs(np.diff(v.goals, axis=0)) > 1e-9) else "")),
     ]
-    if not three_d:
-        handles.append(Line2D([], [], color="k", ls=":", label=f"footprint (diameter r_min = {v.r_min:g} m)"))
-    ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.85)
-    ax.set_title(_title(v, "Trajectories (colour = agent id)"), fontsize=9)
+    if v.boxes:
+        handles.append(Patch(color=v.boxes[0].color[:3], alpha=0.35, label="scenery"))
+    ax.legend(handles=handles, loc="best", fontsize=7, framealpha=0.85)
+    if v.is_3d:
+        for i in range(v.n):
+            axz.plot(v.t, v.p[i, :, 2], color=cols[i], lw=1.4, label=f"drone {i}")
+            axz.axhline(v.goals[-1, i, 2], color=cols[i], ls="--", lw=0.7, alpha=0.7)
+        axz.set_xlabel(when)
+        axz.set_ylabel("altitude z [m]")
+        axz.grid(alpha=0.3)
+        axz.plot([], [], color="grey", ls="--", lw=0.7, label="goal altitude")
+        axz.legend(fontsize=7, ncol=2)
+        axz.set_title("Altitude over time", fontsize=9)
+        ax.set_title("Top-down (x-y)", fontsize=9)
+        fig.suptitle(v.title("Executed trajectories (colour = robot id)"), fontsize=9)
+    else:
+        ax.set_title(v.title("Executed trajectories (colour = robot id)"), fontsize=9)
     save(fig, "trajectories")
 
-    # ---- separation -----------------------------------------------------------------------------
+    # ---- separation over time -------------------------------------------------------------------
     dmin, nearest = v.separations()
     fig, ax = plt.subplots(figsize=(7.0, 4.0))
-    k = separation_lines(ax, v.t, dmin, nearest, cols, [(v.r_min, "--", 1.5, f"r_min = {v.r_min:g} m")])
-    ax.annotate(f"min {dmin[k]:.3f} m at {v.t[k]:.2f} s", (v.t[k], dmin[k]), textcoords="offset points", xytext=(10, -14), fontsize=8)
-    ax.set_xlabel("time [s]")
-    ax.set_ylim(0, max(float(np.nanmax(nearest[np.isfinite(nearest)])) * 1.05, v.r_min * 1.5))
+    limits = [(v.r_min, "--", 1.5, f"r_min = {v.r_min:g} m (collision below)")]
+    if v.margin > 0:
+        limits.append((v.r_min + v.margin, ":", 1.0, f"r_min + planning margin = {v.r_min + v.margin:g} m"))
+    k = separation_lines(ax, v.t, dmin, nearest, cols, limits)
+    ax.annotate(f"min {dmin[k]:.3f} m at {v.t[k]:.2f} s", (v.t[k], dmin[k]), textcoords="offset points", xytext=(8, -30), fontsize=8, arrowprops=dict(arrowstyle="-", lw=0.6))
+    ax.set_xlabel(when)
+    fin = nearest[np.isfinite(nearest)]
+    ax.set_ylim(0, max(float(np.max(fin)) * 1.05 if fin.size else 0, v.r_min * 2))
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
-    ax.set_title(_title(v, f"Separation over time ({v.source}, knots every {v.dt:g} s)"), fontsize=9)
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(v.title(f"Separation over time ({v.source}, " + (f"one per control step of {v.dt:g} s)" if v.receding else f"knots every {v.dt:g} s)")), fontsize=9)
     save(fig, "separation")
 
-    # ---- residuals ------------------------------------------------------------------------------
+    # ---- residuals: per ADMM iteration, and at the end of each step (what summary.json reports) ---
     T, pr, du, pa, da = v.residuals()
-    fig, ax = plt.subplots(figsize=(7.0, 4.0))
-    if T:
+    fig, axes = plt.subplots(2 if v.receding else 1, 1, figsize=(7.6, 6.4 if v.receding else 4.0), squeeze=False)
+    ax, ax2 = axes[0, 0], (axes[1, 0] if v.receding else None)
+    I = v.iters_per_step
+    if len(T):
         for i in range(v.n):
-            ax.semilogy(T, pa[i], color="tab:blue", lw=0.6, alpha=0.3)
-            ax.semilogy(T, da[i], color="tab:orange", lw=0.6, alpha=0.3)
-        ax.semilogy(T, pr, color="tab:blue", lw=2.0, marker="o", ms=3, label="primal ‖x̃−z̃‖+‖ũ−w̃‖ (2-norm over agents)")
-        ax.semilogy(T, du, color="tab:orange", lw=2.0, marker="s", ms=3, label="dual ‖ρΔz̃‖+‖μΔw̃‖ (2-norm over agents)")
-        ax.plot([], [], color="grey", lw=0.6, alpha=0.5, label="per agent (thin)")
-    ax.set_xlabel("ADMM iteration")
-    ax.set_ylabel("residual (state/input units: m, m/s, m/s²)")
+            ax.semilogy(T, pa[i], color="tab:blue", lw=0.5, alpha=0.25)
+            ax.semilogy(T, da[i], color="tab:orange", lw=0.5, alpha=0.25)
+        ax.semilogy(T, pr, color="tab:blue", lw=1.3, label="primal (2-norm over agents)")
+        ax.semilogy(T, du, color="tab:orange", lw=1.3, label="dual (2-norm over agents)")
+        ax.plot([], [], color="grey", lw=0.5, alpha=0.5, label="per agent (thin)")
+    if len(T) and ax2 is not None:
+        end = (T % I) == I - 1
+        te = v.t[0] + (T[end] // I - v.steps[0]) * v.dt
+        ax2.semilogy(te, pr[end], color="tab:blue", marker="o", ms=3, lw=1.3, label="primal at the step's last iteration")
+        ax2.semilogy(te, du[end], color="tab:orange", marker="s", ms=3, lw=1.3, label="dual at the step's last iteration")
+        ax2.legend(fontsize=8)
+        ax2.set_xlabel("sim time of the control step [s]")
+        ax2.set_ylabel("residual [state/input units]")
+        ax2.grid(alpha=0.3, which="both")
+    ax.set_xlabel(f"ADMM iteration (global counter, {I} per control step)" if v.receding else "ADMM iteration")
+    ax.set_ylabel("residual [state/input units]")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
-    ax.set_title(_title(v, "Primal and dual residuals per iteration"), fontsize=9)
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(v.title("Primal and dual residuals"), fontsize=9)
     save(fig, "residuals")
 
-    # ---- rho per link: mean over links on top, every link as a heat-map row below -----------------
-    links = v.rho_links()
-    keys = sorted(links)
-    T_all = sorted({t for ts, _ in links.values() for t in ts})
-    fig, (ax, axh) = plt.subplots(2, 1, figsize=(7.0, 6.0), sharex=True, gridspec_kw={"height_ratios": [1, 2.2]})
-    rb = v.log.schedule.admm.rho_x
-    if keys:
-        M = np.full((len(keys), len(T_all)), np.nan)
-        col = {t: k for k, t in enumerate(T_all)}
-        for r, key in enumerate(keys):
-            for t, val in zip(*links[key]):
-                M[r, col[t]] = val
-        ax.plot(T_all, np.nanmean(M, axis=0), color="k", lw=2.0, marker="o", ms=3, label="mean over links")
-        ax.fill_between(T_all, np.nanmin(M, axis=0), np.nanmax(M, axis=0), color="tab:blue", alpha=0.2, label="min .. max over links")
-        im = axh.imshow(M, aspect="auto", interpolation="nearest", cmap="viridis", vmin=0, vmax=rb, extent=(T_all[0] - 0.5, T_all[-1] + 0.5, len(keys) - 0.5, -0.5))
-        cb = fig.colorbar(im, ax=axh, pad=0.01)
-        cb.set_label(r"$\rho^i_j$")
-        firsts = [r for r, key in enumerate(keys) if r == 0 or keys[r - 1][0] != key[0]]
-        axh.set_yticks(firsts, [f"agent {keys[r][0]}" for r in firsts], fontsize=7)
-        axh.set_ylabel(r"link i$\to$j (rows grouped by receiving agent i)", fontsize=8)
-    ax.axhline(rb, color="grey", ls="--", lw=1.0, label=rf"$\rho_{{base}}$ = {rb:g}")
-    ax.set_ylabel(r"$\rho^i_j$ (weight, no unit)")
-    ax.set_ylim(0, rb * 1.1)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right", ncol=3)
-    axh.set_xlabel("ADMM iteration")
-    ax.set_title(_title(v, r"State penalty per link (DA-ADMM: $\rho_{base}/(1+d)$, d = staleness of $z_j$ at i)"), fontsize=9)
-    save(fig, "rho")
+    if not v.receding:
+        # ---- rho per link (one-shot): mean over links on top, every link as a heat-map row below
+        links = v.rho_links()
+        keys = sorted(links)
+        T_all = sorted({t for ts, _ in links.values() for t in ts})
+        fig, (ax, axh) = plt.subplots(2, 1, figsize=(7.0, 6.0), sharex=True, gridspec_kw={"height_ratios": [1, 2.2]})
+        rb = v.log.schedule.admm.rho_x
+        if keys:
+            M = np.full((len(keys), len(T_all)), np.nan)
+            col = {t: k for k, t in enumerate(T_all)}
+            for r, key in enumerate(keys):
+                for t, val in zip(*links[key]):
+                    M[r, col[t]] = val
+            ax.plot(T_all, np.nanmean(M, axis=0), color="k", lw=2.0, marker="o", ms=3, label="mean over links")
+            ax.fill_between(T_all, np.nanmin(M, axis=0), np.nanmax(M, axis=0), color="tab:blue", alpha=0.2, label="min .. max over links")
+            im = axh.imshow(M, aspect="auto", interpolation="nearest", cmap="viridis", vmin=0, vmax=rb, extent=(T_all[0] - 0.5, T_all[-1] + 0.5, len(keys) - 0.5, -0.5))
+            cb = fig.colorbar(im, ax=axh, pad=0.01)
+            cb.set_label(r"$\rho^i_j$")
+            firsts = [r for r, key in enumerate(keys) if r == 0 or keys[r - 1][0] != key[0]]
+            axh.set_yticks(firsts, [f"agent {keys[r][0]}" for r in firsts], fontsize=7)
+            axh.set_ylabel(r"link i$\to$j (rows grouped by receiving agent i)", fontsize=8)
+        ax.axhline(rb, color="grey", ls="--", lw=1.0, label=rf"$\rho_{{base}}$ = {rb:g}")
+        ax.set_ylabel(r"$\rho^i_j$ (weight, no unit)")
+        ax.set_ylim(0, rb * 1.1)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right", ncol=3)
+        axh.set_xlabel("ADMM iteration")
+        ax.set_title(v.title(r"State penalty per link (DA-ADMM: $\rho_{base}/(1+d)$, d = staleness of $z_j$ at i)"), fontsize=9)
+        save(fig, "rho")
 
-    # ---- staleness histogram -------------------------------------------------------------------
+    # ---- staleness, solve time --------------------------------------------------------------------
     gl, lg = v.staleness()
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     staleness_hist(ax, gl, lg)
-    ax.set_title(_title(v, "Staleness of consumed messages"), fontsize=9)
+    ax.set_title(v.title("Staleness of consumed messages"), fontsize=9)
     save(fig, "staleness")
 
-    # ---- solve time -----------------------------------------------------------------------------
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    fig, axes = plt.subplots(2 if v.receding else 1, 1, figsize=(7.0, 6.4 if v.receding else 4.0), squeeze=False)
+    ax = axes[0, 0]
     solve_time_hist(ax, np.asarray(v.solve_ms()))
-    ax.set_title(_title(v, "Local solve time distribution"), fontsize=9)
+    ax.set_title(v.title("Local solve times"), fontsize=9)
+    if not v.receding:
+        save(fig, "solve_time")
+        return paths
+    ax2 = axes[1, 0]
+    s, med, mx = v.solve_ms_per_step()
+    if len(s):
+        ts = v.t[0] + (s - v.steps[0]) * v.dt
+        ax2.plot(ts, med, color="tab:blue", marker="o", ms=3, lw=1.2, label="median per control step")
+        ax2.plot(ts, mx, color="tab:red", lw=1.0, alpha=0.7, label="slowest solve of the step")
+        ax2.set_yscale("log")
+        ax2.legend(fontsize=8)
+    ax2.set_xlabel("sim time of the control step [s]")
+    ax2.set_ylabel("solve time [ms] (log)")
+    ax2.grid(alpha=0.3, which="both")
     save(fig, "solve_time")
+
+    # ---- fallbacks per step ----------------------------------------------------------------------
+    fb = v.fallbacks_per_step()
+    missing = (~v.cmd_ok & ~v.cmd_bad).sum(axis=1)[:-1] if len(v.steps) > 1 else np.zeros(0, int)
+    bad = v.cmd_bad.sum(axis=1)[:-1] if len(v.steps) > 1 else np.zeros(0, int)
+    fig, ax = plt.subplots(figsize=(7.0, 4.0))
+    ts = v.t[:-1]
+    w = 0.8 * v.dt
+    ax.bar(v.t, fb, width=w, color="tab:red", alpha=0.8, label=f"fallbacks applied ({int(fb.sum())} in all)")
+    nz = lambda a: (ts[a > 0], a[a > 0])  # noqa: E731  (zeros would hide the bars)
+    ax.plot(*nz(bad), ls="", marker="v", color="tab:purple", ms=5, label=f"commands with ok = false ({int(bad.sum())})")
+    ax.plot(*nz(missing), ls="", marker="^", color="tab:grey", ms=4, label=f"no command recorded for the step ({int(missing.sum())})")
+    ax.set_ylim(-0.3, max(v.n, 1) + 0.5)
+    ax.set_xlabel("sim time [s]")
+    ax.set_ylabel("robots in the step")
+    ax.grid(alpha=0.3)
+    axr = ax.twinx()
+    axr.plot(v.t, v.reached, color="tab:green", lw=1.4, label="robots at their goal" if v.scenario != "warehouse" else "deliveries so far")
+    axr.set_ylabel("deliveries so far" if v.scenario == "warehouse" else "robots at their goal", color="tab:green")
+    axr.set_ylim(-0.3, max(v.n, int(v.reached.max()) if v.reached.size else 0) + 0.5)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = axr.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper left")
+    ax.set_title(v.title("Fallbacks per control step (sim/state) and commands (cmd)"), fontsize=9)
+    save(fig, "fallbacks")
     return paths

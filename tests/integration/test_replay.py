@@ -132,8 +132,8 @@ def test_republish_puts_every_envelope_back(run_dir, capsys):
 
 
 def test_from_to_cuts_by_log_time(run_dir, capsys):
-    from swarm.recorder.reader import open_recording
     from swarm.recorder.log import read_log
+    from swarm.recorder.reader import open_recording
 
     rec = open_recording(run_dir / "run.mcap")
     envs = envelopes(run_dir / "run.mcap", RUN)

@@ -18,9 +18,9 @@ from swarm.cli import main as cli_main
 from swarm.core.wire import Stamper
 from swarm.recorder import McapRecorder, iter_recording
 from swarm.recorder.log import read_log
-from swarm.recorder.summary import summarize
 from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder
-from swarm.replay.mpc_plots import MPC_PLOTS
+from swarm.recorder.summary import summarize
+from swarm.replay.plots import plot_names
 from tests.integration.util import Proc, envelopes, free_port, recomputed_summary
 
 COMMON = ["--admm-iters", "2", "--period-ms", "60", "--delay-prob", "0.5", "--seed", "1", "--backend", "kinematic", "-q"]
@@ -95,7 +95,7 @@ def test_plots_and_gif(runs, sc, tmp_path, capsys):
 
     d = runs[sc]
     assert cli_main(["replay", str(d / "run.mcap"), "--plot", str(tmp_path / "plots"), "--render", str(tmp_path / "run.gif")]) == 0
-    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == sorted(f"{n}.png" for n in MPC_PLOTS)
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == sorted(f"{n}.png" for n in plot_names(True))
     live = json.loads((d / "summary.json").read_text())
     with Image.open(tmp_path / "run.gif") as im:
         assert im.n_frames == live["steps"] + 1  # one frame per sim state
