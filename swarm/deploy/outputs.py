@@ -30,7 +30,24 @@ from swarm.run.metrics import staleness_stats
 from swarm.run.outputs import write_outputs
 from swarm.run.spec import RecedingHorizon
 
-__all__ = ["finish", "run_summary", "repair_recordings", "verdict", "mpc_verdict", "write_failure", "write_oneshot", "write_receding", "write_render"]
+__all__ = ["deploy_facts", "finish", "run_summary", "repair_recordings", "verdict", "mpc_verdict", "write_failure", "write_oneshot", "write_receding", "write_render"]
+
+
+def deploy_facts(cfg, security, tree, live: LiveRun, loss, wall_s: float) -> dict:
+    """What summary.json says about the deployment; sent on `finish` so the recording has it too."""
+    return {
+        "run": cfg.run,
+        "listen": cfg.listen if security is None else security.listen,
+        "period_ms": cfg.period_s * 1e3,
+        "phases": cfg.phases.as_list(),
+        "agents_local": cfg.agents,
+        "wait_for": cfg.n_expected,
+        "pids": tree.pids() | {"supervisor": os.getpid()},
+        "wall_s": wall_s,
+        "restarts": dict(tree.restarts),
+        "rejected": dict(sorted(live.rejected.items())),  # what this supervisor dropped (metrics, decisions, states)
+        "agent_loss": loss.facts(),
+    } | ({"secure": security.facts()} if security is not None else {})
 
 
 def repair_recordings(paths: list[Path], say) -> None:

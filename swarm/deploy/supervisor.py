@@ -225,15 +225,9 @@ class Supervisor:
             self.control("finish", reason="run over", deploy=self.deploy_facts())
         except Exception:
             pass
-        # let the last messages (finals, proxy stats) reach us before the router goes: every agent
-        # that joined sends one final (also when stopped), the proxy its stats; the recorder gets
-        # the same messages, so the live summary must wait for them to equal the recorded one
-        t_min, t_end = time.monotonic() + 0.3, time.monotonic() + 3.0
-        while time.monotonic() < t_end and (time.monotonic() < t_min or not self._last_words_in()):
-            try:
-                self.watch.handle(self.events.get(timeout=0.05))
-            except (queue.Empty, TreeFailure):
-                continue
+        # the last messages (every agent that joined sends a final, the proxy its stats) reach the
+        # recorder too: the live summary waits for them so that it equals the recorded one
+        self.watch.settle(self._last_words_in, 0.3, 3.0)
         if RECORDER in kids:
             self.tree.drain(kids[RECORDER], self.recordings[-1])
 
@@ -242,21 +236,8 @@ class Supervisor:
         return (PROXY not in self.tree.children or bool(self.live.proxy_stats)) and joined <= set(self.live.finals)
 
     def deploy_facts(self) -> dict:
-        """What summary.json says about the deployment; sent on `finish` so the recording has it too."""
-        cfg = self.cfg
-        return {
-            "run": cfg.run,
-            "listen": cfg.listen if self.security is None else self.security.listen,
-            "period_ms": cfg.period_s * 1e3,
-            "phases": cfg.phases.as_list(),
-            "agents_local": cfg.agents,
-            "wait_for": cfg.n_expected,
-            "pids": self.tree.pids() | {"supervisor": os.getpid()},
-            "wall_s": self.wall_s if self.wall_s is not None else time.monotonic() - self.t_start,
-            "restarts": dict(self.tree.restarts),
-            "rejected": dict(sorted(self.live.rejected.items())),  # what this supervisor dropped (metrics, decisions, states)
-            "agent_loss": self.loss.facts(),
-        } | ({"secure": self.security.facts()} if self.security is not None else {})
+        wall = self.wall_s if self.wall_s is not None else time.monotonic() - self.t_start
+        return outputs.deploy_facts(self.cfg, self.security, self.tree, self.live, self.loss, wall)
 
 
 def run_up(cfg: UpConfig, stop: ShutdownFlag | None = None) -> UpResult:

@@ -163,3 +163,13 @@ class Watch:
             if time.monotonic() >= deadline:
                 raise TreeFailure(f"timed out after {timeout_s:.0f} s waiting for {what}")
             self.pump(0.1)
+
+    def settle(self, done, min_s: float, max_s: float) -> None:
+        """After the stop: handle the last messages for at least `min_s` and until `done()` (at
+        most `max_s`); a child's exit is expected now, never a failure."""
+        t_min, t_end = time.monotonic() + min_s, time.monotonic() + max_s
+        while time.monotonic() < t_end and (time.monotonic() < t_min or not done()):
+            try:
+                self.handle(self.events.get(timeout=0.05))
+            except (queue.Empty, TreeFailure):
+                continue

@@ -7,8 +7,8 @@ This runs the same trials with `soft_collisions=None` (hard rows: an infeasible 
 solve is a solver failure, and the robot applies its fallback) and puts them beside the
 published soft rows.
 
-    python scripts/diag_drones_hard.py --methods fc --workers 2        # 15 trials, P 0 / 0.3 / 0.6, seeds 0-4
-    python scripts/diag_drones_hard.py --probe da --time-limit 4.0      # one trial's first 4 s: solver statuses
+    python scripts/diag/drones_hard.py --methods fc --workers 2        # 15 trials, P 0 / 0.3 / 0.6, seeds 0-4
+    python scripts/diag/drones_hard.py --probe da --time-limit 4.0      # one trial's first 4 s: solver statuses
 
 Writes docs/sweeps/drones_hard.csv (resumed by key) and docs/sweeps/drones_hard.md.
 """
@@ -21,7 +21,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from bridge.delay import DelayConfig  # noqa: E402
@@ -88,7 +88,7 @@ def write_md(rows: list[dict]) -> None:
     lines = [
         "# Drones with hard collision rows",
         "",
-        "`python scripts/diag_drones_hard.py` (this file is written by it): the drones experiment's trials with",
+        "`python scripts/diag/drones_hard.py` (this file is written by it): the drones experiment's trials with",
         "`soft_collisions=None`, beside the published rows (soft, weight 1000, docs/experiments/drones). A solver",
         "failure is an infeasible or capped local solve; the robot then applies its fallback.",
         "",

@@ -1,8 +1,8 @@
 """What a warehouse robot does after its new goal: speed, distance to the goal and heading
 for 40 control steps after each of its first two goal changes (docs/results.md section 2b).
 
-    python scripts/diag_warehouse_parking.py [--method fc] [--delay-prob 0.3] [--seed 0] [--sqp-steps 1]
-    python scripts/diag_warehouse_parking.py --restart-at-rest 0.05 1.0   # the remedy, tried: see below
+    python scripts/diag/warehouse_parking.py [--method fc] [--delay-prob 0.3] [--seed 0] [--sqp-steps 1]
+    python scripts/diag/warehouse_parking.py --restart-at-rest 0.05 1.0   # the remedy, tried: see below
 
 `--restart-at-rest V D` tries the remedy of docs/results.md section 2b without changing the
 library's default: a robot slower than V m/s and more than D m from its goal has its own plan
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from bridge.delay import DelayConfig  # noqa: E402
 from swarm.run.inproc import run_mpc  # noqa: E402

@@ -9,8 +9,8 @@ wall-time budget, the same mechanism as the deployed deadline (LocalQP.deadline,
 time_limit). It counts the capped solves and reports the outcome beside the unbounded
 in-process rows of docs/sweeps/up_period.csv.
 
-    python scripts/diag_capped_solves.py                       # budgets 15 and 30 ms, seeds 0-4
-    python scripts/diag_capped_solves.py --budgets-ms 10 --seeds 0 1
+    python scripts/diag/capped_solves.py                       # budgets 15 and 30 ms, seeds 0-4
+    python scripts/diag/capped_solves.py --budgets-ms 10 --seeds 0 1
 
 Writes docs/sweeps/capped_solves.csv (resumed by key) and docs/sweeps/capped_solves.md. The
 budget is wall time, so the fraction of solves capped depends on the machine's load. It is
@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from swarm.experiments.runner import run_trials  # noqa: E402
@@ -84,7 +84,7 @@ def write_md(rows: list[dict], unbounded: list[dict]) -> None:
     lines = [
         "# Capped local solves without the timing: the quick start's configuration in-process",
         "",
-        "`python scripts/diag_capped_solves.py` (this file is written by it). 8 Dubins cars, DA-ADMM, P_delay"
+        "`python scripts/diag/capped_solves.py` (this file is written by it). 8 Dubins cars, DA-ADMM, P_delay"
         f" {P_DELAY}, d_max {D_MAX}, in-process (`run_mpc`: the paper's delay model on a virtual clock, no overruns). Every"
         " local solve has a fixed wall-time budget, and OSQP stops at it with its current iterate. This is the mechanism"
         " of `swarm up --solve-by`, without the timing. The unbounded rows are the in-process rows of up_period.csv.",
