@@ -32,7 +32,7 @@ from swarm.recorder import iter_recording
 from swarm.run.shared import SHARED
 from swarm.run.spec import OneShot, RunSpec
 
-__all__ = ["bench_deploy", "proxy_latency", "iteration_shares"]
+__all__ = ["bench_deploy", "iteration_shares", "proxy_latency"]
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 

@@ -16,14 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-import agent.local_qp as local_qp
+from agent import local_qp
 from agent.qp_solvers import QPBackend, QPData, QPStructure, SolverConfig, make_backend, with_backend
 from bridge.delay import DelayConfig
 from swarm.run.inproc import run_mpc, run_plan
 from swarm.run.shared import SHARED
 from swarm.run.spec import OneShot, RecedingHorizon
 
-__all__ = ["Sequence", "Capture", "capture_solves", "replay", "objective", "violation", "capture_mpc", "capture_trajopt", "FAMILIES"]
+__all__ = ["FAMILIES", "Capture", "Sequence", "capture_mpc", "capture_solves", "capture_trajopt", "objective", "replay", "violation"]
 
 
 @dataclass
@@ -36,7 +36,7 @@ class Sequence:
     def solves(self) -> list[QPData]:
         return [e for kind, e in self.events if kind == "solve"]
 
-    def window(self, start: int, stop: int) -> "Sequence":
+    def window(self, start: int, stop: int) -> Sequence:
         """The solves start..stop-1 (and the warm starts between them), primed by solve start-1:
         a backend replaying it first solves the priming problem, untimed."""
         idx = [k for k, (kind, _) in enumerate(self.events) if kind == "solve"]
@@ -122,7 +122,7 @@ class Capture:
         np.savez_compressed(path, n_seq=np.array(len(self.sequences)), **arrays)
 
     @classmethod
-    def load(cls, path: Path) -> "Capture":
+    def load(cls, path: Path) -> Capture:
         z = np.load(path)
         seqs = []
         for s in range(int(z["n_seq"])):

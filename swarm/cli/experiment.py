@@ -6,13 +6,12 @@ import os
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Optional
 
 import typer
 
 from swarm.core.errors import ConfigError
 
-__all__ = ["experiment", "run_experiment", "register"]
+__all__ = ["experiment", "register", "run_experiment"]
 
 
 def run_experiment(spec, out: Path, workers: int, report_only: bool = False, progress=None, zenoh=None) -> dict:
@@ -43,15 +42,15 @@ def run_experiment(spec, out: Path, workers: int, report_only: bool = False, pro
 
 
 def experiment(
-    name: Optional[str] = typer.Argument(None, help="trajopt, mpc-circle, warehouse or drones (built-in configs), or omit with --config."),
-    config: Optional[Path] = typer.Option(None, "--config", "-c", help="A TOML experiment file (copy one from swarm/experiments/configs/)."),
-    workers: Optional[int] = typer.Option(None, "--workers", "-w", help="Parallel worker processes (>= 1; default: the cores, 1 with --transport zenoh)."),
-    trials: Optional[int] = typer.Option(None, "--trials", help="Override the number of seeds per condition (>= 1)."),
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output folder (default recordings/<experiment>)."),
+    name: str | None = typer.Argument(None, help="trajopt, mpc-circle, warehouse or drones (built-in configs), or omit with --config."),
+    config: Path | None = typer.Option(None, "--config", "-c", help="A TOML experiment file (copy one from swarm/experiments/configs/)."),
+    workers: int | None = typer.Option(None, "--workers", "-w", help="Parallel worker processes (>= 1; default: the cores, 1 with --transport zenoh)."),
+    trials: int | None = typer.Option(None, "--trials", help="Override the number of seeds per condition (>= 1)."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Output folder (default recordings/<experiment>)."),
     report_only: bool = typer.Option(False, "--report-only", help="Write report.md and figures from the trials already run."),
     transport: str = typer.Option("inproc", "--transport", help="inproc (the in-process engine, fast) or zenoh (each trial a real `swarm up` tree: processes, proxy, recorder, sockets)."),
-    period_ms: Optional[float] = typer.Option(None, "--period-ms", help="zenoh: iteration period in ms (default swarm up's: trajopt 1000, MPC 150)."),
-    solver: Optional[str] = typer.Option(None, "--solver", help="Local-QP solver of every trial: osqp, piqp or hybrid (replaces the config's `solver` axis; default: the config's, else the problem family's)."),
+    period_ms: float | None = typer.Option(None, "--period-ms", help="zenoh: iteration period in ms (default swarm up's: trajopt 1000, MPC 150)."),
+    solver: str | None = typer.Option(None, "--solver", help="Local-QP solver of every trial: osqp, piqp or hybrid (replaces the config's `solver` axis; default: the config's, else the problem family's)."),
     keep_recordings: bool = typer.Option(True, "--keep-recordings/--no-keep-recordings", help="zenoh: keep each trial's run.mcap in OUT/runs/ (summary.json is always kept)."),
 ) -> None:
     """Run an experiment: every method x condition x seed, resumable, with a report and figures.

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
 from swarm.core.errors import ConfigError
 
-__all__ = ["plan", "register", "SOLVER_HELP", "METHOD_HELP"]
+__all__ = ["METHOD_HELP", "SOLVER_HELP", "plan", "register"]
 
 SOLVER_HELP = "Local-QP solver: osqp, piqp or hybrid (OSQP capped, PIQP for the solves that reach the cap); default: the problem family's (docs/sweeps/solver.md)."
 METHOD_HELP = "da (delay-aware), lb (lower-bound), fp (fixed penalty), rb (residual balancing), fc (fixed-constraint), central (joint QP reference)"
@@ -31,9 +30,9 @@ def plan(
     iterations: int = typer.Option(30, "--iterations", help="ADMM iterations (>= 1)."),
     sqp_steps: int = typer.Option(5, "--sqp-steps", help="Re-linearisations of the collision constraints per iteration (>= 1)."),
     global_update: str = typer.Option("full", "--global-update", help="'full' = sum(y + rho x)/sum(rho) (default), 'avg' = the paper's weighted average."),
-    margin: Optional[float] = typer.Option(None, "--margin", help="Collision margin over r_min in metres (>= 0); default: the shared configuration."),
-    neighbourhood: Optional[int] = typer.Option(None, "--neighbourhood", help="k nearest agents (self included) instead of all agents."),
-    solver: Optional[str] = typer.Option(None, "--solver", help=SOLVER_HELP),
+    margin: float | None = typer.Option(None, "--margin", help="Collision margin over r_min in metres (>= 0); default: the shared configuration."),
+    neighbourhood: int | None = typer.Option(None, "--neighbourhood", help="k nearest agents (self included) instead of all agents."),
+    solver: str | None = typer.Option(None, "--solver", help=SOLVER_HELP),
     out: Path = typer.Option(None, "--out", "-o", help="Output folder for summary.json and trajectories.npz (default recordings/plan-<method>-<seed>)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only the output paths."),
 ) -> None:

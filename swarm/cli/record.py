@@ -5,13 +5,12 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Optional
 
 import typer
 
 from swarm.core.errors import ConfigError
 
-__all__ = ["inspect", "recover", "replay", "register"]
+__all__ = ["inspect", "recover", "register", "replay"]
 
 
 def inspect(
@@ -28,7 +27,7 @@ def inspect(
 
 def recover(
     file: Path = typer.Argument(..., help="An MCAP file whose writer was killed."),
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Where to write the rebuilt file (default FILE.recovered.mcap beside it)."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Where to write the rebuilt file (default FILE.recovered.mcap beside it)."),
 ) -> None:
     """Rebuild a finished MCAP from a cut one: every completed chunk is kept. The continuation files of
     restarted recorders (FILE.1.mcap, ...) are rebuilt with it (OUT.1.mcap, ...)."""
@@ -39,7 +38,7 @@ def recover(
         typer.echo(f"recovered {r.messages} messages in {r.chunks} chunks on {r.channels} channels ({state}) -> {r.out}")
 
 
-def _window(rec, t_from: Optional[float], t_to: Optional[float]) -> tuple[int | None, int | None]:
+def _window(rec, t_from: float | None, t_to: float | None) -> tuple[int | None, int | None]:
     if t_from is not None and t_from < 0:
         raise ConfigError("--from", t_from, ">= 0 s from the start of the recording")
     if t_to is not None and (t_to <= 0 or (t_from is not None and t_to <= t_from)):
@@ -56,15 +55,15 @@ def _say_skipped(skipped) -> None:
 
 def replay(
     file: Path = typer.Argument(..., help="A recording (run.mcap)."),
-    plot: Optional[Path] = typer.Option(None, "--plot", help="Write the figures (PNG) into this folder."),
-    render: Optional[Path] = typer.Option(None, "--render", help="Write an animated GIF of the run here."),
+    plot: Path | None = typer.Option(None, "--plot", help="Write the figures (PNG) into this folder."),
+    render: Path | None = typer.Option(None, "--render", help="Write an animated GIF of the run here."),
     republish: bool = typer.Option(False, "--republish", help="Publish the recorded messages on Zenoh again, on their original keys."),
     connect: str = typer.Option("tcp/127.0.0.1:7447", "--connect", help="Router to republish to, tcp/HOST:PORT."),
     speed: float = typer.Option(1.0, "--speed", help="Republish speed (> 0): 1 = recorded timing, 10 = ten times faster."),
-    t_from: Optional[float] = typer.Option(None, "--from", help="Start at this many seconds into the recording."),
-    t_to: Optional[float] = typer.Option(None, "--to", help="End at this many seconds into the recording."),
+    t_from: float | None = typer.Option(None, "--from", help="Start at this many seconds into the recording."),
+    t_to: float | None = typer.Option(None, "--to", help="End at this many seconds into the recording."),
     summary: bool = typer.Option(False, "--summary", help="Recompute summary.json from the recording alone and print it."),
-    summary_out: Optional[Path] = typer.Option(None, "--summary-out", help="Write the recomputed summary here instead of printing it."),
+    summary_out: Path | None = typer.Option(None, "--summary-out", help="Write the recomputed summary here instead of printing it."),
 ) -> None:
     """Re-plot, re-render, re-publish or re-summarise a recording."""
     from swarm.core.lifecycle import ShutdownFlag

@@ -5,14 +5,13 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Optional
 
 import typer
 
 from swarm.core.errors import ConfigError, SwarmError
 from swarm.deploy.config import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS
 
-__all__ = ["up", "agent", "register", "UP_SCENARIOS"]
+__all__ = ["UP_SCENARIOS", "agent", "register", "up"]
 
 # MPC: every local solve stops at 0.65 T with its current iterate, so that solve-time tails do
 # not make agents late (docs/sweeps/up_period.md). trajopt keeps solves to convergence.
@@ -85,20 +84,20 @@ def _solve_by(value: str | None, default: float | None, latest: float) -> float 
 
 
 def up(
-    scenario: Optional[str] = typer.Option(None, "--scenario", "-s", help="circle (default; Dubins cars, MPC), warehouse, drones (MPC) or trajopt (circle-swap trajectory optimisation; implied by --iterations / --horizon)."),
-    agents: Optional[int] = typer.Option(None, "--agents", "-n", help="Agent processes to spawn here (ids 0..n-1); default: the scenario's (8, drones 10)."),
+    scenario: str | None = typer.Option(None, "--scenario", "-s", help="circle (default; Dubins cars, MPC), warehouse, drones (MPC) or trajopt (circle-swap trajectory optimisation; implied by --iterations / --horizon)."),
+    agents: int | None = typer.Option(None, "--agents", "-n", help="Agent processes to spawn here (ids 0..n-1); default: the scenario's (8, drones 10)."),
     method: str = typer.Option("da", "--method", "-m", help="da, lb, fp, rb or fc (distributed methods only)."),
     delay_prob: float = typer.Option(0.0, "--delay-prob", help="Probability in [0, 1] that the proxy delays a message."),
     max_delay: int = typer.Option(2, "--max-delay", help="Largest delay in iterations (1 <= d_max < K when delaying)."),
     drop_prob: float = typer.Option(0.0, "--drop-prob", help="Probability in [0, 1] that the proxy drops a message."),
     seed: int = typer.Option(0, "--seed", help="Seed (>= 0) of the delay realisation and the start jitter."),
-    period_ms: Optional[float] = typer.Option(None, "--period-ms", help=f"Iteration period T in ms: trajopt [10, 600000] (default {DEFAULT_PERIOD_MS:.0f}), MPC [1, 60000] (default {DEFAULT_MPC_PERIOD_MS:.0f})."),
-    iterations: Optional[int] = typer.Option(None, "--iterations", help="trajopt: ADMM iterations (>= 1, default 30); the run lasts iterations x T."),
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Output folder (default recordings/<run>)."),
+    period_ms: float | None = typer.Option(None, "--period-ms", help=f"Iteration period T in ms: trajopt [10, 600000] (default {DEFAULT_PERIOD_MS:.0f}), MPC [1, 60000] (default {DEFAULT_MPC_PERIOD_MS:.0f})."),
+    iterations: int | None = typer.Option(None, "--iterations", help="trajopt: ADMM iterations (>= 1, default 30); the run lasts iterations x T."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Output folder (default recordings/<run>)."),
     listen: str = typer.Option("tcp/127.0.0.1:7447", "--listen", help="Endpoint of the embedded router, tcp/HOST:PORT."),
-    wait_for: Optional[int] = typer.Option(None, "--wait-for", help="Start the clock once this many agents (local + joined) are on the roster (>= --agents)."),
-    run: Optional[str] = typer.Option(None, "--run", help="Run id ([A-Za-z0-9_-], default run-<date>-<time>)."),
-    horizon: Optional[int] = typer.Option(None, "--horizon", help="Planning horizon K in knots (>= 2; default: the shared configuration)."),
+    wait_for: int | None = typer.Option(None, "--wait-for", help="Start the clock once this many agents (local + joined) are on the roster (>= --agents)."),
+    run: str | None = typer.Option(None, "--run", help="Run id ([A-Za-z0-9_-], default run-<date>-<time>)."),
+    horizon: int | None = typer.Option(None, "--horizon", help="Planning horizon K in knots (>= 2; default: the shared configuration)."),
     wait_timeout: float = typer.Option(120.0, "--wait-timeout", help="Seconds to wait for the roster and for readiness (> 0)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No live progress; only the result lines."),
     admm_iters: int = typer.Option(10, "--admm-iters", help="MPC: ADMM iterations per control step (>= 1)."),
@@ -106,15 +105,15 @@ def up(
     realtime: bool = typer.Option(False, "--realtime", help="MPC: a step every dt = 75 ms of wall time; late commands are late (default: lock-step)."),
     cmd_timeout: float = typer.Option(5.0, "--cmd-timeout", help="MPC lock-step: seconds past a step's last iteration to wait for a command before the fallback (> 0)."),
     backend: str = typer.Option("pybullet", "--backend", help="MPC sim backend: pybullet or kinematic."),
-    time_limit: Optional[float] = typer.Option(None, "--time-limit", help="MPC: sim seconds before the run ends (> 0; default: the scenario's)."),
+    time_limit: float | None = typer.Option(None, "--time-limit", help="MPC: sim seconds before the run ends (> 0; default: the scenario's)."),
     gui: bool = typer.Option(False, "--gui", help="MPC: open the PyBullet window (needs a display)."),
-    render: Optional[Path] = typer.Option(None, "--render", help="Write a GIF of the run (robots, goals, planned horizons), drawn from the recording when the run ends, e.g. out.gif."),
+    render: Path | None = typer.Option(None, "--render", help="Write a GIF of the run (robots, goals, planned horizons), drawn from the recording when the run ends, e.g. out.gif."),
     on_agent_loss: str = typer.Option("abort", "--on-agent-loss", help="abort (default): an agent that dies ends the run; continue (MPC only): the run goes on, its robot held in fallback, and `swarm agent --id K` may rejoin it."),
     secure: bool = typer.Option(False, "--secure", help="User/password auth and a per-process ACL on the router; credentials written to <out>/secure/ (TLS too beyond loopback)."),
     tls: bool = typer.Option(False, "--tls", help="With --secure: TLS on the router endpoint also on loopback."),
     log_decisions: bool = typer.Option(False, "--log-decisions", help="The proxy also publishes (and the recording keeps) every delay decision; without it replay recomputes them from the seed."),
-    solver: Optional[str] = typer.Option(None, "--solver", help="Local-QP solver: osqp, piqp or hybrid; default: the problem family's (docs/sweeps/solver.md)."),
-    solve_by: Optional[str] = typer.Option(None, "--solve-by", help=f"Stop every local solve at this fraction of the period, in (0, 0.7], with the solver's current iterate (counted as capped), or `off`: solves run to convergence. Default: {DEFAULT_MPC_SOLVE_BY} for MPC scenarios, off for trajopt."),
+    solver: str | None = typer.Option(None, "--solver", help="Local-QP solver: osqp, piqp or hybrid; default: the problem family's (docs/sweeps/solver.md)."),
+    solve_by: str | None = typer.Option(None, "--solve-by", help=f"Stop every local solve at this fraction of the period, in (0, 0.7], with the solver's current iterate (counted as capped), or `off`: solves run to convergence. Default: {DEFAULT_MPC_SOLVE_BY} for MPC scenarios, off for trajopt."),
 ) -> None:
     """Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."""
     if scenario is None:
@@ -237,9 +236,9 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
 def agent(
     connect: str = typer.Option("tcp/127.0.0.1:7447", "--connect", help="Router endpoint, tcp/HOST:PORT."),
     run: str = typer.Option(..., "--run", help="Run id to join."),
-    id: Optional[int] = typer.Option(None, "--id", help="Agent id (>= 0); default: the lowest id not on the roster."),
+    id: int | None = typer.Option(None, "--id", help="Agent id (>= 0); default: the lowest id not on the roster."),
     setup_timeout: float = typer.Option(600.0, "--setup-timeout", help="Seconds to wait for the run's setup (> 0)."),
-    credentials: Optional[Path] = typer.Option(None, "--credentials", help="A secure run's credentials file for this agent (<out>/secure/agent-<id>.json from swarm up --secure); sets --id."),
+    credentials: Path | None = typer.Option(None, "--credentials", help="A secure run's credentials file for this agent (<out>/secure/agent-<id>.json from swarm up --secure); sets --id."),
 ) -> None:
     """Join a running `swarm up` as one more agent process, or (--id K, MPC with --on-agent-loss continue) rejoin as lost agent K."""
     import zenoh

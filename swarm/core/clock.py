@@ -8,7 +8,7 @@ import time
 from dataclasses import dataclass
 from typing import Protocol
 
-__all__ = ["Clock", "WallClock", "VirtualClock", "RunClock"]
+__all__ = ["Clock", "RunClock", "VirtualClock", "WallClock"]
 
 
 class Clock(Protocol):

@@ -9,7 +9,7 @@ import numpy as np
 
 from swarm.core.errors import ConfigError
 
-__all__ = ["to_jsonable", "from_dict"]
+__all__ = ["from_dict", "to_jsonable"]
 
 
 def to_jsonable(obj):

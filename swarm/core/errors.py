@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["SwarmError", "ConfigError", "SolverError", "MessageError", "RecordingError"]
+__all__ = ["ConfigError", "MessageError", "RecordingError", "SolverError", "SwarmError"]
 
 
 class SwarmError(Exception):

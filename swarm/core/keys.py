@@ -10,10 +10,31 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 __all__ = [
-    "SUPERVISOR", "PROXY", "RECORDER", "SIM", "ROUND_LG", "ROUND_GL", "ROUNDS", "AGENT_KINDS", "SECTIONS",
-    "Key", "parse_key", "run_prefix", "run_pattern", "section_pattern",
-    "out_key", "in_key", "metrics_key", "control_key", "decision_key", "roster_key", "state_key", "cmd_key", "sim_state_key",
-    "in_pattern", "roster_pattern",
+    "AGENT_KINDS",
+    "PROXY",
+    "RECORDER",
+    "ROUNDS",
+    "ROUND_GL",
+    "ROUND_LG",
+    "SECTIONS",
+    "SIM",
+    "SUPERVISOR",
+    "Key",
+    "cmd_key",
+    "control_key",
+    "decision_key",
+    "in_key",
+    "in_pattern",
+    "metrics_key",
+    "out_key",
+    "parse_key",
+    "roster_key",
+    "roster_pattern",
+    "run_pattern",
+    "run_prefix",
+    "section_pattern",
+    "sim_state_key",
+    "state_key",
 ]
 
 SUPERVISOR = "up"

@@ -16,15 +16,16 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
 import zenoh
 
 from swarm.core.errors import ConfigError, MessageError
 from swarm.core.transport import check_run_id
 
-__all__ = ["ShutdownFlag", "parent_alive", "Stopped", "InboxLoop", "POLL_S", "node_parser", "node_main", "LifecycleNode", "run_lifecycle"]
+__all__ = ["POLL_S", "InboxLoop", "LifecycleNode", "ShutdownFlag", "Stopped", "node_main", "node_parser", "parent_alive", "run_lifecycle"]
 
 class ShutdownFlag:
     """Set by SIGINT / SIGTERM (or by code); loops poll it or wait on it with a timeout."""
@@ -36,7 +37,7 @@ class ShutdownFlag:
             signal.signal(signal.SIGINT, self._handle)
             signal.signal(signal.SIGTERM, self._handle)
 
-    def _handle(self, signum, frame) -> None:  # noqa: ARG002 - signal handler signature
+    def _handle(self, signum, frame) -> None:
         self.signal = signum
         self.event.set()
 

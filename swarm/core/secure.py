@@ -27,20 +27,20 @@ import zenoh
 from swarm.core.errors import ConfigError
 
 __all__ = [
-    "Credentials",
-    "SecureSetup",
     "CREDENTIALS_FORMAT",
     "SERVICE_ROLES",
-    "agent_role",
-    "role_keys",
-    "router_acl",
-    "generate",
-    "load_credentials",
-    "apply_client",
-    "needs_tls",
-    "as_tls",
+    "Credentials",
+    "SecureSetup",
     "agent_id_for",
     "agent_join",
+    "agent_role",
+    "apply_client",
+    "as_tls",
+    "generate",
+    "load_credentials",
+    "needs_tls",
+    "role_keys",
+    "router_acl",
 ]
 
 CREDENTIALS_FORMAT = "swarm-credentials/1"
@@ -291,7 +291,7 @@ def _make_tls(run: str, listen: str) -> tuple[bytes, bytes, bytes]:
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-    now = datetime.datetime.now(datetime.timezone.utc)
+    now = datetime.datetime.now(datetime.UTC)
     valid = (now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=30))
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, f"swarm run {run} CA")])

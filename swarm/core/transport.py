@@ -17,8 +17,17 @@ from swarm.core.errors import ConfigError
 from swarm.core.secure import Credentials, apply_client, load_credentials
 
 __all__ = [
-    "check_endpoint", "check_run_id", "router_config", "client_config", "undeclare_all", "free_loopback_port",
-    "Bus", "ZenohBus", "LoopbackHub", "LoopbackBus", "key_matches",
+    "Bus",
+    "LoopbackBus",
+    "LoopbackHub",
+    "ZenohBus",
+    "check_endpoint",
+    "check_run_id",
+    "client_config",
+    "free_loopback_port",
+    "key_matches",
+    "router_config",
+    "undeclare_all",
 ]
 
 _ENDPOINT = re.compile(r"^(?:tcp|tls)/([A-Za-z0-9.\-]+|\[[0-9a-fA-F:]+\]):(\d{1,5})$")
@@ -135,7 +144,7 @@ class ZenohBus:
         self._declared.append(self.session.declare_subscriber(pattern, lambda s: callback(str(s.key_expr), s.payload.to_bytes())))
 
     def roster(self, pattern: str, callback: Callable[[str, bool], None], history: bool = False) -> None:
-        cb = lambda s: callback(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)  # noqa: E731
+        cb = lambda s: callback(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)
         self._declared.append(self.session.liveliness().declare_subscriber(pattern, cb, history=history))
 
     def token(self, key: str) -> None:
@@ -156,7 +165,7 @@ class LoopbackHub:
         self.endpoints: list[LoopbackBus] = []
         self.log: list[tuple[str, bytes]] = []
 
-    def bus(self) -> "LoopbackBus":
+    def bus(self) -> LoopbackBus:
         b = LoopbackBus(self)
         with self.lock:
             self.endpoints.append(b)

@@ -23,19 +23,19 @@ from swarm.core.errors import MessageError
 from swarm.core.keys import AGENT_KINDS, PROXY, SIM, SUPERVISOR
 
 __all__ = [
-    "VERSION",
-    "MAX_BYTES",
     "FUTURE_SLACK",
     "MAX_AGE",
-    "outside_window",
+    "MAX_BYTES",
+    "VERSION",
     "Envelope",
+    "RejectCounter",
     "Shapes",
     "Stamper",
-    "RejectCounter",
-    "encode",
-    "encode_message",
     "WireMessage",
     "decode",
+    "encode",
+    "encode_message",
+    "outside_window",
     "peek_header",
 ]
 

@@ -13,4 +13,4 @@ from swarm.deploy.config import (
 )
 from swarm.deploy.supervisor import Supervisor, run_up
 
-__all__ = ["UpConfig", "UpResult", "Supervisor", "run_up", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "EXIT_INTERRUPTED", "DEFAULT_PERIOD_MS", "DEFAULT_MPC_PERIOD_MS"]
+__all__ = ["DEFAULT_MPC_PERIOD_MS", "DEFAULT_PERIOD_MS", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "Supervisor", "UpConfig", "UpResult", "run_up"]

@@ -12,7 +12,7 @@ from swarm.core.transport import check_endpoint, check_run_id, router_config
 from swarm.deploy.roster import AGENT_LOSS
 from swarm.run.spec import Phases, RunSpec
 
-__all__ = ["UpConfig", "UpResult", "router_of", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "EXIT_INTERRUPTED", "DEFAULT_PERIOD_MS", "DEFAULT_MPC_PERIOD_MS"]
+__all__ = ["DEFAULT_MPC_PERIOD_MS", "DEFAULT_PERIOD_MS", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "UpConfig", "UpResult", "router_of"]
 
 EXIT_OK = 0  # run completed, plan successful
 EXIT_PLAN_FAILED = 1  # run completed, but the plan collides or misses a goal

@@ -9,7 +9,7 @@ from swarm.core.errors import MessageError
 from swarm.core.keys import parse_key
 from swarm.core.wire import Envelope, decode
 
-__all__ = ["NodeState", "Rejected", "Report", "Decision", "SimState", "RosterChange", "Event", "Inlet"]
+__all__ = ["Decision", "Event", "Inlet", "NodeState", "Rejected", "Report", "RosterChange", "SimState"]
 
 
 class NodeState(StrEnum):

@@ -30,7 +30,7 @@ from swarm.run.metrics import staleness_stats
 from swarm.run.outputs import write_outputs
 from swarm.run.spec import RecedingHorizon
 
-__all__ = ["deploy_facts", "finish", "run_summary", "repair_recordings", "verdict", "mpc_verdict", "write_failure", "write_oneshot", "write_receding", "write_render"]
+__all__ = ["deploy_facts", "finish", "mpc_verdict", "repair_recordings", "run_summary", "verdict", "write_failure", "write_oneshot", "write_receding", "write_render"]
 
 
 def deploy_facts(cfg, security, tree, live: LiveRun, loss, wall_s: float) -> dict:
@@ -135,7 +135,7 @@ def run_summary(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, 
                   decisions=live.decisions, dropped_decisions=live.dropped_decisions, sim_final=live.sim_final)
     # the file's own facts (counts, sequence tally) come from the file, for either log
     mine.counts, mine.seq = Counter(recording_counts(mcap) if mcap.exists() else {}), seq_report(mcap, run) if mcap.exists() else {}
-    done = lambda r: set(r.finals) == set(live.finals) and (r.sim_final is not None or not spec.receding)  # noqa: E731
+    done = lambda r: set(r.finals) == set(live.finals) and (r.sim_final is not None or not spec.receding)
     log = _from_recording(read_log, mcap, mine, done) if mcap.exists() else mine
     s = summarize(log)
     if log is not mine and not recorder_restarted:

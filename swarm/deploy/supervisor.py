@@ -42,7 +42,7 @@ from swarm.deploy.tree import ProcessTree
 from swarm.deploy.watch import Interrupted, TreeFailure, Watch
 from swarm.run.build import build_scenario
 
-__all__ = ["Supervisor", "run_up", "TreeFailure", "Interrupted"]
+__all__ = ["Interrupted", "Supervisor", "TreeFailure", "run_up"]
 
 class Supervisor:
     def __init__(self, cfg: UpConfig, stop: ShutdownFlag | None = None, console=None) -> None:
@@ -158,7 +158,7 @@ class Supervisor:
         cfg, lv = self.cfg, self.live
         ids = self._spawn_common(with_sim=False)
         self.schedule = plan = replace(self.schedule, scenario=replace(self.schedule.scenario, n_agents=self.n))
-        ready = lambda: all(lv.status.get(str(i)) in (NodeState.READY, NodeState.FINISHED) or i in lv.metrics for i in ids)  # noqa: E731
+        ready = lambda: all(lv.status.get(str(i)) in (NodeState.READY, NodeState.FINISHED) or i in lv.metrics for i in ids)
         self._setup_until(ready, replace(cfg.spec, schedule=plan).to_dict(), lambda: f"agents not ready within {cfg.wait_timeout_s:.0f} s: {[i for i in ids if lv.status.get(str(i)) != NodeState.READY]}")
         epoch = time.time_ns() + int(cfg.start_lead_s * 1e9)
         period_ns = int(round(cfg.period_s * 1e9))
@@ -183,8 +183,8 @@ class Supervisor:
         self.schedule = mpc = replace(self.schedule, n_agents=self.n)
         sc = build_scenario(mpc, self.n)
         self.inlet.state_shapes = Shapes(sc.K, sc.model.nx, sc.model.nu, n=sc.n)
-        ready = lambda: lv.status.get(SIM) == NodeState.READY and all(lv.status.get(str(i)) == NodeState.READY for i in ids)  # noqa: E731
-        late = lambda: [w for w in [SIM, *map(str, ids)] if lv.status.get(w) != NodeState.READY]  # noqa: E731
+        ready = lambda: lv.status.get(SIM) == NodeState.READY and all(lv.status.get(str(i)) == NodeState.READY for i in ids)
+        late = lambda: [w for w in [SIM, *map(str, ids)] if lv.status.get(w) != NodeState.READY]
         self._setup_until(ready, replace(cfg.spec, schedule=mpc).to_dict(), lambda: f"not ready within {cfg.wait_timeout_s:.0f} s: {late()}")
         period_ns = int(round(cfg.period_s * 1e9))
         self._start_msg = start = dict(epoch_ns=time.time_ns(), period_ns=period_ns, iterations=mpc.iters_per_step, phases=cfg.phases.as_list(), n_agents=self.n)

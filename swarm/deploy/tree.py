@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
 
-__all__ = ["ChildState", "Child", "Exit", "ProcessTree", "describe_exit", "MAX_RESTARTS", "REPO_ROOT"]
+__all__ = ["MAX_RESTARTS", "REPO_ROOT", "Child", "ChildState", "Exit", "ProcessTree", "describe_exit"]
 
 MAX_RESTARTS = 3  # of the proxy, and of the recorder, in one run; one that keeps dying is a tree failure
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -158,7 +158,7 @@ class ProcessTree:
     def drain(self, c: Child, path: Path, idle_s: float = 10.0, limit_s: float = 600.0) -> None:
         """Let a writer (the recorder) finish what it has queued: waited for as long as `path`
         grows (up to `limit_s`); one that makes no progress for `idle_s` is stopped."""
-        size = lambda: path.stat().st_size if path.exists() else -1  # noqa: E731
+        size = lambda: path.stat().st_size if path.exists() else -1
         last, t_last, t_end = size(), time.monotonic(), time.monotonic() + limit_s
         while c.proc.poll() is None and time.monotonic() < t_end:
             try:

@@ -20,7 +20,7 @@ from swarm.recorder.iteration import iteration_record
 from swarm.recorder.log import merge_proxy_stats
 from swarm.recorder.seqs import INCARNATION_SHIFT
 
-__all__ = ["Watch", "TreeFailure", "Interrupted", "DONE"]
+__all__ = ["DONE", "Interrupted", "TreeFailure", "Watch"]
 
 DONE = (NodeState.FINISHED, NodeState.STOPPED)
 

@@ -10,7 +10,7 @@ import numpy as np
 from swarm.experiments.spec import ExperimentSpec, build_trials
 from swarm.experiments.stats import fisher_p, mannwhitney_p, stars
 
-__all__ = ["write_report", "label_of", "METRICS"]
+__all__ = ["METRICS", "label_of", "write_report"]
 
 # (column, label, unit) per kind: the quality metric first
 METRICS = {

@@ -14,7 +14,7 @@ from swarm.experiments.trials import Trial
 from swarm.run.shared import SHARED
 from swarm.run.spec import OneShot, RecedingHorizon
 
-__all__ = ["ExperimentSpec", "load_spec", "builtin_names", "build_trials"]
+__all__ = ["ExperimentSpec", "build_trials", "builtin_names", "load_spec"]
 
 KINDS = ("trajopt", "mpc")
 MPC_SCENARIOS = ("circle", "warehouse", "drones")

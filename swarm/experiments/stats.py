@@ -4,7 +4,7 @@ Mann-Whitney U test (continuous metrics), both two-sided, both from scipy."""
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

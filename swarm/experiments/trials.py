@@ -19,7 +19,7 @@ from swarm.experiments.zenoh_trials import ZenohOptions, up_trial_summary
 from swarm.run.inproc import run_mpc, run_plan
 from swarm.run.spec import OneShot, RecedingHorizon
 
-__all__ = ["Trial", "run_trial", "ONE_SHOT_FIELDS", "RECEDING_FIELDS", "read_rows"]
+__all__ = ["ONE_SHOT_FIELDS", "RECEDING_FIELDS", "Trial", "read_rows", "run_trial"]
 
 ONE_SHOT_FIELDS = [
     "key", "tag", "method", "global_update", "delay_prob", "max_delay", "seed", "success", "collisions",
@@ -108,7 +108,7 @@ def run_trial(t: Trial) -> dict:
             "staleness_mean": (summary.get("staleness") or {}).get("mean"), "solve_ms_median": tm["solve_ms_median"],
             "mpc_step_ms_mean": tm["mpc_step_ms_mean"], "wall_s": tm["wall_s"], "solver": s.solver.backend,
         }
-    last = lambda v: v[-1] if v else float("nan")  # noqa: E731
+    last = lambda v: v[-1] if v else float("nan")
     return {
         "key": t.key, "tag": t.tag, "method": s.admm.method, "global_update": s.admm.global_update, "delay_prob": d.delay_prob,
         "max_delay": d.max_delay, "seed": d.seed, "success": int(summary["success"]), "collisions": summary["collisions"],

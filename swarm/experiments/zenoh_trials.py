@@ -17,7 +17,7 @@ from swarm.core.transport import free_loopback_port
 from swarm.deploy import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS, EXIT_OK, EXIT_PLAN_FAILED, UpConfig, run_up
 from swarm.run.spec import RecedingHorizon, RunSpec
 
-__all__ = ["ZenohOptions", "up_trial_summary", "TRANSPORTS"]
+__all__ = ["TRANSPORTS", "ZenohOptions", "up_trial_summary"]
 
 TRANSPORTS = ("inproc", "zenoh")
 

@@ -7,4 +7,4 @@ feeds it from Zenoh; `swarm.recorder.reader` reads a recording back (also a trun
 from swarm.recorder.reader import RecordedMessage, channel_counts, iter_recording
 from swarm.recorder.writer import CHUNK_SIZE, McapRecorder
 
-__all__ = ["McapRecorder", "CHUNK_SIZE", "RecordedMessage", "iter_recording", "channel_counts"]
+__all__ = ["CHUNK_SIZE", "McapRecorder", "RecordedMessage", "channel_counts", "iter_recording"]

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["IterationRecord", "iteration_record", "stale_values", "solve_values"]
+__all__ = ["IterationRecord", "iteration_record", "solve_values", "stale_values"]
 
 
 @dataclass(frozen=True, slots=True)

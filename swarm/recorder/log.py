@@ -26,7 +26,7 @@ from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
 from swarm.run.build import build_scenario
 from swarm.run.spec import RunSpec
 
-__all__ = ["RunLog", "read_log", "setup_of_recording", "merge_proxy_stats", "is_receding_recording"]
+__all__ = ["RunLog", "is_receding_recording", "merge_proxy_stats", "read_log", "setup_of_recording"]
 
 
 @dataclass

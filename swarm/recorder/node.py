@@ -24,14 +24,47 @@ from swarm.core.keys import RECORDER, SUPERVISOR, control_key, roster_key
 from swarm.core.lifecycle import ShutdownFlag, node_main, node_parser, parent_alive
 from swarm.core.transport import client_config
 from swarm.core.wire import decode, peek_header
-from swarm.recorder.reader import ARRIVAL
+from swarm.recorder.reader import ARRIVAL, delivery_ref, mirror_out_topic
 from swarm.recorder.scene import SceneBuilder
 from swarm.recorder.seqs import TALLY_METADATA, SeqTally
 from swarm.recorder.writer import McapRecorder
 
-__all__ = ["run_recorder", "main"]
+__all__ = ["main", "run_recorder"]
 
 _STOP = object()
+
+
+class Deliveries:
+    """Which `in` samples repeat the bytes of an `out` message already recorded.
+
+    The proxy republishes an `out/<src>/<dst>/<round>` payload unchanged on `in/<dst>/<src>/<round>`;
+    such a sample is recorded as an arrival header holding a reference to the `out` record
+    (`reader.delivery_ref`), not as a second copy: lossless, whoever sent it. Anything else on
+    `in` (a message seen before its `out`, or one no `out` carried) is recorded in full.
+    Bounded: the oldest references are forgotten first (their samples are then kept in full).
+    """
+
+    def __init__(self, run: str, limit: int = 200_000) -> None:
+        self.out_prefix, self.in_prefix = f"swarm/{run}/out/", f"swarm/{run}/in/"
+        self.limit = limit
+        self._refs: dict[bytes, None] = {}
+        self._lock = threading.Lock()
+
+    def sent(self, key: str, data: bytes) -> None:
+        ref = delivery_ref(key, data)
+        with self._lock:
+            self._refs[ref] = None
+            while len(self._refs) > self.limit:
+                del self._refs[next(iter(self._refs))]
+
+    def ref(self, key: str, data: bytes) -> bytes | None:
+        """The reference to the recorded `out` message with these bytes, or None."""
+        out = mirror_out_topic(key)
+        if out is None:
+            return None
+        ref = delivery_ref(out, data)
+        with self._lock:
+            return ref if ref in self._refs else None
 
 
 def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent_pid: int | None = None, stop: ShutdownFlag | None = None, viz: bool = True, credentials=None) -> dict:
@@ -62,22 +95,24 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
     finish_seen = threading.Event()
     ckey = control_key(run)
 
-    in_prefix = f"swarm/{run}/in/"
+    deliveries = Deliveries(run)
 
     def on_sample(sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
         now = time.time_ns()
-        if key.startswith(in_prefix):
-            # the proxy's delivery of an `out` message the recording already holds: its arrival,
-            # not a second copy of the payload
+        ref = deliveries.ref(key, data) if key.startswith(deliveries.in_prefix) else None
+        if ref is not None:
+            # the delivery of an `out` message the recording already holds: its arrival and a
+            # reference to that record, not a second copy of the payload
             try:
                 h = peek_header(data)
-            except MessageError:
-                q.put((key, data, now, "envelope"))  # not an envelope: kept as sent, the readers reject it
+                q.put((key, msgpack.packb({"it": h["it"], "seq": h["seq"], "sent": h["sent"], "ref": ref}), now, ARRIVAL))
                 return
-            q.put((key, msgpack.packb({"it": h["it"], "seq": h["seq"], "sent": h["sent"]}), now, ARRIVAL))
-            return
+            except MessageError:
+                pass  # the same garbage on out and in: kept as sent, the readers reject it
+        if key.startswith(deliveries.out_prefix):
+            deliveries.sent(key, data)
         q.put((key, data, now, "envelope"))
         if key == ckey:
             try:

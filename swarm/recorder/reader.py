@@ -6,12 +6,13 @@ or that was cut short (no summary section) from a finished one, with a one-line 
 
 from __future__ import annotations
 
+import hashlib
 import heapq
 import struct
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import msgpack
 from mcap.exceptions import McapError
@@ -22,7 +23,7 @@ from mcap.stream_reader import StreamReader
 from swarm.core.errors import RecordingError
 from swarm.core.keys import parse_key
 
-__all__ = ["RecordedMessage", "Arrival", "arrival", "ARRIVAL", "Recording", "ChannelInfo", "open_recording", "iter_recording", "channel_counts", "summary_counts", "recording_parts", "recording_counts", "is_finished", "MAGIC"]
+__all__ = ["ARRIVAL", "MAGIC", "Arrival", "ChannelInfo", "RecordedMessage", "Recording", "arrival", "channel_counts", "delivery_ref", "is_finished", "iter_recording", "mirror_out_topic", "network_messages", "open_recording", "recording_counts", "recording_parts", "summary_counts"]
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -42,10 +43,23 @@ class RecordedMessage:
 ARRIVAL = "arrival"  # the format of an `in` channel: when a delivery arrived, not its payload again
 
 
+def delivery_ref(out_topic: str, data: bytes) -> bytes:
+    """The reference an `in` arrival record holds to the `out` record with these bytes."""
+    return hashlib.blake2b(out_topic.encode() + b"\0" + data, digest_size=8).digest()
+
+
+def mirror_out_topic(in_topic: str) -> str | None:
+    """`swarm/<run>/out/<src>/<dst>/<round>` for `swarm/<run>/in/<dst>/<src>/<round>` (None otherwise)."""
+    parts = in_topic.split("/")
+    if len(parts) != 6 or parts[0] != "swarm" or parts[2] != "in":
+        return None
+    return "/".join(["swarm", parts[1], "out", parts[4], parts[3], parts[5]])
+
+
 @dataclass(frozen=True)
 class Arrival:
     """A proxy delivery as recorded: the `out` message of (src, dst, round) with this seq and
-    iteration arrived at `log_time` (its payload is the `out` record's, byte for byte)."""
+    iteration arrived at `log_time`; its payload is the `out` record's whose `delivery_ref` is `ref`."""
 
     src: int
     dst: int
@@ -54,6 +68,7 @@ class Arrival:
     seq: int
     sent: int
     log_time: int
+    ref: bytes = b""
 
 
 def arrival(m: RecordedMessage) -> Arrival | None:
@@ -65,7 +80,7 @@ def arrival(m: RecordedMessage) -> Arrival | None:
     try:
         h = msgpack.unpackb(m.data, raw=False)
         src, dst, rnd = k.link
-        return Arrival(src, dst, rnd, int(h["it"]), int(h["seq"]), int(h["sent"]), m.log_time)
+        return Arrival(src, dst, rnd, int(h["it"]), int(h["seq"]), int(h["sent"]), m.log_time, bytes(h.get("ref", b"")))
     except (ValueError, TypeError, KeyError, msgpack.UnpackException):
         return None
 
@@ -83,6 +98,24 @@ def iter_recording(path: Path) -> Iterator[RecordedMessage]:
             except _TRUNCATED:
                 return
             yield RecordedMessage(ch.topic, msg.log_time, msg.publish_time, bytes(msg.data), ch.metadata.get("format", ""))
+
+
+def network_messages(path: Path) -> Iterator[tuple[str, bytes]]:
+    """(topic, payload) of every recorded swarm message as it was on the network: an `in`
+    arrival record resolved to the bytes of the `out` record it refers to (none is lost if
+    its `out` is in the file; an unresolved one is skipped)."""
+    by_ref: dict[bytes, bytes] = {}
+    pending: list[tuple[str, bytes]] = []
+    for m in iter_recording(path):
+        if m.fmt == "envelope":
+            if m.topic.split("/")[2:3] == ["out"]:
+                by_ref[delivery_ref(m.topic, m.data)] = m.data
+            yield m.topic, m.data
+        elif m.fmt == ARRIVAL and (a := arrival(m)) is not None:
+            pending.append((m.topic, a.ref))
+    for topic, ref in pending:
+        if ref in by_ref:
+            yield topic, by_ref[ref]
 
 
 def channel_counts(path: Path) -> Counter[str]:

@@ -49,7 +49,7 @@ from swarm.recorder.reader import ARRIVAL, RecordedMessage, arrival
 from swarm.run.build import build_scenario
 from swarm.run.spec import OneShot, RecedingHorizon, RunSpec, is_receding
 
-__all__ = ["VizMessage", "SceneBuilder", "SCENE_TOPIC", "RESIDUALS_TOPIC", "agent_topic", "link_topic", "staleness_color", "PALETTE"]
+__all__ = ["PALETTE", "RESIDUALS_TOPIC", "SCENE_TOPIC", "SceneBuilder", "VizMessage", "agent_topic", "link_topic", "staleness_color"]
 
 SCENE_TOPIC = "/viz/scene"
 RESIDUALS_TOPIC = "/viz/residuals"

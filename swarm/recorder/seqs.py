@@ -21,7 +21,7 @@ from swarm.core.errors import MessageError
 from swarm.core.wire import decode
 from swarm.recorder.reader import _TRUNCATED, MAGIC, iter_recording, recording_parts
 
-__all__ = ["SeqTally", "INCARNATION_SHIFT", "TALLY_METADATA", "tally_of_recording", "seq_report", "recording_parts"]
+__all__ = ["INCARNATION_SHIFT", "TALLY_METADATA", "SeqTally", "recording_parts", "seq_report", "tally_of_recording"]
 
 INCARNATION_SHIFT = 32
 TALLY_METADATA = "seq_tally"
@@ -118,7 +118,7 @@ class SeqTally:
         if not r.add(n):
             self.duplicates[who] += 1
 
-    def merge(self, other: "SeqTally") -> None:
+    def merge(self, other: SeqTally) -> None:
         for who, r in other.seen.items():
             mine = self.seen.setdefault(who, _Ranges())
             for lo, hi in r.as_list():
@@ -130,7 +130,7 @@ class SeqTally:
         return json.dumps({"run": self.run, "seen": {w: r.as_list() for w, r in self.seen.items()}, "duplicates": dict(self.duplicates), "rejected": dict(self.rejected)}, sort_keys=True)
 
     @classmethod
-    def from_json(cls, text: str) -> "SeqTally":
+    def from_json(cls, text: str) -> SeqTally:
         d = json.loads(text)
         t = cls(d["run"])
         for w, ranges in d["seen"].items():

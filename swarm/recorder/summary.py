@@ -22,7 +22,7 @@ from swarm.run.build import problem_of
 from swarm.run.inproc import PlanResult, makespan
 from swarm.run.metrics import evaluate_trajectories, staleness_stats
 
-__all__ = ["summarize", "one_shot_result", "summary_differences", "raw_counts", "rejections", "not_delivered"]
+__all__ = ["not_delivered", "one_shot_result", "raw_counts", "rejections", "summarize", "summary_differences"]
 
 
 def summary_differences(a, b, path: str = "") -> list[str]:
@@ -64,7 +64,7 @@ def _messages(log: RunLog, sim_rejected: dict | None) -> dict:
     """The messages section both schedules share: what agents sent and took in, what the proxy
     forwarded, delayed and dropped, every process's rejections, the sequence tally, the recording."""
     finals, ps, counts, run = log.finals, log.proxy_stats, raw_counts(log.counts), log.run
-    rec = lambda sec: int(sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/{sec}")))  # noqa: E731
+    rec = lambda sec: int(sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/{sec}")))
     dropped = int(ps.get("dropped", log.dropped_decisions))
     return {
         "sent": int(sum(f["sent"] for f in finals.values())),
@@ -161,7 +161,7 @@ def _receding(log: RunLog) -> dict:
     sim_t = m.pop("timings", {})
     sm = m.get("sim_messages", {})
     counts = raw_counts(log.counts)
-    rec = lambda sec: int(sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/{sec}")))  # noqa: E731
+    rec = lambda sec: int(sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/{sec}")))
     summary = {
         **m,
         "primal_residual": primal,

@@ -10,7 +10,7 @@ from mcap.writer import CompressionType, Writer
 
 from swarm.core.wire import MAX_BYTES
 
-__all__ = ["McapRecorder", "CHUNK_SIZE", "PROFILE"]
+__all__ = ["CHUNK_SIZE", "PROFILE", "McapRecorder"]
 
 # The writer closes a chunk once it exceeds chunk_size, i.e. after one more message; leave
 # room for the largest message we accept so no chunk exceeds 256 KiB.
@@ -28,7 +28,7 @@ class McapRecorder:
         self._w = Writer(self._fh, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
         self._w.start(profile=PROFILE, library="swarm-recorder")
         self._w.add_metadata("run", {"run": run, "started_ns": str(time.time_ns()), **(metadata or {})})
-        self._channels: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}  # (topic, format): an `in` topic may hold both
         self._viz_channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self.viz_count = 0
@@ -39,10 +39,10 @@ class McapRecorder:
         self._closed = False
 
     def _channel(self, key: str, fmt: str) -> int:
-        cid = self._channels.get(key)
+        cid = self._channels.get((key, fmt))
         if cid is None:
             cid = self._w.register_channel(topic=key, message_encoding="msgpack", schema_id=0, metadata={"format": fmt})
-            self._channels[key] = cid
+            self._channels[key, fmt] = cid
         return cid
 
     def add(self, key: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None, fmt: str = "envelope") -> None:
@@ -96,5 +96,5 @@ class McapRecorder:
             self._fh.close()
 
     @property
-    def channels(self) -> dict[str, int]:
+    def channels(self) -> dict[tuple[str, str], int]:
         return dict(self._channels)

@@ -13,7 +13,7 @@ from swarm.recorder.log import read_log
 from swarm.recorder.reader import ARRIVAL, open_recording
 from swarm.recorder.summary import one_shot_result, summarize
 
-__all__ = ["inspect_recording", "format_report"]
+__all__ = ["format_report", "inspect_recording"]
 
 
 def _kind(data: bytes) -> str:

@@ -16,7 +16,7 @@ from swarm.recorder.log import RunLog
 from swarm.replay.render import agent_colors, draw_boxes
 from swarm.replay.view import RunView
 
-__all__ = ["write_plots", "plot_names", "staleness_hist", "solve_time_hist", "figure_writer", "separation_lines"]
+__all__ = ["figure_writer", "plot_names", "separation_lines", "solve_time_hist", "staleness_hist", "write_plots"]
 
 
 def plot_names(receding: bool) -> tuple[str, ...]:
@@ -258,7 +258,7 @@ def write_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
     ts = v.t[:-1]
     w = 0.8 * v.dt
     ax.bar(v.t, fb, width=w, color="tab:red", alpha=0.8, label=f"fallbacks applied ({int(fb.sum())} in all)")
-    nz = lambda a: (ts[a > 0], a[a > 0])  # noqa: E731  (zeros would hide the bars)
+    nz = lambda a: (ts[a > 0], a[a > 0])
     ax.plot(*nz(bad), ls="", marker="v", color="tab:purple", ms=5, label=f"commands with ok = false ({int(bad.sum())})")
     ax.plot(*nz(missing), ls="", marker="^", color="tab:grey", ms=4, label=f"no command recorded for the step ({int(missing.sum())})")
     ax.set_ylim(-0.3, max(v.n, 1) + 0.5)

@@ -13,7 +13,7 @@ import numpy as np
 
 from swarm.replay.view import RunView
 
-__all__ = ["render_gif", "render_strip", "agent_colors", "top_down_axes", "draw_boxes"]
+__all__ = ["agent_colors", "draw_boxes", "render_gif", "render_strip", "top_down_axes"]
 
 
 def agent_colors(n: int):

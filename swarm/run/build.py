@@ -10,7 +10,7 @@ from sim.scenarios.trajopt import TrajoptProblem, circle_swap
 from swarm.core.config import to_jsonable
 from swarm.run.spec import OneShot, RecedingHorizon
 
-__all__ = ["problem_of", "build_agents", "build_one", "build_scenario", "config_record", "make_backend"]
+__all__ = ["build_agents", "build_one", "build_scenario", "config_record", "make_backend", "problem_of"]
 
 
 def problem_of(spec: OneShot) -> TrajoptProblem:

@@ -9,15 +9,16 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
 from agent.messages import ROUND_GL, ROUND_LG, Message
 from bridge.delay import Decision, DelayModel
 
-__all__ = ["PhasedAgent", "Engine", "IterationRecord"]
+__all__ = ["Engine", "IterationRecord", "PhasedAgent"]
 
 
 class PhasedAgent(Protocol):

@@ -26,7 +26,7 @@ from swarm.run.engine import Engine
 from swarm.run.metrics import evaluate_trajectories, staleness_stats
 from swarm.run.spec import OneShot, RecedingHorizon
 
-__all__ = ["PlanResult", "MPCResult", "run_plan", "run_mpc", "makespan"]
+__all__ = ["MPCResult", "PlanResult", "makespan", "run_mpc", "run_plan"]
 
 
 @dataclass

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["pairwise_min_distance", "evaluate_trajectories", "staleness_stats"]
+__all__ = ["evaluate_trajectories", "pairwise_min_distance", "staleness_stats"]
 
 
 def pairwise_min_distance(p: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ from agent.admm import ADMMConfig
 from agent.local_qp import SolverConfig
 from sim.scenarios.trajopt import CircleSwapConfig, CostWeights
 
-__all__ = ["SharedParams", "SHARED"]
+__all__ = ["SHARED", "SharedParams"]
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from sim.scenarios.trajopt import CircleSwapConfig
 from swarm.core.config import from_dict, to_jsonable
 from swarm.core.errors import ConfigError
 
-__all__ = ["OneShot", "RecedingHorizon", "Schedule", "Phases", "SimOptions", "RunSpec", "is_receding"]
+__all__ = ["OneShot", "Phases", "RecedingHorizon", "RunSpec", "Schedule", "SimOptions", "is_receding"]
 
 
 @dataclass(frozen=True)
@@ -143,7 +143,7 @@ class RunSpec:
         return to_jsonable({name: self.schedule, "sim": self.sim} if self.receding else {name: self.schedule})
 
     @classmethod
-    def from_dict(cls, d: dict, expect: type | None = None) -> "RunSpec":
+    def from_dict(cls, d: dict, expect: type | None = None) -> RunSpec:
         """Inverse of `to_dict`; every dataclass validates itself on construction. `expect`
         (OneShot or RecedingHorizon): a spec of the other schedule is refused."""
         if not isinstance(d, dict):

@@ -18,7 +18,7 @@ def test_decisions_holds_and_drops_are_the_delay_models():
             assert dec == model.decide("lg", s, d, it)
             expect[(s, d, it)] = dec
     released = {}
-    for k in range(0, 2 * 20 + 10):
+    for k in range(2 * 20 + 10):
         for target, _ in q.due(k * T / 2 + 1e-9):
             _, d, s, it = target.split("/")
             released[(int(s), int(d), int(it))] = k * T / 2

@@ -16,8 +16,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))
 
-from swarm.bench.solvers import Capture, Sequence, capture_mpc, capture_trajopt  # noqa: E402
-from tests.golden.runs import GOLDEN_RUNS, run_golden  # noqa: E402
+from swarm.bench.solvers import Capture, Sequence, capture_mpc, capture_trajopt
+from tests.golden.runs import GOLDEN_RUNS, run_golden
 
 
 def _standalone(cap: Capture, picks: list[tuple[int, int]], family: str) -> Capture:

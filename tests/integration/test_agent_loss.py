@@ -84,7 +84,7 @@ def test_a_node_stops_waiting_for_a_peer_whose_token_went():
     node.open()
     node.setup({"config": RunSpec(cfg, SimOptions()).to_dict(), "n_agents": 4})
     a = node.agent
-    fresh = lambda: (a.fresh(ROUND_LG, 0, node.dead), a.fresh(ROUND_GL, 0, node.dead))  # noqa: E731
+    fresh = lambda: (a.fresh(ROUND_LG, 0, node.dead), a.fresh(ROUND_GL, 0, node.dead))
     peers = [j for j in a.holders if j != 0]
     assert peers and fresh() == (False, False)
     for j in peers:  # some peers' messages are in, one peer's token goes

@@ -25,7 +25,7 @@ from swarm.core.errors import MessageError
 from swarm.core.keys import in_key, out_key
 from swarm.core.transport import client_config
 from swarm.core.wire import MAX_BYTES, Stamper, decode, encode
-from swarm.recorder import iter_recording
+from swarm.recorder.reader import network_messages
 from swarm.run.inproc import run_plan
 from swarm.run.spec import RunSpec
 from tests.integration.util import Proc, start_up, wait_for
@@ -178,7 +178,7 @@ def _check_rejections(s: dict, attack: Attack) -> None:
 
 def _check_recorded(out: str, attack: Attack) -> None:
     """Every hostile message reached the recorder (the oversized ones are counted, not stored)."""
-    rec = Counter((m.topic, m.data) for m in iter_recording(os.path.join(out, "run.mcap")) if m.fmt == "envelope")
+    rec = Counter(network_messages(os.path.join(out, "run.mcap")))
     want = Counter((k, d) for k, d in attack.msgs if len(d) <= MAX_BYTES)
     assert not want - rec, "hostile messages missing from the recording"
 

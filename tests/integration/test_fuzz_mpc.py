@@ -40,7 +40,7 @@ def cmd_attacks(a: Attack, run: str, K: int, nx: int, nu: int) -> int:
     duplicates in the recorder's tally, never gaps)."""
     key = cmd_key(run, 0)
     good = {"u": np.zeros(nu), "x": np.zeros((K + 1, nx)), "t": 0.0, "step": 0, "ok": True}
-    mk = lambda p, src=0, r=run: Stamper(r, src).make("cmd", "sim", 1, p)  # noqa: E731
+    mk = lambda p, src=0, r=run: Stamper(r, src).make("cmd", "sim", 1, p)
     nan_u = _env(mk(good))
     nan_u["payload"]["u"]["data"] = np.array([np.nan] + [0.0] * (nu - 1)).tobytes()
     dup = 0
@@ -64,10 +64,10 @@ def state_attacks(a: Attack, run: str, n: int, nx: int, agents: list[str]) -> in
     key = sim_state_key(run)
     x = np.zeros((n, nx))
     good = {"x": x, "t": 0.0, "step": 1, "goals": x, "done": False, "epoch_ns": 0, "active": list(range(n))}
-    mk = lambda p, src=SIM, r=run: Stamper(r, src).make("state", "all", 1, p)  # noqa: E731
+    mk = lambda p, src=SIM, r=run: Stamper(r, src).make("state", "all", 1, p)
     nan_x = _env(mk(good))
     nan_x["payload"]["x"]["data"] = np.where(np.arange(n * nx) == 3, np.nan, 0.0).tobytes()
-    to = lambda reason, **more: {ag: reason for ag in agents} | more  # noqa: E731
+    to = lambda reason, **more: {ag: reason for ag in agents} | more
     dup = 0
     for _ in range(5):
         a.add("not msgpack", key, a.garbage(), **to("malformed", up="malformed", recorder="malformed"))
@@ -183,16 +183,17 @@ def test_forged_setups_are_dropped_counted_and_the_real_one_taken(tmp_path):
         logs.append(open(tmp_path / f"{name}.log", "wb"))
         procs.append(subprocess.Popen([sys.executable, "-m", mod, "--connect", ep, "--run", run, "--parent-pid", str(os.getpid()), *extra], stdout=logs[-1], stderr=subprocess.STDOUT, env=env, cwd=REPO))
     up = Stamper(run, SUPERVISOR)
-    put = lambda body: router.put(control_key(run), up.make("control", "all", -1, body))  # noqa: E731
+    put = lambda body: router.put(control_key(run), up.make("control", "all", -1, body))
     try:
         wait_for(lambda: {"0", "sim"} <= roster, 60, "the agent and the sim on the roster")
         mpc = RecedingHorizon(scenario="circle", n_agents=2, backend="kinematic", time_limit=0.15, admm_iters=1, delay=DelayConfig(0.0, 2, 0.0, 0))
         real = RunSpec(mpc, SimOptions(cmd_timeout_s=0.5, lead_ms=1.0)).to_dict()
-        forged = [{"mpc": {**real["mpc"], "scenario": "nowhere"}}, {"mpc": {**real["mpc"], "bogus": 1}}, {"mpc": {**real["mpc"], "admm_iters": -3}, "sim": real["sim"]}]
+        rh = real["receding_horizon"]
+        forged = [{"receding_horizon": {**rh, "scenario": "nowhere"}}, {"receding_horizon": {**rh, "bogus": 1}}, {"receding_horizon": {**rh, "admm_iters": -3}, "sim": real["sim"]}]
         for c in forged:  # one session, in order: every receiver sees the forged ones first
             put({"cmd": "setup", "config": c, "n_agents": 2})
         put({"cmd": "setup", "config": real, "n_agents": 2})
-        ready = lambda: all(any(p["state"] == "ready" for p in of("status", w)) for w in ("0", "sim"))  # noqa: E731
+        ready = lambda: all(any(p["state"] == "ready" for p in of("status", w)) for w in ("0", "sim"))
         wait_for(lambda: ready() or any(p.poll() is not None for p in procs), 60, "the agent and the sim ready")
         assert ready(), [open(tmp_path / f"{n}.log").read() for n in ("agent", "sim")]
         assert not any(p["state"] == "error" for w in ("0", "sim") for p in of("status", w))

@@ -169,7 +169,7 @@ def test_agent_drops_bad_state_messages(tmp_path):
         wait_for(lambda: "0" in roster, 30, "the agent on the roster")
         up, sim, fake = Stamper(run, SUPERVISOR), Stamper(run, "sim"), Stamper(run, "notsim")
         mpc = RecedingHorizon(scenario="circle", n_agents=4, backend="kinematic", delay=DelayConfig(0.0, 2, 0.0, 0))
-        put = lambda k, d: router.put(k, d)  # noqa: E731
+        put = lambda k, d: router.put(k, d)
         wait_for(lambda: (put(control_key(run), up.make("control", "all", -1, {"cmd": "setup", "config": RunSpec(mpc, SimOptions()).to_dict(), "n_agents": 4})) or True)
                  and any(e.kind == "status" and e.payload["state"] == "ready" for e in finals), 60, "the agent ready", )
         put(control_key(run), up.make("control", "all", -1, {"cmd": "start", "epoch_ns": 0, "period_ns": 10_000_000, "iterations": 10, "phases": [0.7, 0.9], "n_agents": 4}))

@@ -12,7 +12,7 @@ import threading
 import time
 from pathlib import Path
 
-from swarm.core.transport import free_loopback_port as free_port  # noqa: F401 - the tests' name for it
+from swarm.core.transport import free_loopback_port as free_port
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -26,7 +26,7 @@ from swarm.experiments.stats import fisher_p, mannwhitney_p, stars
 def _fisher_two_sided(a: int, b: int, c: int, d: int) -> float:
     """Sum of the hypergeometric probabilities of the tables no more likely than the observed one."""
     r1, c1, n = a + b, a + c, a + b + c + d
-    prob = lambda x: math.comb(r1, x) * math.comb(n - r1, c1 - x) / math.comb(n, c1)  # noqa: E731
+    prob = lambda x: math.comb(r1, x) * math.comb(n - r1, c1 - x) / math.comb(n, c1)
     p0 = prob(a)
     lo, hi = max(0, c1 - (n - r1)), min(r1, c1)
     return sum(prob(x) for x in range(lo, hi + 1) if prob(x) <= p0 * (1 + 1e-7))
@@ -227,7 +227,7 @@ def test_zenoh_transport_reproduces_the_in_process_trials(tmp_path):
     zo, io = tmp_path / "z", tmp_path / "i"
     assert main(["experiment", "--config", str(cfg), "--out", str(io), "--workers", "1"]) == 0
     assert main(["experiment", "--config", str(cfg), "--out", str(zo), "--transport", "zenoh", "--period-ms", "700"]) == 0
-    read = lambda d: {r["key"]: r for r in csv.DictReader((d / "trials.csv").open())}  # noqa: E731
+    read = lambda d: {r["key"]: r for r in csv.DictReader((d / "trials.csv").open())}
     zr, ir = read(zo), read(io)
     assert sorted(zr) == sorted(k + "|zenoh" for k in ir)
     for k, r in ir.items():

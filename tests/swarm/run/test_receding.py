@@ -6,14 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import agent.horizon as horizon
-import swarm.run.build as build
-import swarm.run.inproc as inproc
+from agent import horizon
 from agent.models import DubinsCar
 from bridge.delay import DelayConfig
 from sim.backend import KinematicBackend, integrate
 from sim.scenarios.mpc import WarehouseTasks, circle, make_scenario, warehouse
 from swarm.core.errors import ConfigError
+from swarm.run import build, inproc
 from swarm.run.spec import RecedingHorizon
 
 
