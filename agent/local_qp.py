@@ -15,17 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent.models import DynamicsModel
-from agent.qp_solvers import (
-    ROW_BOX,
-    ROW_EQ,
-    ROW_GENERAL,
-    OsqpSettings,
-    QPBackend,
-    QPData,
-    QPStructure,
-    SolverConfig,
-    make_backend,
-)
+from agent.qp_layout import QPLayout
+from agent.qp_solvers import OsqpSettings, QPBackend, QPData, SolverConfig, make_backend
 from swarm.core.errors import ConfigError
 
 __all__ = ["OsqpSettings", "SolverConfig", "StageCost", "LocalQP", "QPResult", "collision_normals", "NON_FINITE"]
@@ -104,19 +95,15 @@ class LocalQP:
         self.n_fixed = n_fixed
         self.solver = solver
         self.relin_tol = relin_tol
-        nx, nu = model.nx, model.nu
-        self.nx, self.nu = nx, nu
-        self.nblk = (K + 1) * nx + K * nu
-        self.n_main = m * self.nblk
         if soft_collisions is not None and not soft_collisions > 0:
             raise ConfigError("soft_collisions", soft_collisions, "a weight > 0, or None for hard rows")
         self.soft = soft_collisions
-        self.n_slack = (len(self.pairs) + n_fixed) * K if soft_collisions is not None else 0
-        self.n = self.n_main + self.n_slack
-        self.pdim = len(model.pos_idx)
-        self._pos = np.array(model.pos_idx)
+        lay = self.layout = QPLayout(model, K, m, self.pairs, n_fixed, x_bounds, soft_collisions is not None)
+        self.nx, self.nu, self.nblk, self.pdim = lay.nx, lay.nu, lay.nblk, lay.pdim
+        self.n_main, self.n_slack, self.n, self.n_rows = lay.n_main, lay.n_slack, lay.n, lay.n_rows
+        self.structure = lay.structure
 
-        # --- P: diagonal; cost part fixed, penalty part updated -------------------
+        # P: diagonal; cost part fixed, penalty part updated
         self._p_cost = np.zeros(self.n)
         self._q_cost = np.zeros(self.n)
         for c, cost in costs.items():
@@ -127,111 +114,10 @@ class LocalQP:
         self._rho = np.zeros(m)
         self._mu = np.zeros(m)
         self._pen_diag = np.zeros(self.n)
+        # A's entries in pattern order, and the bounds
+        self._vals = lay.constant_values()
+        self.l, self.u = lay.initial_bounds(model.u_min, model.u_max)
 
-        # --- A in COO, with fixed pattern -------------------------------------------
-        # Each block of rows is built as one array (entries in the same order as a loop over
-        # copies, knots and entries would give); `nnz` counts the entries so far.
-        rows: list[np.ndarray] = []
-        cols: list[np.ndarray] = []
-        nnz = 0
-
-        def add(r: np.ndarray, c: np.ndarray) -> None:
-            nonlocal nnz
-            rows.append(r.ravel())
-            cols.append(c.ravel())
-            nnz += r.size
-
-        nblk = self.nblk
-        copy0 = np.arange(m)[:, None, None] * nblk  # (m, 1, 1): start of each copy's block
-        knots = np.arange(K)[None, :, None]  # (1, K, 1)
-        xk = lambda k: copy0 + k * nx  # noqa: E731  start of x_k in every copy, k (1, K, 1)
-        r0 = 0
-        # initial conditions
-        self._row_init = r0
-        add(r0 + np.arange(m * nx), (copy0[:, 0] + np.arange(nx)).ravel())
-        r0 += m * nx
-        # dynamics: x_{k+1} - A_k x_k - B_k u_k = c_k
-        if hasattr(model, "pattern"):
-            amask, bmask = model.pattern()
-        else:
-            amask, bmask = model.A != 0, model.B != 0
-        amask = amask | np.eye(nx, dtype=bool)
-        ai, aj = np.nonzero(amask)
-        bi, bj = np.nonzero(bmask)
-        self._ai, self._aj, self._bi, self._bj = ai, aj, bi, bj
-        self._row_dyn = r0
-        dyn_start = nnz
-        base = r0 + (np.arange(m)[:, None, None] * K + knots) * nx  # (m, K, 1)
-        u0 = copy0 + (K + 1) * nx + knots * nu  # start of u_k
-        add(
-            base + np.concatenate([np.arange(nx), ai, bi])[None, None, :],
-            np.concatenate([xk(knots + 1) + np.arange(nx), xk(knots) + aj, u0 + bj], axis=2),
-        )
-        r0 += m * K * nx
-        self._dyn_nnz = (nx + len(ai) + len(bi))
-        self._dyn_slice = slice(dyn_start, nnz)
-        # input boxes
-        self._row_inp = r0
-        add(r0 + np.arange(m * K * nu), (copy0[:, 0] + (K + 1) * nx + np.arange(K * nu)).ravel())
-        r0 += m * K * nu
-        # finite state bounds, k=1..K
-        x_lo, x_hi = x_bounds if x_bounds is not None else (model.x_min, model.x_max)
-        x_lo, x_hi = np.asarray(x_lo, dtype=float), np.asarray(x_hi, dtype=float)
-        # state rows: finite bounds, plus the model's trust-region components (re-centred
-        # on the reference every SQP step: a linearisation is only trusted near it)
-        self._trust = dict(getattr(model, "trust_region", ()))
-        has_row = np.isfinite(x_lo) | np.isfinite(x_hi)
-        has_row[list(self._trust)] = True
-        self._sb = np.nonzero(has_row)[0]
-        self._sb_lo, self._sb_hi = x_lo[self._sb], x_hi[self._sb]
-        self._row_sb = r0
-        nsb = len(self._sb)
-        add(r0 + np.arange(m * K * nsb), xk(knots + 1) + self._sb[None, None, :])
-        r0 += m * K * nsb
-        # collision rows among copies: per pair and knot k=1..K, pdim entries on a, then on b
-        self._row_col = r0
-        col_start = nnz
-        pd = self.pdim
-        npairs = len(self.pairs)
-        if npairs:
-            pa = np.array([a for a, _ in self.pairs])[:, None, None, None]
-            pb = np.array([b for _, b in self.pairs])[:, None, None, None]
-            kk = np.arange(1, K + 1)[None, :, None, None]
-            side = np.concatenate([pa, pb], axis=2)  # (npairs, 1, 2, 1)
-            prow = r0 + np.arange(npairs * K).reshape(npairs, K, 1, 1)
-            add(np.broadcast_to(prow, (npairs, K, 2, pd)), side * nblk + kk * nx + self._pos[None, None, None, :])
-            r0 += npairs * K
-        self._col_slice = slice(col_start, nnz)
-        # fixed-other rows on copy 0
-        self._row_fix = r0
-        fix_start = nnz
-        if n_fixed:
-            frow = r0 + np.arange(n_fixed * K).reshape(n_fixed, K, 1)
-            fcol = np.arange(1, K + 1)[None, :, None] * nx + self._pos[None, None, :]
-            add(np.broadcast_to(frow, (n_fixed, K, pd)), np.broadcast_to(fcol, (n_fixed, K, pd)))
-            r0 += n_fixed * K
-        self._fix_slice = slice(fix_start, nnz)
-        # slacks: +s in every collision / fixed row, and rows s >= 0
-        sl_start = nnz
-        if self.n_slack:
-            ns = self.n_slack
-            add(self._row_col + np.arange(ns), self.n_main + np.arange(ns))
-            add(r0 + np.arange(ns), self.n_main + np.arange(ns))
-            self._row_slack = r0
-            r0 += ns
-        self._slack_slice = slice(sl_start, nnz)
-        self.n_rows = r0
-
-        R = np.concatenate(rows)
-        C = np.concatenate(cols)
-        self._coo_rows, self._coo_cols = R, C
-        self._vals = np.zeros(len(R))
-        self.structure = QPStructure(self.n, self.n_rows, R, C, self._row_kinds(), self._var_stages())
-
-        # constant values: initial identity, dynamics identity on x_{k+1}, input/state box identity
-        self._fill_constant_values()
-
-        # bounds
         self.refused = 0  # solves refused because their data was not finite
         # A wall-clock deadline (time.perf_counter() seconds) for the next solves, or None. A
         # real-time runtime sets it so that a slow solve ends in time for its period: the
@@ -240,80 +126,14 @@ class LocalQP:
         self.deadline: float | None = None
         self.capped = 0
         self.fallbacks = 0  # hybrid backend: solves that went on to PIQP
-        self.l = np.zeros(self.n_rows)
-        self.u = np.zeros(self.n_rows)
-        ni = K * nu
-        for c in range(m):
-            s = self._row_inp + c * ni
-            self.l[s : s + ni] = np.tile(model.u_min, K)
-            self.u[s : s + ni] = np.tile(model.u_max, K)
-        nsb = len(self._sb) * K
-        for c in range(m):
-            s = self._row_sb + c * nsb
-            self.l[s : s + nsb] = np.tile(x_lo[self._sb], K)
-            self.u[s : s + nsb] = np.tile(x_hi[self._sb], K)
-        ncol = (len(self.pairs) + n_fixed) * K
-        self.l[self._row_col : self._row_col + ncol] = -np.inf
-        self.u[self._row_col : self._row_col + ncol] = np.inf
-        if self.n_slack:
-            self.l[self._row_slack : self._row_slack + self.n_slack] = 0.0
-            self.u[self._row_slack : self._row_slack + self.n_slack] = np.inf
-
         self.backend: QPBackend = make_backend(self.structure, solver)
         self._q = self._q_cost.copy()
         self._dirty_P = True
         self._dirty_A = True
         self.last_x: np.ndarray | None = None
 
-    # ---- structure for the backends ----------------------------------------------------
-    def _row_kinds(self) -> np.ndarray:
-        """Equalities (initial states, dynamics), single-variable boxes (inputs, state bounds,
-        slacks >= 0) and general rows (collision and fixed-other rows), by row."""
-        kind = np.full(self.n_rows, ROW_BOX)
-        kind[: self._row_inp] = ROW_EQ
-        kind[self._row_col : self._row_fix + self.n_fixed * self.K] = ROW_GENERAL
-        return kind
-
-    def _var_stages(self) -> np.ndarray:
-        """The knot of every variable: x_k and u_k of every copy, and the slacks of knot k."""
-        K, nx, nu = self.K, self.nx, self.nu
-        blk = np.concatenate([np.repeat(np.arange(K + 1), nx), np.repeat(np.arange(K), nu)])
-        slack = np.arange(self.n_slack) % K + 1  # slack i sits in collision row i: knot i % K + 1
-        return np.concatenate([np.tile(blk, self.m), slack])
-
-    # ---- index helpers -----------------------------------------------------------------
-    def _xsl(self, c: int) -> slice:
-        s = c * self.nblk
-        return slice(s, s + (self.K + 1) * self.nx)
-
-    def _usl(self, c: int) -> slice:
-        s = c * self.nblk + (self.K + 1) * self.nx
-        return slice(s, s + self.K * self.nu)
-
-    def _usl_idx(self, c: int) -> np.ndarray:
-        sl = self._usl(c)
-        return np.arange(sl.start, sl.stop)
-
-    def _x_index(self, c: int, k: int) -> np.ndarray:
-        s = c * self.nblk + k * self.nx
-        return np.arange(s, s + self.nx)
-
-    def _u_index(self, c: int, k: int) -> np.ndarray:
-        s = c * self.nblk + (self.K + 1) * self.nx + k * self.nu
-        return np.arange(s, s + self.nu)
-
-    def _fill_constant_values(self) -> None:
-        nx, K, m = self.nx, self.K, self.m
-        v = self._vals
-        v[: m * nx] = 1.0  # initial conditions
-        # dynamics block values are written by set_dynamics; identity part now
-        v[self._dyn_slice].reshape(m * K, self._dyn_nnz)[:, :nx] = 1.0
-        # input + state-bound identities sit between dynamics and collision entries
-        v[self._dyn_slice.stop : self._col_slice.start] = 1.0
-        v[self._slack_slice] = 1.0
-
     def _write_cost(self, c: int, cost: StageCost) -> bool:
-        xs, us = self._xsl(c), self._usl(c)
+        xs, us = self.layout.xsl(c), self.layout.usl(c)
         K = self.K
         qdiag = np.vstack([np.tile(cost.q, (K, 1)), cost.qf[None, :]])  # (K+1, nx)
         p_new = np.concatenate([qdiag.ravel(), np.tile(cost.r, K)])
@@ -333,35 +153,35 @@ class LocalQP:
     def set_dynamics(self, A: np.ndarray, B: np.ndarray, c: np.ndarray, copy: int | None = None) -> None:
         """Set (A_k, B_k, c_k) for one copy (or all when copy is None): shapes (K,nx,nx), (K,nx,nu), (K,nx)."""
         nx, K = self.nx, self.K
-        blk = self._dyn_nnz
+        blk = self.layout.dyn_nnz
         copies = range(self.m) if copy is None else [copy]
-        na = len(self._ai)
-        aval = -A[:, self._ai, self._aj]  # (K, na)
-        bval = -B[:, self._bi, self._bj]
+        na = len(self.layout.ai)
+        aval = -A[:, self.layout.ai, self.layout.aj]  # (K, na)
+        bval = -B[:, self.layout.bi, self.layout.bj]
         for cc in copies:
-            s = self._dyn_slice.start + cc * K * blk
+            s = self.layout.dyn.start + cc * K * blk
             block = self._vals[s : s + K * blk].reshape(K, blk)
             block[:, nx : nx + na] = aval
             block[:, nx + na :] = bval
-            r = self._row_dyn + cc * K * nx
+            r = self.layout.row_dyn + cc * K * nx
             self.l[r : r + K * nx] = c.ravel()
             self.u[r : r + K * nx] = c.ravel()
         self._dirty_A = True
 
     def set_trust_region(self, X_ref: np.ndarray) -> None:
         """Bounds |x_k[i] - x_ref_k[i]| <= delta_i (k = 1..K) for the model's trust components."""
-        if not self._trust:
+        if not self.layout.trust:
             return
-        K, ns = self.K, len(self._sb)
-        lo = np.tile(self._sb_lo, (self.m, K, 1))
-        hi = np.tile(self._sb_hi, (self.m, K, 1))
-        for col, (i, delta) in enumerate((i, self._trust.get(int(i))) for i in self._sb):
+        K, ns = self.K, len(self.layout.sb)
+        lo = np.tile(self.layout.x_lo[self.layout.sb], (self.m, K, 1))
+        hi = np.tile(self.layout.x_hi[self.layout.sb], (self.m, K, 1))
+        for col, (i, delta) in enumerate((i, self.layout.trust.get(int(i))) for i in self.layout.sb):
             if delta is None:
                 continue
             ref = X_ref[:, 1:, i]
             lo[:, :, col] = np.maximum(lo[:, :, col], ref - delta)
             hi[:, :, col] = np.minimum(hi[:, :, col], ref + delta)
-        s = self._row_sb
+        s = self.layout.row_sb
         self.l[s : s + self.m * K * ns] = lo.ravel()
         self.u[s : s + self.m * K * ns] = hi.ravel()
 
@@ -370,12 +190,12 @@ class LocalQP:
         the copy's inputs, and with its fixed initial state its whole trajectory (a robot whose
         agent is gone, predicted as it will move: its fallback)."""
         K, nu = self.K, self.nu
-        s = self._row_inp + copy * K * nu
+        s = self.layout.row_inp + copy * K * nu
         self.l[s : s + K * nu] = np.tile(self.model.u_min, K) if lo is None else np.asarray(lo, float).reshape(K * nu)
         self.u[s : s + K * nu] = np.tile(self.model.u_max, K) if hi is None else np.asarray(hi, float).reshape(K * nu)
 
     def set_initial_state(self, copy: int, x0: np.ndarray) -> None:
-        r = self._row_init + copy * self.nx
+        r = self.layout.row_init + copy * self.nx
         self.l[r : r + self.nx] = x0
         self.u[r : r + self.nx] = x0
 
@@ -389,14 +209,14 @@ class LocalQP:
         vals[:, :, 0, :] = normals
         vals[:, :, 1, :] = -normals
         vals = vals.ravel()
-        s = self._row_col
+        s = self.layout.row_col
         self.l[s : s + npairs * self.K] = np.broadcast_to(rhs, (npairs, self.K)).ravel()
         # A re-linearisation that moves no normal by more than relin_tol keeps the
         # factorisation: the constraint is the same to that precision.
-        old = self._vals[self._col_slice]
+        old = self._vals[self.layout.col]
         if self.backend.is_set_up and np.max(np.abs(vals - old)) <= self.relin_tol:
             return
-        self._vals[self._col_slice] = vals
+        self._vals[self.layout.col] = vals
         self._dirty_A = True
 
     def set_fixed_rows(self, normals: np.ndarray, rhs: np.ndarray, active: np.ndarray) -> None:
@@ -404,11 +224,11 @@ class LocalQP:
         if self.n_fixed == 0:
             return
         vals = np.where(active[..., None], normals, 0.0).ravel()
-        s = self._row_fix
+        s = self.layout.row_fix
         self.l[s : s + self.n_fixed * self.K] = np.where(active, rhs, -np.inf).ravel()
         # unchanged values (neighbours' predictions not moved, rows inactive) keep the factorisation
-        if not np.array_equal(vals, self._vals[self._fix_slice]):
-            self._vals[self._fix_slice] = vals
+        if not np.array_equal(vals, self._vals[self.layout.fix]):
+            self._vals[self.layout.fix] = vals
             self._dirty_A = True
 
     def set_penalties(self, rho: np.ndarray, mu: np.ndarray) -> None:

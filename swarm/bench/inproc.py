@@ -60,8 +60,8 @@ class _Recorder:
                 "rho": qp._rho.copy(),
                 "mu": qp._mu.copy(),
                 "q": qp._q.copy(),
-                "normals": qp._vals[qp._col_slice].reshape(len(qp.pairs), qp.K, 2, qp.pdim)[:, :, 0, :].copy(),
-                "rhs": qp.l[qp._row_col],
+                "normals": qp._vals[qp.layout.col].reshape(len(qp.pairs), qp.K, 2, qp.pdim)[:, :, 0, :].copy(),
+                "rhs": qp.l[qp.layout.row_col],
             }
         )
         res = self._solve()

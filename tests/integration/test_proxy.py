@@ -129,7 +129,6 @@ def test_bad_messages_are_counted_not_forwarded(sessions):
     proxy.bus.close()
     assert got == [f"swarm/{RUN}/in/1/0/gl"]
     assert proxy.stats()["rejected"] == {"malformed": 1, "key": 2, "non_finite": 1}
-    proxy.close()
 
 
 def test_decisions_are_published_only_when_asked(sessions):

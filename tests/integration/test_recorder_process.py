@@ -23,6 +23,7 @@ from swarm.core.keys import PROXY, SUPERVISOR, control_key, decision_key, in_key
 from swarm.core.transport import router_config
 from swarm.core.wire import Stamper
 from swarm.recorder import iter_recording
+from swarm.recorder.reader import ARRIVAL
 from swarm.run.spec import RunSpec
 from tests.integration.util import Proc, free_port, wait_for
 
@@ -171,7 +172,10 @@ def test_recorder_keeps_up_with_32_agents(tmp_path):
         finally:
             rec.kill_tree()
     stats = json.loads(next(ln for ln in rec.lines if ln.startswith('{"recorder"')))["recorder"]
-    got = Counter(m.topic for m in iter_recording(path) if m.fmt == "envelope")
+    recorded = [m for m in iter_recording(path) if m.fmt in ("envelope", ARRIVAL)]
+    got = Counter(m.topic for m in recorded)
+    # every `in` repeats its `out` byte for byte: kept as an arrival (a reference), not a second copy
+    assert all((m.fmt == ARRIVAL) == ("/in/" in m.topic) for m in recorded)
     n_sent = sum(sent.values())
     assert n_sent == 1 + iters * (6 * N * (N - 1) + N) + 1
     assert got == sent, "the recorder lost or duplicated messages"

@@ -23,6 +23,7 @@ from swarm.core.secure import generate, load_credentials, needs_tls, role_keys
 from swarm.core.transport import client_config
 from swarm.core.wire import Stamper, decode
 from swarm.recorder import iter_recording
+from swarm.recorder.reader import ARRIVAL
 from swarm.run.inproc import run_plan
 from swarm.run.spec import RunSpec
 from tests.integration.util import Proc, start_up, wait_for
@@ -65,7 +66,7 @@ def _raw_client(ep: str, user: str | None, password: str | None, ca_pem: str | N
 def _recording(out: str, run: str):
     env, live = [], []
     for m in iter_recording(os.path.join(out, "run.mcap")):
-        if m.fmt == "envelope":
+        if m.fmt in ("envelope", ARRIVAL):  # an arrival: a delivery that repeats a recorded out message
             env.append((m.topic, m.data))
         elif m.fmt == "liveliness":
             live.append(m.topic)

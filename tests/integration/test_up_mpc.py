@@ -36,7 +36,7 @@ def test_circle_end_to_end_with_render(tmp_path):
     # the MPC default bounds every solve at 0.65 T = 78 ms; how many hit it depends on the load
     assert 0 <= s["timings"]["capped_solves"] <= 4 * 6 * 3 and any("capped=" in ln for ln in p.lines), p.text
     with Image.open(gif) as im:
-        assert im.n_frames == 6
+        assert im.n_frames == 7  # drawn from the recording: the initial state and the 6 steps
 
 
 def test_realtime_paces_to_the_control_period(tmp_path):
