@@ -14,6 +14,8 @@ from __future__ import annotations
 import math
 import queue
 import sys
+import threading
+import time
 
 import zenoh
 
@@ -35,7 +37,7 @@ from swarm.core.keys import (
     roster_pattern,
     sim_state_key,
 )
-from swarm.core.lifecycle import InboxLoop, ShutdownFlag, Stopped, node_main, node_parser, run_lifecycle
+from swarm.core.lifecycle import EXIT_TREE_FAILED, InboxLoop, ShutdownFlag, Stopped, node_main, node_parser, run_lifecycle
 from swarm.core.secure import agent_join
 from swarm.core.transport import Bus, ZenohBus, client_config
 from swarm.core.wire import FUTURE_SLACK, MAX_AGE, RejectCounter, Shapes, Stamper, decode, outside_window
@@ -78,6 +80,7 @@ class AgentNode(InboxLoop):
         self.mpc: RecedingHorizon | None = None
         self.dead: set[int] = set()  # agents whose roster token went: never waited for
         self.join_cmds = 0  # MPC: steps this agent joined (or rejoined) without planning
+        self.verdict: dict | None = None  # the supervisor's `verdict` control, once the run is judged
 
     # ---- transport ------------------------------------------------------------------------
     def open(self) -> None:
@@ -91,6 +94,18 @@ class AgentNode(InboxLoop):
 
     def close(self) -> None:
         self.bus.close()
+
+    def await_verdict(self, timeout_s: float) -> dict | None:
+        """After the run: the supervisor's verdict (exit code and reason), or None by `timeout_s`."""
+        deadline = time.monotonic() + timeout_s
+        while self.verdict is None and time.monotonic() < deadline:
+            try:
+                self._handle(self.inbox.get(timeout=0.1), None)
+            except queue.Empty:
+                pass
+            except (KeyError, TypeError, ValueError):
+                pass  # a message that makes no sense after the run: the verdict is what is waited for
+        return self.verdict
 
     def _on_in(self, key: str, data: bytes) -> None:
         now = self.clock.now_ns()
@@ -158,7 +173,9 @@ class AgentNode(InboxLoop):
     def _handle(self, item, control: list | None) -> None:
         kind, recv, sent, body = item
         if kind == "control":
-            if body.get("cmd") in ("stop", "finish"):
+            if body.get("cmd") == "verdict":
+                self.verdict = body
+            elif body.get("cmd") in ("stop", "finish"):
                 self.stop_cmd = True
             elif control is not None and body.get("to", self.id) == self.id:
                 control.append(body)
@@ -210,7 +227,7 @@ class AgentNode(InboxLoop):
             raise ConfigError("agent id", self.id, f"0..{n - 1} for a run of {n} agents")
         problem = problem_of(cfg)
         self.agent = build_one(problem, cfg.admm, self.id)
-        self.problem, self.cfg = problem, cfg
+        self.problem, self.cfg, self.n_robots = problem, cfg, n
         self.shapes = Shapes(problem.K, problem.model.nx, problem.model.nu)
 
     def setup_mpc(self, body: dict) -> None:
@@ -337,11 +354,58 @@ def _free_id(session: zenoh.Session, run: str, timeout_s: float = 2.0) -> int:
     return i
 
 
+VERDICT_WAIT_S = 60.0  # a joined agent waits this long after the run for the supervisor's verdict
+FIND_RUN_S = 8.0  # ... and this long for the run's supervisor to answer on the roster
+
+
+def _roster_has(session: zenoh.Session, key: str, wait_s: float, first: bool = True) -> set[str]:
+    """The liveliness tokens matching `key` (a subscriber with history: what the secure run's ACL
+    lets an agent do; a denied one sees none). Returns at the first with `first`, else after `wait_s`."""
+    found: set[str] = set()
+    seen = threading.Event()
+
+    def on(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            found.add(str(sample.key_expr))
+            seen.set()
+
+    sub = session.liveliness().declare_subscriber(key, on, history=True)
+    try:
+        if first:
+            seen.wait(wait_s)
+        else:
+            time.sleep(wait_s)
+    finally:
+        sub.undeclare()
+    return set(found)
+
+
+def _find_run(session: zenoh.Session, run: str, connect: str) -> None:
+    """A joiner's first check: the run's supervisor is on this router, or one clear line naming
+    the runs that are."""
+    if not _roster_has(session, roster_key(run, SUPERVISOR), FIND_RUN_S):
+        runs = sorted({k.split("/")[1] for k in _roster_has(session, f"swarm/*/roster/{SUPERVISOR}", 2.0, first=False)})
+        raise ConfigError("--run", run, f"a run on the router at {connect} (runs seen there: {', '.join(runs) or 'none'})")
+
+
+def _describe_run(node: AgentNode, run: str) -> str:
+    if node.mpc is not None:
+        m = node.mpc
+        return f"joined run {run} as agent {node.id}: {m.scenario} MPC, {m.method}, {node.sc.n} robots"
+    s = node.cfg
+    return f"joined run {run} as agent {node.id}: trajopt, {s.admm.method}, {node.n_robots} robots, {s.iterations} iterations"
+
+
 def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: int | None = None, setup_timeout_s: float = 600.0, stop: ShutdownFlag | None = None, credentials=None) -> int:
-    """Join run `run` through the router at `connect` and plan until the budget is spent. Exit code."""
+    """Join run `run` through the router at `connect` and plan until the budget is spent. Exit code:
+    an agent of `swarm up` (parent_pid set) its own; a joined agent (`swarm agent`) the run's, as the
+    supervisor judged it (EXIT_TREE_FAILED when no verdict comes)."""
     stop = stop or ShutdownFlag()
+    joined = parent_pid is None
     credentials, agent_id = agent_join(credentials, agent_id)  # a secure run's agent is the id its credentials name
     with zenoh.open(client_config(connect, credentials, run)) as session:
+        if joined:
+            _find_run(session, run, connect)
         if agent_id is None:
             agent_id = _free_id(session, run)
         node = AgentNode(ZenohBus(session), run, agent_id, stop, parent_pid)
@@ -350,6 +414,8 @@ def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: in
         def work() -> str:
             node.publish("status", {"state": "joined", "detail": f"agent {agent_id}"})
             node.wait_setup(node.setup, setup_timeout_s, fatal=("agent id",))
+            if joined:
+                print(_describe_run(node, run), flush=True)
             node.publish("status", {"state": "ready", "detail": f"neighbours {node.agent.nbrs}"})
             start = node.wait_control("start", 60.0)
             phases = Phases(*start.get("phases", Phases().as_list()))
@@ -365,7 +431,16 @@ def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: in
             if node.agent is not None:
                 node.final(len(node.agent.history))
 
-        return run_lifecycle(node, stop, work, on_stopped=on_stopped)
+        code = run_lifecycle(node, stop, work, on_stopped=on_stopped, on_close=(lambda: node.await_verdict(VERDICT_WAIT_S)) if joined else None)
+    if not joined:
+        return code
+    v = node.verdict
+    if v is None:
+        print(f"run {run}: no verdict from the supervisor within {VERDICT_WAIT_S:.0f} s after the run", flush=True)
+        return EXIT_TREE_FAILED
+    print(f"run {run} ended: {v.get('reason', '?')} (exit code {v.get('code')})", flush=True)
+    code = v.get("code")
+    return code if isinstance(code, int) and not isinstance(code, bool) and 0 <= code < 256 else EXIT_TREE_FAILED
 
 
 def main(argv: list[str] | None = None) -> int:

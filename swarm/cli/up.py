@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import re
+
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import typer
 
-from swarm.core.errors import ConfigError, SwarmError
-from swarm.deploy.config import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS
+from swarm.core.errors import ConfigError
+from swarm.deploy.config import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS, EXIT_TREE_FAILED
 
 __all__ = ["UP_SCENARIOS", "agent", "register", "up"]
 
@@ -257,9 +259,28 @@ def agent(
     try:
         code = run_node(connect, run, id, None, setup_timeout, credentials=creds)
     except zenoh.ZError as e:  # the router refused us (or is not there): say so in one line
-        hint = "" if creds is not None else "; a secure run (swarm up --secure) admits only clients with --credentials"
-        raise SwarmError(f"cannot join run {run} at {connect}: {e}{hint}") from None
+        why = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(e)).strip()  # no Rust source paths
+        if "Unable to connect" in why and not _listening(connect):
+            line = f"cannot join run {run}: no router answers at {connect} (is `swarm up --listen {connect}` running there?)"
+        else:
+            hint = "" if creds is not None else "; a secure run (swarm up --secure) admits only clients with --credentials"
+            line = f"cannot join run {run} at {connect}: {why}{hint}"
+        typer.echo(f"error: {line}", err=True)
+        raise typer.Exit(EXIT_TREE_FAILED) from None
     raise typer.Exit(code)
+
+
+def _listening(endpoint: str) -> bool:
+    """Something accepts TCP connections at tcp/HOST:PORT (or tls/...): a router that refused us,
+    rather than no router at all."""
+    import socket
+
+    host, _, port = endpoint.split("/", 1)[-1].rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=2.0):
+            return True
+    except (OSError, ValueError):
+        return False
 
 
 def register(app: typer.Typer) -> None:

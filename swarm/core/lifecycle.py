@@ -25,7 +25,7 @@ import zenoh
 from swarm.core.errors import ConfigError, MessageError
 from swarm.core.transport import check_run_id
 
-__all__ = ["POLL_S", "InboxLoop", "LifecycleNode", "ShutdownFlag", "Stopped", "node_main", "node_parser", "parent_alive", "run_lifecycle"]
+__all__ = ["EXIT_INTERRUPTED", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "POLL_S", "InboxLoop", "LifecycleNode", "ShutdownFlag", "Stopped", "node_main", "node_parser", "parent_alive", "run_lifecycle"]
 
 class ShutdownFlag:
     """Set by SIGINT / SIGTERM (or by code); loops poll it or wait on it with a timeout."""
@@ -55,6 +55,12 @@ def parent_alive(ppid: int | None) -> bool:
     """False once the process that spawned us is gone (we were re-parented): no orphans."""
     return ppid is None or os.getppid() == ppid
 
+
+# exit codes of `swarm up` and of a joined `swarm agent` (which exits with the run's)
+EXIT_OK = 0  # run completed, plan successful
+EXIT_PLAN_FAILED = 1  # run completed, but the plan collides or misses a goal
+EXIT_TREE_FAILED = 3  # a process died, a wait timed out, the router could not listen
+EXIT_INTERRUPTED = 130
 
 POLL_S = 0.2  # longest wait between checks of the shutdown flag and the parent
 
@@ -167,6 +173,10 @@ def node_main(ap: argparse.ArgumentParser, argv: list[str] | None, body: Callabl
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except Exception as e:  # outside the node's life (opening the session, say): logged, never silent
+        traceback.print_exc()
+        print(f"fatal: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+        return 1
 
 
 class LifecycleNode(Protocol):
@@ -203,6 +213,8 @@ def run_lifecycle(node: LifecycleNode, stop: ShutdownFlag, work: Callable[[], st
         except Exception:  # the session may already be gone; shutting down anyway
             pass
         code = 0 if (stop.is_set() or node.stop_cmd) else 1
+        if code:  # never silently: the reason goes to the process's log
+            print(f"stopped without being asked: {e}", file=sys.stderr, flush=True)
     except Exception as e:  # report to the supervisor, then fail
         try:
             node.publish("status", {"state": "error", "detail": f"{type(e).__name__}: {e}"})

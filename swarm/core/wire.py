@@ -108,6 +108,7 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "reason": ("s", False),
         "deploy": ("m", False),  # on finish: the supervisor's facts the recording cannot see otherwise
         "to": ("i", False),  # setup / start for one agent only: one that rejoins a running run
+        "code": ("i", False),  # on verdict: the run's exit code, for the agents that joined it
     },
     "decision": {"round": ("s", True), "src": ("i", True), "dst": ("i", True), "it": ("i", True), "delay": ("i", True), "dropped": ("b", True)},
     "proxy_stats": {"received": ("i", True), "forwarded": ("i", True), "dropped": ("i", True), "delayed": ("i", True), "rejected": ("mi", True)},

@@ -9,15 +9,12 @@ from pathlib import Path
 from swarm.core.errors import ConfigError
 from swarm.core.secure import generate, needs_tls
 from swarm.core.transport import check_endpoint, check_run_id, router_config
+from swarm.core.lifecycle import EXIT_INTERRUPTED, EXIT_OK, EXIT_PLAN_FAILED, EXIT_TREE_FAILED
 from swarm.deploy.roster import AGENT_LOSS
 from swarm.run.spec import Phases, RunSpec
 
 __all__ = ["DEFAULT_MPC_PERIOD_MS", "DEFAULT_PERIOD_MS", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "UpConfig", "UpResult", "router_of"]
 
-EXIT_OK = 0  # run completed, plan successful
-EXIT_PLAN_FAILED = 1  # run completed, but the plan collides or misses a goal
-EXIT_TREE_FAILED = 3  # a process died, a wait timed out, the router could not listen
-EXIT_INTERRUPTED = 130
 
 # 8 agents on 2 cores: an iteration of all agents costs ~0.3-1 s of CPU early in the
 # run (SQP steps over 8 copies), ~0.2 s later; see docs/deploy.md

@@ -70,7 +70,7 @@ def mpc_verdict(s: dict) -> str:
     return f"end={s.get('end')} collisions={s['collisions']} min_sep={s['min_separation']:.3f} reached={s.get('reached', '-')} fallbacks={s['fallbacks']}"
 
 
-def write_failure(out: Path, run: str, schedule, sim, live: LiveRun, deploy: dict, reason: str) -> Path:
+def write_failure(out: Path, run: str, schedule, sim, live: LiveRun, deploy: dict, reason: str, detail: dict | None = None) -> Path:
     """summary.json of a run that did not complete: what is known, `success` false, and why."""
 
     allm = [p for m in live.metrics.values() for p in m.values()]
@@ -89,6 +89,7 @@ def write_failure(out: Path, run: str, schedule, sim, live: LiveRun, deploy: dic
         **head,
         "success": False,
         "failure": reason,
+        "failure_detail": detail or {},
         "staleness": staleness_stats(stale_values(allm)),
         "messages": {
             "sent": int(sum(max((p.sent for p in m.values()), default=0) for m in live.metrics.values())),
@@ -178,9 +179,10 @@ def write_render(log: RunLog, render: Path) -> Path | None:
 
 
 def finish(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool, recordings: list[Path],
-           render: Path | None, code: int, reason: str, say) -> tuple[int, str, dict | None, list[Path]]:
+           render: Path | None, code: int, reason: str, say, failure_detail: dict | None = None) -> tuple[int, str, dict | None, list[Path]]:
     """Every output of a run that has ended with `code` (EXIT_OK if the tree did its part):
-    (exit code, reason, summary or None, paths written)."""
+    (exit code, reason, summary or None, paths written). `failure_detail`: which process failed and
+    how (its exception and message, or its exit and log tail), for summary.json."""
 
     try:
         repair_recordings(recordings, say)
@@ -204,7 +206,7 @@ def finish(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recor
         paths.append(gif)
     mcap = out / "run.mcap"
     if summary is None:
-        paths = [write_failure(out, run, schedule, spec.sim, live, deploy, reason)]
+        paths = [write_failure(out, run, schedule, spec.sim, live, deploy, reason, failure_detail)]
     if mcap.exists() and mcap not in paths:
         paths.insert(0, mcap)
     return code, reason or "completed", summary, paths

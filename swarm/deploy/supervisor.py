@@ -65,6 +65,7 @@ class Supervisor:
         self.recordings: list[Path] = [cfg.out / "run.mcap"]  # run.mcap, then run.K.mcap of each restarted recorder
         self._setup_msg: dict | None = None
         self._start_msg: dict | None = None
+        self.failure_detail: dict = {}  # summary.json's failure_detail of a failed tree
         self.watch = Watch(self.events, self.live, self.tree, self.loss, self.view, self.stop, self.recordings, cfg.out, self._send_to)
 
     @property
@@ -99,19 +100,25 @@ class Supervisor:
         except Interrupted as e:
             code, reason = EXIT_INTERRUPTED, f"interrupted ({e})"
         except TreeFailure as e:
-            code, reason = EXIT_TREE_FAILED, str(e)
+            code, reason, self.failure_detail = EXIT_TREE_FAILED, str(e), e.detail
         finally:
             self.shutdown()
+        try:
+            result = self._outputs(code, reason)
+            # the agents that joined from elsewhere exit with the run's verdict (after the recording ends)
+            self.control("verdict", code=result.code, reason=result.reason)
+            return result
+        finally:
             try:
                 self.session.close()
             except Exception:
                 pass
-        return self._outputs(code, reason)
 
     def _outputs(self, code: int, reason: str) -> UpResult:
         cfg = self.cfg
         code, reason, summary, paths = outputs.finish(cfg.out, cfg.run, replace(cfg.spec, schedule=self.schedule), self.n, self.live, self.deploy_facts(),
-                                                      bool(self.tree.restarts.get(RECORDER)), self.recordings, cfg.render, code, reason, self.view.say)
+                                                      bool(self.tree.restarts.get(RECORDER)), self.recordings, cfg.render, code, reason, self.view.say,
+                                                      self.failure_detail)
         return UpResult(code, reason, summary, paths, self.tree.pids())
 
     def _router_config(self) -> zenoh.Config:

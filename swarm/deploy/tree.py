@@ -51,6 +51,10 @@ class Exit:
     code: int
 
     @property
+    def log_tail(self) -> list[str]:
+        return _tail(self.child.log, 12).split(" | ") if self.code != 0 else []
+
+    @property
     def what(self) -> str:
         tail = _tail(self.child.log)
         return f"{self.child.role} (pid {self.child.pid}) {describe_exit(self.code)}" + (f": {tail}" if tail and self.code > 0 else "")

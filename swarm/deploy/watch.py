@@ -26,7 +26,12 @@ DONE = (NodeState.FINISHED, NodeState.STOPPED)
 
 
 class TreeFailure(Exception):
-    pass
+    """The run cannot go on. `detail` (summary.json's `failure_detail`): the process, and the
+    exception and message it reported, or how it exited and the last lines of its log."""
+
+    def __init__(self, reason: str, detail: dict | None = None) -> None:
+        super().__init__(reason)
+        self.detail = detail or {}
 
 
 class Interrupted(Exception):
@@ -59,15 +64,39 @@ class Watch:
             if self.loss.rejoining:
                 self.loss.serve(self.live.step, set((self.live.sim_state or {}).get("active", [])), self.live.status, self._send_to, print)
 
+    def finished_cleanly(self, role: str, code: int) -> bool:
+        """A child that exited 0 having done its part: an agent whose final plan arrived or that said
+        it finished, the sim once its final is in. Not a failure, however early it left."""
+        lv = self.live
+        if code != 0:
+            return False
+        if role.startswith("agent-"):
+            who = role.removeprefix("agent-")
+            return who.isdigit() and (int(who) in lv.finals or lv.status.get(who) in DONE)
+        return role == SIM and (lv.sim_final is not None or lv.status.get(SIM) in DONE)
+
     def check_children(self) -> None:
         for ex in self.tree.poll():
             c = ex.child
+            if ex.code == 0 and not self.finished_cleanly(c.role, 0):
+                self._drain(lambda: self.finished_cleanly(c.role, 0), 2.0)  # its last messages may still be in flight
+            if self.finished_cleanly(c.role, ex.code):
+                continue
             if c.role in (PROXY, RECORDER) and self.tree.can_restart(c.role):
                 self._restart(c, ex)
             elif c.role.startswith("agent-") and self.loss.continues(c.role.removeprefix("agent-")):
                 self._lost(c.role.removeprefix("agent-"), ex.what)
             else:
-                raise TreeFailure(ex.what)
+                raise TreeFailure(ex.what, {"process": c.role, "pid": c.pid, "exit": describe_exit(ex.code), "log_tail": ex.log_tail})
+
+    def _drain(self, done, timeout_s: float) -> None:
+        """Handle queued events (no child checks) until `done()` or `timeout_s`."""
+        deadline = time.monotonic() + timeout_s
+        while not done() and time.monotonic() < deadline:
+            try:
+                self.handle(self.events.get(timeout=0.05))
+            except queue.Empty:
+                pass
 
     def _restart(self, c, ex) -> None:
         """A dead proxy (agents iterate on stale data meanwhile; its incarnation goes into the seq upper
@@ -95,14 +124,18 @@ class Watch:
         if who == SIM and who in self.loss.expected and lv.sim_final is None and lv.status.get(SIM) not in DONE:
             self.tree.wait_exit(SIM, 1.0)
             self.check_children()  # names the cause when the process is ours
-            raise TreeFailure("the sim left the roster before the run ended (liveliness token gone)")
+            self._drain(lambda: lv.sim_final is not None or lv.status.get(SIM) in DONE, 2.0)  # its last words may be in flight
+            if lv.sim_final is None and lv.status.get(SIM) not in DONE:
+                raise TreeFailure("the sim left the roster before the run ended (liveliness token gone)")
         if who.isdigit() and int(who) not in lv.finals and lv.status.get(who) not in DONE:
             if self.loss.continues(who):
                 self._lost(who, "liveliness token gone")
             elif who in self.loss.expected:
                 self.tree.wait_exit(f"agent-{who}", 1.0)
                 self.check_children()
-                raise TreeFailure(f"agent {who} left the roster before finishing (liveliness token gone)")
+                self._drain(lambda: int(who) in lv.finals or lv.status.get(who) in DONE, 2.0)
+                if int(who) not in lv.finals and lv.status.get(who) not in DONE:
+                    raise TreeFailure(f"agent {who} left the roster before finishing (liveliness token gone)")
 
     def handle(self, ev) -> None:
         lv = self.live
@@ -145,7 +178,9 @@ class Watch:
             if p["state"] == NodeState.ERROR and self.loss.continues(who):
                 self._lost(who, f"reported an error: {p.get('detail', '')}")
             elif p["state"] == NodeState.ERROR:
-                raise TreeFailure(f"{'agent ' if who.isdigit() else ''}{who} reported an error: {p.get('detail', '')}")
+                exc, _, msg = str(p.get("detail", "")).partition(": ")
+                raise TreeFailure(f"{'agent ' if who.isdigit() else ''}{who} reported an error: {p.get('detail', '')}",
+                                  {"process": f"agent-{who}" if who.isdigit() else who, "exception": exc, "message": msg})
         elif env.kind == "metrics":
             lv.metrics[int(who)][p["t"]] = iteration_record(p)  # what the summaries read, not the whole payload
             self.view.update()

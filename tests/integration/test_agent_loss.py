@@ -204,7 +204,7 @@ def test_killed_agent_rejoins_and_its_commands_are_applied_again(tmp_path):
         joiner = Proc(["-m", "swarm.cli", "agent", "--connect", ep, "--run", run, "--id", "1"])
         back_at = _step_of(p.wait_line("agent 1 rejoined at step", 60))
         rc = p.wait(90)
-        assert joiner.wait(30) == 0, joiner.text
+        assert joiner.wait(30) == rc, joiner.text  # a joined agent exits with the run's verdict
         wait_for(lambda: not any(pid_alive(v) for v in pids.values()), 5, "every child gone")
     finally:
         p.kill_tree(list(pids.values()))

@@ -199,11 +199,11 @@ def test_secure_run_refuses_strangers_and_blocks_spoofing(tmp_path):
         att.put(f"swarm/{run}/cmd/1", b"agent 1 on its own key")
         wait_for(seen.is_set, 15, "agent 1's put on its own key at the observer")
         assert {k: observed[k] for k in spoofs} == {k: 0 for k in spoofs}
-        assert nocred.wait(30) == 1 and "a secure run (swarm up --secure) admits only clients with --credentials" in nocred.text, nocred.text
+        assert nocred.wait(30) == 3 and "a secure run (swarm up --secure) admits only clients with --credentials" in nocred.text, nocred.text
         # --- the joiner with its own credentials completes the run
         joiner = Proc(["-m", "swarm.cli", "agent", "--connect", ep, "--run", run, "--credentials", joiner_creds])
         rc = p.wait(90)
-        assert joiner.wait(30) == 0, joiner.text
+        assert joiner.wait(30) == rc, joiner.text  # a joined agent exits with the run's verdict
     finally:
         for s in reversed(sessions):
             try:
@@ -252,7 +252,7 @@ def test_tls_run_on_loopback(tmp_path):
             assert s.info.routers_zid()  # connected to the router
         joiner = Proc(["-m", "swarm.cli", "agent", "--connect", tls_ep, "--run", run, "--credentials", joiner_creds])
         rc = p.wait(90)
-        assert joiner.wait(30) == 0, joiner.text
+        assert joiner.wait(30) == rc, joiner.text  # a joined agent exits with the run's verdict
     finally:
         p.kill_tree()
     assert rc in (0, 1), p.text

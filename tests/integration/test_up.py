@@ -22,7 +22,7 @@ from swarm.recorder import iter_recording
 from swarm.recorder.reader import arrival, summary_counts
 from swarm.run.inproc import run_plan
 from swarm.run.spec import RunSpec
-from tests.integration.util import Proc, finish, parse_pids, pid_alive, start_up, wait_for
+from tests.integration.util import Proc, finish, free_port, parse_pids, pid_alive, start_up, wait_for
 
 
 def _read(out: str, run: str):
@@ -133,15 +133,34 @@ def test_second_terminal_agent_joins(tmp_path):
         assert set(k for k in pids if k.startswith("agent-")) == {"agent-0", "agent-1"}
         joiner = Proc(["-m", "swarm.cli", "agent", "--connect", ep, "--run", run])
         rc = finish(p, 90)
-        assert joiner.wait(30) == 0, joiner.text
+        assert joiner.wait(30) == rc, joiner.text  # a joined agent exits with the run's verdict
     finally:
         p.kill_tree()
     assert rc in (0, 1), p.text
+    assert "joined run join as agent 2: trajopt, da, 3 robots, 3 iterations" in joiner.text, joiner.text
+    assert f"(exit code {rc})" in joiner.lines[-1], joiner.text
     s, plan = _config(out)
     assert plan.scenario.n_agents == 3 and len(s["goal_errors"]) == 3
     finals = {e.src for t, e in _read(out, run) if e.kind == "final"}
     assert finals == {0, 1, 2}
     assert "agent-2" not in s["pids"]  # the third agent was not spawned by swarm up
+
+
+def test_a_joiner_with_a_wrong_run_id_or_no_router_fails_in_one_line(tmp_path):
+    run = "here"
+    p, ep, _ = start_up(tmp_path, run, "--agents", "2", "--wait-for", "3", "--iterations", "3", "--horizon", "12", "--period-ms", "500")
+    try:
+        p.wait_line("pids:", 60)
+        t0 = time.monotonic()
+        wrong = Proc(["-m", "swarm.cli", "agent", "--connect", ep, "--run", "elsewhere"])
+        assert wrong.wait(30) == 2, wrong.text
+        assert time.monotonic() - t0 < 15 + 5  # FIND_RUN_S, and the interpreter's start
+        assert "error: --run" in wrong.text and "runs seen there: here" in wrong.text and ".rs:" not in wrong.text, wrong.text
+    finally:
+        p.kill_tree()
+    nobody = Proc(["-m", "swarm.cli", "agent", "--connect", f"tcp/127.0.0.1:{free_port()}", "--run", run])
+    assert nobody.wait(30) == 3, nobody.text
+    assert "no router answers at" in nobody.text and ".rs:" not in nobody.text, nobody.text
 
 
 def _start_long_run(tmp_path, run):
@@ -172,6 +191,7 @@ def test_kill_9_of_an_agent_brings_the_tree_down(tmp_path):
     assert f"agent-1 (pid {victim}) killed by SIGKILL" in p.text
     s = json.loads(open(os.path.join(out, "summary.json")).read())
     assert s["success"] is False and "agent-1" in s["failure"]
+    assert s["failure_detail"]["process"] == "agent-1" and s["failure_detail"]["exit"] == "killed by SIGKILL", s["failure_detail"]
     counts = summary_counts(os.path.join(out, "run.mcap"))
     assert counts is not None, "the recorder did not finish the file"
     msgs = _read(out, "kill9")
