@@ -20,7 +20,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))  # this checkout, not an installed copy
 
-from swarm.core.lifecycle import free_loopback_port  # noqa: E402
+from swarm.core.transport import free_loopback_port  # noqa: E402
 
 
 def main() -> int:

@@ -24,7 +24,7 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
-from swarm.core.lifecycle import free_loopback_port  # noqa: E402
+from swarm.core.transport import free_loopback_port  # noqa: E402
 
 
 def _role(p: psutil.Process) -> str:

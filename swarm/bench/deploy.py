@@ -32,7 +32,7 @@ from swarm.recorder import iter_recording
 from swarm.run.shared import SHARED
 from swarm.run.spec import OneShot, RunSpec
 
-__all__ = ["bench_deploy", "iteration_shares", "proxy_latency"]
+__all__ = ["bench_deploy", "iteration_shares", "message_path", "proxy_latency"]
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -134,7 +134,24 @@ def deployed_iteration(agents: int = 8, iterations: int = 10, period_ms: float =
         if res.summary is None:
             raise RuntimeError(f"the benchmark run failed: {res.reason}")
         shares = iteration_shares(Path(tmp), run)
-    return {"agents": agents, "iterations": iterations, "period_ms": period_ms, "cores": os.cpu_count(), **shares}
+        traffic = message_path(Path(tmp) / "run.mcap", shares["agent_iterations"])
+    return {"agents": agents, "iterations": iterations, "period_ms": period_ms, "cores": os.cpu_count(), **shares, **traffic}
+
+
+def message_path(mcap: Path, agent_iterations: int) -> dict:
+    """What one agent message costs the network and the recording, from the recording: the
+    publications per agent message (its `out`, the proxy's `in`, and a decision if logged), and
+    the file's bytes per agent-iteration."""
+    n = {"out": 0, "in": 0, "decision": 0}
+    for m in iter_recording(mcap):
+        section = m.topic.split("/")[2] if m.topic.count("/") >= 2 else ""
+        if section in n:
+            n[section] += 1
+    return {
+        "agent_messages": n["out"],
+        "publications_per_agent_message": (n["out"] + n["in"] + n["decision"]) / max(n["out"], 1),
+        "recording_bytes_per_agent_iteration": mcap.stat().st_size / max(agent_iterations, 1),
+    }
 
 
 def bench_deploy(quick: bool = False) -> dict:
