@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from swarm.deploy.events import NodeState
@@ -14,12 +16,17 @@ __all__ = ["ProgressView"]
 class ProgressView:
     """Shows a LiveRun. `title` is the run's one-line header (scenario, method, N)."""
 
-    def __init__(self, live: LiveRun, run: str, enabled: bool, receding: bool, iterations: int, title: str, pids, console=None) -> None:
+    BEHIND_WINDOW = 10  # an agent is shown as behind when one of its last this-many iterations was late
+
+    def __init__(self, live: LiveRun, run: str, enabled: bool, receding: bool, iterations: int, title: str, pids, console=None, period_ms: float | None = None) -> None:
         self.live, self.run, self.enabled, self.receding = live, run, enabled, receding
         self.iterations, self.title, self.pids, self.console = iterations, title, pids, console
         self._table = None
+        self._last = None  # the last table drawn: shown again if a refresh races an update
         self._printed = 0
         self._printed_step = -1
+        self.t0: float | None = None  # wall clock at the start
+        self.period_ms = period_ms  # the iteration period, for the "behind" rows
 
     def say(self, text: str) -> None:
         if self.enabled:
@@ -32,9 +39,11 @@ class ProgressView:
         from rich.console import Console
         from rich.live import Live
 
+        self.t0 = time.monotonic()
         console = self.console or Console()
         if console.is_terminal:
-            self._table = Live(self.render(), console=console, refresh_per_second=4, transient=False)
+            # redrawn on every refresh, not only on new data: the clocks move while the run waits
+            self._table = Live(console=console, refresh_per_second=2, transient=False, get_renderable=self._safe_render)
             self._table.start()
 
     def stop(self) -> None:
@@ -42,20 +51,48 @@ class ProgressView:
             self._table.stop()
             self._table = None
 
+    def _safe_render(self):
+        try:
+            self._last = self.render()
+        except RuntimeError:  # the supervisor thread changed a dict mid-draw: the last table, once more
+            pass
+        return self._last
+
+    def clocks(self) -> str:
+        """Elapsed wall time, and for a receding horizon the sim time and real-time factor."""
+        if self.t0 is None:
+            return ""
+        wall = time.monotonic() - self.t0
+        if not self.receding:
+            return f"wall {wall:.0f}s"
+        t = float((self.live.sim_state or {}).get("t", 0.0))
+        return f"wall {wall:.0f}s  sim {t:.2f}s  ({t / wall if wall > 0 else 0.0:.2f}x real time)"
+
+    def behind(self) -> list[str]:
+        """One warning per agent late in its recent iterations: its compute against the period."""
+        out = []
+        for i, m in sorted(self.live.metrics.items()):
+            recent = [m[t] for t in sorted(m)[-self.BEHIND_WINDOW :]]
+            late = sum(int(r.late) for r in recent)
+            if late:
+                per = f" vs period {self.period_ms:.0f} ms" if self.period_ms else ""
+                out.append(f"agent {i} behind: {late} of its last {len(recent)} iterations late, compute {max(r.compute_ms for r in recent):.0f} ms{per}")
+        return out
+
     def update(self) -> None:
         lv = self.live
         if self._table is not None:
-            self._table.update(self.render())
+            return  # the table redraws itself
         elif self.enabled and self.receding:
             st = lv.sim_state
             if st is not None and "step" in st and (st["step"] // 10 > self._printed_step // 10 or st.get("done")) and st["step"] != self._printed_step:
                 self._printed_step = st["step"]
-                print(f"step {st['step']}  t={st['t']:.2f}s  reached {st.get('reached', 0)}/{lv.n}  fallbacks {st.get('fallbacks', 0)}", flush=True)
+                print(f"step {st['step']}  t={st['t']:.2f}s  reached {st.get('reached', 0)}/{lv.n}  fallbacks {st.get('fallbacks', 0)}  {self.clocks()}", flush=True)
         elif self.enabled:
             t_done = lv.iteration_done()
             if t_done > self._printed:
                 self._printed = t_done
-                print(f"iteration {t_done}/{self.iterations}  primal {lv.residual_at(t_done - 1):.3g}", flush=True)
+                print(f"iteration {t_done}/{self.iterations}  primal {lv.residual_at(t_done - 1):.3g}  {self.clocks()}", flush=True)
 
     def render(self):
         from rich.table import Table
@@ -67,7 +104,7 @@ class ProgressView:
         else:
             t_done = lv.iteration_done()
             head = f"iteration {t_done}/{self.iterations}  primal {lv.residual_at(t_done - 1):.3g}"
-        tab = Table(title=f"swarm up  run={self.run}  {self.title}  {head}")
+        tab = Table(title=f"swarm up  run={self.run}  {self.title}  {head}  {self.clocks()}")
         for col in ("agent", "pid", "state", "it", "primal", "dual", "stale mean", "solve ms", "late", "sent"):
             tab.add_column(col, justify="right")
         pids = self.pids()
@@ -89,5 +126,6 @@ class ProgressView:
                 str(last.sent) if last else "-",
             )
         ps = lv.proxy_stats
-        tab.caption = f"proxy: forwarded {ps.get('forwarded', 0)}  delayed {ps.get('delayed', 0)}  dropped {ps.get('dropped', 0)}   decisions {lv.decisions}"
+        caption = [f"proxy: forwarded {ps.get('forwarded', 0)}  delayed {ps.get('delayed', 0)}  dropped {ps.get('dropped', 0)}   decisions {lv.decisions}"]
+        tab.caption = "\n".join(caption + [f"[yellow]{w}[/yellow]" for w in self.behind()])
         return tab
