@@ -244,6 +244,24 @@ class AgentNode(InboxLoop):
         self.shapes = Shapes(sc.K, sc.model.nx, sc.model.nu, n=sc.n)
         self._it_end = 0
 
+    def warmup(self, body: dict, n: int) -> list[float]:
+        """`n` iterations of this agent alone (local, global and dual update on its own data, no
+        messages), wall ms each, while the other agents do theirs on the same cores; then the agent
+        is built again from the setup, so the run starts as if none had run. [] if it cannot."""
+        a, ms = self.agent, []
+        try:
+            for t in range(min(max(n, 0), 50)):
+                t0 = time.perf_counter()
+                a.local_update(t)
+                if hasattr(a, "global_update"):  # FC-Opt has no consensus rounds
+                    a.global_update(t)
+                    a.dual_update(t)
+                ms.append(1e3 * (time.perf_counter() - t0))
+        except Exception as e:  # the warm-up is a measurement: a failure of it costs the numbers, not the run
+            print(f"warm-up failed after {len(ms)} iterations: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+        self.setup(body)
+        return ms
+
     def scheduler(self, clock: RunClock, phases: Phases, iterations: int, t_first: int = 0) -> PhaseScheduler:
         """The agent's iterations t_first .. iterations-1 on `clock` (from the current counter on)."""
         if self.mpc is None:  # trajopt: the counter window follows the run's clock
@@ -413,10 +431,13 @@ def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: in
 
         def work() -> str:
             node.publish("status", {"state": "joined", "detail": f"agent {agent_id}"})
-            node.wait_setup(node.setup, setup_timeout_s, fatal=("agent id",))
+            body = node.wait_setup(node.setup, setup_timeout_s, fatal=("agent id",))
             if joined:
                 print(_describe_run(node, run), flush=True)
-            node.publish("status", {"state": "ready", "detail": f"neighbours {node.agent.nbrs}"})
+            ready = {"state": "ready", "detail": f"neighbours {node.agent.nbrs}"}
+            if body.get("warmup"):  # --period-ms auto: time iterations on this machine first
+                ready["warmup_ms"] = node.warmup(body, int(body["warmup"]))
+            node.publish("status", ready)
             start = node.wait_control("start", 60.0)
             phases = Phases(*start.get("phases", Phases().as_list()))
             if node.mpc is not None:

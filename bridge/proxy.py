@@ -68,8 +68,13 @@ class Proxy:
         except MessageError as e:
             self.rejected.add(e)
             return
-        if env.src == SUPERVISOR and env.payload.get("cmd") in ("stop", "finish"):
+        if env.src != SUPERVISOR:
+            return
+        cmd = env.payload.get("cmd")
+        if cmd in ("stop", "finish"):
             self.stop_seen.set()
+        elif cmd == "start" and isinstance(env.payload.get("period_ns"), int) and env.payload["period_ns"] > 0:
+            self.queue.period_s = env.payload["period_ns"] / 1e9  # the run's period (chosen after spawn with --period-ms auto)
 
     def stats(self) -> dict:
         q = self.queue.stats

@@ -93,7 +93,7 @@ def up(
     max_delay: int = typer.Option(2, "--max-delay", help="Largest delay in iterations (1 <= d_max < K when delaying)."),
     drop_prob: float = typer.Option(0.0, "--drop-prob", help="Probability in [0, 1] that the proxy drops a message."),
     seed: int = typer.Option(0, "--seed", help="Seed (>= 0) of the delay realisation and the start jitter."),
-    period_ms: float | None = typer.Option(None, "--period-ms", help=f"Iteration period T in ms: trajopt [10, 600000] (default {DEFAULT_PERIOD_MS:.0f}), MPC [1, 60000] (default {DEFAULT_MPC_PERIOD_MS:.0f})."),
+    period_ms: str = typer.Option("auto", "--period-ms", help="Iteration period T in ms (trajopt [10, 600000], MPC [1, 60000]), or auto (default): chosen from a warm-up of every agent on this machine."),
     iterations: int | None = typer.Option(None, "--iterations", help="trajopt: ADMM iterations (>= 1, default 30); the run lasts iterations x T."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Output folder (default recordings/<run>)."),
     listen: str = typer.Option("tcp/127.0.0.1:7447", "--listen", help="Endpoint of the embedded router, tcp/HOST:PORT."),
@@ -130,7 +130,7 @@ def up(
                        admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss, secure, tls, phases, solver, log_decisions)
     _check("--on-agent-loss", on_agent_loss == "abort", on_agent_loss, "abort for --scenario trajopt (continue needs an MPC scenario: a trajopt result is every agent's final plan, one lost agent leaves none)")
     agents = 8 if agents is None else agents
-    period_ms = DEFAULT_PERIOD_MS if period_ms is None else period_ms
+    period_ms, period_auto = _period(period_ms, DEFAULT_PERIOD_MS, 10.0, 600_000.0, "[10, 600000] ms")
     iterations = 30 if iterations is None else iterations
     from agent.admm import ADMMConfig
     from agent.qp_solvers import with_backend
@@ -142,7 +142,6 @@ def up(
     from swarm.run.spec import OneShot, RunSpec
 
     _check_shared(method, agents, wait_for, delay_prob, drop_prob, seed)
-    _check("--period-ms", 10.0 <= period_ms <= 600_000.0, period_ms, "[10, 600000] ms")
     _check("--iterations", iterations >= 1, iterations, ">= 1")
     _check("--wait-timeout", wait_timeout > 0, wait_timeout, "> 0 s")
     K = SHARED.scenario.K if horizon is None else horizon
@@ -158,13 +157,13 @@ def up(
     admm = ADMMConfig(**{**SHARED.admm_kwargs(), "method": method, "d_max": delay.d_max, "r_min": sc.r_min, "solver": with_backend(SHARED.admm.solver, solver, "--solver")})
     plan = OneShot(scenario=sc, admm=admm, delay=delay, iterations=iterations)
     out = out or Path("recordings") / run
-    cfg = UpConfig(spec=RunSpec(plan), run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls, phases=phases, log_decisions=log_decisions)
+    cfg = UpConfig(spec=RunSpec(plan), run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls, phases=phases, log_decisions=log_decisions)
     if not quiet:
         typer.echo(f"swarm up: run {run}, router on {listen}, output {out}")
 
     def describe(s: dict) -> list[str]:
         return [
-            f"{_status(s)}: {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:.0f}ms solver={admm.solver.backend}  "
+            f"{_status(s)}: {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={s['timings']['period_ms']:.0f}ms{' (auto)' if period_auto else ''} solver={admm.solver.backend}  "
             f"cost={s['cost']:.3f}  min_sep={s['min_separation']:.3f}  collisions={s['collisions']}  max_goal_err={max(s['goal_errors']):.3f}  "
             f"{_traffic(s)}late={s['timings']['late_iterations']}  wall={s['timings']['wall_s']:.1f}s"
         ]
@@ -183,11 +182,10 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     from swarm.run.spec import Phases, RecedingHorizon, RunSpec, SimOptions
 
     agents = default_agents(scenario) if agents is None else agents
-    period_ms = DEFAULT_MPC_PERIOD_MS if period_ms is None else period_ms
+    period_ms, period_auto = _period(period_ms, DEFAULT_MPC_PERIOD_MS, 1.0, 60_000.0, "[1, 60000] ms for MPC")
     _check("--iterations", iterations is None, iterations, "only with --scenario trajopt (MPC: --admm-iters per step)")
     _check("--horizon", horizon is None, horizon, "only with --scenario trajopt (the MPC horizon is the scenario's)")
     _check_shared(method, agents, wait_for, delay_prob, drop_prob, seed)
-    _check("--period-ms", 1.0 <= period_ms <= 60_000.0, period_ms, "[1, 60000] ms for MPC")
     _check("--admm-iters", admm_iters >= 1, admm_iters, ">= 1")
     _check("--k-neighbours", k_neighbours >= 1, k_neighbours, ">= 1")
     _check("--cmd-timeout", cmd_timeout > 0, cmd_timeout, "> 0 s")
@@ -206,11 +204,11 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     out = out or Path("recordings") / run
     cfg = UpConfig(
         spec=RunSpec(mpc, SimOptions(realtime=realtime, cmd_timeout_s=cmd_timeout)), gui=gui, render=render,
-        run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, wait_timeout_s=wait_timeout, progress=not quiet,
+        run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet,
         on_agent_loss=on_agent_loss,
         secure=secure, tls=tls, phases=phases or Phases(), log_decisions=log_decisions,
     )
-    if realtime and mpc.iters_per_step * period_ms > 75.0:
+    if realtime and not period_auto and mpc.iters_per_step * period_ms > 75.0:
         typer.echo(f"note: {mpc.iters_per_step} iterations x {period_ms:g} ms exceed the 75 ms control period: every step's command will be late", err=True)
     if not quiet:
         typer.echo(f"swarm up: {scenario} MPC, run {run}, router on {listen}, output {out}")
@@ -221,7 +219,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
         capped = f"  capped={tm['capped_solves']}" if tm.get("capped_solves") is not None else ""
         extra = f"deliveries={s['deliveries']} deadlocks={s['deadlocks']}  " if "deliveries" in s else f"reached={s.get('reached')}/{len(s['goal_errors'])}  "
         lines = [
-            f"{_status(s)}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={period_ms:g}ms {'realtime' if realtime else 'lock-step'} solver={mpc.solver.backend}  "
+            f"{_status(s)}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={s['timings']['period_ms']:g}ms{' (auto)' if period_auto else ''} {'realtime' if realtime else 'lock-step'} solver={mpc.solver.backend}  "
             f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {extra}"
             f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  max_goal_err={max(s['goal_errors']):.3f}  fallbacks={s['fallbacks']}  "
             f"{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}{capped}  wall={tm['wall_s']:.1f}s"
@@ -268,6 +266,18 @@ def agent(
         typer.echo(f"error: {line}", err=True)
         raise typer.Exit(EXIT_TREE_FAILED) from None
     raise typer.Exit(code)
+
+
+def _period(text: str, default_ms: float, lo: float, hi: float, allowed: str) -> tuple[float, bool]:
+    """--period-ms: (ms, auto). With auto the default stands until the agents' warm-up chooses."""
+    if str(text).strip().lower() == "auto":
+        return default_ms, True
+    try:
+        v = float(text)
+    except ValueError:
+        raise ConfigError("--period-ms", text, f"auto or a number of ms in {allowed}") from None
+    _check("--period-ms", lo <= v <= hi, text, allowed)
+    return v, False
 
 
 def _listening(endpoint: str) -> bool:

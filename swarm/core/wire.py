@@ -85,7 +85,7 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "sent": ("i", True),
         "received": ("i", True),
     },
-    "status": {"state": ("s", True), "detail": ("s", False)},
+    "status": {"state": ("s", True), "detail": ("s", False), "warmup_ms": ("lf", False)},  # warmup_ms: on ready, when asked
     "final": {
         "x": ("A", True),
         "u": ("A", True),
@@ -109,6 +109,7 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "deploy": ("m", False),  # on finish: the supervisor's facts the recording cannot see otherwise
         "to": ("i", False),  # setup / start for one agent only: one that rejoins a running run
         "code": ("i", False),  # on verdict: the run's exit code, for the agents that joined it
+        "warmup": ("i", False),  # on setup: iterations each agent times alone before it is ready (--period-ms auto)
     },
     "decision": {"round": ("s", True), "src": ("i", True), "dst": ("i", True), "it": ("i", True), "delay": ("i", True), "dropped": ("b", True)},
     "proxy_stats": {"received": ("i", True), "forwarded": ("i", True), "dropped": ("i", True), "delayed": ("i", True), "rejected": ("mi", True)},

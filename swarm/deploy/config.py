@@ -7,9 +7,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from swarm.core.errors import ConfigError
+from swarm.core.lifecycle import EXIT_INTERRUPTED, EXIT_OK, EXIT_PLAN_FAILED, EXIT_TREE_FAILED
 from swarm.core.secure import generate, needs_tls
 from swarm.core.transport import check_endpoint, check_run_id, router_config
-from swarm.core.lifecycle import EXIT_INTERRUPTED, EXIT_OK, EXIT_PLAN_FAILED, EXIT_TREE_FAILED
 from swarm.deploy.roster import AGENT_LOSS
 from swarm.run.spec import Phases, RunSpec
 
@@ -31,7 +31,8 @@ class UpConfig:
     agents: int = 8  # agent processes spawned here (ids 0..agents-1)
     wait_for: int | None = None  # agents (local + joined) present before the clock starts; None: `agents`
     listen: str = "tcp/127.0.0.1:7447"
-    period_s: float = 1.0
+    period_s: float = 1.0  # with period_auto: only until the agents' warm-ups have chosen it
+    period_auto: bool = False  # --period-ms auto (swarm/deploy/period.py)
     phases: Phases = field(default_factory=Phases)
     wait_timeout_s: float = 120.0  # for the roster (joiners) and for readiness
     start_lead_s: float = 0.5  # epoch = start message + this, so every agent has it in time

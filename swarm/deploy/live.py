@@ -21,6 +21,8 @@ class LiveRun:
     ever: set[str] = field(default_factory=set)  # everyone who was ever on the roster
     metrics: dict[int, dict[int, IterationRecord]] = field(default_factory=lambda: defaultdict(dict))  # agent -> t -> record
     finals: dict[int, dict] = field(default_factory=dict)
+    period_choice: dict | None = None  # --period-ms auto: how the period was chosen (swarm.deploy.period.PeriodChoice)
+    warmups: dict[str, list[float]] = field(default_factory=dict)  # agent -> its warm-up iterations (ms), --period-ms auto
     proxy_stats: dict = field(default_factory=dict)  # merged over the proxy's incarnations
     proxy_stats_by_inc: dict[int, dict] = field(default_factory=dict)
     decisions: int = 0  # delay decisions the proxy published (only with --log-decisions)

@@ -39,6 +39,7 @@ def deploy_facts(cfg, security, tree, live: LiveRun, loss, wall_s: float) -> dic
         "run": cfg.run,
         "listen": cfg.listen if security is None else security.listen,
         "period_ms": cfg.period_s * 1e3,
+        "period_auto": live.period_choice,  # --period-ms auto: the warm-up numbers the period came from; None otherwise
         "phases": cfg.phases.as_list(),
         "agents_local": cfg.agents,
         "wait_for": cfg.n_expected,

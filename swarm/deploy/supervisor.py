@@ -13,29 +13,20 @@ from __future__ import annotations
 import os
 import queue
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import zenoh
 
-from swarm.core.keys import (
-    PROXY,
-    RECORDER,
-    SIM,
-    SUPERVISOR,
-    control_key,
-    metrics_key,
-    roster_key,
-    roster_pattern,
-    section_pattern,
-    sim_state_key,
-)
+from swarm.core import keys
+from swarm.core.keys import PROXY, RECORDER, SIM, SUPERVISOR
 from swarm.core.lifecycle import ShutdownFlag
 from swarm.core.wire import Shapes, Stamper
 from swarm.deploy import outputs
 from swarm.deploy.config import EXIT_INTERRUPTED, EXIT_OK, EXIT_TREE_FAILED, UpConfig, UpResult, router_of
 from swarm.deploy.events import Inlet, NodeState
 from swarm.deploy.live import LiveRun
+from swarm.deploy.period import WARMUP_ITERATIONS, choose_period
 from swarm.deploy.progress import ProgressView
 from swarm.deploy.roster import AgentLoss
 from swarm.deploy.tree import ProcessTree
@@ -73,7 +64,7 @@ class Supervisor:
         return self.live.n
 
     def control(self, cmd: str, **payload) -> None:
-        self.session.put(control_key(self.cfg.run), self.stamper.make("control", "all", -1, {"cmd": cmd, **payload}), congestion_control=zenoh.CongestionControl.BLOCK)
+        self.session.put(keys.control_key(self.cfg.run), self.stamper.make("control", "all", -1, {"cmd": cmd, **payload}), congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _send_to(self, cmd: str, agent: int) -> None:
         self.control(cmd, **(self._setup_msg if cmd == "setup" else self._start_msg), to=agent)
@@ -91,10 +82,10 @@ class Supervisor:
             s = self.session
             # held for the whole run: zenoh undeclares a subscriber or token when it is dropped
             self._declared = [
-                s.declare_subscriber(metrics_key(cfg.run, "*"), self.inlet.on_metrics),
-                s.declare_subscriber(section_pattern(cfg.run, "decision"), self.inlet.on_decision),
-                s.liveliness().declare_subscriber(roster_pattern(cfg.run), self.inlet.on_roster, history=True),
-                s.liveliness().declare_token(roster_key(cfg.run, SUPERVISOR)),
+                s.declare_subscriber(keys.metrics_key(cfg.run, "*"), self.inlet.on_metrics),
+                s.declare_subscriber(keys.section_pattern(cfg.run, "decision"), self.inlet.on_decision),
+                s.liveliness().declare_subscriber(keys.roster_pattern(cfg.run), self.inlet.on_roster, history=True),
+                s.liveliness().declare_token(keys.roster_key(cfg.run, SUPERVISOR)),
             ]
             code, reason = self._receding() if self.receding else self._one_shot()
         except Interrupted as e:
@@ -154,12 +145,16 @@ class Supervisor:
     def _setup_until(self, ready, conf: dict, not_ready) -> None:
         """Repeat the setup until `ready()`: a process that came late, or dropped one, gets the next."""
         deadline = time.monotonic() + self.cfg.wait_timeout_s
-        self._setup_msg = dict(config=conf, n_agents=self.n)
+        self._setup_msg = dict(config=conf, n_agents=self.n, **({"warmup": WARMUP_ITERATIONS} if self.cfg.period_auto else {}))
         while not ready():
             self.control("setup", **self._setup_msg)
             if time.monotonic() >= deadline:
                 raise TreeFailure(not_ready())
             self.watch.pump(1.0)
+        if self.cfg.period_auto:  # the period from the agents' warm-ups, all on this machine at once
+            c = choose_period({w: self.live.warmups.get(w, []) for w in map(str, self.live.agents_present())}, self.cfg.phases.global_at, 10.0, 60_000.0)
+            self.cfg, self.view.period_ms, self.live.period_choice = replace(self.cfg, period_s=c.period_ms / 1e3), c.period_ms, asdict(c)
+            self.view.say(c.describe(self.cfg.phases.global_at))
 
     def _one_shot(self) -> tuple[int, str]:
         cfg, lv = self.cfg, self.live
@@ -167,6 +162,7 @@ class Supervisor:
         self.schedule = plan = replace(self.schedule, scenario=replace(self.schedule.scenario, n_agents=self.n))
         ready = lambda: all(lv.status.get(str(i)) in (NodeState.READY, NodeState.FINISHED) or i in lv.metrics for i in ids)
         self._setup_until(ready, replace(cfg.spec, schedule=plan).to_dict(), lambda: f"agents not ready within {cfg.wait_timeout_s:.0f} s: {[i for i in ids if lv.status.get(str(i)) != NodeState.READY]}")
+        cfg = self.cfg  # with the period chosen (--period-ms auto)
         epoch = time.time_ns() + int(cfg.start_lead_s * 1e9)
         period_ns = int(round(cfg.period_s * 1e9))
         start = dict(epoch_ns=epoch, period_ns=period_ns, iterations=plan.iterations, phases=cfg.phases.as_list(), n_agents=self.n)
@@ -185,7 +181,7 @@ class Supervisor:
     def _receding(self) -> tuple[int, str]:
         """Receding horizon: the sim publishes every step's state, agents plan and command."""
         cfg, lv = self.cfg, self.live
-        self._declared.append(self.session.declare_subscriber(sim_state_key(cfg.run), self.inlet.on_state))
+        self._declared.append(self.session.declare_subscriber(keys.sim_state_key(cfg.run), self.inlet.on_state))
         ids = self._spawn_common(with_sim=True)
         self.schedule = mpc = replace(self.schedule, n_agents=self.n)
         sc = build_scenario(mpc, self.n)
@@ -193,6 +189,7 @@ class Supervisor:
         ready = lambda: lv.status.get(SIM) == NodeState.READY and all(lv.status.get(str(i)) == NodeState.READY for i in ids)
         late = lambda: [w for w in [SIM, *map(str, ids)] if lv.status.get(w) != NodeState.READY]
         self._setup_until(ready, replace(cfg.spec, schedule=mpc).to_dict(), lambda: f"not ready within {cfg.wait_timeout_s:.0f} s: {late()}")
+        cfg = self.cfg  # with the period chosen (--period-ms auto)
         period_ns = int(round(cfg.period_s * 1e9))
         self._start_msg = start = dict(epoch_ns=time.time_ns(), period_ns=period_ns, iterations=mpc.iters_per_step, phases=cfg.phases.as_list(), n_agents=self.n)
         self.control("start", **start)

@@ -170,6 +170,8 @@ class Watch:
         if env.kind == "status":
             if who in self.loss.lost and who not in self.loss.rejoining:
                 return  # the last words of a life already counted as lost
+            if "warmup_ms" in p and who.isdigit():
+                lv.warmups[who] = list(p["warmup_ms"])
             try:
                 lv.status[who] = NodeState(p["state"])
             except ValueError:  # a state no process reports: not the run's

@@ -110,7 +110,7 @@ def one_shot_result(log: RunLog) -> PlanResult:
         "config": to_jsonable({
             "scenario": plan.scenario, "admm": plan.admm, "delay": plan.delay, "iterations": plan.iterations, "goal_tol": plan.goal_tol,
             "geometry": problem.geometry,
-            "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "phases", "agents_local", "wait_for", "secure")},
+            "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "period_auto", "phases", "agents_local", "wait_for", "secure")},
         }),
         **ev,
         "makespan_s": makespan(x, problem.goals, problem.model.pos_idx, problem.model.dt, plan.goal_tol),
@@ -187,7 +187,7 @@ def _receding(log: RunLog) -> dict:
             "iterations_done": {str(i): f["iterations"] for i, f in sorted(finals.items())},
             "solve_ms_median": float(np.median(solve)) if solve else None,
         },
-        "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "phases", "agents_local", "wait_for", "pids", "wall_s", "agent_loss", "secure")},
+        "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "period_auto", "phases", "agents_local", "wait_for", "pids", "wall_s", "agent_loss", "secure")},
         "pids": dict(d.get("pids") or {}),
         "restarts": dict(d.get("restarts") or {}),
     }
