@@ -51,22 +51,22 @@ def _traffic(s: dict) -> str:
 
 
 def _report(res, describe) -> None:
-    """The end of both `up` paths: the summary line(s) `describe(summary)` makes (or why the run
-    failed), the pids, the files written; exits with the run's code."""
+    """The end of both `up` paths: the pids and the files written, then, last, the result line(s)
+    `describe(summary)` makes (or why the run failed); exits with the run's code."""
     from swarm.deploy import EXIT_OK
 
-    s = res.summary
-    if s is not None:
-        for line in describe(s):
-            typer.echo(line)
-    else:
-        typer.echo(f"FAILED: {res.reason}", err=True)
     if res.pids:
         typer.echo("pids: " + " ".join(f"{r}={p}" for r, p in res.pids.items()))
     for p in res.paths:
         typer.echo(f"wrote {p}")
-    if res.code != EXIT_OK and s is not None:
-        typer.echo(res.reason, err=True)
+    s = res.summary
+    if s is None:
+        typer.echo(f"FAILED: {res.reason}", err=True)
+    else:
+        if res.code != EXIT_OK:
+            typer.echo(res.reason, err=True)
+        for line in describe(s):
+            typer.echo(line)
     raise typer.Exit(res.code)
 
 
