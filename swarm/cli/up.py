@@ -41,6 +41,18 @@ def _status(s: dict) -> str:
     return "SUCCESS" if s["success"] else "FAILURE"
 
 
+def _behind(s: dict) -> list[str]:
+    """A note when the runtime fell behind: late iterations, and staleness the proxy did not cause."""
+    tm, st = s.get("timings", {}), s.get("staleness", {})
+    late, beyond = tm.get("late_iterations") or 0, st.get("beyond_d_max") or 0
+    if not late and not beyond:
+        return []
+    d_max = (s.get("config", {}).get("delay") or s.get("config", {}).get("mpc", {}).get("delay") or {}).get("max_delay", "d_max")
+    return [f"behind: {late} agent-iterations missed the {tm.get('period_ms', 0):.0f} ms period; {beyond} consumed messages "
+            f"({100 * st.get('beyond_d_max_share', 0.0):.2f} %) were staler than the proxy's largest delay ({d_max}): that staleness is the "
+            "runtime's, not the network model's. A longer --period-ms, or fewer agents per core, removes it."]
+
+
 def _traffic(s: dict) -> str:
     """The staleness and message counts of a summary, as the `up` result line shows them."""
     m = s["messages"]
@@ -65,6 +77,8 @@ def _report(res, describe) -> None:
     else:
         if res.code != EXIT_OK:
             typer.echo(res.reason, err=True)
+        for line in _behind(s):
+            typer.echo(line, err=True)
         for line in describe(s):
             typer.echo(line)
     raise typer.Exit(res.code)

@@ -91,7 +91,7 @@ def write_failure(out: Path, run: str, schedule, sim, live: LiveRun, deploy: dic
         "success": False,
         "failure": reason,
         "failure_detail": detail or {},
-        "staleness": staleness_stats(stale_values(allm)),
+        "staleness": staleness_stats(stale_values(allm), schedule.delay.max_delay),
         "messages": {
             "sent": int(sum(max((p.sent for p in m.values()), default=0) for m in live.metrics.values())),
             "recorded": int(sum(n for k, n in counts.items() if k.startswith(f"swarm/{run}/out/"))),

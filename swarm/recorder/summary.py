@@ -116,7 +116,7 @@ def one_shot_result(log: RunLog) -> PlanResult:
         "makespan_s": makespan(x, problem.goals, problem.model.pos_idx, problem.model.dt, plan.goal_tol),
         "primal_residual": primal,
         "dual_residual": dual,
-        "staleness": staleness_stats(stale_values(allm)),
+        "staleness": staleness_stats(stale_values(allm), log.spec.schedule.delay.max_delay),
         "messages": _messages(log, None),
         "solver_failures": int(sum(f["failures"] for f in log.finals.values())),
         "timings": {
@@ -169,7 +169,7 @@ def _receding(log: RunLog) -> dict:
         "mean_primal_residual": float(np.mean([v for v in primal if v is not None])) if any(v is not None for v in primal) else None,
         "mean_dual_residual": float(np.mean([v for v in dual if v is not None])) if any(v is not None for v in dual) else None,
         "solver_failures": int(sum(f["failures"] for f in finals.values())),
-        "staleness": staleness_stats(stale_values(allm)),
+        "staleness": staleness_stats(stale_values(allm), log.spec.schedule.delay.max_delay),
         "messages": {
             **_messages(log, dict(fin.get("rejected", {}))),
             "commands_received_by_sim": sm.get("received_cmds"),

@@ -49,8 +49,12 @@ def evaluate_trajectories(
 
 
 def staleness_stats(values: list[int], d_max: int | None = None) -> dict:
+    """Mean, p95, max and histogram of the staleness of the consumed messages. With the proxy's
+    largest delay `d_max`: how many exceed it (`beyond_d_max`, and their share): the proxy never
+    delays more, so these come from the runtime (an agent late for its period) or from drops."""
     v = np.asarray(values, dtype=int)
+    extra = {} if d_max is None else {"beyond_d_max": int((v > d_max).sum()), "beyond_d_max_share": float((v > d_max).mean()) if v.size else 0.0}
     if v.size == 0:
-        return {"mean": 0.0, "p95": 0.0, "max": 0, "histogram": {}}
+        return {"mean": 0.0, "p95": 0.0, "max": 0, "histogram": {}, **extra}
     hist = {str(int(k)): int(c) for k, c in zip(*np.unique(v, return_counts=True))}
-    return {"mean": float(v.mean()), "p95": float(np.percentile(v, 95)), "max": int(v.max()), "histogram": hist}
+    return {"mean": float(v.mean()), "p95": float(np.percentile(v, 95)), "max": int(v.max()), "histogram": hist, **extra}

@@ -39,3 +39,22 @@ def test_makespan():
     assert makespan(x, np.zeros((1, 4)), (0, 1), 0.5, 0.1) == 1.0
     x[0, -1, 0] = 1.0
     assert makespan(x, np.zeros((1, 4)), (0, 1), 0.5, 0.1) is None
+
+
+def test_staleness_beyond_the_proxys_largest_delay_is_counted():
+    from swarm.run.metrics import staleness_stats
+
+    s = staleness_stats([0, 1, 2, 3, 0, 4, 2, 0], d_max=2)
+    assert s["beyond_d_max"] == 2 and s["beyond_d_max_share"] == 2 / 8 and s["max"] == 4
+    assert "beyond_d_max" not in staleness_stats([0, 1])  # no d_max given: nothing to compare with
+    assert staleness_stats([], d_max=2)["beyond_d_max"] == 0
+
+
+def test_the_behind_note_names_late_iterations_and_runtime_staleness():
+    from swarm.cli.up import _behind
+
+    s = {"timings": {"late_iterations": 9, "period_ms": 135.0}, "staleness": {"beyond_d_max": 55, "beyond_d_max_share": 55 / 35520},
+         "config": {"mpc": {"delay": {"max_delay": 2}}}}
+    (line,) = _behind(s)
+    assert line.startswith("behind: 9 agent-iterations missed the 135 ms period; 55 consumed messages (0.15 %)") and "largest delay (2)" in line
+    assert _behind({"timings": {"late_iterations": 0}, "staleness": {"beyond_d_max": 0}}) == []
