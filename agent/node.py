@@ -357,15 +357,17 @@ class AgentNode(InboxLoop):
 
 
 def _free_id(session: zenoh.Session, run: str, timeout_s: float = 2.0) -> int:
-    """Lowest agent id without a roster token (best effort: two joiners at once may collide; use --id)."""
+    """Lowest agent id neither on the roster nor reserved by the supervisor for an agent it spawns
+    (one not on the roster yet). Best effort: two joiners at once may collide; use --id."""
     taken: set[int] = set()
-    for reply in session.liveliness().get(f"swarm/{run}/roster/*", timeout=timeout_s):
-        try:
-            chunk = str(reply.ok.key_expr).rsplit("/", 1)[-1]
-        except Exception:  # an error reply carries no key
-            continue
-        if chunk.isdigit():
-            taken.add(int(chunk))
+    for key in (f"swarm/{run}/roster/*", f"swarm/{run}/reserve/*"):
+        for reply in session.liveliness().get(key, timeout=timeout_s):
+            try:
+                chunk = str(reply.ok.key_expr).rsplit("/", 1)[-1]
+            except Exception:  # an error reply carries no key
+                continue
+            if chunk.isdigit():
+                taken.add(int(chunk))
     i = 0
     while i in taken:
         i += 1

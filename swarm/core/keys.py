@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 __all__ = [
+    "reserve_key",
     "AGENT_KINDS",
     "PROXY",
     "RECORDER",
@@ -143,3 +144,9 @@ def in_pattern(run: str, dst: int) -> str:
 
 def roster_pattern(run: str) -> str:
     return f"swarm/{run}/roster/*"
+
+
+def reserve_key(run: str, agent: int | str) -> str:
+    """A liveliness token of the supervisor: agent id `agent` is one it spawns, taken before that
+    agent is on the roster (a joiner picking the lowest free id must not pick it)."""
+    return f"swarm/{run}/reserve/{agent}"

@@ -131,6 +131,7 @@ class Supervisor:
             tree.spawn(SIM, "sim.node", ["--gui"] if cfg.gui else [])
             roles.add(SIM)
         self.watch.wait_until(lambda: roles <= self.live.roster, 30.0, "the " + ", ".join(sorted(roles)))
+        self._declared += [self.session.liveliness().declare_token(keys.reserve_key(cfg.run, i)) for i in range(cfg.agents)]  # ids a joiner must not take
         for i in range(cfg.agents):
             tree.spawn(f"agent-{i}", "agent.node", ["--id", str(i)])
         self.view.say("pids: " + ", ".join(f"{r}={p}" for r, p in tree.pids().items()) + f"  (supervisor/router {os.getpid()})")

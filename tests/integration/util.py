@@ -42,11 +42,12 @@ def pid_alive(pid: int) -> bool:
 class Proc:
     """A subprocess whose stdout lines are collected by a thread, so tests can wait on them."""
 
-    def __init__(self, args: list[str], env: dict | None = None) -> None:
+    def __init__(self, args: list[str], env: dict | None = None, prefix: tuple[str, ...] = ()) -> None:
+        """`prefix`: a command that runs the interpreter, e.g. ("ip", "netns", "exec", NS)."""
         e = dict(os.environ)
         e["PYTHONPATH"] = str(REPO)
         e.update(env or {})
-        self.p = subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=REPO, env=e, text=True, bufsize=1)
+        self.p = subprocess.Popen([*prefix, sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=REPO, env=e, text=True, bufsize=1)
         self.lines: list[str] = []
         self._q: queue.Queue = queue.Queue()
         self._t = threading.Thread(target=self._read, daemon=True)
