@@ -290,7 +290,7 @@ def _period(text: str, default_ms: float, lo: float, hi: float, allowed: str) ->
         v = float(text)
     except ValueError:
         raise ConfigError("--period-ms", text, f"auto or a number of ms in {allowed}") from None
-    _check("--period-ms", lo <= v <= hi, text, allowed)
+    _check("--period-ms", lo <= v <= hi, v, allowed)
     return v, False
 
 

@@ -45,6 +45,8 @@ def test_recorder_killed_mid_run_is_restarted_and_the_loss_counted(tmp_path, cap
         def on(sample) -> None:
             key, data = str(sample.key_expr), sample.payload.to_bytes()
             ident = _ident(key, data, run)
+            if key.endswith("/control") and decode(data, run=run, key=key).payload.get("cmd") == "verdict":
+                return  # the judgement of the recording, sent once it is written: never in it
             if ident is not None:
                 with lock:
                     seen[ident] = key
