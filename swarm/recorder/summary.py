@@ -204,5 +204,5 @@ def _receding(log: RunLog) -> dict:
         msg["received_by_lost_lives"] = int(sum(int(e.get("received_reported") or 0) for e in lives))
         if "forwarded" in log.proxy_stats:
             msg["forwarded_not_reported_received"] = int(log.proxy_stats["forwarded"]) - msg["received"] - msg["received_by_lost_lives"]
-    summary["config"] = {**summary["config"], "sim": to_jsonable(log.spec.sim), "deploy": {"run": run, "period_ms": d.get("period_ms"), "phases": d.get("phases")}}
+    summary["config"] = {**summary["config"], "sim": to_jsonable(log.spec.sim), "deploy": {"run": run, "period_ms": d.get("period_ms"), "period_auto": d.get("period_auto"), "phases": d.get("phases")}}
     return to_jsonable(summary)
