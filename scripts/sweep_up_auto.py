@@ -22,8 +22,9 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from swarm.core.transport import free_loopback_port  # noqa: E402
+from swarm.deploy.period import MARGIN  # noqa: E402
 
-FIELDS = ["scenario", "seed", "burners", "exit_code", "success", "end", "period_ms", "warmup_median_ms", "warmup_slowest_q90_ms", "late_iterations",
+FIELDS = ["scenario", "seed", "burners", "margin", "exit_code", "success", "end", "period_ms", "warmup_median_ms", "warmup_slowest_q90_ms", "late_iterations",
           "agent_iterations", "capped_solves", "beyond_d_max", "staleness_max", "collisions", "reached", "makespan_s", "wall_s", "replay_equal"]
 
 
@@ -48,7 +49,7 @@ def one(scenario: str, seed: int, burners: int, extra: list[str]) -> dict:
         pa = d.get("period_auto") or {}
         tm, st = s.get("timings", {}), s.get("staleness", {})
         n_it = (s.get("steps") or 0) * 10 * 8 if scenario != "trajopt" else 30 * 8
-        return {"scenario": scenario, "seed": seed, "burners": burners, "exit_code": rc, "success": s.get("success"), "end": s.get("end", s.get("failure", "")),
+        return {"scenario": scenario, "seed": seed, "burners": burners, "margin": MARGIN, "exit_code": rc, "success": s.get("success"), "end": s.get("end", s.get("failure", "")),
                 "period_ms": tm.get("period_ms", d.get("period_ms")), "warmup_median_ms": pa.get("median_ms"), "warmup_slowest_q90_ms": pa.get("slowest_ms"),
                 "late_iterations": tm.get("late_iterations"), "agent_iterations": n_it, "capped_solves": tm.get("capped_solves"), "beyond_d_max": st.get("beyond_d_max"),
                 "staleness_max": st.get("max"), "collisions": s.get("collisions"), "reached": s.get("reached"), "makespan_s": s.get("makespan_s"),

@@ -23,7 +23,7 @@ from swarm.core.errors import ConfigError
 __all__ = ["MARGIN", "STEP_MS", "WARMUP_ITERATIONS", "PeriodChoice", "choose_period"]
 
 WARMUP_ITERATIONS = 8
-MARGIN = 1.5
+MARGIN = 2.0  # 1.5 gave 90-130 ms here and 0.03-1.7 % late iterations, 1 collision in 8 idle seeds (docs/sweeps/up_auto.csv)
 STEP_MS = 5.0
 QUANTILE = 0.9
 

@@ -18,9 +18,9 @@ def test_the_slowest_agents_q90_sets_the_period_and_the_first_cold_iteration_is_
     c = choose_period(warm, 0.7, 10.0, 60_000.0)
     q90_1 = 30.0 + 0.3 * (40.0 - 30.0)  # the linear q90 of 7 x 30, 1 x 40: position 0.9 * 7 = 6.3
     assert c.slowest_agent == "1" and math.isclose(c.slowest_ms, q90_1)
-    assert c.period_ms == math.ceil(MARGIN * q90_1 / 0.7 / STEP_MS) * STEP_MS  # 1.5 * 33.0 / 0.7 = 70.7 -> 75
-    assert c.period_ms == 75.0 and c.samples == 18 and c.median_ms == 25.0  # over 8 x 20, 7 x 30, 1 x 40
-    assert "period auto: 75 ms" in c.describe(0.7)
+    assert c.period_ms == math.ceil(MARGIN * q90_1 / 0.7 / STEP_MS) * STEP_MS  # 2.0 * 33.0 / 0.7 = 94.3 -> 95
+    assert c.period_ms == 95.0 and c.samples == 18 and c.median_ms == 25.0  # over 8 x 20, 7 x 30, 1 x 40
+    assert "period auto: 95 ms" in c.describe(0.7)
 
 
 def test_the_period_is_clamped_to_the_schedules_range():
