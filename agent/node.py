@@ -359,15 +359,8 @@ class AgentNode(InboxLoop):
 def _free_id(session: zenoh.Session, run: str, timeout_s: float = 2.0) -> int:
     """Lowest agent id neither on the roster nor reserved by the supervisor for an agent it spawns
     (one not on the roster yet). Best effort: two joiners at once may collide; use --id."""
-    taken: set[int] = set()
-    for key in (f"swarm/{run}/roster/*", f"swarm/{run}/reserve/*"):
-        for reply in session.liveliness().get(key, timeout=timeout_s):
-            try:
-                chunk = str(reply.ok.key_expr).rsplit("/", 1)[-1]
-            except Exception:  # an error reply carries no key
-                continue
-            if chunk.isdigit():
-                taken.add(int(chunk))
+    tokens = [k.split("/")[2:] for k in _roster_has(session, f"swarm/{run}/*/*", timeout_s, first=False)]  # roster/<who>, reserve/<id>
+    taken = {int(who) for section, who in tokens if section in ("roster", "reserve") and who.isdigit()}
     i = 0
     while i in taken:
         i += 1

@@ -24,7 +24,7 @@ from agent.admm import ADMMConfig
 from agent.messages import CopyMsg
 from bridge.delay import DelayConfig
 from sim.scenarios.trajopt import CircleSwapConfig
-from swarm.core.keys import PROXY, out_key, roster_key
+from swarm.core.keys import PROXY, out_key, parse_key, roster_key
 from swarm.core.transport import client_config, free_loopback_port, router_config
 from swarm.core.wire import decode, encode_message
 from swarm.deploy import UpConfig, run_up
@@ -144,9 +144,9 @@ def message_path(mcap: Path, agent_iterations: int) -> dict:
     the file's bytes per agent-iteration."""
     n = {"out": 0, "in": 0, "decision": 0}
     for m in iter_recording(mcap):
-        section = m.topic.split("/")[2] if m.topic.count("/") >= 2 else ""
-        if section in n:
-            n[section] += 1
+        k = parse_key(m.topic)
+        if k is not None and k.section in n:
+            n[k.section] += 1
     return {
         "agent_messages": n["out"],
         "publications_per_agent_message": (n["out"] + n["in"] + n["decision"]) / max(n["out"], 1),

@@ -299,11 +299,12 @@ def _listening(endpoint: str) -> bool:
     rather than no router at all."""
     import socket
 
-    host, _, port = endpoint.split("/", 1)[-1].rpartition(":")
+    from swarm.core.transport import host_port
+
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=2.0):
+        with socket.create_connection(host_port(endpoint), timeout=2.0):
             return True
-    except (OSError, ValueError):
+    except OSError:
         return False
 
 

@@ -41,6 +41,12 @@ def check_endpoint(name: str, ep: str) -> str:
     return ep
 
 
+def host_port(ep: str) -> tuple[str, int]:
+    """(HOST, PORT) of a valid tcp/HOST:PORT or tls/HOST:PORT endpoint (brackets of an IPv6 host dropped)."""
+    m = _ENDPOINT.match(check_endpoint("endpoint", ep))
+    return m.group(1).strip("[]"), int(m.group(2))
+
+
 def check_run_id(run: str) -> str:
     if not _RUN.match(run):
         raise ConfigError("run", run, "1-64 characters from [A-Za-z0-9_-] (it is a key-expression chunk)")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import time
 
 from rich.console import Console
 
@@ -36,6 +37,6 @@ def test_the_clocks_give_wall_and_sim_time_and_the_real_time_factor():
     lv.sim_state = {"step": 20, "t": 1.5}
     view = ProgressView(lv, "r", False, True, 0, "circle da N=1", lambda: {})
     assert view.clocks() == ""  # not started
-    view.t0 = __import__("time").monotonic() - 3.0
+    view.t0 = time.monotonic() - 3.0
     c = view.clocks()
     assert c.startswith("wall 3s  sim 1.50s  (0.5") and c.endswith("x real time)"), c
