@@ -37,7 +37,15 @@ from swarm.core.keys import (
     roster_pattern,
     sim_state_key,
 )
-from swarm.core.lifecycle import EXIT_TREE_FAILED, InboxLoop, ShutdownFlag, Stopped, node_main, node_parser, run_lifecycle
+from swarm.core.lifecycle import (
+    EXIT_TREE_FAILED,
+    InboxLoop,
+    ShutdownFlag,
+    Stopped,
+    node_main,
+    node_parser,
+    run_lifecycle,
+)
 from swarm.core.secure import agent_join
 from swarm.core.transport import Bus, ZenohBus, client_config
 from swarm.core.wire import FUTURE_SLACK, MAX_AGE, RejectCounter, Shapes, Stamper, decode, outside_window
