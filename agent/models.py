@@ -61,6 +61,15 @@ class DynamicsModel(Protocol):
         """A reference (x, u) for the next MPC step that starts at the observed state x0."""
         ...
 
+    def kinematics(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Position and velocity vectors of states x (..., nx): what the safety filter reasons on."""
+        ...
+
+    @property
+    def brake_decel(self) -> float:
+        """The deceleration (m/s^2) the fallback input is sure to deliver along the velocity."""
+        ...
+
 
 def _check_dt(dt: float) -> None:
     if not (np.isfinite(dt) and dt > 0):
@@ -113,6 +122,13 @@ class DoubleIntegrator2D(_LinearModel):
     def fallback(self, x: np.ndarray) -> np.ndarray:
         """Brake as hard as allowed: the safety input when no feasible plan exists."""
         return np.clip(-x[2:4] / self.dt, -self.a_max, self.a_max)
+
+    def kinematics(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return x[..., 0:2], x[..., 2:4]
+
+    @property
+    def brake_decel(self) -> float:
+        return self.a_max  # per axis: at least a_max along the velocity
 
     @property
     def u_min(self) -> np.ndarray:
@@ -168,6 +184,13 @@ class Drone3D(_LinearModel):
         f = np.clip(-v / self.dt, -self.f_max, self.f_max)
         return np.concatenate([j, f])
 
+    def kinematics(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return x[..., 0:3], x[..., 3:6]
+
+    @property
+    def brake_decel(self) -> float:
+        return self.f_max  # the direct channel acts at once; the attitude loop's share comes on top
+
     @property
     def u_min(self) -> np.ndarray:
         return -self.u_max
@@ -213,6 +236,14 @@ class DubinsCar:
     def fallback(self, x: np.ndarray) -> np.ndarray:
         """The paper's safety manoeuvre: maximum deceleration, zero turn rate."""
         return np.array([-self.a_max if x[3] > 0 else 0.0, 0.0])
+
+    def kinematics(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        th, v = x[..., 2], x[..., 3]
+        return x[..., 0:2], np.stack([v * np.cos(th), v * np.sin(th)], axis=-1)
+
+    @property
+    def brake_decel(self) -> float:
+        return self.a_max  # along the heading, which is the velocity
 
     def reanchor(self, x0: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A reference that starts at the observed x0 and obeys the dynamics and limits.

@@ -22,6 +22,7 @@ import zenoh
 from agent.admm import ADMMAgent, FCAgent
 from agent.horizon import build_agent, fallback_rollout, holders_of, neighbourhoods, rebase_agent
 from agent.messages import Message, from_envelope
+from agent.safety import make_filter, outcome_fields, safe_command
 from agent.schedule import IterationReport, Phases, PhaseScheduler
 from swarm.core.clock import Clock, RunClock, WallClock
 from swarm.core.errors import ConfigError, MessageError
@@ -86,6 +87,7 @@ class AgentNode(InboxLoop):
         self.states: dict[int, dict] = {}  # MPC: sim states not consumed yet, by step
         self._state_max = -1  # MPC: newest sim step seen
         self.mpc: RecedingHorizon | None = None
+        self.safety = None  # MPC: the safety filter of this robot (agent/safety.py), when the run has it on
         self.dead: set[int] = set()  # agents whose roster token went: never waited for
         self.join_cmds = 0  # MPC: steps this agent joined (or rejoined) without planning
         self.verdict: dict | None = None  # the supervisor's `verdict` control, once the run is judged
@@ -246,6 +248,7 @@ class AgentNode(InboxLoop):
         if not (0 <= self.id < sc.n):
             raise ConfigError("agent id", self.id, f"0..{sc.n - 1} for a run of {sc.n} agents")
         self.mpc, self.sc, self.sim_opts = mpc, sc, spec.sim
+        self.safety = make_filter(mpc.safety, sc.model, sc.r_min)
         self.admm_cfg = mpc.admm(sc)
         nbrs = neighbourhoods(sc.x0, sc.model.pos_idx, mpc.k_neighbours)
         self.agent = build_agent(self.id, sc, self.admm_cfg, sc.x0, nbrs, holders_of(nbrs), sc.goals[self.id])
@@ -349,7 +352,9 @@ class AgentNode(InboxLoop):
                     self._held.append(m)
             done += self.iterate(RunClock(int(st["epoch_ns"]) - it0 * period_ns, period_ns), phases, it0 + I, t_first=it0)
             x, u = a.plan()
-            self.command(self._it_end - 1, {"u": u[0], "x": x, "t": float(st["t"]), "step": s, "ok": bool(a.last_ok)})
+            # the safety filter sees the sensed states of this step, as in-process (swarm/run/inproc.py)
+            cmd, out = safe_command(self.safety, self.id, st["x"], u[0], bool(a.last_ok))
+            self.command(self._it_end - 1, {"u": cmd, "x": x, "t": float(st["t"]), "step": s, "ok": bool(a.last_ok), **outcome_fields(out, u[0])})
             last = s
 
     def final(self, iterations_done: int) -> None:

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from sim.backend import SimBackend
-from sim.safety import separation
+from sim.safety import SafetyLog, separation
 
 __all__ = ["Episode"]
 
@@ -30,6 +30,7 @@ class Episode:
         self.xs, self.us, self.goals = [self.states.copy()], [], []
         self.fallbacks = 0
         self.fallbacks_by_robot = np.zeros(sc.n, dtype=int)
+        self.safety = SafetyLog(sc.n)
         self.missing = 0
         self.collisions: set[tuple[int, int]] = set()
         self.contacts = 0
@@ -60,12 +61,16 @@ class Episode:
         return int(self.task.metrics().get("deliveries", 0))
 
     def apply(self, cmds: list) -> np.ndarray:
-        """One step. cmds[i]: (u, ok) or None (no command in time); a robot whose command is
-        missing or whose local solve failed gets its fallback (counted). Returns the inputs."""
+        """One step. cmds[i]: (u, ok) or (u, ok, safety) or None (no command in time); a robot
+        whose command is missing or whose local solve failed gets its fallback (counted);
+        `safety` (agent/safety.SafetyOutcome) is what the robot's safety filter did to u, logged.
+        Returns the inputs."""
         u = np.empty((self.n, self.model.nu))
         for i, c in enumerate(cmds):
             if c is not None and c[1]:  # the QP meets the input box to solver tolerance: clip what is sent
                 u[i] = np.clip(c[0], self.model.u_min, self.model.u_max)
+                if len(c) > 2 and c[2] is not None:
+                    self.safety.add(self.step, i, c[2])
             else:
                 u[i] = self.model.fallback(self.states[i])
                 self.fallbacks += 1
@@ -99,6 +104,9 @@ class Episode:
         sc = self.sc
         x, u, _ = self.trajectories()
         tm = self.task.metrics()
+        safety = self.safety.summary(self._stuck())
+        if safety["deadlocks"] and "deadlocks" not in tm:
+            tm = {**tm, "deadlocks": safety["deadlocks"]}
         return {
             "success": bool(self.task.done and not self.collisions and tm.get("deadlocks", 0) == 0),
             "end": self.reason,
@@ -114,8 +122,20 @@ class Episode:
             "fallbacks": self.fallbacks,
             "fallbacks_by_robot": self.fallbacks_by_robot.tolist(),
             "missing_commands": self.missing,
+            "safety": safety,
             **tm,
         }
+
+    def _stuck(self) -> list[int]:
+        """Robots the safety filter held short of their goal until the time limit: not at the goal
+        at the end, slower than 5 cm/s, and filtered in most of the last 2 s of steps."""
+        if self.reason != "time limit":
+            return []
+        window = max(1, round(2.0 / self.model.dt))
+        err = np.linalg.norm(self.states[:, self.pos] - self.task.goals[:, self.pos], axis=1)
+        speed = np.linalg.norm(self.model.kinematics(self.states)[1], axis=-1)
+        recent = self.safety.recent_interventions(self.step, window)
+        return [i for i in range(self.n) if err[i] > self.sc.goal_tol and speed[i] < 0.05 and recent[i] >= window // 2]
 
     def shutdown(self) -> None:
         self.sim.shutdown()

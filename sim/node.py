@@ -19,6 +19,7 @@ import time
 import numpy as np
 import zenoh
 
+from agent.safety import outcome_of
 from sim.episode import Episode
 from sim.world import Z_CAR, _colour
 from swarm.core.config import to_jsonable
@@ -215,7 +216,7 @@ class SimNode(InboxLoop):
         if p is None:
             return None
         last_applied[i] = pick
-        return p["u"], bool(p["ok"])
+        return p["u"], bool(p["ok"]), outcome_of(p)
 
     def loop(self, period_ns: int) -> None:
         st, opts = self.stepper, self.opts

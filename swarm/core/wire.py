@@ -64,7 +64,12 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "active": ("li", False),  # robots whose agents plan this step (the others are held in fallback)
     },
     # join: the first command of an agent that (re)joins mid-run (ok false: fallback this step)
-    "cmd": {"u": ("A", True), "x": ("A", False), "t": ("f", True), "step": ("i", False), "ok": ("b", False), "join": ("b", False)},
+    # u_nom, safety*: what the robot's safety filter did (agent/safety.py): the plan's first
+    # input, pass / filter / brake, the change (range-scaled) and its CPU time
+    "cmd": {
+        "u": ("A", True), "x": ("A", False), "t": ("f", True), "step": ("i", False), "ok": ("b", False), "join": ("b", False),
+        "u_nom": ("A", False), "safety": ("s", False), "safety_delta": ("f", False), "safety_ms": ("f", False),
+    },
     # sim -> supervisor at the end of an MPC run: executed trajectories and the sim's metrics
     "sim_final": {"x": ("A", True), "u": ("A", True), "goals": ("A", True), "metrics": ("m", True), "rejected": ("mi", True)},
     "metrics": {
@@ -139,7 +144,7 @@ class Shapes:
                 return (self.nx,) if self.n is None else (self.n, self.nx)
             return None
         if kind == "cmd":
-            return {"u": (self.nu,), "x": (self.K + 1, self.nx)}.get(name)
+            return {"u": (self.nu,), "u_nom": (self.nu,), "x": (self.K + 1, self.nx)}.get(name)
         return None
 
 

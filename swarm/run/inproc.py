@@ -16,6 +16,7 @@ import numpy as np
 
 from agent.central import solve_central
 from agent.horizon import build_agent, holders_of, neighbourhoods, rebase_agent
+from agent.safety import make_filter, safe_command
 from bridge.delay import DelayModel
 from sim.episode import Episode
 from sim.scenarios.mpc import MPCScenario
@@ -132,6 +133,7 @@ def run_mpc(cfg: RecedingHorizon, on_step=None) -> MPCResult:
     hold = holders_of(nbrs)
     agents = [build_agent(i, sc, admm, states, nbrs, hold, task.goals[i]) for i in range(N)]
     engine = Engine(agents, DelayModel(cfg.delay, record=False))
+    flt = make_filter(cfg.safety, model, sc.r_min)
     plans = []
     step_ms, primal, dual, disagreement = [], [], [], []
     t = 0
@@ -152,7 +154,11 @@ def run_mpc(cfg: RecedingHorizon, on_step=None) -> MPCResult:
             dual.append(rec.dual)
             disagreement.append(rec.disagreement)
             plans.append(np.stack([a.plan()[0][:, pos] for a in agents]))
-            ep.apply([(a.plan()[1][0], a.last_ok) for a in agents])
+            cmds = []
+            for i, a in enumerate(agents):
+                u, out = safe_command(flt, i, states, a.plan()[1][0], a.last_ok)
+                cmds.append((u, a.last_ok, out))
+            ep.apply(cmds)
             if on_step is not None:
                 on_step(ep.step - 1, ep.states, task)
     finally:

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 from agent.admm import ADMMConfig
 from agent.qp_solvers import OsqpSettings, SolverConfig
+from agent.safety import SafetyConfig
 from agent.schedule import Phases
 from bridge.delay import DelayConfig
 from sim.backend import BACKENDS
@@ -73,6 +74,9 @@ class RecedingHorizon:
     # from the shifted plan at each step
     solver: SolverConfig = field(default_factory=lambda: SolverConfig("piqp", osqp=OsqpSettings(scaling=10, max_iter=4000)))
     warm_shift: bool = True
+    # the safety filter between each robot's first command and the robot (agent/safety.py):
+    # off by default here, as in the paper's experiments; `swarm up` turns it on
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
