@@ -20,10 +20,12 @@ def run_experiment(spec, out: Path, workers: int, report_only: bool = False, pro
     from swarm.experiments.report import write_report
     from swarm.experiments.runner import run_trials
     from swarm.experiments.spec import build_trials
-    from swarm.experiments.trials import read_rows
+    from swarm.experiments.trials import read_rows, widen_header
 
     path = out / "trials.csv"
     trials = build_trials(spec, zenoh)
+    if trials and path.exists():
+        widen_header(path, trials[0].fields)
     t0 = time.time()
     ran = 0
     if not report_only:
@@ -37,6 +39,11 @@ def run_experiment(spec, out: Path, workers: int, report_only: bool = False, pro
     if len(spec.solver) > 1:  # a solver axis: one report per solver, each like a one-solver experiment
         for s in spec.solver:
             write_report([r for r in rows if r["solver"] == s], replace(spec, solver=(s,)), out / f"solver-{s}", wall_s=None)
+    if len(spec.safety) > 1:  # a safety axis: each row set also on its own, like a one-mode experiment
+        from swarm.experiments.report import safety_of
+
+        for f in spec.safety:
+            write_report([r for r in rows if safety_of(r) == f], replace(spec, safety=(f,)), out / f"safety-{f}", wall_s=None)
     report = write_report(rows if len(spec.solver) <= 1 else [r for r in rows if r["solver"] == spec.solver[0]], spec, out, wall_s=None if report_only else wall)
     return {"ran": ran, "rows": len(rows), "expected": len(trials), "wall_s": wall, "report": report, "csv": path}
 
@@ -51,6 +58,7 @@ def experiment(
     transport: str = typer.Option("inproc", "--transport", help="inproc (the in-process engine, fast) or zenoh (each trial a real `swarm up` tree: processes, proxy, recorder, sockets)."),
     period_ms: float | None = typer.Option(None, "--period-ms", help="zenoh: iteration period in ms (default swarm up's: trajopt 1000, MPC 150)."),
     solver: str | None = typer.Option(None, "--solver", help="Local-QP solver of every trial: osqp, piqp or hybrid (replaces the config's `solver` axis; default: the config's, else the problem family's)."),
+    safety: str | None = typer.Option(None, "--safety", help="MPC: the safety filter of every trial, off, on, or both (off and on as an axis; replaces the config's `safety`)."),
     keep_recordings: bool = typer.Option(True, "--keep-recordings/--no-keep-recordings", help="zenoh: keep each trial's run.mcap in OUT/runs/ (summary.json is always kept)."),
 ) -> None:
     """Run an experiment: every method x condition x seed, resumable, with a report and figures.
@@ -88,6 +96,11 @@ def experiment(
         if trials < 1:
             raise ConfigError("--trials", trials, ">= 1")
         spec = replace(spec, trials=trials)
+    if safety is not None:
+        modes = {"off": ("off",), "on": ("on",), "both": ("off", "on")}
+        if safety not in modes:
+            raise ConfigError("--safety", safety, "off, on or both")
+        spec = replace(spec, safety=modes[safety])
     if solver is not None:
         from agent.qp_solvers import SOLVERS
 

@@ -128,6 +128,7 @@ def up(
     tls: bool = typer.Option(False, "--tls", help="With --secure: TLS on the router endpoint also on loopback."),
     log_decisions: bool = typer.Option(False, "--log-decisions", help="The proxy also publishes (and the recording keeps) every delay decision; without it replay recomputes them from the seed."),
     solver: str | None = typer.Option(None, "--solver", help="Local-QP solver: osqp, piqp or hybrid; default: the problem family's (docs/sweeps/solver.md)."),
+    safety: str = typer.Option("on", "--safety", help="MPC: the safety filter between each robot's plan and its motors, on (default) or off (the paper's methods as they are). It keeps robots r_min apart from their sensed states, whatever the plans say (docs/safety.md)."),
     solve_by: str | None = typer.Option(None, "--solve-by", help=f"Stop every local solve at this fraction of the period, in (0, 0.7], with the solver's current iterate (counted as capped), or `off`: solves run to convergence. Default: {DEFAULT_MPC_SOLVE_BY} for MPC scenarios, off for trajopt."),
 ) -> None:
     """Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."""
@@ -140,7 +141,8 @@ def up(
     phases = Phases(solve_by=_solve_by(solve_by, DEFAULT_MPC_SOLVE_BY if scenario != "trajopt" else None, Phases().global_at))
     if scenario != "trajopt":
         return _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss, secure, tls, phases, solver, log_decisions)
+                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss, secure, tls, phases, solver, log_decisions, safety)
+    _check("--safety", safety in ("on", "off"), safety, "on or off")
     _check("--on-agent-loss", on_agent_loss == "abort", on_agent_loss, "abort for --scenario trajopt (continue needs an MPC scenario: a trajopt result is every agent's final plan, one lost agent leaves none)")
     agents = 8 if agents is None else agents
     period_ms, period_auto = _period(period_ms, DEFAULT_PERIOD_MS, 10.0, 600_000.0, "[10, 600000] ms")
@@ -184,9 +186,20 @@ def up(
     _report(run_up(cfg), describe)
 
 
+def _safety(s: dict) -> str:
+    """The result line's safety field: how often the filter changed a command (and braked)."""
+    sf = s.get("safety") or {}
+    if not sf.get("filtered"):
+        return "safety=off  "
+    brakes = f", {sf['brakes']} brakes" if sf.get("brakes") else ""
+    dead = f", {sf['deadlocks']} deadlocked" if sf.get("deadlocks") else ""
+    return f"safety={sf['interventions']} interventions{brakes}{dead}  "
+
+
 def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False, phases=None, solver=None, log_decisions=False) -> None:
+            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False, phases=None, solver=None, log_decisions=False, safety="on") -> None:
     from agent.qp_solvers import with_backend
+    from agent.safety import SafetyConfig
     from bridge.delay import DelayConfig
     from sim.backend import BACKENDS
     from sim.scenarios.mpc import default_agents
@@ -213,7 +226,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     check_run_id(run)
     n = wait_for if wait_for is not None else agents
     mpc = RecedingHorizon(scenario=scenario, n_agents=n, method=method, delay=DelayConfig(delay_prob, max_delay, drop_prob, seed), admm_iters=admm_iters, k_neighbours=k_neighbours, backend=backend, time_limit=time_limit)
-    mpc = replace(mpc, solver=with_backend(mpc.solver, solver, "--solver"))
+    mpc = replace(mpc, solver=with_backend(mpc.solver, solver, "--solver"), safety=SafetyConfig.of(safety))
     out = out or Path("recordings") / run
     cfg = UpConfig(
         spec=RunSpec(mpc, SimOptions(realtime=realtime, cmd_timeout_s=cmd_timeout)), gui=gui, render=render,
@@ -235,7 +248,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
             f"{_status(s)}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={s['timings']['period_ms']:g}ms{' (auto)' if period_auto else ''} {'realtime' if realtime else 'lock-step'} solver={mpc.solver.backend}  "
             f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {extra}"
             f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  max_goal_err={max(s['goal_errors']):.3f}  fallbacks={s['fallbacks']}  "
-            f"{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}{capped}  wall={tm['wall_s']:.1f}s"
+            f"{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}{capped}  {_safety(s)}wall={tm['wall_s']:.1f}s"
         ]
         al = s.get("agent_loss") or {}
         if al.get("events"):

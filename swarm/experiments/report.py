@@ -25,11 +25,17 @@ SCENARIO_TABLES = {
 }
 
 
+def _positive(row: dict, col: str) -> bool:
+    v = row.get(col)
+    return v not in (None, "") and float(v) == float(v) and float(v) > 0
+
+
 def failure_mode(row: dict) -> str:
-    """How an MPC trial failed: a collision, else a deadlocked robot, else the time limit."""
-    if row.get("collisions") not in (None, "") and float(row["collisions"]) > 0:
+    """How an MPC trial failed: a collision, else a deadlocked robot (the scenario's, or held by
+    the safety filter), else the time limit."""
+    if _positive(row, "collisions"):
         return "collision"
-    if row.get("deadlocks") not in (None, "") and float(row["deadlocks"]) > 0:
+    if _positive(row, "deadlocks") or _positive(row, "safety_deadlocks"):
         return "deadlock"
     return "time limit"
 
@@ -252,6 +258,37 @@ def trend_plot(rows: list[dict], spec: ExperimentSpec, out: Path) -> Path:
     return p
 
 
+def safety_of(row: dict) -> str:
+    """A row's safety mode; rows of files written before the filter existed ran without it."""
+    v = row.get("safety")
+    return v if v in ("on", "off") else "off"
+
+
+def safety_table(rows: list[dict], spec: ExperimentSpec) -> str:
+    """The filter's effect, off beside on, per method and condition: successes, collisions,
+    deadlocks, and the median interventions per trial (commands changed or braked)."""
+    g: dict = {}
+    for r in rows:
+        g.setdefault((int(r["max_delay"]), float(r["delay_prob"]), label_of(r, spec), safety_of(r)), []).append(r)
+    out = ["\n## The safety filter, off beside on\n",
+           "Per cell: successes / collisions / deadlocks of the trials without the filter → with it; then the median interventions per trial with it (robot-steps whose command the filter changed).\n"]
+    for d in spec.max_delay:
+        head = "| method | " + " | ".join(f"P={p}" for p in spec.delay_prob) + " |"
+        out += [f"\n### max delay {d}\n", head, "|---" * (len(spec.delay_prob) + 1) + "|"]
+        for lab in _labels(spec):
+            cells = []
+            for p in spec.delay_prob:
+                off, on = g.get((d, p, lab, "off"), []), g.get((d, p, lab, "on"), [])
+
+                def tri(c):
+                    return f"{sum(int(r['success']) for r in c)}/{sum(int(float(r['collisions']) > 0) for r in c)}/{sum(int(failure_mode(r) == 'deadlock' and not r['success']) for r in c)}"
+
+                iv = _vals(on, "interventions", False)
+                cells.append(f"{tri(off) if off else '—'} → {tri(on) if on else '—'}" + (f"; {np.median(iv):.0f}" if iv else "") + f" (n={len(off)}/{len(on)})")
+            out.append(f"| {lab.upper()} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
 def compute_time(rows: list[dict], trials: list) -> str:
     """The trials' own wall times, each computation counted once (merged rows share one run)."""
     ck = {t.key: getattr(t, "computation_key", t.key) for t in trials}
@@ -267,6 +304,9 @@ def compute_time(rows: list[dict], trials: list) -> str:
 
 def write_report(rows: list[dict], spec: ExperimentSpec, out: Path, wall_s: float | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
+    both = rows
+    if len(spec.safety) > 1:  # the paper's tables and figures are of the methods as they are
+        rows = [r for r in rows if safety_of(r) == "off"]
     figs = box_plots(rows, spec, out) + [trend_plot(rows, spec, out)] if rows else []
 
     trials = build_trials(spec)
@@ -278,6 +318,8 @@ def write_report(rows: list[dict], spec: ExperimentSpec, out: Path, wall_s: floa
         f"Kind {spec.kind}" + (f", scenario {spec.scenario}" if spec.kind == "mpc" else f", N={spec.agents}, {spec.iterations} ADMM iterations") + f", seeds {spec.seed0}..{spec.seed0 + spec.trials - 1}.",
         "Tests: Fisher's exact test (two-sided) for success counts, Mann-Whitney U (two-sided) for continuous metrics, each baseline against DA-ADMM in the same condition; * p<0.05, ** p<0.01, *** p<0.001.",
         tables(rows, spec) if rows else "\n(no trials yet)",
+        *([f"\nSafety filter: {', '.join(spec.safety)}" + ("; the tables above and the figures are of the trials without it (safety-on/report.md has the same for the trials with it)." if len(spec.safety) > 1 else ".")] if spec.kind == "mpc" else []),
+        *([safety_table(both, spec)] if spec.kind == "mpc" and "on" in spec.safety and both else []),
         "\n## Figures\n",
         *[f"![{f.stem}]({f.name})" for f in figs],
     ]

@@ -8,6 +8,7 @@ from importlib import resources
 from pathlib import Path
 
 from agent.qp_solvers import SOLVERS, with_backend
+from agent.safety import SAFETY_MODES, SafetyConfig
 from bridge.delay import DelayConfig
 from swarm.core.errors import ConfigError
 from swarm.experiments.trials import Trial
@@ -36,6 +37,7 @@ class ExperimentSpec:
     agents: int = 8
     iterations: int = 30
     solver: tuple[str, ...] = ()  # local-QP backends as an axis; empty: the problem family's default
+    safety: tuple[str, ...] = ("off",)  # MPC: the safety filter as an axis (agent/safety.py), "off" and/or "on"
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -68,6 +70,10 @@ class ExperimentSpec:
         for s in self.solver:
             if s not in SOLVERS:
                 raise ConfigError("solver", s, f"one of {', '.join(SOLVERS)}")
+        if not self.safety or any(s not in SAFETY_MODES for s in self.safety):
+            raise ConfigError("safety", list(self.safety), f"a list of {' and/or '.join(SAFETY_MODES)}")
+        if self.kind != "mpc" and self.safety != ("off",):
+            raise ConfigError("safety", list(self.safety), "[\"off\"] for kind = 'trajopt' (the filter acts on MPC commands)")
 
     @property
     def seeds(self) -> range:
@@ -88,8 +94,9 @@ def _from_dict(d: dict, where: str) -> ExperimentSpec:
         if req not in d:
             raise ConfigError(f"{where}: key", req, "present (it is required)")
     kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-    if isinstance(kw.get("solver"), str):
-        kw["solver"] = (kw["solver"],)
+    for k in ("solver", "safety"):
+        if isinstance(kw.get(k), str):
+            kw[k] = (kw[k],)
     return ExperimentSpec(**kw)
 
 
@@ -125,7 +132,8 @@ def build_trials(spec: ExperimentSpec, zenoh=None) -> list:
                 for p in spec.delay_prob:
                     for m in spec.methods:
                         for q in solvers:
-                            out.append(Trial(RecedingHorizon(scenario=spec.scenario, method=m, delay=DelayConfig(p, d, 0.0, s), backend="kinematic", solver=q), zenoh=zenoh))
+                            for f in spec.safety:
+                                out.append(Trial(RecedingHorizon(scenario=spec.scenario, method=m, delay=DelayConfig(p, d, 0.0, s), backend="kinematic", solver=q, safety=SafetyConfig.of(f)), zenoh=zenoh))
         return out
     sc = replace(SHARED.scenario, n_agents=spec.agents)
     solvers = [with_backend(SHARED.admm.solver, b) for b in spec.solver] or [SHARED.admm.solver]

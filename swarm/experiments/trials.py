@@ -19,7 +19,7 @@ from swarm.experiments.zenoh_trials import ZenohOptions, up_trial_summary
 from swarm.run.inproc import run_mpc, run_plan
 from swarm.run.spec import OneShot, RecedingHorizon
 
-__all__ = ["ONE_SHOT_FIELDS", "RECEDING_FIELDS", "Trial", "read_rows", "run_trial"]
+__all__ = ["ONE_SHOT_FIELDS", "RECEDING_FIELDS", "Trial", "read_rows", "run_trial", "widen_header"]
 
 ONE_SHOT_FIELDS = [
     "key", "tag", "method", "global_update", "delay_prob", "max_delay", "seed", "success", "collisions",
@@ -30,8 +30,9 @@ RECEDING_FIELDS = [
     "key", "scenario", "method", "delay_prob", "max_delay", "seed", "success", "collisions", "min_separation",
     "makespan_s", "sim_time_s", "fallbacks", "solver_failures", "deliveries", "deadlocks", "mean_primal", "mean_dual",
     "staleness_mean", "solve_ms_median", "mpc_step_ms_mean", "wall_s", "solver",
+    "safety", "interventions", "safety_brakes", "safety_deadlocks", "safety_ms_p99",
 ]
-_TEXT = {"key", "tag", "method", "global_update", "scenario", "solver"}
+_TEXT = {"key", "tag", "method", "global_update", "scenario", "solver", "safety"}
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,7 @@ class Trial:
         if self.receding:
             k = f"{s.scenario}|{s.method}|{d.delay_prob}|{d.max_delay}|{d.seed}|{s.backend}|{s.solver.backend}"
             k = k if s.margin is None else f"{k}|margin={s.margin}"
+            k = f"{k}|safety" if s.safety.enabled else k  # keys of filter-off trials stay as published
         else:
             k = f"{self.tag}|{s.admm.method}|{s.admm.global_update}|{d.delay_prob}|{d.max_delay}|{d.seed}|{s.admm.solver.backend}"
         return k if self.zenoh is None else f"{k}|zenoh"
@@ -83,7 +85,8 @@ class Trial:
             if d.delay_prob > 0 or d.drop_prob > 0 or s.method not in ("da", "lb", "fp"):
                 return self.key
             k = f"{s.scenario}|da|lb|fp|0|-|{d.seed}|{s.backend}|{s.solver.backend}"
-            return k if s.margin is None else f"{k}|margin={s.margin}"
+            k = k if s.margin is None else f"{k}|margin={s.margin}"
+            return f"{k}|safety" if s.safety.enabled else k
         a, solver = s.admm, s.admm.solver.backend
         if a.method == "central":
             return f"{self.tag}|central|{a.global_update}|-|-|{d.seed}|{solver}"
@@ -99,6 +102,7 @@ def run_trial(t: Trial) -> dict:
     summary = (run_mpc(s) if t.receding else run_plan(s)).summary if t.zenoh is None else up_trial_summary(t.key, t.zenoh, s)
     tm = summary["timings"]
     if t.receding:
+        sf = summary.get("safety") or {}
         return {
             "key": t.key, "scenario": s.scenario, "method": s.method, "delay_prob": d.delay_prob, "max_delay": d.max_delay, "seed": d.seed,
             "success": int(summary["success"]), "collisions": summary["collisions"], "min_separation": summary["min_separation"],
@@ -107,6 +111,8 @@ def run_trial(t: Trial) -> dict:
             "mean_primal": summary["mean_primal_residual"], "mean_dual": summary["mean_dual_residual"],
             "staleness_mean": (summary.get("staleness") or {}).get("mean"), "solve_ms_median": tm["solve_ms_median"],
             "mpc_step_ms_mean": tm["mpc_step_ms_mean"], "wall_s": tm["wall_s"], "solver": s.solver.backend,
+            "safety": "on" if s.safety.enabled else "off", "interventions": sf.get("interventions", 0), "safety_brakes": sf.get("brakes", 0),
+            "safety_deadlocks": sf.get("deadlocks", 0), "safety_ms_p99": sf.get("ms_p99"),
         }
     last = lambda v: v[-1] if v else float("nan")
     return {
@@ -128,6 +134,28 @@ def _num(v: str):
         return json.loads(v)
     except ValueError:
         return v
+
+
+def widen_header(path: Path, fields: list[str]) -> bool:
+    """Rewrite a trials.csv whose header lacks some of `fields` (a file from before a column
+    was added) with the full header, old rows keeping their values and empty new columns, so a
+    sweep can resume into it. Returns whether the file was rewritten."""
+    with Path(path).open(newline="") as f:
+        r = csv.DictReader(f)
+        head = list(r.fieldnames or [])
+        if not head or set(fields) <= set(head):
+            return False
+        rows = list(r)
+    extra = [h for h in head if h not in fields]
+    if extra:
+        raise ValueError(f"{path}: columns {extra} are not trials.csv columns of this experiment")
+    tmp = Path(path).with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(path)
+    return True
 
 
 def read_rows(path: Path) -> list[dict]:

@@ -13,8 +13,8 @@ from a file) and returns the messages to add beside them:
   Only entities that changed are re-sent, at most every `scene_period_ns`. MPC runs (sim
   process): every robot's pose and the current goals from `sim/state`, the horizon from the
   robot's latest `cmd`, the scenery boxes; links and received predictions restart every step.
-* `/viz/agent/<i>`, `/viz/link/<i>/<j>`, `/viz/residuals` — JSON (with a JSON schema) for
-  Foxglove's Plot panel: residuals, solve time, ρ and staleness per link.
+* `/viz/agent/<i>`, `/viz/link/<i>/<j>`, `/viz/residuals`, `/viz/safety/<i>` — JSON (with a JSON schema) for
+  Foxglove's Plot panel: residuals, solve time, ρ and staleness per link, what the safety filter did.
 
 Everything is computed from the messages' log times, so rebuilding the channels offline
 from the raw ones gives the same result as the live recorder.
@@ -49,7 +49,7 @@ from swarm.recorder.reader import ARRIVAL, RecordedMessage, arrival
 from swarm.run.build import build_scenario
 from swarm.run.spec import OneShot, RecedingHorizon, RunSpec, is_receding
 
-__all__ = ["PALETTE", "RESIDUALS_TOPIC", "SCENE_TOPIC", "SceneBuilder", "VizMessage", "agent_topic", "link_topic", "staleness_color"]
+__all__ = ["PALETTE", "RESIDUALS_TOPIC", "SCENE_TOPIC", "SceneBuilder", "VizMessage", "agent_topic", "link_topic", "safety_topic", "staleness_color"]
 
 SCENE_TOPIC = "/viz/scene"
 RESIDUALS_TOPIC = "/viz/residuals"
@@ -70,6 +70,11 @@ def link_topic(i: int, j: int) -> str:
     return f"/viz/link/{i}/{j}"
 
 
+def safety_topic(i: int) -> str:
+    """Robot i's safety filter, one message per control step (plot `.delta`, `.intervened`)."""
+    return f"/viz/safety/{i}"
+
+
 def staleness_color(d: int) -> tuple[float, float, float]:
     return _STALE[min(max(int(d), 0), len(_STALE) - 1)]
 
@@ -81,7 +86,9 @@ def _json_schema(title: str, props: dict[str, str]) -> bytes:
 _AGENT_PROPS = {"it": "integer", "primal": "number", "dual": "number", "solve_ms": "number", "solve_ms_max": "number", "compute_ms": "number", "comm_ms": "number", "wait_ms": "number", "late": "boolean", "staleness_mean": "number"}
 _LINK_PROPS = {"it": "integer", "rho": "number", "staleness": "integer"}
 _RES_PROPS = {"it": "integer", "primal": "number", "dual": "number", "agents": "integer"}
+_SAFETY_PROPS = {"step": "integer", "mode": "string", "intervened": "boolean", "delta": "number", "ms": "number"}
 _SCHEMAS = {
+    "swarm.SafetyStep": _json_schema("swarm.SafetyStep", _SAFETY_PROPS),
     "swarm.AgentIteration": _json_schema("swarm.AgentIteration", _AGENT_PROPS),
     "swarm.LinkIteration": _json_schema("swarm.LinkIteration", _LINK_PROPS),
     "swarm.Residuals": _json_schema("swarm.Residuals", _RES_PROPS),
@@ -254,6 +261,10 @@ class SceneBuilder:
                     del self.sent[key]
         elif k in ("cmd", "final") and "x" in p:
             self._set_plan(int(env.src), p["x"])
+            if k == "cmd" and p.get("safety") in ("pass", "filter", "brake"):
+                out.append(self._json(safety_topic(int(env.src)), "swarm.SafetyStep", {
+                    "step": int(p["step"]), "mode": p["safety"], "intervened": p["safety"] != "pass",
+                    "delta": float(p.get("safety_delta", 0.0)), "ms": float(p.get("safety_ms", 0.0))}, t))
         elif k == "state":
             i = int(env.dst)
             self.geo.infer(p["x"].shape[-1])

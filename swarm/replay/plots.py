@@ -21,7 +21,7 @@ __all__ = ["figure_writer", "plot_names", "separation_lines", "solve_time_hist",
 
 def plot_names(receding: bool) -> tuple[str, ...]:
     """The figures `write_plots` draws for a run of either schedule (file names without .png)."""
-    return ("trajectories", "separation", "residuals") + (("staleness", "solve_time", "fallbacks") if receding else ("rho", "staleness", "solve_time"))
+    return ("trajectories", "separation", "residuals") + (("staleness", "solve_time", "fallbacks", "safety") if receding else ("rho", "staleness", "solve_time"))
 
 
 def staleness_hist(ax, gl: list[int], lg: list[int]) -> None:
@@ -274,4 +274,30 @@ def write_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
     ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper left")
     ax.set_title(v.title("Fallbacks per control step (sim/state) and commands (cmd)"), fontsize=9)
     save(fig, "fallbacks")
+
+    # ---- safety filter interventions per step ----------------------------------------------------
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7.0, 5.5), sharex=True)
+    sd = v.safety_delta if v.safety_delta is not None else np.full((len(v.t), v.n), np.nan)
+    filtered = np.isfinite(sd)
+    if filtered.any():
+        changed = (sd > 0) & filtered
+        brake = v.safety_brake & filtered
+        ax.bar(v.t, changed.sum(axis=1), width=w, color="tab:orange", alpha=0.85, label=f"commands changed ({int(changed.sum())} robot-steps)")
+        ax.bar(v.t, brake.sum(axis=1), width=w, color="tab:red", alpha=0.9, label=f"of which braked: no solution ({int(brake.sum())})")
+        for i in range(v.n):
+            d = np.where(changed[:, i], sd[:, i], np.nan)
+            ax2.plot(v.t, d, ls="", marker=".", ms=4, color=plt.cm.tab10(i % 10), label=f"robot {i}" if v.n <= 10 else None)
+        ax2.set_ylabel("change of the command\n(|Δu| / input range)")
+        if v.n <= 10:
+            ax2.legend(fontsize=7, ncol=5)
+    else:
+        ax.text(0.5, 0.5, "the safety filter was off in this run", ha="center", va="center", transform=ax.transAxes)
+    ax.set_ylim(-0.3, max(v.n, 1) + 0.5)
+    ax.set_ylabel("robots in the step")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right") if filtered.any() else None
+    ax2.set_xlabel("sim time [s]")
+    ax2.grid(alpha=0.3)
+    ax.set_title(v.title("Safety filter: interventions per control step (cmd)"), fontsize=9)
+    save(fig, "safety")
     return paths

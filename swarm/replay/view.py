@@ -47,6 +47,8 @@ class RunView:
     fallbacks_cum: np.ndarray | None = None  # (S,) fallbacks applied so far
     cmd_ok: np.ndarray | None = None  # (S, N) a command with ok = true recorded for the step
     cmd_bad: np.ndarray | None = None  # (S, N) a command with ok = false recorded for the step
+    safety_delta: np.ndarray | None = None  # (S, N) how much the safety filter changed the command (nan: not filtered)
+    safety_brake: np.ndarray | None = None  # (S, N) the filter braked (its QP had no solution)
     log: RunLog | None = None
 
     # ---- constructors ---------------------------------------------------------------------------
@@ -203,6 +205,8 @@ def _receding_of_log(log: RunLog) -> RunView:
     plans = np.full((S, log.n, K1, len(pos)), np.nan)
     ok = np.zeros((S, log.n), dtype=bool)
     bad = np.zeros((S, log.n), dtype=bool)
+    sdelta = np.full((S, log.n), np.nan)
+    sbrake = np.zeros((S, log.n), dtype=bool)
     col = {int(s): k for k, s in enumerate(steps)}
     for _, i, c in log.cmds:
         k = col.get(int(c.get("step", -1)))
@@ -211,6 +215,9 @@ def _receding_of_log(log: RunLog) -> RunView:
         if "x" in c and c["x"].shape == (K1, sc.model.nx):
             plans[k, i] = c["x"][:, pos]
         good = bool(c.get("ok", True))
+        if c.get("safety") in ("pass", "filter", "brake"):
+            sdelta[k, i] = float(c.get("safety_delta", 0.0))
+            sbrake[k, i] = c["safety"] == "brake"
         ok[k, i] |= good
         bad[k, i] |= not good
     d = log.schedule.delay
@@ -222,4 +229,5 @@ def _receding_of_log(log: RunLog) -> RunView:
     header = f"{sc.name} MPC, {method_name(log.schedule.method)}, N={log.n}, P_delay={d.delay_prob:g}, d_max={d.max_delay}, seed={d.seed}{verdict}\nrun {log.run}"
     return RunView(True, log.n, np.array([p["t"] for p in st]), x, pos, goals, float(sc.r_min), float(sc.margin), float(sc.model.dt), sc.model.name, sc.name,
                    header, "sim/state", plans=plans, boxes=tuple(sc.boxes), steps=steps, reached=np.array([p.get("reached", 0) for p in st]),
-                   fallbacks_cum=np.array([p.get("fallbacks", 0) for p in st]), cmd_ok=ok, cmd_bad=bad, log=log)
+                   fallbacks_cum=np.array([p.get("fallbacks", 0) for p in st]), cmd_ok=ok, cmd_bad=bad,
+                   safety_delta=sdelta, safety_brake=sbrake, log=log)
