@@ -9,6 +9,17 @@ from pathlib import Path
 
 import typer
 
+from swarm.cli import _cx
+from swarm.cli.params import (
+    PANEL_METHOD,
+    PANEL_OUTPUT,
+    PANEL_RECORDING,
+    PANEL_RUNTIME,
+    PANEL_SCENARIO,
+    Solver,
+    Transport,
+    plain,
+)
 from swarm.core.errors import ConfigError
 
 __all__ = ["experiment", "register", "run_experiment"]
@@ -30,7 +41,7 @@ def run_experiment(spec, out: Path, workers: int, report_only: bool = False, pro
         ran = run_trials(trials, path, workers=workers, progress=progress)
     wall = time.time() - t0
     if not path.exists():
-        raise ConfigError("trials.csv", str(path), "an existing results file (run without --report-only first)")
+        raise ConfigError("--report-only", True, f"only once trials have run: {path} does not exist yet (run without --report-only first)")
     rows = read_rows(path)
     keys = {t.key for t in trials}
     rows = [r for r in rows if r["key"] in keys]
@@ -41,23 +52,35 @@ def run_experiment(spec, out: Path, workers: int, report_only: bool = False, pro
     return {"ran": ran, "rows": len(rows), "expected": len(trials), "wall_s": wall, "report": report, "csv": path}
 
 
+def _builtin_names() -> list[str]:
+    """The built-in experiments (swarm/experiments/configs/*.toml), without importing the runner."""
+    from importlib import resources
+
+    d = resources.files("swarm.experiments") / "configs"
+    return sorted(p.name[: -len(".toml")] for p in d.iterdir() if p.name.endswith(".toml"))
+
+
+def _complete_name(incomplete: str) -> list[str]:
+    return [n for n in _builtin_names() if n.startswith(incomplete)]
+
+
 def experiment(
-    name: str | None = typer.Argument(None, help="trajopt, mpc-circle, warehouse or drones (built-in configs), or omit with --config."),
-    config: Path | None = typer.Option(None, "--config", "-c", help="A TOML experiment file (copy one from swarm/experiments/configs/)."),
-    workers: int | None = typer.Option(None, "--workers", "-w", help="Parallel worker processes (>= 1; default: the cores, 1 with --transport zenoh)."),
-    trials: int | None = typer.Option(None, "--trials", help="Override the number of seeds per condition (>= 1)."),
-    out: Path | None = typer.Option(None, "--out", "-o", help="Output folder (default recordings/<experiment>)."),
-    report_only: bool = typer.Option(False, "--report-only", help="Write report.md and figures from the trials already run."),
-    transport: str = typer.Option("inproc", "--transport", help="inproc (the in-process engine, fast) or zenoh (each trial a real `swarm up` tree: processes, proxy, recorder, sockets)."),
-    period_ms: float | None = typer.Option(None, "--period-ms", help="zenoh: iteration period in ms (default swarm up's: trajopt 1000, MPC 150)."),
-    solver: str | None = typer.Option(None, "--solver", help="Local-QP solver of every trial: osqp, piqp or hybrid (replaces the config's `solver` axis; default: the config's, else the problem family's)."),
-    keep_recordings: bool = typer.Option(True, "--keep-recordings/--no-keep-recordings", help="zenoh: keep each trial's run.mcap in OUT/runs/ (summary.json is always kept)."),
+    name: str | None = typer.Argument(None, autocompletion=_complete_name, show_default=False, help="A built-in experiment: trajopt, trajopt-updates, mpc-circle, warehouse or drones; with --config, the name of its report."),
+    config: Path | None = typer.Option(None, "--config", "-c", rich_help_panel=PANEL_SCENARIO, help="A TOML experiment file (copy one from swarm/experiments/configs/)."),
+    trials: int | None = typer.Option(None, "--trials", rich_help_panel=PANEL_SCENARIO, help="Override the number of seeds per condition (>= 1)."),
+    solver: Solver | None = typer.Option(None, "--solver", case_sensitive=False, rich_help_panel=PANEL_METHOD, help="Local-QP solver of every trial (replaces the config's `solver` axis; default: the config's, else the problem family's)."),
+    transport: Transport = typer.Option(Transport.inproc, "--transport", case_sensitive=False, rich_help_panel=PANEL_RUNTIME, help="inproc: the in-process engine (fast); zenoh: each trial a real `swarm up` tree (processes, proxy, recorder, sockets)."),
+    period_ms: float | None = typer.Option(None, "--period-ms", rich_help_panel=PANEL_RUNTIME, help="zenoh: iteration period in ms (default swarm up's: trajopt 1000, MPC 150)."),
+    workers: int | None = typer.Option(None, "--workers", "-w", rich_help_panel=PANEL_RUNTIME, help="Parallel worker processes (>= 1; default: the cores, 1 with --transport zenoh)."),
+    keep_recordings: bool = typer.Option(True, "--keep-recordings/--no-keep-recordings", rich_help_panel=PANEL_RECORDING, help="zenoh: keep each trial's run.mcap in OUT/runs/ (summary.json is always kept)."),
+    out: Path | None = typer.Option(None, "--out", "-o", rich_help_panel=PANEL_OUTPUT, help="Output folder (default recordings/<experiment>)."),
+    report_only: bool = typer.Option(False, "--report-only", rich_help_panel=PANEL_OUTPUT, help="Write report.md and figures from the trials already run."),
 ) -> None:
     """Run an experiment: every method x condition x seed, resumable, with a report and figures.
 
-    Rows land in OUT/trials.csv as each trial ends; an interrupted run continues where it
-    stopped. OUT/report.md has the paper's tables with Fisher / Mann-Whitney tests against
-    DA-ADMM; box_*.png and trend.png are its figures.
+    Rows land in OUT/trials.csv as each trial ends; an interrupted run continues where it stopped.
+
+    OUT/report.md has the paper's tables with Fisher / Mann-Whitney tests against DA-ADMM; box_*.png and trend.png are its figures.
     """
     from rich.progress import (
         BarColumn,
@@ -70,8 +93,9 @@ def experiment(
 
     from swarm.experiments.spec import build_trials, load_spec
 
+    transport, solver = plain(transport), plain(solver)
     if name is None and config is None:
-        raise ConfigError("experiment", None, "a name (trajopt, mpc-circle, warehouse, drones) or --config FILE")
+        raise _cx.UsageError(f"say which experiment: a name ({', '.join(_builtin_names())}) or --config FILE")
     from swarm.experiments.zenoh_trials import TRANSPORTS, ZenohOptions
 
     if transport not in TRANSPORTS:

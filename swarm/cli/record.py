@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 
+from swarm.cli import _cx
 from swarm.core.errors import ConfigError
 
 __all__ = ["inspect", "recover", "register", "replay"]
@@ -29,8 +30,9 @@ def recover(
     file: Path = typer.Argument(..., help="An MCAP file whose writer was killed."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Where to write the rebuilt file (default FILE.recovered.mcap beside it)."),
 ) -> None:
-    """Rebuild a finished MCAP from a cut one: every completed chunk is kept. The continuation files of
-    restarted recorders (FILE.1.mcap, ...) are rebuilt with it (OUT.1.mcap, ...)."""
+    """Rebuild a finished MCAP from a cut one: every completed chunk is kept.
+
+    The continuation files of restarted recorders (FILE.1.mcap, ...) are rebuilt with it (OUT.1.mcap, ...)."""
     from swarm.recorder.recover import recover_run
 
     for r in recover_run(file, out):
@@ -75,7 +77,7 @@ def replay(
     rec = open_recording(file)
     lo, hi = _window(rec, t_from, t_to)
     if not (plot or render or republish or summary or summary_out):
-        raise ConfigError("action", None, "at least one of --plot DIR, --render FILE.gif, --republish, --summary")
+        raise _cx.UsageError("say what to do with the recording: --plot DIR, --render FILE.gif, --republish and/or --summary")
     if render is not None and render.suffix.lower() != ".gif":
         raise ConfigError("--render", str(render), "a path ending in .gif")
     if republish:

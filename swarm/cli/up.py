@@ -9,16 +9,34 @@ from pathlib import Path
 
 import typer
 
+from swarm.cli.params import (
+    PANEL_METHOD,
+    PANEL_NETWORK,
+    PANEL_OUTPUT,
+    PANEL_RECORDING,
+    PANEL_RUNTIME,
+    PANEL_SCENARIO,
+    PANEL_SECURITY,
+    AgentLossPolicy,
+    Backend,
+    DistributedMethod,
+    Scenario,
+    Solver,
+    plain,
+)
+from swarm.cli.plan import SOLVER_HELP
 from swarm.core.errors import ConfigError
 from swarm.deploy.config import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS, EXIT_TREE_FAILED
+from swarm.deploy.preflight import DEFAULT_LISTEN
 
-__all__ = ["UP_SCENARIOS", "agent", "register", "up"]
+__all__ = ["DISTRIBUTED", "UP_SCENARIOS", "agent", "register", "up"]
 
 # MPC: every local solve stops at 0.65 T with its current iterate, so that solve-time tails do
 # not make agents late (docs/sweeps/up_period.md). trajopt keeps solves to convergence.
 DEFAULT_MPC_SOLVE_BY = 0.65
-DISTRIBUTED = ("da", "lb", "fp", "rb", "fc")
-UP_SCENARIOS = ("circle", "warehouse", "drones", "trajopt")
+DISTRIBUTED = tuple(m.value for m in DistributedMethod)
+UP_SCENARIOS = tuple(s.value for s in Scenario)
+UP_METHOD_HELP = "da (delay-aware), lb (lower-bound), fp (fixed penalty), rb (residual balancing) or fc (fixed-constraint); central has no network, see swarm plan."
 
 
 def _check(name: str, ok: bool, value, allowed: str) -> None:
@@ -34,6 +52,28 @@ def _check_shared(method: str, agents: int, wait_for: int | None, delay_prob: fl
     _check("--delay-prob", 0.0 <= delay_prob <= 1.0, delay_prob, "[0, 1]")
     _check("--drop-prob", 0.0 <= drop_prob <= 1.0, drop_prob, "[0, 1]")
     _check("--seed", seed >= 0, seed, "an integer >= 0")
+
+
+def _run_id(run: str | None) -> str:
+    """--run, or one made from the date and time."""
+    from swarm.core.transport import check_run_id
+
+    run = run or time.strftime("run-%Y%m%d-%H%M%S")
+    try:
+        return check_run_id(run)
+    except ConfigError:
+        raise ConfigError("--run", run, "1-64 characters from A-Z, a-z, 0-9, _ and - (the run id is part of every message key)") from None
+
+
+def _preflight(cfg, listen: str | None):
+    """The machine's checks before anything starts (swarm/deploy/preflight.py): refused in one line
+    with exit 2, or the config to run with its endpoint (the default one moved off a taken port)."""
+    from swarm.deploy.preflight import preflight
+
+    pf = preflight(listen, cfg.out, gui=cfg.gui, secure=cfg.secure)
+    for note in pf.notes:
+        typer.echo(note, err=True)
+    return replace(cfg, listen=pf.listen)
 
 
 def _status(s: dict) -> str:
@@ -99,42 +139,41 @@ def _solve_by(value: str | None, default: float | None, latest: float) -> float 
 
 
 def up(
-    scenario: str | None = typer.Option(None, "--scenario", "-s", help="circle (default; Dubins cars, MPC), warehouse, drones (MPC) or trajopt (circle-swap trajectory optimisation; implied by --iterations / --horizon)."),
-    agents: int | None = typer.Option(None, "--agents", "-n", help="Agent processes to spawn here (ids 0..n-1); default: the scenario's (8, drones 10)."),
-    method: str = typer.Option("da", "--method", "-m", help="da, lb, fp, rb or fc (distributed methods only)."),
-    delay_prob: float = typer.Option(0.0, "--delay-prob", help="Probability in [0, 1] that the proxy delays a message."),
-    max_delay: int = typer.Option(2, "--max-delay", help="Largest delay in iterations (1 <= d_max < K when delaying)."),
-    drop_prob: float = typer.Option(0.0, "--drop-prob", help="Probability in [0, 1] that the proxy drops a message."),
-    seed: int = typer.Option(0, "--seed", help="Seed (>= 0) of the delay realisation and the start jitter."),
-    period_ms: str = typer.Option("auto", "--period-ms", help="Iteration period T in ms (trajopt [10, 600000], MPC [1, 60000]), or auto (default): chosen from a warm-up of every agent on this machine."),
-    iterations: int | None = typer.Option(None, "--iterations", help="trajopt: ADMM iterations (>= 1, default 30); the run lasts iterations x T."),
-    out: Path | None = typer.Option(None, "--out", "-o", help="Output folder (default recordings/<run>)."),
-    listen: str = typer.Option("tcp/127.0.0.1:7447", "--listen", help="Endpoint of the embedded router, tcp/HOST:PORT."),
-    wait_for: int | None = typer.Option(None, "--wait-for", help="Start the clock once this many agents (local + joined) are on the roster (>= --agents)."),
-    run: str | None = typer.Option(None, "--run", help="Run id ([A-Za-z0-9_-], default run-<date>-<time>)."),
-    horizon: int | None = typer.Option(None, "--horizon", help="Planning horizon K in knots (>= 2; default: the shared configuration)."),
-    wait_timeout: float = typer.Option(120.0, "--wait-timeout", help="Seconds to wait for the roster and for readiness (> 0)."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No live progress; only the result lines."),
-    admm_iters: int = typer.Option(10, "--admm-iters", help="MPC: ADMM iterations per control step (>= 1)."),
-    k_neighbours: int = typer.Option(3, "--k-neighbours", help="MPC: neighbours per robot, re-chosen every step (>= 1)."),
-    realtime: bool = typer.Option(False, "--realtime", help="MPC: a step every dt = 75 ms of wall time; late commands are late (default: lock-step)."),
-    cmd_timeout: float = typer.Option(5.0, "--cmd-timeout", help="MPC lock-step: seconds past a step's last iteration to wait for a command before the fallback (> 0)."),
-    backend: str = typer.Option("pybullet", "--backend", help="MPC sim backend: pybullet or kinematic."),
-    time_limit: float | None = typer.Option(None, "--time-limit", help="MPC: sim seconds before the run ends (> 0; default: the scenario's)."),
-    gui: bool = typer.Option(False, "--gui", help="MPC: open the PyBullet window (needs a display)."),
-    render: Path | None = typer.Option(None, "--render", help="Write a GIF of the run (robots, goals, planned horizons), drawn from the recording when the run ends, e.g. out.gif."),
-    on_agent_loss: str = typer.Option("abort", "--on-agent-loss", help="abort (default): an agent that dies ends the run; continue (MPC only): the run goes on, its robot held in fallback, and `swarm agent --id K` may rejoin it."),
-    secure: bool = typer.Option(False, "--secure", help="User/password auth and a per-process ACL on the router; credentials written to <out>/secure/ (TLS too beyond loopback)."),
-    tls: bool = typer.Option(False, "--tls", help="With --secure: TLS on the router endpoint also on loopback."),
-    log_decisions: bool = typer.Option(False, "--log-decisions", help="The proxy also publishes (and the recording keeps) every delay decision; without it replay recomputes them from the seed."),
-    solver: str | None = typer.Option(None, "--solver", help="Local-QP solver: osqp, piqp or hybrid; default: the problem family's (docs/sweeps/solver.md)."),
-    solve_by: str | None = typer.Option(None, "--solve-by", help=f"Stop every local solve at this fraction of the period, in (0, 0.7], with the solver's current iterate (counted as capped), or `off`: solves run to convergence. Default: {DEFAULT_MPC_SOLVE_BY} for MPC scenarios, off for trajopt."),
+    scenario: Scenario | None = typer.Option(None, "--scenario", "-s", case_sensitive=False, rich_help_panel=PANEL_SCENARIO, help="circle (default: Dubins cars, MPC), warehouse, drones (MPC) or trajopt (circle-swap trajectory optimisation; implied by --iterations / --horizon)."),
+    agents: int | None = typer.Option(None, "--agents", "-n", rich_help_panel=PANEL_SCENARIO, help="Agent processes to spawn here (ids 0..n-1); default: the scenario's (8, drones 10)."),
+    iterations: int | None = typer.Option(None, "--iterations", rich_help_panel=PANEL_SCENARIO, help="trajopt: ADMM iterations (>= 1, default 30); the run lasts iterations x T."),
+    horizon: int | None = typer.Option(None, "--horizon", rich_help_panel=PANEL_SCENARIO, help="trajopt: planning horizon K in knots (>= 2; default: the shared configuration)."),
+    time_limit: float | None = typer.Option(None, "--time-limit", rich_help_panel=PANEL_SCENARIO, help="MPC: sim seconds before the run ends (> 0; default: the scenario's)."),
+    backend: Backend = typer.Option(Backend.pybullet, "--backend", case_sensitive=False, rich_help_panel=PANEL_SCENARIO, help="MPC sim backend: PyBullet physics, or the robots' own models integrated (no physics, fast)."),
+    method: DistributedMethod = typer.Option(DistributedMethod.da, "--method", "-m", case_sensitive=False, rich_help_panel=PANEL_METHOD, help=UP_METHOD_HELP),
+    solver: Solver | None = typer.Option(None, "--solver", case_sensitive=False, rich_help_panel=PANEL_METHOD, help=SOLVER_HELP),
+    solve_by: str | None = typer.Option(None, "--solve-by", metavar="FRACTION|off", rich_help_panel=PANEL_METHOD, help=f"Stop every local solve at this fraction of the period, in (0, 0.7], with the solver's current iterate (counted as capped), or `off`: solves run to convergence. Default: {DEFAULT_MPC_SOLVE_BY} for MPC scenarios, off for trajopt."),
+    admm_iters: int = typer.Option(10, "--admm-iters", rich_help_panel=PANEL_METHOD, help="MPC: ADMM iterations per control step (>= 1)."),
+    k_neighbours: int = typer.Option(3, "--k-neighbours", rich_help_panel=PANEL_METHOD, help="MPC: neighbours per robot, re-chosen every step (>= 1)."),
+    delay_prob: float = typer.Option(0.0, "--delay-prob", rich_help_panel=PANEL_NETWORK, help="Probability in [0, 1] that the proxy delays a message."),
+    max_delay: int = typer.Option(2, "--max-delay", rich_help_panel=PANEL_NETWORK, help="Largest delay in iterations (1 <= d_max < K when delaying)."),
+    drop_prob: float = typer.Option(0.0, "--drop-prob", rich_help_panel=PANEL_NETWORK, help="Probability in [0, 1] that the proxy drops a message."),
+    seed: int = typer.Option(0, "--seed", rich_help_panel=PANEL_NETWORK, help="Seed (>= 0) of the delay realisation and the start jitter."),
+    listen: str | None = typer.Option(None, "--listen", metavar="tcp/HOST:PORT", rich_help_panel=PANEL_NETWORK, help=f"Endpoint of the embedded router. Default {DEFAULT_LISTEN} (loopback only), moved to the next free port when taken; tcp/0.0.0.0:PORT lets other machines join (with --secure for authentication)."),
+    wait_for: int | None = typer.Option(None, "--wait-for", rich_help_panel=PANEL_NETWORK, help="Start the clock once this many agents (local + joined) are on the roster (>= --agents); the join command is printed."),
+    period_ms: str = typer.Option("auto", "--period-ms", metavar="MS|auto", rich_help_panel=PANEL_RUNTIME, help="Iteration period T in ms (trajopt [10, 600000], MPC [1, 60000]), or auto: chosen from a warm-up of every agent on this machine."),
+    realtime: bool = typer.Option(False, "--realtime", rich_help_panel=PANEL_RUNTIME, help="MPC: a step every dt = 75 ms of wall time; late commands are late (default: lock-step)."),
+    cmd_timeout: float = typer.Option(5.0, "--cmd-timeout", rich_help_panel=PANEL_RUNTIME, help="MPC lock-step: seconds past a step's last iteration to wait for a command before the fallback (> 0)."),
+    on_agent_loss: AgentLossPolicy = typer.Option(AgentLossPolicy.abort, "--on-agent-loss", case_sensitive=False, rich_help_panel=PANEL_RUNTIME, help="abort: an agent that dies ends the run; continue (MPC only): the run goes on, its robot held in fallback, and `swarm agent --id K` may rejoin it."),
+    wait_timeout: float = typer.Option(120.0, "--wait-timeout", rich_help_panel=PANEL_RUNTIME, help="Seconds to wait for the roster and for readiness (> 0)."),
+    run: str | None = typer.Option(None, "--run", rich_help_panel=PANEL_RUNTIME, help="Run id ([A-Za-z0-9_-], default run-<date>-<time>); joiners name it."),
+    log_decisions: bool = typer.Option(False, "--log-decisions", rich_help_panel=PANEL_RECORDING, help="The proxy also publishes (and the recording keeps) every delay decision; without it replay recomputes them from the seed."),
+    secure: bool = typer.Option(False, "--secure", rich_help_panel=PANEL_SECURITY, help="User/password auth and a per-process ACL on the router; credentials written to <out>/secure/ (TLS too beyond loopback)."),
+    tls: bool = typer.Option(False, "--tls", rich_help_panel=PANEL_SECURITY, help="With --secure: TLS on the router endpoint also on loopback."),
+    out: Path | None = typer.Option(None, "--out", "-o", rich_help_panel=PANEL_OUTPUT, help="Output folder (default recordings/<run>); created once the checks before the start pass."),
+    render: Path | None = typer.Option(None, "--render", rich_help_panel=PANEL_OUTPUT, help="Write a GIF of the run (robots, goals, planned horizons), drawn from the recording when the run ends, e.g. out.gif."),
+    gui: bool = typer.Option(False, "--gui", rich_help_panel=PANEL_OUTPUT, help="MPC: open the PyBullet window (needs a display)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", rich_help_panel=PANEL_OUTPUT, help="No live progress; only the result lines (and the join command, with --wait-for)."),
 ) -> None:
     """Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."""
+    scenario, method, backend, solver, on_agent_loss = map(plain, (scenario, method, backend, solver, on_agent_loss))
     if scenario is None:
         scenario = "trajopt" if (iterations is not None or horizon is not None) else "circle"
-    _check("--scenario", scenario in UP_SCENARIOS, scenario, f"one of {', '.join(UP_SCENARIOS)}")
-    _check("--on-agent-loss", on_agent_loss in ("abort", "continue"), on_agent_loss, "abort or continue")
     from swarm.run.spec import Phases
 
     phases = Phases(solve_by=_solve_by(solve_by, DEFAULT_MPC_SOLVE_BY if scenario != "trajopt" else None, Phases().global_at))
@@ -142,6 +181,7 @@ def up(
         return _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
                        admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss, secure, tls, phases, solver, log_decisions)
     _check("--on-agent-loss", on_agent_loss == "abort", on_agent_loss, "abort for --scenario trajopt (continue needs an MPC scenario: a trajopt result is every agent's final plan, one lost agent leaves none)")
+    _check("--gui", not gui, gui, "only with an MPC scenario (circle, warehouse, drones): trajopt has no sim to show")
     agents = 8 if agents is None else agents
     period_ms, period_auto = _period(period_ms, DEFAULT_PERIOD_MS, 10.0, 600_000.0, "[10, 600000] ms")
     iterations = 30 if iterations is None else iterations
@@ -149,7 +189,7 @@ def up(
     from agent.qp_solvers import with_backend
     from bridge.delay import DelayConfig
     from sim.scenarios.trajopt import CircleSwapConfig
-    from swarm.core.transport import check_endpoint, check_run_id
+    from swarm.core.transport import check_endpoint
     from swarm.deploy import UpConfig, run_up
     from swarm.run.shared import SHARED
     from swarm.run.spec import OneShot, RunSpec
@@ -160,19 +200,22 @@ def up(
     K = SHARED.scenario.K if horizon is None else horizon
     _check("--horizon", K >= 2, horizon, ">= 2")
     lo = 1 if delay_prob > 0 else 0
-    _check("--max-delay", lo <= max_delay < K, max_delay, f"{lo} <= max_delay < K={K}")
-    check_endpoint("--listen", listen)
-    run = run or time.strftime("run-%Y%m%d-%H%M%S")
-    check_run_id(run)
+    _check("--max-delay", lo <= max_delay < K, max_delay, f"{lo} <= max_delay < K={K} (the planning horizon in knots)")
+    _check("--render", render is None or render.suffix.lower() == ".gif", render, "a path ending in .gif")
+    if listen is not None:
+        check_endpoint("--listen", listen)
+    run = _run_id(run)
     delay = DelayConfig(delay_prob, max_delay, drop_prob, seed)
     n = wait_for if wait_for is not None else agents
     sc = CircleSwapConfig(**{**SHARED.scenario_kwargs(), "n_agents": n, "K": K})
     admm = ADMMConfig(**{**SHARED.admm_kwargs(), "method": method, "d_max": delay.d_max, "r_min": sc.r_min, "solver": with_backend(SHARED.admm.solver, solver, "--solver")})
     plan = OneShot(scenario=sc, admm=admm, delay=delay, iterations=iterations)
     out = out or Path("recordings") / run
-    cfg = UpConfig(spec=RunSpec(plan), run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls, phases=phases, log_decisions=log_decisions)
+    cfg = UpConfig(spec=RunSpec(plan), run=run, out=out, agents=agents, wait_for=wait_for, listen=listen or DEFAULT_LISTEN, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls, phases=phases, log_decisions=log_decisions,
+                   render=render)
+    cfg = _preflight(cfg, listen)
     if not quiet:
-        typer.echo(f"swarm up: run {run}, router on {listen}, output {out}")
+        typer.echo(f"swarm up: run {run}, router on {cfg.listen}, output {out}")
 
     def describe(s: dict) -> list[str]:
         return [
@@ -190,7 +233,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     from bridge.delay import DelayConfig
     from sim.backend import BACKENDS
     from sim.scenarios.mpc import default_agents
-    from swarm.core.transport import check_endpoint, check_run_id
+    from swarm.core.transport import check_endpoint
     from swarm.deploy import UpConfig, run_up
     from swarm.run.spec import Phases, RecedingHorizon, RunSpec, SimOptions
 
@@ -207,24 +250,25 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     _check("--wait-timeout", wait_timeout > 0, wait_timeout, "> 0 s")
     _check("--render", render is None or render.suffix.lower() == ".gif", render, "a path ending in .gif")
     lo = 1 if delay_prob > 0 else 0
-    _check("--max-delay", lo <= max_delay < 40, max_delay, f"{lo} <= max_delay < K=40")
-    check_endpoint("--listen", listen)
-    run = run or time.strftime("run-%Y%m%d-%H%M%S")
-    check_run_id(run)
+    _check("--max-delay", lo <= max_delay < 40, max_delay, f"{lo} <= max_delay < K=40 (the planning horizon in knots)")
+    if listen is not None:
+        check_endpoint("--listen", listen)
+    run = _run_id(run)
     n = wait_for if wait_for is not None else agents
     mpc = RecedingHorizon(scenario=scenario, n_agents=n, method=method, delay=DelayConfig(delay_prob, max_delay, drop_prob, seed), admm_iters=admm_iters, k_neighbours=k_neighbours, backend=backend, time_limit=time_limit)
     mpc = replace(mpc, solver=with_backend(mpc.solver, solver, "--solver"))
     out = out or Path("recordings") / run
     cfg = UpConfig(
         spec=RunSpec(mpc, SimOptions(realtime=realtime, cmd_timeout_s=cmd_timeout)), gui=gui, render=render,
-        run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet,
+        run=run, out=out, agents=agents, wait_for=wait_for, listen=listen or DEFAULT_LISTEN, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet,
         on_agent_loss=on_agent_loss,
         secure=secure, tls=tls, phases=phases or Phases(), log_decisions=log_decisions,
     )
+    cfg = _preflight(cfg, listen)
     if realtime and not period_auto and mpc.iters_per_step * period_ms > 75.0:
         typer.echo(f"note: {mpc.iters_per_step} iterations x {period_ms:g} ms exceed the 75 ms control period: every step's command will be late", err=True)
     if not quiet:
-        typer.echo(f"swarm up: {scenario} MPC, run {run}, router on {listen}, output {out}")
+        typer.echo(f"swarm up: {scenario} MPC, run {run}, router on {cfg.listen}, output {out}")
 
     def describe(s: dict) -> list[str]:
         tm = s["timings"]
@@ -247,21 +291,21 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
 
 
 def agent(
-    connect: str = typer.Option("tcp/127.0.0.1:7447", "--connect", help="Router endpoint, tcp/HOST:PORT."),
-    run: str = typer.Option(..., "--run", help="Run id to join."),
-    id: int | None = typer.Option(None, "--id", help="Agent id (>= 0); default: the lowest id not on the roster."),
-    setup_timeout: float = typer.Option(600.0, "--setup-timeout", help="Seconds to wait for the run's setup (> 0)."),
-    credentials: Path | None = typer.Option(None, "--credentials", help="A secure run's credentials file for this agent (<out>/secure/agent-<id>.json from swarm up --secure); sets --id."),
+    connect: str = typer.Option(DEFAULT_LISTEN, "--connect", metavar="tcp/HOST:PORT", rich_help_panel=PANEL_NETWORK, help="The router of the run: the endpoint `swarm up` printed (router on ...)."),
+    run: str = typer.Option(..., "--run", rich_help_panel=PANEL_NETWORK, help="Run id to join (the first line of `swarm up`)."),
+    id: int | None = typer.Option(None, "--id", rich_help_panel=PANEL_RUNTIME, help="Agent id (>= 0); default: the lowest id not on the roster."),
+    setup_timeout: float = typer.Option(600.0, "--setup-timeout", rich_help_panel=PANEL_RUNTIME, help="Seconds to wait for the run's setup (> 0)."),
+    credentials: Path | None = typer.Option(None, "--credentials", rich_help_panel=PANEL_SECURITY, help="A secure run's credentials file for this agent (<out>/secure/agent-<id>.json from swarm up --secure); sets --id."),
 ) -> None:
     """Join a running `swarm up` as one more agent process, or (--id K, MPC with --on-agent-loss continue) rejoin as lost agent K."""
     import zenoh
 
     from agent.node import run_node
     from swarm.core.secure import agent_join
-    from swarm.core.transport import check_endpoint, check_run_id, client_config
+    from swarm.core.transport import check_endpoint, client_config
 
     check_endpoint("--connect", connect)
-    check_run_id(run)
+    run = _run_id(run)
     _check("--id", id is None or id >= 0, id, "an integer >= 0")
     _check("--setup-timeout", setup_timeout > 0, setup_timeout, "> 0 s")
     creds, id = agent_join(credentials, id)  # bad files fail here, in one line, before any connection

@@ -3,6 +3,7 @@ and exit codes."""
 
 from __future__ import annotations
 
+import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -13,7 +14,8 @@ from swarm.core.transport import check_endpoint, check_run_id, router_config
 from swarm.deploy.roster import AGENT_LOSS
 from swarm.run.spec import Phases, RunSpec
 
-__all__ = ["DEFAULT_MPC_PERIOD_MS", "DEFAULT_PERIOD_MS", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "UpConfig", "UpResult", "router_of"]
+__all__ = ["DEFAULT_MPC_PERIOD_MS", "DEFAULT_PERIOD_MS", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "UpConfig", "UpResult",
+           "join_command", "reachable", "router_of"]
 
 
 # 8 agents on 2 cores: an iteration of all agents costs ~0.3-1 s of CPU early in the
@@ -78,6 +80,11 @@ class UpConfig:
         """Where local children connect: the listen endpoint, 0.0.0.0 replaced by loopback."""
         return self.listen.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
 
+    @property
+    def joiners(self) -> range:
+        """The ids left for agents that join from elsewhere (`--wait-for` beyond `--agents`)."""
+        return range(self.agents, self.n_expected)
+
 
 @dataclass
 class UpResult:
@@ -86,6 +93,36 @@ class UpResult:
     summary: dict | None = None
     paths: list[Path] = field(default_factory=list)
     pids: dict[str, int] = field(default_factory=dict)
+
+
+def _this_host() -> str:
+    """This machine's address on its default route (a UDP connect sends nothing), else its name."""
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.connect(("192.0.2.1", 9))  # TEST-NET-1: any routable address picks the interface
+            return s.getsockname()[0]
+    except OSError:
+        return socket.gethostname()
+
+
+def reachable(listen: str) -> str:
+    """The endpoint another machine connects to: a wildcard listen (0.0.0.0, [::]) names this machine."""
+    proto, rest = listen.split("/", 1)
+    host, port = rest.rsplit(":", 1)
+    if host in ("0.0.0.0", "[::]"):
+        return f"{proto}/{_this_host()}:{port}"
+    return listen
+
+
+def join_command(cfg: UpConfig, security=None) -> str:
+    """The exact `swarm agent` line that joins this run (a secure run's with its credentials file)."""
+    listen = security.listen if security is not None else cfg.listen
+    line = f"swarm agent --connect {reachable(listen)} --run {cfg.run}"
+    if security is not None:
+        ids = cfg.joiners
+        which = f"agent-{ids[0]}.json" if len(ids) == 1 else f"agent-<id>.json, <id> one of {ids[0]}..{ids[-1]}" if ids else "agent-<id>.json"
+        line += f" --credentials {security.folder}/{which}"
+    return line
 
 
 def router_of(cfg: UpConfig, say):
@@ -98,6 +135,7 @@ def router_of(cfg: UpConfig, say):
     sec = generate(cfg.run, cfg.out / "secure", cfg.listen, cfg.connect, range(cfg.n_expected), tls)
     conf = router_config(sec.listen)
     sec.apply_router(conf)
-    say(f"secure: user/password + ACL{' + TLS' if tls else ''} on {sec.listen}; credentials in {sec.folder} "
-        f"(join: swarm agent --connect {sec.listen} --run {cfg.run} --credentials {sec.folder}/agent-<id>.json)")
+    # with joiners expected the supervisor prints the join line itself, with their credentials files
+    join = "" if cfg.joiners else f" (join: {join_command(cfg, sec)})"
+    say(f"secure: user/password + ACL{' + TLS' if tls else ''} on {sec.listen}; credentials in {sec.folder}{join}")
     return conf, sec

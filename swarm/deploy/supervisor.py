@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import os
 import queue
+import re
+import shutil
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -23,7 +25,7 @@ from swarm.core.keys import PROXY, RECORDER, SIM, SUPERVISOR
 from swarm.core.lifecycle import ShutdownFlag
 from swarm.core.wire import Shapes, Stamper
 from swarm.deploy import outputs
-from swarm.deploy.config import EXIT_INTERRUPTED, EXIT_OK, EXIT_TREE_FAILED, UpConfig, UpResult, router_of
+from swarm.deploy.config import EXIT_INTERRUPTED, EXIT_OK, EXIT_TREE_FAILED, UpConfig, UpResult, join_command, router_of
 from swarm.deploy.events import Inlet, NodeState
 from swarm.deploy.live import LiveRun
 from swarm.deploy.period import WARMUP_ITERATIONS, choose_period
@@ -72,11 +74,15 @@ class Supervisor:
     # ---- the run ------------------------------------------------------------------------------------
     def run(self) -> UpResult:
         cfg = self.cfg
+        created = not cfg.out.exists()
         cfg.out.mkdir(parents=True, exist_ok=True)
         try:
             self.session = zenoh.open(self._router_config())
-        except Exception as e:  # zenoh raises a plain ZError when the port is taken
-            return UpResult(EXIT_TREE_FAILED, f"cannot open the router on {cfg.listen}: {e}")
+        except Exception as e:  # zenoh raises a plain ZError when the port is taken (after the preflight's probe)
+            if created:  # nothing ran: no folder is left behind (a secure run's credentials were all it held)
+                shutil.rmtree(cfg.out, ignore_errors=True)
+            why = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(e)).strip()  # no Rust source paths
+            return UpResult(EXIT_TREE_FAILED, f"cannot open the router on {cfg.listen}: {why}")
         reason, code = "", EXIT_OK
         try:
             s = self.session
@@ -135,13 +141,31 @@ class Supervisor:
         for i in range(cfg.agents):
             tree.spawn(f"agent-{i}", "agent.node", ["--id", str(i)])
         self.view.say("pids: " + ", ".join(f"{r}={p}" for r, p in tree.pids().items()) + f"  (supervisor/router {os.getpid()})")
-        self.watch.wait_until(lambda: len(self.live.agents_present()) >= cfg.n_expected, cfg.wait_timeout_s, f"{cfg.n_expected} agents on the roster")
+        if cfg.joiners:  # the run cannot start without them: said even with --quiet
+            print(f"waiting for {len(cfg.joiners)} more agent{'s' if len(cfg.joiners) > 1 else ''} to join; on each: {join_command(cfg, self.security)}", flush=True)
+        self._wait_roster()
         ids = self.live.agents_present()
         if ids != list(range(len(ids))):
             raise TreeFailure(f"agent ids {ids} are not 0..{len(ids) - 1}")
         self.live.n = len(ids)
         self.loss.expected = {str(i) for i in ids} | ({SIM} if with_sim else set())
         return ids
+
+    def _wait_roster(self) -> None:
+        """Until every expected agent is on the roster; with joiners expected, a line each time the
+        count changes once the local agents are in (k/N, and the time left)."""
+        cfg = self.cfg
+        need, shown = cfg.n_expected, -1
+        deadline = time.monotonic() + cfg.wait_timeout_s
+        while (have := len(self.live.agents_present())) < need:
+            if cfg.joiners and have >= cfg.agents and have != shown:
+                shown = have
+                self.view.say(f"agents: {have}/{need} on the roster, waiting for {need - have} more ({max(0.0, deadline - time.monotonic()):.0f} s left, --wait-timeout)")
+            if time.monotonic() >= deadline:
+                raise TreeFailure(f"timed out after {cfg.wait_timeout_s:.0f} s waiting for {need} agents on the roster ({have}/{need} came)")
+            self.watch.pump(0.1)
+        if cfg.joiners:
+            self.view.say(f"agents: {need}/{need} on the roster")
 
     def _setup_until(self, ready, conf: dict, not_ready) -> None:
         """Repeat the setup until `ready()`: a process that came late, or dropped one, gets the next."""
