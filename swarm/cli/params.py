@@ -37,7 +37,7 @@ PANEL_RUNTIME = "Runtime"
 
 
 class Scenario(StrEnum):
-    """`swarm up --scenario` (swarm.cli.up.UP_SCENARIOS)."""
+    """`swarm up --scenario` (sim.scenarios.mpc.SCENARIOS, then trajopt)."""
 
     circle = "circle"
     warehouse = "warehouse"

@@ -74,10 +74,10 @@ def replay(
     from swarm.recorder.reader import open_recording
     from swarm.recorder.summary import summarize, summary_differences
 
-    rec = open_recording(file)
-    lo, hi = _window(rec, t_from, t_to)
     if not (plot or render or republish or summary or summary_out):
         raise _cx.UsageError("say what to do with the recording: --plot DIR, --render FILE.gif, --republish and/or --summary")
+    rec = open_recording(file)
+    lo, hi = _window(rec, t_from, t_to)
     if render is not None and render.suffix.lower() != ".gif":
         raise ConfigError("--render", str(render), "a path ending in .gif")
     if republish:

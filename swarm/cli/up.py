@@ -70,7 +70,7 @@ def _preflight(cfg, listen: str | None):
     with exit 2, or the config to run with its endpoint (the default one moved off a taken port)."""
     from swarm.deploy.preflight import preflight
 
-    pf = preflight(listen, cfg.out, gui=cfg.gui, secure=cfg.secure)
+    pf = preflight(listen, cfg.out, gui=cfg.gui, secure=cfg.secure, default=DEFAULT_LISTEN)
     for note in pf.notes:
         typer.echo(note, err=True)
     return replace(cfg, listen=pf.listen)

@@ -96,8 +96,8 @@ def unwritable(out: Path) -> str | None:
 
 
 def preflight(listen: str | None, out: Path, gui: bool = False, secure: bool = False,
-              env: Mapping[str, str] | None = None, platform: str | None = None) -> Preflight:
-    """The checks, cheapest first. `listen` None: the default endpoint, moved to the next free port
+              env: Mapping[str, str] | None = None, platform: str | None = None, default: str = DEFAULT_LISTEN) -> Preflight:
+    """The checks, cheapest first. `listen` None: the `default` endpoint, moved to the next free port
     when it is taken; an explicit endpoint that cannot be listened on is refused."""
     env = os.environ if env is None else env
     platform = sys.platform if platform is None else platform
@@ -105,7 +105,7 @@ def preflight(listen: str | None, out: Path, gui: bool = False, secure: bool = F
         raise PreflightError("--out", str(out), f"--out {out}: the output folder cannot be created or written: {why}")
     if gui and (why := display_missing(env, platform)) is not None:
         raise PreflightError("--gui", True, f"--gui needs a display, but {why}; on a headless machine --render out.gif draws the run instead")
-    endpoint = DEFAULT_LISTEN if listen is None else listen
+    endpoint = default if listen is None else listen
     host, port = host_port(endpoint)
     notes: list[str] = []
     if (why := port_problem(host, port)) is not None:

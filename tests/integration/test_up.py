@@ -131,13 +131,17 @@ def test_second_terminal_agent_joins(tmp_path):
     try:
         pids = parse_pids(p.wait_line("pids:", 60))
         assert set(k for k in pids if k.startswith("agent-")) == {"agent-0", "agent-1"}
-        joiner = Proc(["-m", "swarm.cli", "agent", "--connect", ep, "--run", run])
+        # the join line is the exact command, with the endpoint the router listens on
+        join = p.wait_line("waiting for 1 more agent to join; on each: ", 30).split("on each: ", 1)[1]
+        assert join == f"swarm agent --connect {ep} --run {run}", join
+        joiner = Proc(["-m", "swarm.cli", *join.split()[1:]])
         rc = finish(p, 90)
         assert joiner.wait(30) == rc, joiner.text  # a joined agent exits with the run's verdict
     finally:
         p.kill_tree()
     assert rc in (0, 1), p.text
     assert "joined run join as agent 2: trajopt, da, 3 robots, 3 iterations" in joiner.text, joiner.text
+    assert "agents: 3/3 on the roster" in p.text, p.text  # (the k/N lines before it depend on who came first)
     assert f"(exit code {rc})" in joiner.lines[-1], joiner.text
     s, plan = _config(out)
     assert plan.scenario.n_agents == 3 and len(s["goal_errors"]) == 3

@@ -1,0 +1,45 @@
+"""The command line's closed sets are the domain's, in the domain's order (the error messages list them so)."""
+
+from __future__ import annotations
+
+from agent.base import GLOBAL_UPDATES
+from agent.policies import METHODS
+from agent.qp_solvers import SOLVERS
+from sim.backend import BACKENDS
+from sim.scenarios.mpc import SCENARIOS as MPC_SCENARIOS
+from swarm.cli.params import (
+    AgentLossPolicy,
+    Backend,
+    DistributedMethod,
+    GlobalUpdate,
+    Method,
+    Scenario,
+    Solver,
+    Transport,
+    plain,
+)
+from swarm.deploy.roster import AGENT_LOSS
+from swarm.experiments.zenoh_trials import TRANSPORTS
+
+
+def _values(enum) -> tuple[str, ...]:
+    return tuple(m.value for m in enum)
+
+
+def test_sets_equal_the_domain():
+    assert _values(Method) == METHODS
+    assert _values(DistributedMethod) == tuple(m for m in METHODS if m != "central")
+    assert _values(Solver) == SOLVERS
+    assert _values(Backend) == BACKENDS
+    assert _values(GlobalUpdate) == GLOBAL_UPDATES
+    assert _values(Transport) == TRANSPORTS
+    assert _values(AgentLossPolicy) == AGENT_LOSS
+
+
+def test_scenarios_are_the_mpc_ones_then_trajopt():
+    assert _values(Scenario) == (*MPC_SCENARIOS, "trajopt")
+
+
+def test_plain_gives_the_bare_value():
+    assert plain(AgentLossPolicy.continue_) == "continue" and type(plain(Method.da)) is str
+    assert plain(None) is None and plain("da") == "da"
