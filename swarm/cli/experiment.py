@@ -65,7 +65,7 @@ def _complete_name(incomplete: str) -> list[str]:
 
 
 def experiment(
-    name: str | None = typer.Argument(None, autocompletion=_complete_name, show_default=False, help="A built-in experiment: trajopt, trajopt-updates, mpc-circle, warehouse or drones; with --config, the name of its report."),
+    name: str | None = typer.Argument(None, metavar="NAME", autocompletion=_complete_name, show_default=False, help="A built-in experiment: trajopt, trajopt-updates, mpc-circle, warehouse or drones; with --config, the name of its report."),
     config: Path | None = typer.Option(None, "--config", "-c", rich_help_panel=PANEL_SCENARIO, help="A TOML experiment file (copy one from swarm/experiments/configs/)."),
     trials: int | None = typer.Option(None, "--trials", rich_help_panel=PANEL_SCENARIO, help="Override the number of seeds per condition (>= 1)."),
     solver: Solver | None = typer.Option(None, "--solver", case_sensitive=False, rich_help_panel=PANEL_METHOD, help="Local-QP solver of every trial (replaces the config's `solver` axis; default: the config's, else the problem family's)."),

@@ -15,7 +15,7 @@ __all__ = ["inspect", "recover", "register", "replay"]
 
 
 def inspect(
-    file: Path = typer.Argument(..., help="A recording (run.mcap)."),
+    file: Path = typer.Argument(..., metavar="FILE", help="A recording (run.mcap)."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
     all_channels: bool = typer.Option(False, "--all-channels", help="List every channel, not one line per key pattern."),
 ) -> None:
@@ -27,7 +27,7 @@ def inspect(
 
 
 def recover(
-    file: Path = typer.Argument(..., help="An MCAP file whose writer was killed."),
+    file: Path = typer.Argument(..., metavar="FILE", help="An MCAP file whose writer was killed."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Where to write the rebuilt file (default FILE.recovered.mcap beside it)."),
 ) -> None:
     """Rebuild a finished MCAP from a cut one: every completed chunk is kept.
@@ -56,7 +56,7 @@ def _say_skipped(skipped) -> None:
 
 
 def replay(
-    file: Path = typer.Argument(..., help="A recording (run.mcap)."),
+    file: Path = typer.Argument(..., metavar="FILE", help="A recording (run.mcap)."),
     plot: Path | None = typer.Option(None, "--plot", help="Write the figures (PNG) into this folder."),
     render: Path | None = typer.Option(None, "--render", help="Write an animated GIF of the run here."),
     republish: bool = typer.Option(False, "--republish", help="Publish the recorded messages on Zenoh again, on their original keys."),

@@ -42,11 +42,18 @@ def test_completion_options_exist(capsys):
     assert "--install-completion" in text and "--show-completion" in text and "--version" in text
 
 
-def test_completion_offers_the_choices():
-    env = {**os.environ, "_SWARM_COMPLETE": "complete_bash", "COMP_WORDS": "swarm up --method ", "COMP_CWORD": "3"}
+@pytest.mark.parametrize(
+    "words, offered",
+    [
+        ("swarm up --method ", {"da", "lb", "fp", "rb", "fc"}),
+        ("swarm experiment tr", {"trajopt", "trajopt-updates"}),
+    ],
+)
+def test_completion_offers_the_choices(words, offered):
+    env = {**os.environ, "_SWARM_COMPLETE": "complete_bash", "COMP_WORDS": words, "COMP_CWORD": str(len(words.split(" ")) - 1)}
     p = subprocess.run([sys.executable, "-m", "swarm.cli"], capture_output=True, text=True, timeout=60, env=env, check=False)
     assert p.returncode == 0, p.stderr
-    assert set(p.stdout.split()) == {"da", "lb", "fp", "rb", "fc"}, p.stdout
+    assert set(p.stdout.split()) == offered, p.stdout
 
 
 @pytest.mark.parametrize(
