@@ -8,13 +8,14 @@ from pathlib import Path
 
 import typer
 
+from swarm.cli import _cx
 from swarm.core.errors import ConfigError
 
 __all__ = ["inspect", "recover", "register", "replay"]
 
 
 def inspect(
-    file: Path = typer.Argument(..., help="A recording (run.mcap)."),
+    file: Path = typer.Argument(..., metavar="FILE", help="A recording (run.mcap)."),
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
     all_channels: bool = typer.Option(False, "--all-channels", help="List every channel, not one line per key pattern."),
 ) -> None:
@@ -26,11 +27,12 @@ def inspect(
 
 
 def recover(
-    file: Path = typer.Argument(..., help="An MCAP file whose writer was killed."),
+    file: Path = typer.Argument(..., metavar="FILE", help="An MCAP file whose writer was killed."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Where to write the rebuilt file (default FILE.recovered.mcap beside it)."),
 ) -> None:
-    """Rebuild a finished MCAP from a cut one: every completed chunk is kept. The continuation files of
-    restarted recorders (FILE.1.mcap, ...) are rebuilt with it (OUT.1.mcap, ...)."""
+    """Rebuild a finished MCAP from a cut one: every completed chunk is kept.
+
+    The continuation files of restarted recorders (FILE.1.mcap, ...) are rebuilt with it (OUT.1.mcap, ...)."""
     from swarm.recorder.recover import recover_run
 
     for r in recover_run(file, out):
@@ -54,7 +56,7 @@ def _say_skipped(skipped) -> None:
 
 
 def replay(
-    file: Path = typer.Argument(..., help="A recording (run.mcap)."),
+    file: Path = typer.Argument(..., metavar="FILE", help="A recording (run.mcap)."),
     plot: Path | None = typer.Option(None, "--plot", help="Write the figures (PNG) into this folder."),
     render: Path | None = typer.Option(None, "--render", help="Write an animated GIF of the run here."),
     republish: bool = typer.Option(False, "--republish", help="Publish the recorded messages on Zenoh again, on their original keys."),
@@ -72,10 +74,10 @@ def replay(
     from swarm.recorder.reader import open_recording
     from swarm.recorder.summary import summarize, summary_differences
 
+    if not (plot or render or republish or summary or summary_out):
+        raise _cx.UsageError("say what to do with the recording: --plot DIR, --render FILE.gif, --republish and/or --summary")
     rec = open_recording(file)
     lo, hi = _window(rec, t_from, t_to)
-    if not (plot or render or republish or summary or summary_out):
-        raise ConfigError("action", None, "at least one of --plot DIR, --render FILE.gif, --republish, --summary")
     if render is not None and render.suffix.lower() != ".gif":
         raise ConfigError("--render", str(render), "a path ending in .gif")
     if republish:
