@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+from contextlib import ExitStack
 from dataclasses import replace
 from pathlib import Path
 
@@ -14,9 +15,10 @@ from swarm.core.errors import ConfigError
 __all__ = ["experiment", "register", "run_experiment"]
 
 
-def run_experiment(spec, out: Path, workers: int, report_only: bool = False, progress=None, zenoh=None) -> dict:
+def run_experiment(spec, out: Path, workers: int | None, report_only: bool = False, progress=None, zenoh=None, executor=None) -> dict:
     """Run what is missing from out/trials.csv, then write report.md and figures. Returns facts.
-    `zenoh` (a ZenohOptions): every trial through the real multi-process system."""
+    `zenoh` (a ZenohOptions): every trial through the real multi-process system. `executor` (a
+    runner Executor, e.g. a DaskExecutor): where the trials compute; default `workers` processes here."""
     from swarm.experiments.report import write_report
     from swarm.experiments.runner import run_trials
     from swarm.experiments.spec import build_trials
@@ -27,7 +29,7 @@ def run_experiment(spec, out: Path, workers: int, report_only: bool = False, pro
     t0 = time.time()
     ran = 0
     if not report_only:
-        ran = run_trials(trials, path, workers=workers, progress=progress)
+        ran = run_trials(trials, path, workers=workers, progress=progress, executor=executor)
     wall = time.time() - t0
     if not path.exists():
         raise ConfigError("trials.csv", str(path), "an existing results file (run without --report-only first)")
@@ -44,7 +46,7 @@ def run_experiment(spec, out: Path, workers: int, report_only: bool = False, pro
 def experiment(
     name: str | None = typer.Argument(None, help="trajopt, mpc-circle, warehouse or drones (built-in configs), or omit with --config."),
     config: Path | None = typer.Option(None, "--config", "-c", help="A TOML experiment file (copy one from swarm/experiments/configs/)."),
-    workers: int | None = typer.Option(None, "--workers", "-w", help="Parallel worker processes (>= 1; default: the cores, 1 with --transport zenoh)."),
+    workers: int | None = typer.Option(None, "--workers", "-w", help="Parallel worker processes (>= 1; default: the cores, 1 with --transport zenoh); with --executor dask the local cluster's, unset with --scheduler."),
     trials: int | None = typer.Option(None, "--trials", help="Override the number of seeds per condition (>= 1)."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Output folder (default recordings/<experiment>)."),
     report_only: bool = typer.Option(False, "--report-only", help="Write report.md and figures from the trials already run."),
@@ -52,6 +54,9 @@ def experiment(
     period_ms: float | None = typer.Option(None, "--period-ms", help="zenoh: iteration period in ms (default swarm up's: trajopt 1000, MPC 150)."),
     solver: str | None = typer.Option(None, "--solver", help="Local-QP solver of every trial: osqp, piqp or hybrid (replaces the config's `solver` axis; default: the config's, else the problem family's)."),
     keep_recordings: bool = typer.Option(True, "--keep-recordings/--no-keep-recordings", help="zenoh: keep each trial's run.mcap in OUT/runs/ (summary.json is always kept)."),
+    executor: str = typer.Option("local", "--executor", help="local (worker processes on this machine) or dask (a dask cluster: a local one of --workers processes, or --scheduler's workers; pip install 'swarm[dask]')."),
+    scheduler: str | None = typer.Option(None, "--scheduler", help="dask: a running scheduler, tcp://HOST:PORT (default: start a local cluster)."),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="dask: show the cluster's log messages (default: errors only)."),
 ) -> None:
     """Run an experiment: every method x condition x seed, resumable, with a report and figures.
 
@@ -59,15 +64,6 @@ def experiment(
     stopped. OUT/report.md has the paper's tables with Fisher / Mann-Whitney tests against
     DA-ADMM; box_*.png and trend.png are its figures.
     """
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
     from swarm.experiments.spec import build_trials, load_spec
 
     if name is None and config is None:
@@ -78,11 +74,16 @@ def experiment(
         raise ConfigError("--transport", transport, f"one of {', '.join(TRANSPORTS)}")
     if transport == "inproc" and period_ms is not None:
         raise ConfigError("--period-ms", period_ms, "only with --transport zenoh (the in-process engine has a virtual clock)")
-    if workers is None:
+    _check_executor(executor, scheduler, transport)
+    if workers is None and scheduler is None:
         # a zenoh trial is already N + 4 processes: one tree at a time unless asked
         workers = 1 if transport == "zenoh" else (os.cpu_count() or 1)
-    if workers < 1:
+    if workers is not None and workers < 1:
         raise ConfigError("--workers", workers, ">= 1")
+    if executor == "dask":
+        from swarm.experiments.dask_executor import DaskOptions
+
+        dask_opts = DaskOptions(scheduler=scheduler, workers=workers, verbose=verbose)
     spec = load_spec(name, config)
     if trials is not None:
         if trials < 1:
@@ -97,6 +98,52 @@ def experiment(
     out = out or Path("recordings") / (spec.name if transport == "inproc" else f"{spec.name}-zenoh")
     zenoh = ZenohOptions(out.resolve(), period_ms, keep_recordings) if transport == "zenoh" else None
     total = len(build_trials(spec, zenoh))
+    with ExitStack() as stack:
+        ex = None
+        if executor == "dask" and not report_only:
+            from swarm.experiments.dask_executor import DaskExecutor, dask_client
+
+            client = stack.enter_context(dask_client(dask_opts))
+            ex = DaskExecutor(client)
+            if client.dashboard_link:
+                typer.echo(f"dask dashboard: {client.dashboard_link}")
+        facts = _run_with_bar(spec, out, workers, report_only, zenoh, ex, total)
+    typer.echo(f"{facts['rows']}/{facts['expected']} trials ({facts['ran']} run now in {facts['wall_s']:.0f} s)")
+    typer.echo(f"trials:  {facts['csv']}")
+    typer.echo(f"report:  {facts['report']}")
+
+
+def _check_executor(executor: str, scheduler: str | None, transport: str) -> None:
+    from swarm.experiments.runner import EXECUTORS
+
+    if executor not in EXECUTORS:
+        raise ConfigError("--executor", executor, f"one of {', '.join(EXECUTORS)}")
+    if executor != "dask":
+        if scheduler is not None:
+            raise ConfigError("--scheduler", scheduler, "only with --executor dask")
+        return
+    from swarm.experiments.dask_executor import check_scheduler, require_distributed
+
+    require_distributed()
+    if scheduler is not None:
+        check_scheduler(scheduler)
+    if transport == "zenoh":
+        # a zenoh trial is N + 4 processes on the wall clock, on its host's loopback, leaving its
+        # run folder on that host's disk; and a cancelled dask task runs on to its end
+        raise ConfigError("--transport", transport, "inproc with --executor dask (a zenoh trial is a `swarm up` tree on its worker's "
+                          "loopback with its run folder on that worker's disk): use --executor local for zenoh")
+
+
+def _run_with_bar(spec, out: Path, workers: int | None, report_only: bool, zenoh, executor, total: int) -> dict:
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.fields[last]}")) as bar:
         task = bar.add_task(spec.name, total=total, last="")
         done_before = [None]
@@ -107,10 +154,7 @@ def experiment(
                 bar.update(task, completed=done_before[0])
             bar.update(task, completed=done_before[0] + n, last=f"{row['key']} success={row['success']}")
 
-        facts = run_experiment(spec, out, workers, report_only, progress, zenoh)
-    typer.echo(f"{facts['rows']}/{facts['expected']} trials ({facts['ran']} run now in {facts['wall_s']:.0f} s)")
-    typer.echo(f"trials:  {facts['csv']}")
-    typer.echo(f"report:  {facts['report']}")
+        return run_experiment(spec, out, workers, report_only, progress, zenoh, executor)
 
 
 def register(app: typer.Typer) -> None:

@@ -1,7 +1,9 @@
-"""Run many trials in worker processes, appending rows to a CSV.
+"""Run many trials through an executor (worker processes here, or a dask cluster), appending rows
+to a CSV.
 
 A row is written as soon as its trial finishes, so an interrupted sweep resumes where it
-stopped: trials whose key is already in the file are skipped.
+stopped: trials whose key is already in the file are skipped. Only this process writes the
+file: an executor computes rows and hands them back.
 """
 
 from __future__ import annotations
@@ -12,12 +14,44 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Generator, Iterable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 from swarm.experiments.trials import run_trial
 
-__all__ = ["run_trials"]
+__all__ = ["EXECUTORS", "Executor", "LocalPool", "run_trials"]
+
+EXECUTORS = ("local", "dask")  # swarm experiment --executor
+
+
+class Executor(Protocol):
+    """Where a sweep's runs compute. `imap_unordered(fn, runs)` yields `fn(run)` for every run, in
+    the order they finish; closing the generator (the runner does, in `finally`) stops what is
+    still running or waiting."""
+
+    def imap_unordered(self, fn: Callable[[object], dict], runs: list) -> Generator[dict, None, None]: ...
+
+
+@dataclass(frozen=True)
+class LocalPool:
+    """Worker processes on this machine (spawned: no fork after the parent's imports); 1 runs in
+    this process, None one per core."""
+
+    workers: int | None = None
+
+    def imap_unordered(self, fn: Callable[[object], dict], runs: list) -> Generator[dict, None, None]:
+        workers = self.workers or os.cpu_count() or 1
+        if workers == 1 or not runs:
+            yield from map(fn, runs)
+            return
+        pool = mp.get_context("spawn").Pool(workers)
+        try:
+            yield from pool.imap_unordered(fn, runs)
+        finally:
+            pool.terminate()
+            pool.join()
 
 
 def _done_keys(path: Path) -> set[str]:
@@ -29,14 +63,16 @@ def _done_keys(path: Path) -> set[str]:
 
 def run_trials(
     trials: Iterable, path: Path, workers: int | None = None, progress: Callable[[int, int, dict], None] | None = None,
-    fn: Callable[[object], dict] = run_trial, fields: list[str] | None = None,
+    fn: Callable[[object], dict] = run_trial, fields: list[str] | None = None, executor: Executor | None = None,
 ) -> int:
     """Run the trials (anything with a unique `.key`; `fn(trial)` gives its row) not yet in `path`.
     Trials with a `.computation_key` share runs; their rows take the trial's `.method` and `.delay`.
-    `fields`: the CSV's columns (default: the first trial's `.fields`)."""
+    `fields`: the CSV's columns (default: the first trial's `.fields`). `executor`: where the runs
+    compute (default `LocalPool(workers)`)."""
     trials = list(trials)
     if fields is None:
         fields = trials[0].fields if trials else []
+    executor = executor if executor is not None else LocalPool(workers)
     path.parent.mkdir(parents=True, exist_ok=True)
     done = _done_keys(path)
     todo = [t for t in trials if t.key not in done]
@@ -53,19 +89,13 @@ def run_trials(
         if new:
             w.writeheader()
             f.flush()
-        workers = workers or os.cpu_count() or 1
-        if workers == 1:
-            it = map(fn, runs)
-            pool = None
-        else:
-            pool = mp.get_context("spawn").Pool(workers)
-            it = pool.imap_unordered(fn, runs)
         # `kill PID` (SIGTERM) or a closed terminal (SIGHUP) ends the sweep like Ctrl-C: through
-        # the `finally` below, which stops the workers instead of leaving them orphaned
+        # the `finally` below, which stops the executor's work instead of leaving it orphaned
         restore = _exit_on_signals((signal.SIGTERM, signal.SIGHUP))
+        rows = executor.imap_unordered(fn, runs)
         try:
             n = 0
-            for row in it:
+            for row in rows:
                 for t in members[row["key"]]:
                     r = row if t.key == row["key"] else {**row, "key": t.key, "method": t.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay}
                     w.writerow(r)
@@ -74,9 +104,7 @@ def run_trials(
                     if progress:
                         progress(n, len(todo), r)
         finally:
-            if pool is not None:
-                pool.terminate()
-                pool.join()
+            rows.close()
             restore()
     return len(todo)
 
