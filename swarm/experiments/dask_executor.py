@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import os
 import re
+import signal
 from collections.abc import Callable, Generator, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -60,6 +61,11 @@ class DaskOptions:
             raise ConfigError("--workers", self.workers, ">= 1")
 
 
+def _ignore_sigint() -> None:
+    """On a worker, in its event-loop thread (the process's main thread)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 @contextmanager
 def dask_client(opts: DaskOptions) -> Iterator:
     """A `distributed.Client` of the cluster `opts` names; closed on exit, with the local cluster
@@ -77,6 +83,9 @@ def dask_client(opts: DaskOptions) -> Iterator:
                 dashboard_address=opts.dashboard, silence_logs=level,
             )
             client = distributed.Client(cluster, set_as_default=False)
+            # Ctrl-C in a terminal reaches the whole process group: the workers leave it to this
+            # process, which cancels the sweep and closes them (no traceback from each worker)
+            client.run(_ignore_sigint)
         else:
             try:
                 client = distributed.Client(opts.scheduler, timeout=CONNECT_TIMEOUT_S, set_as_default=False)

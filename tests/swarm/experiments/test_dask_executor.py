@@ -229,3 +229,14 @@ def test_an_unreachable_scheduler_is_a_one_line_error(capsys, monkeypatch, tmp_p
     assert main(["experiment", "trajopt", "--executor", "dask", "--scheduler", addr, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert f"--scheduler='{addr}'" in err and "dask scheduler" in err
+
+
+def _sigint_ignored() -> bool:
+    return signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+
+
+def test_a_terminals_ctrl_c_is_left_to_the_client(client):
+    """Ctrl-C sends SIGINT to the whole process group: the local cluster's workers ignore it (the
+    client cancels the sweep and closes them) instead of each dying with a traceback."""
+    assert client.run(_sigint_ignored) == {w: True for w in client.scheduler_info()["workers"]}
+    assert not _sigint_ignored()  # and this process still takes Ctrl-C
