@@ -7,6 +7,7 @@ package installed); its row comes back, and only the client writes trials.csv.
 
 from __future__ import annotations
 
+import importlib.metadata
 import logging
 import os
 import re
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 
 from swarm.core.errors import ConfigError
 
-__all__ = ["INSTALL_HINT", "DaskExecutor", "DaskOptions", "check_scheduler", "dask_client", "require_distributed"]
+__all__ = ["INSTALL_HINT", "DaskExecutor", "DaskOptions", "check_scheduler", "check_workers", "dask_client", "require_distributed"]
 
 INSTALL_HINT = "pip install 'swarm[dask]'"
 CONNECT_TIMEOUT_S = 10.0
@@ -95,6 +96,7 @@ def dask_client(opts: DaskOptions) -> Iterator:
                 client.wait_for_workers(1, timeout=WORKERS_TIMEOUT_S)
             except TimeoutError:
                 raise ConfigError("--scheduler", opts.scheduler, f"a scheduler with a worker within {WORKERS_TIMEOUT_S:.0f} s (start them with `dask worker {opts.scheduler}`)") from None
+            check_workers(client, opts.scheduler)
         yield client
     finally:
         if client is not None:
@@ -102,6 +104,18 @@ def dask_client(opts: DaskOptions) -> Iterator:
         if cluster is not None:
             cluster.close(timeout=CLOSE_TIMEOUT_S)
         log.setLevel(old_level)
+
+
+def check_workers(client, scheduler: str) -> None:
+    """Every worker now connected has this swarm version installed: a run is only the local one
+    if the same code computes it (workers that join later are not checked)."""
+    mine = importlib.metadata.version("swarm")
+    # a stdlib function, pickled by name: it runs on a worker without swarm too
+    theirs = client.run(importlib.metadata.version, "swarm", on_error="return")
+    bad = {w: v for w, v in theirs.items() if v != mine}
+    if bad:
+        found = ", ".join(f"{w}: {v if isinstance(v, str) else 'not installed'}" for w, v in sorted(bad.items()))
+        raise ConfigError("--scheduler", scheduler, f"workers with swarm {mine} installed, as here ({INSTALL_HINT} on each); found {found}")
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ import pytest
 
 import swarm.experiments.dask_executor as dx
 from swarm.cli import main
+from swarm.core.errors import ConfigError
 from swarm.core.transport import free_loopback_port
 from swarm.experiments.dask_executor import DaskExecutor, DaskOptions, dask_client
 from swarm.experiments.runner import LocalPool, run_trials
@@ -240,3 +241,16 @@ def test_a_terminals_ctrl_c_is_left_to_the_client(client):
     client cancels the sweep and closes them) instead of each dying with a traceback."""
     assert client.run(_sigint_ignored) == {w: True for w in client.scheduler_info()["workers"]}
     assert not _sigint_ignored()  # and this process still takes Ctrl-C
+
+
+def test_workers_without_this_swarm_are_named(client):
+    from importlib.metadata import PackageNotFoundError
+
+    dx.check_workers(client, "tcp://127.0.0.1:1")  # the local cluster: this very installation
+
+    class Workers:  # what client.run gives from a worker without swarm, and one with another version
+        def run(self, fn, *args, on_error):
+            return {"tcp://10.0.0.2:4000": PackageNotFoundError("swarm"), "tcp://10.0.0.3:4000": "0.0.9", "tcp://10.0.0.4:4000": fn(*args)}
+
+    with pytest.raises(ConfigError, match=r"tcp://10\.0\.0\.2:4000: not installed, tcp://10\.0\.0\.3:4000: 0\.0\.9$"):
+        dx.check_workers(Workers(), "tcp://10.0.0.1:8786")
