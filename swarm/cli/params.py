@@ -19,6 +19,7 @@ __all__ = [
     "AgentLossPolicy",
     "Backend",
     "DistributedMethod",
+    "Executor",
     "GlobalUpdate",
     "Method",
     "Safety",
@@ -66,6 +67,13 @@ class DistributedMethod(StrEnum):
     fp = "fp"
     rb = "rb"
     fc = "fc"
+
+
+class Executor(StrEnum):
+    """`swarm experiment --executor` (swarm.experiments.runner / dask_executor)."""
+
+    local = "local"
+    dask = "dask"
 
 
 class Safety(StrEnum):
