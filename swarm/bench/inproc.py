@@ -139,9 +139,33 @@ def bench_solvers(quick: bool = False) -> dict:
     }
 
 
-def run_bench(quick: bool = False, solvers_only: bool = False) -> dict:
+def bench_safety(quick: bool = False) -> dict:
+    """The safety filter's CPU time per robot-step, in a run where it has work: the Dubins circle
+    of 8 cars at P_delay 0.6 (seed 2 collides without it), in-process, kinematic world; and the
+    share of a control step it costs."""
+    from agent.safety import SafetyConfig
+    from swarm.run.inproc import run_mpc
+    from swarm.run.spec import RecedingHorizon
+
+    cfg = RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(0.6, 2, 0.0, 2), backend="kinematic",
+                          safety=SafetyConfig(enabled=True), time_limit=3.0 if quick else 9.0)
+    s = run_mpc(cfg).summary
+    sf, tm = s["safety"], s["timings"]
+    step = tm["mpc_step_ms_mean"]
+    return {
+        "safety_filter_ms": {"median": round(sf["ms_median"], 4), "p99": round(sf["ms_p99"], 4), "n": sf["filtered"]},
+        "safety_interventions": {"robot_steps": sf["filtered"], "changed": sf["interventions"], "braked": sf["brakes"]},
+        "safety_share_of_step": round(8 * sf["ms_median"] / step, 5) if step else None,
+        "safety_conditions": f"circle N=8, DA, P_delay=0.6, d_max=2, seed 2, {s['steps']} steps of {s['sim_time_s']:.2f} s; share: 8 robots x median filter time / mean ADMM step",
+    }
+
+
+def run_bench(quick: bool = False, solvers_only: bool = False, safety_only: bool = False) -> dict:
     delay = DelayConfig(0.4, 2, 0.0, 0)
     out: dict = {"machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine()}}
+    if safety_only:
+        out.update(bench_safety(quick))
+        return out
     out.update(bench_solvers(quick))
     if solvers_only:
         return out
@@ -184,4 +208,5 @@ def run_bench(quick: bool = False, solvers_only: bool = False) -> dict:
     out["central_ms"] = central
     out["distributed_ms"] = dist
     out["conditions"] = "N=8 circle swap, shared configuration, P_delay=0.4, d_max=2, 5 SQP steps; distributed_ms at N=16 uses 8 nearest neighbours"
+    out.update(bench_safety(quick))
     return out

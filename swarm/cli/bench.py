@@ -13,11 +13,12 @@ def bench(
     deploy: bool = typer.Option(False, "--deploy", help="Also measure the multi-process system (message round trip, communication share)."),
     quick: bool = typer.Option(False, "--quick", help="Fewer repetitions (for a smoke test; numbers are noisier)."),
     solvers: bool = typer.Option(False, "--solvers", help="Only the local-QP solver backends (local_solve_ms_by_solver, mpc_step_ms_by_solver)."),
+    safety: bool = typer.Option(False, "--safety", help="Only the safety filter (safety_filter_ms per robot-step, its share of a control step)."),
 ) -> None:
     """Print one JSON object of timings measured on this machine."""
     from swarm.bench.inproc import run_bench
 
-    res = run_bench(quick=quick, solvers_only=solvers)
+    res = run_bench(quick=quick, solvers_only=solvers, safety_only=safety)
     if deploy:
         from swarm.bench.deploy import bench_deploy
 

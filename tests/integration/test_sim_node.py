@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from agent.safety import SafetyConfig
 from bridge.delay import DelayConfig
 from sim.scenarios.mpc import make_scenario
 from swarm.core.keys import SUPERVISOR, cmd_key, control_key, sim_state_key
@@ -43,7 +44,7 @@ def test_lock_step_zero_delay_equals_run_mpc(tmp_path, backend):
             break
     assert s["timings"]["late_iterations"] == 0 and s["staleness"]["max"] == 0, (s["timings"], s["staleness"])
     assert s["timings"]["capped_solves"] == 0  # off: every solve ran to its end, as in-process
-    ref = run_mpc(RecedingHorizon(scenario="circle", n_agents=4, method="da", delay=DelayConfig(0.0, 2, 0.0, 2), admm_iters=2, backend=backend, time_limit=0.3))
+    ref = run_mpc(RecedingHorizon(scenario="circle", n_agents=4, method="da", delay=DelayConfig(0.0, 2, 0.0, 2), admm_iters=2, backend=backend, time_limit=0.3, safety=SafetyConfig(enabled=True)))
     tr = np.load(os.path.join(out, "trajectories.npz"))
     assert tr["x"].shape == ref.x.shape == (4, 5, 4)
     err = max(np.abs(tr["x"] - ref.x).max(), np.abs(tr["u"] - ref.u).max())
@@ -58,6 +59,38 @@ def test_lock_step_zero_delay_equals_run_mpc(tmp_path, backend):
     assert sorted((int(e.src), e.payload["step"]) for e in cmds) == [(i, k) for i in range(4) for k in range(4)]
     assert all(e.it == 2 * e.payload["step"] + 1 for e in cmds)  # the step's last global iteration
     assert all(e.payload["x"].shape == (41, 4) for e in cmds)
+
+
+def test_safety_filter_deployed_equals_in_process(tmp_path):
+    """FC-Opt on the 8-car circle at zero delay collides at 2.5 s without the filter; with it, in
+    the agent processes of `swarm up` (its default), the deployed lock-step run applies exactly the
+    commands the in-process run's filter gives, interventions included."""
+    ref_off = run_mpc(RecedingHorizon(scenario="circle", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=3.0))
+    assert ref_off.summary["collisions"] > 0  # the comparison is of a run the filter has to save
+    ref = run_mpc(RecedingHorizon(scenario="circle", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=3.0, safety=SafetyConfig(enabled=True)))
+    assert ref.summary["collisions"] == 0 and ref.summary["safety"]["interventions"] > 20
+    for attempt, period in enumerate(("200", "600")):
+        p, _, out = start_up(tmp_path, f"safety-eq-{attempt}", "--method", "fc", "--time-limit", "3", "--period-ms", period, "--backend", "kinematic", "--seed", "0", "-q", "--solve-by", "off")
+        rc = finish(p, 240)
+        assert rc in (0, 1), p.text
+        s = json.loads(open(os.path.join(out, "summary.json")).read())
+        # FC's staleness is its own (a new neighbour's last prediction may be steps old), the same
+        # in both runtimes when no iteration is late
+        if s["timings"]["late_iterations"] == 0 and s["staleness"]["histogram"] == ref.summary["staleness"]["histogram"]:
+            break
+    assert s["timings"]["late_iterations"] == 0 and s["staleness"]["histogram"] == ref.summary["staleness"]["histogram"], (s["timings"], s["staleness"])
+    tr = np.load(os.path.join(out, "trajectories.npz"))
+    err = max(np.abs(tr["x"] - ref.x).max(), np.abs(tr["u"] - ref.u).max())
+    print(f"deployed vs in-process with the safety filter: max |dx|, |du| = {err:.3g}; interventions {s['safety']['interventions']} vs {ref.summary['safety']['interventions']}")
+    assert tr["x"].shape == ref.x.shape and err <= 1e-6, err
+    sd, sr = s["safety"], ref.summary["safety"]
+    for k in ("filtered", "interventions", "brakes", "interventions_by_robot", "deadlocks"):
+        assert sd[k] == sr[k], k
+    assert s["collisions"] == 0 and "safety=" in p.text and "interventions" in p.text
+    cmds = [decode(m.data, run=f"safety-eq-{attempt}", key=m.topic) for m in iter_recording(os.path.join(out, "run.mcap")) if "/cmd/" in m.topic]
+    changed = [e for e in cmds if e.payload.get("safety") == "filter"]
+    assert len(changed) == sum(1 for e in cmds if e.payload.get("safety") in ("filter", "brake")) - sd["brakes"] and changed
+    assert all(not np.array_equal(e.payload["u"], e.payload["u_nom"]) for e in changed)
 
 
 class _Router:

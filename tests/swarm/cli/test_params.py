@@ -5,20 +5,25 @@ from __future__ import annotations
 from agent.base import GLOBAL_UPDATES
 from agent.policies import METHODS
 from agent.qp_solvers import SOLVERS
+from agent.safety import SAFETY_MODES
 from sim.backend import BACKENDS
 from sim.scenarios.mpc import SCENARIOS as MPC_SCENARIOS
 from swarm.cli.params import (
     AgentLossPolicy,
     Backend,
     DistributedMethod,
+    Executor,
     GlobalUpdate,
     Method,
+    Safety,
+    SafetyAxis,
     Scenario,
     Solver,
     Transport,
     plain,
 )
 from swarm.deploy.roster import AGENT_LOSS
+from swarm.experiments.runner import EXECUTORS
 from swarm.experiments.zenoh_trials import TRANSPORTS
 
 
@@ -34,6 +39,8 @@ def test_sets_equal_the_domain():
     assert _values(GlobalUpdate) == GLOBAL_UPDATES
     assert _values(Transport) == TRANSPORTS
     assert _values(AgentLossPolicy) == AGENT_LOSS
+    assert _values(Safety) == SAFETY_MODES and _values(SafetyAxis) == (*SAFETY_MODES, "both")
+    assert _values(Executor) == EXECUTORS
 
 
 def test_scenarios_are_the_mpc_ones_then_trajopt():

@@ -355,3 +355,28 @@ def test_warehouse_report_counts_deliveries_deadlocks_and_failure_modes():
     assert "**robots deadlocked" in md
     circle = tables(rows, ExperimentSpec("c", "mpc", ("da", "fc"), (0.3,), (2,), trials=4))
     assert "**deliveries" not in circle and "failures by mode" in circle
+
+
+def test_safety_is_an_axis_and_filter_off_keys_stay_as_published(tmp_path):
+    from swarm.experiments.spec import ExperimentSpec, build_trials
+    from swarm.experiments.trials import RECEDING_FIELDS, widen_header
+
+    one = ExperimentSpec("s", "mpc", ("da", "fc"), (0.0, 0.6), trials=2)
+    both = ExperimentSpec("s", "mpc", ("da", "fc"), (0.0, 0.6), trials=2, safety=("off", "on"))
+    k1, k2 = [t.key for t in build_trials(one)], [t.key for t in build_trials(both)]
+    assert len(k2) == 2 * len(k1) and set(k1) < set(k2)
+    assert all(k.endswith("|safety") for k in set(k2) - set(k1))
+    assert "circle|da|0.6|2|0|kinematic|piqp" in k1  # as in docs/experiments/mpc-circle/trials.csv
+    # a results file from before the safety columns is widened in place, rows kept
+    old = [f for f in RECEDING_FIELDS if not f.startswith("safety") and f != "interventions"]
+    p = tmp_path / "trials.csv"
+    p.write_text(",".join(old) + "\n" + ",".join("1" if f == "success" else "k" if f == "key" else "" for f in old) + "\n")
+    assert widen_header(p, RECEDING_FIELDS) and not widen_header(p, RECEDING_FIELDS)
+    import csv
+
+    rows = list(csv.DictReader(p.open()))
+    assert rows[0]["key"] == "k" and rows[0]["success"] == "1" and rows[0]["safety"] == ""
+    with pytest.raises(ConfigError):
+        ExperimentSpec("s", "trajopt", ("da",), (0.0,), safety=("on",))
+    with pytest.raises(ConfigError):
+        ExperimentSpec("s", "mpc", ("da",), (0.0,), safety=("maybe",))
