@@ -9,9 +9,9 @@ The barrier of robot i and a robot j it senses is the gap that is left if both b
 n the unit vector from j to i, a_i the deceleration robot i's fallback is sure of (a share
 `brake` of the model's), D_s = r_min + `buffer`. h_ij >= 0 keeps the centres D_s apart and
 leaves the pair room to stop. The filter asks of the command u_i (Wang, Ames & Egerstedt,
-T-RO 2017, in discrete time) h_ij(next) >= (1 - gamma) h_ij(now) with the decrease allowed
-shared: robot i pays half of it, assuming j coasts, and j, running the same filter on the
-same sensed states, pays the other half. It changes the command as little as it can (a
+T-RO 2017, in discrete time) h_ij(next) >= (1 - gamma) h_ij(now) with the responsibility
+shared: robot i answers for the decrease its own motion causes (j held where it is), within
+half of gamma h_ij, and j, running the same filter on the same sensed states, for its own. It changes the command as little as it can (a
 small QP in the input, range-scaled, over a few linearisations of the true one-step model),
 leaves a command that already satisfies every pair untouched, and brakes (the model's
 fallback) when the QP has no solution. It sees only sensed current states (the sim's state
@@ -92,7 +92,6 @@ class SafetyFilter:
         self.lo, self.hi = np.asarray(model.u_min, float), np.asarray(model.u_max, float)
         span = self.hi - self.lo
         self.scale = np.where(np.isfinite(span) & (span > 0), span, 1.0)
-        self.u0 = np.clip(np.zeros(model.nu), self.lo, self.hi)  # a sensed robot is assumed to coast
         self._solver_mod = None
 
     # ---- the barrier ------------------------------------------------------------------------------
@@ -128,18 +127,17 @@ class SafetyFilter:
         if not len(others):
             return SafetyOutcome(u_nom, PASS, 0.0, 1e3 * (time.perf_counter() - t0), math.inf)
         h_now = self.barrier(xi, others)
-        xj_next = self._next(others, np.broadcast_to(self.u0, (len(others), len(self.u0))))
-        h_coast = self.barrier(self._next(xi, self.u0[None])[0], xj_next)
-        # robot i's share: the pair may lose gamma h_now, half of it (and half of the coasting
-        # drift) on i's account; j, filtering on the same sensed states, pays the other half.
-        # Below zero (model error, or a start inside the buffer) a pair must not lose more, but
-        # is not asked to gain in one step what no input can give (a car at rest cannot move
-        # in one step): it may turn, or leave, and not close in
-        need = 0.5 * (np.minimum((1 - self.cfg.gamma) * h_now, h_now) + h_coast)
+        # robot i's share: the decrease its own motion causes, the sensed robots held where they
+        # are (their own motion is theirs to answer for, with the same filter on the same sensed
+        # states); together the pair loses at most gamma h per step. A robot at rest owes
+        # nothing, one closing in owes all of its closing. Below zero (model error, or a start
+        # inside the buffer) a robot must not make the pair worse by its own motion, but is not
+        # asked to gain in one step what no input can give (a car at rest cannot move in one step)
+        need = h_now - 0.5 * self.cfg.gamma * np.maximum(h_now, 0.0)
 
         def h_of(u: np.ndarray) -> np.ndarray:
-            """h for inputs u (b, nu) of robot i, shape (b, m)."""
-            return self.barrier(self._next(xi, u), xj_next)
+            """h for inputs u (b, nu) of robot i, the others where they are now, shape (b, m)."""
+            return self.barrier(self._next(xi, u), others)
 
         # never asked for more than braking gives: where the barrier cannot be met (too close to
         # stop in time, or the model's error), the command must do as well as braking would

@@ -101,9 +101,9 @@ def _independent_least_change(m, x, i, u_nom, cfg):
         return d - d_safe - (max(-n @ vi, 0) * np.linalg.norm(vi) + max(n @ vj, 0) * np.linalg.norm(vj)) / (2 * dec)
 
     j = 1 - i
-    zero = np.zeros(m.nu)
-    xj1 = m.step(x[j], zero)
-    need = 0.5 * (min((1 - cfg.gamma) * h(x[i], x[j]), h(x[i], x[j])) + h(m.step(x[i], zero), xj1))
+    h_now = h(x[i], x[j])
+    xj1 = x[j]  # robot i answers for its own motion: j held where it is
+    need = h_now - 0.5 * cfg.gamma * max(h_now, 0.0)
     need = min(need, h(m.step(x[i], np.clip(m.fallback(x[i]), m.u_min, m.u_max)), xj1))
     scale = m.u_max - m.u_min
     res = minimize(
@@ -169,3 +169,16 @@ def test_bad_parameters_are_refused():
     with pytest.raises(ConfigError, match="--safety"):
         SafetyConfig.of("maybe")
     assert SafetyConfig.of("on").enabled and not SafetyConfig.of("off").enabled
+
+
+def test_a_robot_at_rest_is_not_relied_on():
+    """Shared responsibility must not count on a robot that cannot help: a car standing still
+    owes nothing, the one closing in on it answers for all of its closing and stops in time
+    (the case a deployed run under load met: the mover braked for half and hit the stander)."""
+    m = DubinsCar(0.075)
+    x = np.array([[0.0, 0.0, 0.0, 0.0], [1.8, 0.02, np.pi, 1.4]])
+    coast = [np.zeros(2), np.zeros(2)]
+    off, _ = _fly(m, x, coast, None, steps=40)
+    on, modes = _fly(m, x, coast, SafetyFilter(m, R_MIN, CFG), steps=40)
+    print(f"stander and mover: min separation without the filter {off:.3f}, with it {on:.3f}")
+    assert off < R_MIN <= on
