@@ -366,7 +366,7 @@ def test_safety_is_an_axis_and_filter_off_keys_stay_as_published(tmp_path):
     k1, k2 = [t.key for t in build_trials(one)], [t.key for t in build_trials(both)]
     assert len(k2) == 2 * len(k1) and set(k1) < set(k2)
     assert all(k.endswith("|safety") for k in set(k2) - set(k1))
-    assert "circle|da|0.6|2|0|kinematic|piqp" in k1  # as in docs/experiments/mpc-circle/trials.csv
+    assert "circle|da|0.6|2|0|kinematic|piqp" in k1  # the key of every filter-off trial since the solver axis
     # a results file from before the safety columns is widened in place, rows kept
     old = [f for f in RECEDING_FIELDS if not f.startswith("safety") and f != "interventions"]
     p = tmp_path / "trials.csv"
