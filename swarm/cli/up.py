@@ -129,18 +129,24 @@ def up(
     log_decisions: bool = typer.Option(False, "--log-decisions", help="The proxy also publishes (and the recording keeps) every delay decision; without it replay recomputes them from the seed."),
     solver: str | None = typer.Option(None, "--solver", help="Local-QP solver: osqp, piqp or hybrid; default: the problem family's (docs/sweeps/solver.md)."),
     solve_by: str | None = typer.Option(None, "--solve-by", help=f"Stop every local solve at this fraction of the period, in (0, 0.7], with the solver's current iterate (counted as capped), or `off`: solves run to convergence. Default: {DEFAULT_MPC_SOLVE_BY} for MPC scenarios, off for trajopt."),
+    record: str = typer.Option("all", "--record", help="What run.mcap keeps: all (every message and the /viz channels), viz (the /viz channels and the control and metrics channels the verdict needs), none (no recorder, no run.mcap; summary.json from live data)."),
+    foxglove: bool = typer.Option(False, "--foxglove/--no-foxglove", help="Serve the run's /viz channels live over the Foxglove WebSocket protocol (Foxglove: Open connection -> ws://localhost:8765)."),
+    foxglove_port: int = typer.Option(8765, "--foxglove-port", help="Port of the live view (1..65535)."),
+    foxglove_host: str = typer.Option("127.0.0.1", "--foxglove-host", help="Address the live view listens on (0.0.0.0: every interface)."),
 ) -> None:
     """Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."""
     if scenario is None:
         scenario = "trajopt" if (iterations is not None or horizon is not None) else "circle"
     _check("--scenario", scenario in UP_SCENARIOS, scenario, f"one of {', '.join(UP_SCENARIOS)}")
     _check("--on-agent-loss", on_agent_loss in ("abort", "continue"), on_agent_loss, "abort or continue")
+    live = _recording(record, foxglove, foxglove_host, foxglove_port, render, scenario)
     from swarm.run.spec import Phases
 
     phases = Phases(solve_by=_solve_by(solve_by, DEFAULT_MPC_SOLVE_BY if scenario != "trajopt" else None, Phases().global_at))
     if scenario != "trajopt":
         return _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss, secure, tls, phases, solver, log_decisions)
+                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss, secure, tls, phases, solver, log_decisions,
+                       record, live)
     _check("--on-agent-loss", on_agent_loss == "abort", on_agent_loss, "abort for --scenario trajopt (continue needs an MPC scenario: a trajopt result is every agent's final plan, one lost agent leaves none)")
     agents = 8 if agents is None else agents
     period_ms, period_auto = _period(period_ms, DEFAULT_PERIOD_MS, 10.0, 600_000.0, "[10, 600000] ms")
@@ -170,7 +176,8 @@ def up(
     admm = ADMMConfig(**{**SHARED.admm_kwargs(), "method": method, "d_max": delay.d_max, "r_min": sc.r_min, "solver": with_backend(SHARED.admm.solver, solver, "--solver")})
     plan = OneShot(scenario=sc, admm=admm, delay=delay, iterations=iterations)
     out = out or Path("recordings") / run
-    cfg = UpConfig(spec=RunSpec(plan), run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls, phases=phases, log_decisions=log_decisions)
+    cfg = UpConfig(spec=RunSpec(plan), run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls, phases=phases, log_decisions=log_decisions,
+                   record=record, foxglove=live)
     if not quiet:
         typer.echo(f"swarm up: run {run}, router on {listen}, output {out}")
 
@@ -185,7 +192,8 @@ def up(
 
 
 def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False, phases=None, solver=None, log_decisions=False) -> None:
+            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False, phases=None, solver=None, log_decisions=False,
+            record="all", live=None) -> None:
     from agent.qp_solvers import with_backend
     from bridge.delay import DelayConfig
     from sim.backend import BACKENDS
@@ -219,7 +227,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
         spec=RunSpec(mpc, SimOptions(realtime=realtime, cmd_timeout_s=cmd_timeout)), gui=gui, render=render,
         run=run, out=out, agents=agents, wait_for=wait_for, listen=listen, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet,
         on_agent_loss=on_agent_loss,
-        secure=secure, tls=tls, phases=phases or Phases(), log_decisions=log_decisions,
+        secure=secure, tls=tls, phases=phases or Phases(), log_decisions=log_decisions, record=record, foxglove=live,
     )
     if realtime and not period_auto and mpc.iters_per_step * period_ms > 75.0:
         typer.echo(f"note: {mpc.iters_per_step} iterations x {period_ms:g} ms exceed the 75 ms control period: every step's command will be late", err=True)
@@ -279,6 +287,21 @@ def agent(
         typer.echo(f"error: {line}", err=True)
         raise typer.Exit(EXIT_TREE_FAILED) from None
     raise typer.Exit(code)
+
+
+def _recording(record: str, foxglove: bool, host: str, port: int, render: Path | None, scenario: str) -> tuple[str, int] | None:
+    """--record and the live view, checked before anything starts: (host, port) to serve on, or None."""
+    from swarm.recorder.modes import check_record_mode
+    from swarm.recorder.viewer import check_serve
+
+    check_record_mode("--record", record)
+    _check("--render", render is None or record == "all" or scenario == "trajopt", render,
+           "only with --record all for an MPC scenario (the animation is drawn from the recorded sim/state and cmd)")
+    if not foxglove:
+        return None
+    _check("--foxglove", record != "none", True, "with --record all or viz (the live view is served by the recorder process, which --record none does not start)")
+    check_serve(host, port)
+    return host, port
 
 
 def _period(text: str, default_ms: float, lo: float, hi: float, allowed: str) -> tuple[float, bool]:

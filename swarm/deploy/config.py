@@ -11,6 +11,7 @@ from swarm.core.lifecycle import EXIT_INTERRUPTED, EXIT_OK, EXIT_PLAN_FAILED, EX
 from swarm.core.secure import generate, needs_tls
 from swarm.core.transport import check_endpoint, check_run_id, router_config
 from swarm.deploy.roster import AGENT_LOSS
+from swarm.recorder.modes import check_record_mode
 from swarm.run.spec import Phases, RunSpec
 
 __all__ = ["DEFAULT_MPC_PERIOD_MS", "DEFAULT_PERIOD_MS", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "UpConfig", "UpResult", "router_of"]
@@ -43,8 +44,15 @@ class UpConfig:
     secure: bool = False  # user/password auth + per-role ACL (swarm/core/secure.py); credentials in <out>/secure
     tls: bool = False  # TLS on the router endpoint also on loopback (always with --secure beyond loopback)
     log_decisions: bool = False  # the proxy publishes every delay decision (replay recomputes them otherwise)
+    record: str = "all"  # what run.mcap keeps: all, viz, none (no recorder: summary from live data); swarm.recorder.modes
+    foxglove: tuple[str, int] | None = None  # (host, port): the recorder serves the /viz channels live (Foxglove WebSocket)
 
     def __post_init__(self) -> None:
+        check_record_mode("record", self.record)
+        if self.foxglove is not None and self.record == "none":
+            raise ConfigError("--foxglove", True, "with --record all or viz (the live view is served by the recorder process, which --record none does not start)")
+        if self.foxglove is not None and not (isinstance(self.foxglove[1], int) and 1 <= self.foxglove[1] <= 65535):
+            raise ConfigError("--foxglove-port", self.foxglove[1], "a TCP port in 1..65535")
         if self.on_agent_loss not in AGENT_LOSS:
             raise ConfigError("on_agent_loss", self.on_agent_loss, f"one of {', '.join(AGENT_LOSS)}")
         if self.on_agent_loss == "continue" and not self.spec.receding:

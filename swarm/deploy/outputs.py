@@ -48,6 +48,7 @@ def deploy_facts(cfg, security, tree, live: LiveRun, loss, wall_s: float) -> dic
         "restarts": dict(tree.restarts),
         "rejected": dict(sorted(live.rejected.items())),  # what this supervisor dropped (metrics, decisions, states)
         "agent_loss": loss.facts(),
+        "record": cfg.record,
     } | ({"secure": security.facts()} if security is not None else {})
 
 
@@ -134,7 +135,7 @@ def run_summary(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, 
     used only if the recording cannot give a summary at all."""
     mcap = out / "run.mcap"
     mine = RunLog(spec, n, run, deploy=deploy, metrics=dict(live.metrics), finals=live.finals, proxy_stats=live.proxy_stats,
-                  decisions=live.decisions, dropped_decisions=live.dropped_decisions, sim_final=live.sim_final)
+                  decisions=live.decisions, dropped_decisions=live.dropped_decisions, sim_final=live.sim_final, record=deploy.get("record", "all"))
     # the file's own facts (counts, sequence tally) come from the file, for either log
     mine.counts, mine.seq = Counter(recording_counts(mcap) if mcap.exists() else {}), seq_report(mcap, run) if mcap.exists() else {}
     done = lambda r: set(r.finals) == set(live.finals) and (r.sim_final is not None or not spec.receding)
@@ -157,7 +158,7 @@ def write_receding(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dic
     sp.write_text(json.dumps(summary, indent=2))
     goals = fin["goals"]
     np.savez(tp, x=fin["x"], u=fin["u"], dt=sc.model.dt, r_min=sc.r_min, u_max=sc.model.u_max, model=sc.model.name, goals=goals[-1], goals_per_step=goals)
-    return summary, [out / "run.mcap", sp, tp], log
+    return summary, [p for p in (out / "run.mcap", sp, tp) if p.exists()], log
 
 
 def write_oneshot(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recorder_restarted: bool) -> tuple[dict, list[Path], RunLog]:
@@ -165,7 +166,7 @@ def write_oneshot(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict
     _, log = run_summary(out, run, spec, n, live, deploy, recorder_restarted)
     result = one_shot_result(log)
     sp, tp = write_outputs(out, result)
-    return result.summary, [out / "run.mcap", sp, tp], log
+    return result.summary, [p for p in (out / "run.mcap", sp, tp) if p.exists()], log
 
 
 def write_render(log: RunLog, render: Path) -> Path | None:

@@ -53,7 +53,8 @@ class Supervisor:
         self.t_start = time.monotonic()
         self.wall_s: float | None = None  # set when the run is over (sent on `finish`)
         self.security = None  # swarm.core.secure.SecureSetup of a --secure run
-        self.recordings: list[Path] = [cfg.out / "run.mcap"]  # run.mcap, then run.K.mcap of each restarted recorder
+        # run.mcap, then run.K.mcap of each restarted recorder; none with --record none
+        self.recordings: list[Path] = [cfg.out / "run.mcap"] if cfg.record != "none" else []
         self._setup_msg: dict | None = None
         self._start_msg: dict | None = None
         self.failure_detail: dict = {}  # summary.json's failure_detail of a failed tree
@@ -121,12 +122,20 @@ class Supervisor:
         """Recorder first (every other process's first message, seq 1, must reach the recording),
         then the proxy (and the sim), then the agents; returns the agents' ids."""
         cfg, tree = self.cfg, self.tree
-        tree.spawn(RECORDER, "swarm.recorder.node", ["--out", str(cfg.out / "run.mcap")])
-        self.watch.wait_until(lambda: RECORDER in self.live.roster, 30.0, "the recorder")
+        roles = set()
+        if cfg.record != "none":
+            live = ["--foxglove-host", cfg.foxglove[0], "--foxglove-port", str(cfg.foxglove[1])] if cfg.foxglove is not None else []
+            tree.spawn(RECORDER, "swarm.recorder.node", ["--out", str(cfg.out / "run.mcap"), "--record", cfg.record, *live])
+            self.watch.wait_until(lambda: RECORDER in self.live.roster, 30.0, "the recorder")
+            roles.add(RECORDER)
+            if cfg.foxglove is not None:  # listening before the recorder declared its roster token
+                host, port = cfg.foxglove
+                url = f"ws://{'localhost' if host in ('127.0.0.1', '::1') else host}:{port}"
+                self.view.say(f"live view: {url} (Foxglove: Open connection -> {url}; the recorder's log says if it could not listen)")
         d = self.schedule.delay
         tree.spawn(PROXY, "bridge.proxy", ["--delay-prob", repr(d.delay_prob), "--max-delay", str(d.max_delay), "--drop-prob", repr(d.drop_prob),
                                            "--seed", str(d.seed), "--period-ms", repr(cfg.period_s * 1e3)] + (["--log-decisions"] if cfg.log_decisions else []))
-        roles = {RECORDER, PROXY}
+        roles.add(PROXY)
         if with_sim:
             tree.spawn(SIM, "sim.node", ["--gui"] if cfg.gui else [])
             roles.add(SIM)

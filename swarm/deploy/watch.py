@@ -109,7 +109,8 @@ class Watch:
         else:
             path = self.out / f"run.{k}.mcap"
             self.recordings.append(path)
-            n = self.tree.restart(c, ["--out", str(path)], f"{RECORDER}.{k}")
+            args = [str(path) if i > 0 and c.args[i - 1] == "--out" else a for i, a in enumerate(c.args)]  # its mode and live view kept
+            n = self.tree.restart(c, args, f"{RECORDER}.{k}")
             self.view.say(f"restarted recorder: pid {c.pid} {describe_exit(ex.code)}; new pid {n.pid} (restart {k}) writing {path.name}")
 
     def _lost(self, who: str, cause: str) -> None:

@@ -18,15 +18,17 @@ from pathlib import Path
 import numpy as np
 
 from swarm.core.errors import ConfigError, MessageError, RecordingError
-from swarm.core.keys import PROXY, SIM, SUPERVISOR, control_key, parse_key
+from swarm.core.keys import PROXY, SIM, SUPERVISOR, control_key, parse_key, sim_state_key
 from swarm.core.wire import decode
 from swarm.recorder.iteration import IterationRecord, iteration_record
-from swarm.recorder.reader import open_recording
-from swarm.recorder.seqs import INCARNATION_SHIFT, seq_report
+from swarm.recorder.reader import RecordedMessage, open_recording
+from swarm.recorder.seqs import INCARNATION_SHIFT, SeqTally, seq_report
 from swarm.run.build import build_scenario
 from swarm.run.spec import RunSpec
 
-__all__ = ["RunLog", "is_receding_recording", "merge_proxy_stats", "read_log", "setup_of_recording"]
+__all__ = ["PROGRESS_EVERY", "LogBuilder", "RunLog", "is_receding_recording", "merge_proxy_stats", "read_log", "read_results", "setup_of_recording"]
+
+PROGRESS_EVERY = 500  # messages between two calls of a progress callback
 
 
 @dataclass
@@ -40,7 +42,8 @@ class RunLog:
     proxy_stats: dict = field(default_factory=dict)  # merged over the proxy's incarnations
     decisions: int = 0  # delay decisions recorded (only with --log-decisions)
     dropped_decisions: int = 0
-    counts: Counter = field(default_factory=Counter)  # recorded messages per raw topic
+    counts: Counter = field(default_factory=Counter)  # raw messages per topic that reached the recorder
+    record: str = "all"  # what the recording kept (swarm.recorder.modes); "none": there is no recording
     seq: dict = field(default_factory=dict)  # swarm.recorder.seqs.seq_report of the recording
     skipped: Counter = field(default_factory=Counter)  # messages not used, by reason (bad or hostile ones)
     start_ns: int = 0
@@ -119,13 +122,8 @@ def _wanted(topic: str, run: str, own_round: str) -> bool:
     return k.section in ("control", "metrics", "decision", "cmd") or (k.section == "sim" and k.rest == ("state",))
 
 
-def read_log(path: Path, start_ns: int | None = None, end_ns: int | None = None) -> RunLog:
-    """The supervisor's view of a run from its MCAP alone. With a window, only metrics, plans,
-    states and commands logged in [start_ns, end_ns) count; the setup, the finals and the end
-    facts are read wherever they are."""
-    rec = open_recording(path)
-    run = rec.run
-    setup = setup_of_recording(rec)
+def _new_log(path, run: str, setup: dict | None, connect: str | None) -> tuple[RunLog, str]:
+    """The empty log of a run from its setup, and the round on which each agent sends its own plan."""
     if setup is None:
         raise RecordingError(f"{path}: no setup message from {SUPERVISOR!r} in the recording, so no run configuration")
     try:
@@ -140,26 +138,129 @@ def read_log(path: Path, start_ns: int | None = None, end_ns: int | None = None)
     else:
         n = s.scenario.n_agents
         own_round = "lg" if s.admm.method == "fc" else "gl"
-    log = RunLog(spec, n, run, deploy={"run": run, "listen": rec.metadata.get("connect")})
-    log.counts = Counter({c.topic: c.count for c in rec.channels if c.topic.startswith("swarm/")})
+    return RunLog(spec, n, run, deploy={"run": run, "listen": connect}), own_round
+
+
+def _feed(log: RunLog, m: RecordedMessage, lo: int, hi: int, proxy_by_inc: dict) -> None:
+    """One recorded envelope into the log; one that does not decode or make sense is counted as skipped."""
+    try:
+        env = decode(m.data, run=log.run, key=m.topic)
+    except MessageError as e:
+        log.skipped[e.reason] += 1  # recorded as sent; the live receivers dropped it too
+        return
+    try:
+        _apply(log, env, parse_key(m.topic), m.log_time, lo <= m.log_time < hi, proxy_by_inc)
+    except (KeyError, ValueError, TypeError, IndexError, AttributeError):
+        log.skipped[f"bad_{env.kind}"] += 1  # decodes, but makes no sense for this run: skipped, never a crash
+
+
+def read_log(path: Path, start_ns: int | None = None, end_ns: int | None = None, progress=None) -> RunLog:
+    """The supervisor's view of a run from its MCAP alone. With a window, only metrics, plans,
+    states and commands logged in [start_ns, end_ns) count; the setup, the finals and the end
+    facts are read wherever they are. `progress(messages read, messages to read)` is called as it
+    goes (the total from the summary section)."""
+    rec = open_recording(path)
+    run = rec.run
+    log, own_round = _new_log(path, run, setup_of_recording(rec), rec.metadata.get("connect"))
+    log.counts, log.record = rec.raw_counts(), rec.record
     lo = start_ns if start_ns is not None else -1
     hi = end_ns if end_ns is not None else 1 << 63
     topics = [c.topic for c in rec.channels if c.fmt == "envelope" and _wanted(c.topic, run, own_round)]
+    total = rec.topic_count(topics)
     proxy_by_inc: dict[int, dict] = {}
-    for m in rec.messages(topics=topics):
-        try:
-            env = decode(m.data, run=run, key=m.topic)
-        except MessageError as e:
-            log.skipped[e.reason] += 1  # recorded as sent; the live receivers dropped it too
-            continue
-        try:
-            _apply(log, env, parse_key(m.topic), m.log_time, lo <= m.log_time < hi, proxy_by_inc)
-        except (KeyError, ValueError, TypeError, IndexError, AttributeError):
-            log.skipped[f"bad_{env.kind}"] += 1  # decodes, but makes no sense for this run: skipped, never a crash
+    for k, m in enumerate(rec.messages(topics=topics)):
+        if progress is not None and k % PROGRESS_EVERY == 0:
+            progress(k, total)
+        _feed(log, m, lo, hi, proxy_by_inc)
+    if progress is not None:
+        progress(total, total)
     log.start_ns, log.end_ns = max(lo, rec.start_ns), min(hi, rec.end_ns)
     log.proxy_stats = merge_proxy_stats(proxy_by_inc)
     log.seq = seq_report(path, run)
     return log
+
+
+def read_results(path: Path) -> RunLog:
+    """A run's results without reading its messages through: the setup and the supervisor's facts
+    (the control channel: the few chunks that hold it), then the metrics channels (and the sim's
+    state stream) from the end, newest first, only until every agent and the sim has had its last
+    word (a final, or else its newest iteration or state: nothing it sent later is missing). What
+    the verdict needs (finals, sim_final, setup, start and finish facts, the newest sim state); no
+    per-iteration metrics."""
+    rec = open_recording(path)
+    run = rec.run
+    log, _ = _new_log(path, run, setup_of_recording(rec), rec.metadata.get("connect"))
+    log.counts, log.record = rec.raw_counts(), rec.record
+    proxy_by_inc: dict[int, dict] = {}
+    everything = (-1, 1 << 63)
+    for m in rec.messages(topics=[control_key(run)]):
+        _feed(log, m, *everything, proxy_by_inc)
+    waiting = {str(i) for i in range(log.n)} | ({SIM} if log.receding else set())
+    tail = [c.topic for c in rec.channels if c.fmt == "envelope" and (k := parse_key(c.topic)) is not None and k.section == "metrics"]
+    if log.receding:
+        tail.append(sim_state_key(run))
+    for m in rec.messages(topics=tail, reverse=True):
+        try:
+            env = decode(m.data, run=run, key=m.topic)
+        except MessageError:
+            continue
+        who, k = str(env.src), env.kind
+        newer_seen = (k == "final" and int(env.src) in log.finals) or (k == "sim_final" and log.sim_final is not None) or \
+            (k == "proxy_stats" and env.seq >> INCARNATION_SHIFT in proxy_by_inc) or (k == "state" and log.states)
+        if k in ("final", "sim_final", "proxy_stats", "state") and not newer_seen:
+            _feed(log, m, *everything, proxy_by_inc)
+        if k in ("final", "metrics", "sim_final", "state"):
+            waiting.discard(who)
+        if not waiting:
+            break
+    log.start_ns, log.end_ns = rec.start_ns, rec.end_ns
+    log.proxy_stats = merge_proxy_stats(proxy_by_inc)
+    log.seq = seq_report(path, run)
+    return log
+
+
+class LogBuilder:
+    """A RunLog built from a file's messages fed in file order, for a file without a summary section
+    (its writer was killed): nothing is known until the setup arrives; it is the first control message."""
+
+    def __init__(self, path, run: str, connect: str | None) -> None:
+        self.path, self.run, self.connect = path, run, connect
+        self.log: RunLog | None = None
+        self.error: str | None = None
+        self._own_round = ""
+        self._proxy: dict[int, dict] = {}
+        self._tally = SeqTally(run)
+
+    def feed(self, m: RecordedMessage) -> None:
+        if m.fmt != "envelope":
+            return
+        self._tally.add(m.topic, m.data)
+        if self.error is not None:
+            return
+        if self.log is None:
+            if m.topic != control_key(self.run):
+                return
+            try:
+                p = decode(m.data, run=self.run, key=m.topic).payload
+            except MessageError:
+                return
+            if p.get("cmd") != "setup" or not isinstance(p.get("config"), dict):
+                return
+            try:
+                self.log, self._own_round = _new_log(self.path, self.run, {"config": p["config"], "n_agents": p.get("n_agents")}, self.connect)
+            except RecordingError as e:
+                self.error = str(e)
+            return
+        if _wanted(m.topic, self.run, self._own_round):
+            _feed(self.log, m, -1, 1 << 63, self._proxy)
+
+    def finish(self, counts: Counter, start_ns: int, end_ns: int) -> RunLog | None:
+        if self.log is not None:
+            self.log.counts = Counter({k: v for k, v in counts.items() if k.startswith("swarm/")})
+            self.log.start_ns, self.log.end_ns = start_ns, end_ns
+            self.log.proxy_stats = merge_proxy_stats(self._proxy)
+            self.log.seq = {**self._tally.report(), "files": 1}
+        return self.log
 
 
 def _apply(log: RunLog, env, key, t: int, inside: bool, proxy_by_inc: dict) -> None:

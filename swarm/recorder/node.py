@@ -1,10 +1,13 @@
 """The recorder process: subscribes `swarm/<run>/**` and writes every sample to run.mcap.
 
 Zenoh callbacks only enqueue; one writer thread owns the file and, from the same samples,
-adds the Foxglove visualisation channels (`swarm.recorder.scene.SceneBuilder`). The open chunk is closed
-every `flush_s` so a killed recorder leaves every completed chunk readable. It ends on
-SIGINT / SIGTERM, on the supervisor's control `finish`, or when its parent is gone, and
-always calls `finish()` on the way out.
+adds the Foxglove visualisation channels (`swarm.recorder.scene.SceneBuilder`). With
+`--record viz` it keeps only those and the raw channels a verdict needs (`swarm.recorder.modes`).
+With `--foxglove-port` the same thread also serves the visualisation channels live
+(`swarm.recorder.viewer.VizServer`: the SDK's log call only queues, so the file is not slowed).
+The open chunk is closed every `flush_s` so a killed recorder leaves every completed chunk
+readable. It ends on SIGINT / SIGTERM, on the supervisor's control `finish`, or when its parent
+is gone, and always calls `finish()` on the way out.
 """
 
 from __future__ import annotations
@@ -24,8 +27,9 @@ from swarm.core.keys import RECORDER, SUPERVISOR, control_key, roster_key
 from swarm.core.lifecycle import ShutdownFlag, node_main, node_parser, parent_alive
 from swarm.core.transport import client_config
 from swarm.core.wire import decode, peek_header
+from swarm.recorder.modes import Contents, keeps
 from swarm.recorder.reader import ARRIVAL, delivery_ref, mirror_out_topic
-from swarm.recorder.scene import SceneBuilder
+from swarm.recorder.scene import RESIDUALS_CHANNEL, SCENE_CHANNEL, SceneBuilder
 from swarm.recorder.seqs import TALLY_METADATA, SeqTally
 from swarm.recorder.writer import McapRecorder
 
@@ -67,30 +71,69 @@ class Deliveries:
             return ref if ref in self._refs else None
 
 
-def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent_pid: int | None = None, stop: ShutdownFlag | None = None, viz: bool = True, credentials=None) -> dict:
+def _peek_kind(data: bytes) -> str:
+    """The kind an envelope claims, for one the tally did not decode (an `in` copy, a bad message)."""
+    try:
+        return str(peek_header(data)["kind"])
+    except MessageError:
+        return "malformed"
+
+
+def _viewer(serve: tuple[str, int] | None, run: str):
+    """The live view's server, or None (also when it cannot start: the recording goes on without it)."""
+    if serve is None:
+        return None
+    from swarm.recorder.viewer import VizServer
+
+    try:
+        srv = VizServer(serve[0], serve[1], name=f"swarm {run}", channels=(SCENE_CHANNEL, RESIDUALS_CHANNEL))
+    except RuntimeError as e:
+        print(f"no live view: the Foxglove server cannot listen on {serve[0]}:{serve[1]} ({e})", flush=True)
+        return None
+    print(f"live view on {srv.url} (Foxglove: Open connection -> {srv.url})", flush=True)
+    return srv
+
+
+def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent_pid: int | None = None, stop: ShutdownFlag | None = None, viz: bool = True, credentials=None,
+                 record: str = "all", serve: tuple[str, int] | None = None) -> dict:
+    """Records the run into `out` (`record`: all or viz, swarm.recorder.modes); with `serve` =
+    (host, port) it also serves the visualisation channels live."""
     stop = stop or ShutdownFlag()
     q: queue.Queue = queue.Queue()
-    rec = McapRecorder(out, run, {"connect": connect})
-    scene = SceneBuilder(run) if viz else None
+    rec = McapRecorder(out, run, {"connect": connect, "record": record})
+    scene = SceneBuilder(run) if viz or serve is not None else None
     cpu0 = time.process_time()
     backlog = 0
     viz_errors: list[str] = []
 
     tally = SeqTally(run)
+    contents = Contents()
+    server = _viewer(serve, run)
+
+    def emit(items) -> None:
+        for v in items:
+            if viz:
+                rec.add_viz(v.topic, v.encoding, v.schema_name, v.schema_encoding, v.schema_data, v.data, v.log_time)
+            if server is not None:
+                try:
+                    server.log(v)
+                except Exception as e:  # nor may the live view
+                    viz_errors.append(f"live view: {type(e).__name__}: {e}")
 
     def write(item) -> None:
         key, data, t, fmt = item
-        rec.add(key, data, t, fmt=fmt)
-        if fmt == "envelope":
-            tally.add(key, data)  # every publisher's seq numbers: the gaps are lost messages
+        kind = tally.add(key, data) if fmt == "envelope" else None  # every publisher's seq numbers: the gaps are lost messages
+        if not keeps(record, key):
+            contents.left_out(key)
+        elif rec.add(key, data, t, fmt=fmt) and fmt == "envelope":
+            contents.kept(kind or _peek_kind(data))
         if scene is not None:
             try:
-                viz = scene.feed(key, data, t, fmt)
+                out_viz = scene.feed(key, data, t, fmt)
             except Exception as e:  # a visualisation bug must never cost the raw recording
                 viz_errors.append(f"{type(e).__name__}: {e}")
                 return
-            for v in viz:
-                rec.add_viz(v.topic, v.encoding, v.schema_name, v.schema_encoding, v.schema_data, v.data, v.log_time)
+            emit(out_viz)
 
     finish_seen = threading.Event()
     ckey = control_key(run)
@@ -145,6 +188,8 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
                 if item is not None:
                     write(item)
                     backlog = max(backlog, q.qsize())
+                elif server is not None:
+                    server.tick()  # a client that subscribed while the run is quiet gets the scene now
                 if time.monotonic() - last_flush >= flush_s:
                     rec.flush()
                     last_flush = time.monotonic()
@@ -163,11 +208,17 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
                 if item is not _STOP:
                     write(item)
             if scene is not None:
-                for v in scene.flush(time.time_ns()):
-                    rec.add_viz(v.topic, v.encoding, v.schema_name, v.schema_encoding, v.schema_data, v.data, v.log_time)
+                emit(scene.flush(time.time_ns()))
+            if server is not None:
+                server.stop()
             rec.add_metadata(TALLY_METADATA, {"tally": tally.to_json()})
+            for name, data in contents.metadata().items():
+                rec.add_metadata(name, data)
             rec.finish()
             stats = {
+                "record": record,
+                "not_kept": int(sum(contents.not_kept.values())),
+                "live_view": server.url if server is not None else None,
                 "recorded": rec.count,
                 "bytes": rec.bytes,
                 "channels": len(rec.channels),
@@ -190,9 +241,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--flush-s", type=float, default=1.0, help="close the open chunk at least this often (s)")
     ap.add_argument("--no-viz", action="store_true", help="raw channels only, no Foxglove channels")
+    ap.add_argument("--record", choices=("all", "viz"), default="all", help="all: every message; viz: the visualisation channels and what the verdict needs")
+    ap.add_argument("--foxglove-port", type=int, default=None, help="serve the visualisation channels live on this port (Foxglove WebSocket)")
+    ap.add_argument("--foxglove-host", default="127.0.0.1", help="address the live view listens on")
 
     def body(a) -> int:
-        stats = run_recorder(a.connect, a.run, a.out, flush_s=a.flush_s, parent_pid=a.parent_pid, viz=not a.no_viz, credentials=a.credentials)
+        serve = (a.foxglove_host, a.foxglove_port) if a.foxglove_port is not None else None
+        stats = run_recorder(a.connect, a.run, a.out, flush_s=a.flush_s, parent_pid=a.parent_pid, viz=not a.no_viz, credentials=a.credentials, record=a.record, serve=serve)
         print(json.dumps({"recorder": stats}), flush=True)
         return 0
 

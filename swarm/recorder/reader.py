@@ -22,8 +22,9 @@ from mcap.stream_reader import StreamReader
 
 from swarm.core.errors import RecordingError
 from swarm.core.keys import parse_key
+from swarm.recorder.modes import KINDS_METADATA, NOT_KEPT_METADATA, Contents
 
-__all__ = ["ARRIVAL", "MAGIC", "Arrival", "ChannelInfo", "RecordedMessage", "Recording", "arrival", "channel_counts", "delivery_ref", "is_finished", "iter_recording", "mirror_out_topic", "network_messages", "open_recording", "recording_counts", "recording_parts", "summary_counts"]
+__all__ = ["ARRIVAL", "MAGIC", "Arrival", "ChannelInfo", "RecordedMessage", "Recording", "arrival", "channel_counts", "delivery_ref", "is_finished", "iter_recording", "metadata_records", "mirror_out_topic", "network_messages", "not_kept_counts", "open_recording", "recording_counts", "recording_parts", "summary_counts"]
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -85,9 +86,27 @@ def arrival(m: RecordedMessage) -> Arrival | None:
         return None
 
 
-def iter_recording(path: Path) -> Iterator[RecordedMessage]:
-    """Every message in file order. Stops quietly at a truncated tail (completed chunks survive)."""
-    with open(path, "rb") as fh:
+class _Position:
+    """A read-only file wrapper that reports how far a reader got (`progress(bytes read, size)`)."""
+
+    def __init__(self, fh, size: int, progress) -> None:
+        self.fh, self.size, self.progress, self.pos = fh, size, progress, 0
+
+    def read(self, n: int = -1) -> bytes:
+        b = self.fh.read(n)
+        self.pos += len(b)
+        self.progress(self.pos, self.size)
+        return b
+
+    def readable(self) -> bool:
+        return True
+
+
+def iter_recording(path: Path, progress=None) -> Iterator[RecordedMessage]:
+    """Every message in file order. Stops quietly at a truncated tail (completed chunks survive).
+    `progress(bytes read, file size)` is called as the file is read."""
+    with open(path, "rb") as raw:
+        fh = raw if progress is None else _Position(raw, Path(path).stat().st_size, progress)
         reader = NonSeekingReader(fh)
         it = reader.iter_messages(log_time_order=False)
         while True:
@@ -135,6 +154,31 @@ def summary_counts(path: Path) -> Counter[str] | None:
     return Counter({s.channels[c].topic: n for c, n in s.statistics.channel_message_counts.items()})
 
 
+def metadata_records(path: Path) -> dict[str, dict[str, str]]:
+    """The metadata records of a finished file by name (the last of each), read through its
+    summary's metadata index; {} for a file without a summary section."""
+    out: dict[str, dict[str, str]] = {}
+    try:
+        if not is_finished(path):
+            return out
+        with open(path, "rb") as fh:
+            for m in make_reader(fh).iter_metadata():
+                out[m.name] = dict(m.metadata)
+    except _TRUNCATED:
+        return {}
+    return out
+
+
+def not_kept_counts(path: Path) -> Counter[str]:
+    """Raw messages per topic the recorder saw and did not keep (a `--record viz` file), over the
+    file and its continuation files; empty for a file that kept everything."""
+    total: Counter[str] = Counter()
+    for p in recording_parts(path):
+        rec = metadata_records(p).get(NOT_KEPT_METADATA)
+        total.update((Contents.parse(rec, "counts") if rec is not None else None) or {})
+    return total
+
+
 @dataclass(frozen=True)
 class ChannelInfo:
     topic: str
@@ -156,7 +200,8 @@ class Recording:
         self.parts = [self.path, *(Path(p) for p, _ in more)]
         self.metadata = metadata
         self.run = metadata.get("run", "")
-        summaries = [summary, *(s for _, s in more)]
+        self.record = metadata.get("record", "all")  # what the recorder kept (swarm.recorder.modes)
+        summaries = self.summaries = [summary, *(s for _, s in more)]
         stats = [s.statistics for s in summaries if s.statistics is not None and s.statistics.message_count]
         self.start_ns = min((st.message_start_time for st in stats), default=0)
         self.end_ns = max((st.message_end_time for st in stats), default=0)
@@ -175,26 +220,63 @@ class Recording:
     def bytes(self) -> int:
         return sum(p.stat().st_size for p in self.parts)
 
+    def raw_counts(self) -> Counter[str]:
+        """Raw messages per topic (swarm/...) that reached the recorder: the file's channels plus
+        what a `--record viz` recorder saw and left out."""
+        c = Counter({ch.topic: ch.count for ch in self.channels if ch.topic.startswith("swarm/")})
+        c.update(not_kept_counts(self.path))
+        return c
+
+    def kinds(self) -> Counter[str] | None:
+        """The kinds of the envelopes the recorder kept, from its metadata (None if a part lacks it:
+        an older recording, or one whose recorder was killed)."""
+        total: Counter[str] = Counter()
+        for p in self.parts:
+            rec = metadata_records(p).get(KINDS_METADATA)
+            k = Contents.parse(rec, "kinds") if rec is not None else None
+            if k is None:
+                return None
+            total.update(k)
+        return total
+
+    def viz_channels(self) -> list:
+        """The visualisation channels with their schemas (`swarm.recorder.scene.VizChannel`), by topic."""
+        from swarm.recorder.scene import VizChannel
+
+        out: dict[str, VizChannel] = {}
+        for s in self.summaries:
+            for _, ch in sorted(s.channels.items()):
+                if ch.metadata.get("format") == "viz" and ch.topic not in out and ch.schema_id in s.schemas:
+                    sc = s.schemas[ch.schema_id]
+                    out[ch.topic] = VizChannel(ch.topic, ch.message_encoding, sc.name, sc.encoding, bytes(sc.data))
+        return list(out.values())
+
+    def topic_count(self, topics: list[str] | None = None) -> int:
+        """Messages on these topics (all when None), from the summary."""
+        return sum(c.count for c in self.channels if topics is None or c.topic in topics)
+
     @property
     def duration_s(self) -> float:
         return (self.end_ns - self.start_ns) / 1e9 if self.message_count else 0.0
 
-    def _part_messages(self, path: Path, start_ns, end_ns, topics) -> Iterator[RecordedMessage]:
+    def _part_messages(self, path: Path, start_ns, end_ns, topics, reverse: bool = False) -> Iterator[RecordedMessage]:
         with open(path, "rb") as fh:
             r = make_reader(fh)
             try:
-                for _schema, ch, msg in r.iter_messages(topics=topics, start_time=start_ns, end_time=end_ns, log_time_order=True):
+                for _schema, ch, msg in r.iter_messages(topics=topics, start_time=start_ns, end_time=end_ns, log_time_order=True, reverse=reverse):
                     yield RecordedMessage(ch.topic, msg.log_time, msg.publish_time, bytes(msg.data), ch.metadata.get("format", ""))
             except _TRUNCATED as e:
                 raise RecordingError(f"{path}: damaged recording ({type(e).__name__}: {e}); try `swarm recover {path}`") from None
 
-    def messages(self, start_ns: int | None = None, end_ns: int | None = None, topics: list[str] | None = None) -> Iterator[RecordedMessage]:
-        """Messages in log-time order (over every part), those with start_ns <= log_time < end_ns."""
-        its = [self._part_messages(p, start_ns, end_ns, topics) for p in self.parts]
+    def messages(self, start_ns: int | None = None, end_ns: int | None = None, topics: list[str] | None = None, reverse: bool = False) -> Iterator[RecordedMessage]:
+        """Messages in log-time order (over every part), those with start_ns <= log_time < end_ns;
+        newest first with `reverse`. Read lazily through the chunk indexes: only the chunks that hold
+        these topics are read, and only as far as the caller iterates."""
+        its = [self._part_messages(p, start_ns, end_ns, topics, reverse) for p in self.parts]
         if len(its) == 1:
             yield from its[0]
         else:
-            yield from heapq.merge(*its, key=lambda m: m.log_time)
+            yield from heapq.merge(*its, key=lambda m: m.log_time, reverse=reverse)
 
 
 def recording_parts(path: Path) -> list[Path]:
@@ -220,11 +302,13 @@ def is_finished(path: Path) -> bool:
 
 
 def recording_counts(path: Path) -> Counter[str]:
-    """Messages per topic over run.mcap and its continuation files (summary section, or a full read
-    of a part that has none)."""
+    """Messages per topic that reached the recorder, over run.mcap and its continuation files
+    (summary section, or a full read of a part that has none; plus what a `--record viz` recorder
+    left out)."""
     total: Counter[str] = Counter()
     for p in recording_parts(path):
         total.update(summary_counts(p) or channel_counts(p))
+    total.update(not_kept_counts(path))
     return total
 
 

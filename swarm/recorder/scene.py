@@ -49,7 +49,7 @@ from swarm.recorder.reader import ARRIVAL, RecordedMessage, arrival
 from swarm.run.build import build_scenario
 from swarm.run.spec import OneShot, RecedingHorizon, RunSpec, is_receding
 
-__all__ = ["PALETTE", "RESIDUALS_TOPIC", "SCENE_TOPIC", "SceneBuilder", "VizMessage", "agent_topic", "link_topic", "staleness_color"]
+__all__ = ["PALETTE", "RESIDUALS_CHANNEL", "RESIDUALS_TOPIC", "SCENE_CHANNEL", "SCENE_TOPIC", "SceneBuilder", "VizChannel", "VizMessage", "agent_topic", "link_topic", "staleness_color"]
 
 SCENE_TOPIC = "/viz/scene"
 RESIDUALS_TOPIC = "/viz/residuals"
@@ -89,6 +89,17 @@ _SCHEMAS = {
 
 
 @dataclass(frozen=True)
+class VizChannel:
+    """A visualisation channel: its topic, message encoding and schema."""
+
+    topic: str
+    encoding: str  # "protobuf" | "json"
+    schema_name: str
+    schema_encoding: str  # "protobuf" | "jsonschema"
+    schema_data: bytes
+
+
+@dataclass(frozen=True)
 class VizMessage:
     topic: str
     encoding: str  # "protobuf" | "json"
@@ -97,6 +108,15 @@ class VizMessage:
     schema_data: bytes
     data: bytes
     log_time: int
+
+    @property
+    def channel(self) -> VizChannel:
+        return VizChannel(self.topic, self.encoding, self.schema_name, self.schema_encoding, self.schema_data)
+
+
+# the channels every run has from its start (the per-agent and per-link ones come with the agents)
+SCENE_CHANNEL = VizChannel(SCENE_TOPIC, "protobuf", "foxglove.SceneUpdate", "protobuf", _SCENE_SCHEMA)
+RESIDUALS_CHANNEL = VizChannel(RESIDUALS_TOPIC, "json", "swarm.Residuals", "jsonschema", _SCHEMAS["swarm.Residuals"])
 
 
 def _color(rgb: tuple[float, float, float], a: float = 1.0) -> Color:

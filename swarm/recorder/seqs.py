@@ -96,27 +96,30 @@ class SeqTally:
         inc, n = seq >> INCARNATION_SHIFT, seq & ((1 << INCARNATION_SHIFT) - 1)
         return (str(src) if inc == 0 else f"{src}#{inc}"), n
 
-    def add(self, key: str, data: bytes) -> None:
+    def add(self, key: str, data: bytes) -> str | None:
+        """Tallies one recorded envelope; returns its kind when it decodes (None for a message that
+        does not, and for an `in` copy, which is not decoded here)."""
         parts = key.split("/")
         if len(parts) >= 3 and parts[2] == "in":
-            return  # the proxy's copy of an out/ message: the sender's seq once more
+            return None  # the proxy's copy of an out/ message: the sender's seq once more
         try:
             env = decode(data, run=self.run, key=key)
         except MessageError as e:
             self.rejected[e.reason] += 1
-            return
+            return None
         if env.seq < 1:
             self.rejected["seq"] += 1  # senders count from 1
-            return
+            return env.kind
         who, n = self.source(env.src, env.seq)
         if n < 1:
             self.rejected["seq"] += 1
-            return
+            return env.kind
         r = self.seen.get(who)
         if r is None:
             r = self.seen[who] = _Ranges()
         if not r.add(n):
             self.duplicates[who] += 1
+        return env.kind
 
     def merge(self, other: SeqTally) -> None:
         for who, r in other.seen.items():

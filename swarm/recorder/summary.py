@@ -5,6 +5,11 @@ from the recording), so the two agree.
 Keys that are deployment facts carried in a message, not recomputed: `deploy`, `pids`,
 `timings.wall_s` (control `finish`), a receding-horizon run's verdict, world metrics and
 `timings.mpc_step_ms_*` (`sim_final`), `messages.dropped_by_proxy` (`proxy_stats`).
+
+`messages.record` says what the recording kept (swarm.recorder.modes). The `recorded*`,
+`commands_recorded` and `states_recorded` counts are of the messages that reached the recorder:
+with `viz` the recorder counted what it left out, so they mean the same as with `all`; with
+`none` there was no recorder, and they (and `messages.seq`) are null.
 """
 
 from __future__ import annotations
@@ -64,7 +69,7 @@ def _messages(log: RunLog, sim_rejected: dict | None) -> dict:
     """The messages section both schedules share: what agents sent and took in, what the proxy
     forwarded, delayed and dropped, every process's rejections, the sequence tally, the recording."""
     finals, ps, counts, run = log.finals, log.proxy_stats, raw_counts(log.counts), log.run
-    rec = lambda sec: int(sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/{sec}")))
+    rec = _recorded(log)
     dropped = int(ps.get("dropped", log.dropped_decisions))
     return {
         "sent": int(sum(f["sent"] for f in finals.values())),
@@ -74,12 +79,21 @@ def _messages(log: RunLog, sim_rejected: dict | None) -> dict:
         "forwarded_by_proxy": ps.get("forwarded"),
         **rejections(finals, ps, sim_rejected, log.seq, log.deploy.get("rejected")),
         "not_delivered": not_delivered(finals, dropped),
-        "seq": log.seq,
+        "record": log.record,
+        "seq": log.seq if log.record != "none" else None,
         "recorded": rec("out/"),
         "recorded_in": rec("in/"),  # the proxy's deliveries, kept as arrival headers
-        "recorded_total": int(sum(counts.values())),
+        "recorded_total": int(sum(counts.values())) if log.record != "none" else None,
         "decisions": log.decisions,
     }
+
+
+def _recorded(log: RunLog):
+    """rec(section prefix): raw messages on it that reached the recorder (None without a recorder)."""
+    counts, run = raw_counts(log.counts), log.run
+    if log.record == "none":
+        return lambda sec: None
+    return lambda sec: int(sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/{sec}")))
 
 
 def summarize(log: RunLog) -> dict:
@@ -160,8 +174,7 @@ def _receding(log: RunLog) -> dict:
     m = dict(fin["metrics"])
     sim_t = m.pop("timings", {})
     sm = m.get("sim_messages", {})
-    counts = raw_counts(log.counts)
-    rec = lambda sec: int(sum(c for k, c in counts.items() if k.startswith(f"swarm/{run}/{sec}")))
+    rec = _recorded(log)
     summary = {
         **m,
         "primal_residual": primal,
@@ -198,7 +211,7 @@ def _receding(log: RunLog) -> dict:
         # and what the recording holds beyond every count (its unreported last iteration)
         msg = summary["messages"]
         msg["sent_by_lost_lives"] = int(sum(int(e.get("sent_reported") or 0) for e in lives))
-        msg["recorded_not_reported_sent"] = msg["recorded"] - msg["sent"] - msg["sent_by_lost_lives"]
+        msg["recorded_not_reported_sent"] = msg["recorded"] - msg["sent"] - msg["sent_by_lost_lives"] if msg["recorded"] is not None else None
         # forwarded by the proxy but in no receiver's count: at most the messages in flight to a
         # dying agent (delivered after its last report, or to nobody while its token was gone)
         msg["received_by_lost_lives"] = int(sum(int(e.get("received_reported") or 0) for e in lives))

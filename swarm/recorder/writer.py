@@ -45,17 +45,19 @@ class McapRecorder:
             self._channels[key, fmt] = cid
         return cid
 
-    def add(self, key: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None, fmt: str = "envelope") -> None:
+    def add(self, key: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None, fmt: str = "envelope") -> bool:
+        """One raw message; False if it was not written (the file is closed, or the message is oversized)."""
         if self._closed:
-            return
+            return False
         if len(data) > MAX_BYTES:
             # recorded elsewhere as a count: keeps the chunk bound; the receivers reject it anyway
             self.oversized += 1
-            return
+            return False
         cid = self._channel(key, fmt)
         self.count += 1
         self.bytes += len(data)
         self._w.add_message(cid, log_time=log_time_ns, data=data, publish_time=publish_time_ns or log_time_ns, sequence=self.count)
+        return True
 
     def _viz_channel(self, topic: str, encoding: str, schema_name: str, schema_encoding: str, schema_data: bytes) -> int:
         cid = self._viz_channels.get(topic)
