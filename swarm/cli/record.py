@@ -18,10 +18,15 @@ def inspect(
     as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
     all_channels: bool = typer.Option(False, "--all-channels", help="List every channel, not one line per key pattern."),
 ) -> None:
-    """Channels, message counts per kind, duration, run config, seed and success of a recording."""
-    from swarm.replay.inspect import format_report, inspect_recording
+    """Channels, message counts per kind, duration, run config, seed and success of a recording, from its
+    summary section (a file without one, cut by a kill, is read through)."""
+    from swarm.replay.inspect import format_report, inspect_recording, needs_scan
+    from swarm.replay.progress import progress_bar
 
-    r = inspect_recording(file)
+    if needs_scan(file):
+        typer.echo(f"{file}: no summary section (its writer was killed?): reading every message; `swarm recover {file}` rebuilds the file", err=True)
+    with progress_bar("reading", "bytes") as bar:
+        r = inspect_recording(file, bar)
     typer.echo(json.dumps(r, indent=2) if as_json else format_report(r, all_channels))
 
 
@@ -32,8 +37,11 @@ def recover(
     """Rebuild a finished MCAP from a cut one: every completed chunk is kept. The continuation files of
     restarted recorders (FILE.1.mcap, ...) are rebuilt with it (OUT.1.mcap, ...)."""
     from swarm.recorder.recover import recover_run
+    from swarm.replay.progress import progress_bar
 
-    for r in recover_run(file, out):
+    with progress_bar("recovering", "bytes") as bar:
+        results = recover_run(file, out, bar)
+    for r in results:
         state = "was already finished" if r.was_finished else f"torn tail of {r.bytes_lost} bytes dropped"
         typer.echo(f"recovered {r.messages} messages in {r.chunks} chunks on {r.channels} channels ({state}) -> {r.out}")
 
@@ -59,32 +67,42 @@ def replay(
     render: Path | None = typer.Option(None, "--render", help="Write an animated GIF of the run here."),
     republish: bool = typer.Option(False, "--republish", help="Publish the recorded messages on Zenoh again, on their original keys."),
     connect: str = typer.Option("tcp/127.0.0.1:7447", "--connect", help="Router to republish to, tcp/HOST:PORT."),
-    speed: float = typer.Option(1.0, "--speed", help="Republish speed (> 0): 1 = recorded timing, 10 = ten times faster."),
+    speed: float = typer.Option(1.0, "--speed", help="Speed of --republish and --foxglove (> 0): 1 = recorded timing, 10 = ten times faster."),
     t_from: float | None = typer.Option(None, "--from", help="Start at this many seconds into the recording."),
     t_to: float | None = typer.Option(None, "--to", help="End at this many seconds into the recording."),
     summary: bool = typer.Option(False, "--summary", help="Recompute summary.json from the recording alone and print it."),
     summary_out: Path | None = typer.Option(None, "--summary-out", help="Write the recomputed summary here instead of printing it."),
+    foxglove: bool = typer.Option(False, "--foxglove/--no-foxglove", help="Serve the recording's /viz channels over the Foxglove WebSocket protocol, by log time at --speed (Foxglove: Open connection -> ws://localhost:8765); starts when a client subscribes."),
+    foxglove_port: int = typer.Option(8765, "--foxglove-port", help="Port of --foxglove (1..65535)."),
+    foxglove_host: str = typer.Option("127.0.0.1", "--foxglove-host", help="Address --foxglove listens on (0.0.0.0: every interface)."),
 ) -> None:
-    """Re-plot, re-render, re-publish or re-summarise a recording."""
+    """Re-plot, re-render, re-publish, re-summarise or re-view (Foxglove) a recording."""
     from swarm.core.lifecycle import ShutdownFlag
     from swarm.core.transport import check_endpoint
     from swarm.recorder.log import is_receding_recording, read_log
     from swarm.recorder.reader import open_recording
     from swarm.recorder.summary import summarize, summary_differences
+    from swarm.recorder.viewer import check_serve
+    from swarm.replay.progress import progress_bar
 
     rec = open_recording(file)
     lo, hi = _window(rec, t_from, t_to)
-    if not (plot or render or republish or summary or summary_out):
-        raise ConfigError("action", None, "at least one of --plot DIR, --render FILE.gif, --republish, --summary")
+    if not (plot or render or republish or summary or summary_out or foxglove):
+        raise ConfigError("action", None, "at least one of --plot DIR, --render FILE.gif, --republish, --summary, --foxglove")
     if render is not None and render.suffix.lower() != ".gif":
         raise ConfigError("--render", str(render), "a path ending in .gif")
+    if (republish or foxglove) and not speed > 0:
+        raise ConfigError("--speed", speed, "> 0")
     if republish:
         check_endpoint("--connect", connect)
-        if not speed > 0:
-            raise ConfigError("--speed", speed, "> 0")
+    if foxglove:
+        check_serve(foxglove_host, foxglove_port)
+        if not rec.viz_channels():
+            raise ConfigError("--foxglove", True, f"a recording with /viz channels ({file} has none: recorded with --no-viz?)")
     mpc = is_receding_recording(rec)
     if summary or summary_out:
-        whole = read_log(file)
+        with progress_bar("reading") as bar:
+            whole = read_log(file, progress=bar)
         if mpc:
             _say_skipped(whole.skipped)
         s = summarize(whole)
@@ -104,14 +122,18 @@ def replay(
         from swarm.replay.render import render_gif
         from swarm.replay.view import RunView
 
-        log = read_log(file, lo, hi)
+        with progress_bar("reading") as bar:
+            log = read_log(file, lo, hi, progress=bar)
         if mpc and not (summary or summary_out):
             _say_skipped(log.skipped)
         if plot:
-            for p in write_plots(log, plot):
+            with progress_bar("plotting", "figures") as bar:
+                paths = write_plots(log, plot, progress=bar)
+            for p in paths:
                 typer.echo(f"wrote {p}")
         if render:
-            p, n = render_gif(RunView.of_log(log), render)
+            with progress_bar("rendering", "frames") as bar:
+                p, n = render_gif(RunView.of_log(log), render, progress=bar)
             typer.echo(f"wrote {p} ({n} frames)")
     if republish:
         import zenoh
@@ -119,8 +141,16 @@ def replay(
         from swarm.replay.republish import republish as do_republish
 
         zenoh.init_log_from_env_or("error")
-        r = do_republish(rec, connect, speed, lo, hi, ShutdownFlag())
+        with progress_bar("republishing") as bar:
+            r = do_republish(rec, connect, speed, lo, hi, ShutdownFlag(), progress=bar)
         typer.echo(f"republished {r.published} messages on {connect} in {r.wall_s:.2f} s (recorded span {r.recorded_s:.2f} s, speed {speed:g}); skipped {r.skipped} liveliness/visualisation")
+    if foxglove:
+        from swarm.replay.serve import serve_recording
+
+        with progress_bar("serving") as bar:
+            r = serve_recording(rec, foxglove_host, foxglove_port, speed, lo, hi, ShutdownFlag(), say=lambda line: typer.echo(line, err=True), progress=bar)
+        state = "" if r.complete else " (cut short)"
+        typer.echo(f"served {r.served} /viz messages on {r.url} in {r.wall_s:.2f} s (recorded span {r.recorded_s:.2f} s, speed {speed:g}){state}")
 
 
 def register(app: typer.Typer) -> None:

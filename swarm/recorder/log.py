@@ -186,7 +186,7 @@ def read_results(path: Path) -> RunLog:
     state stream) from the end, newest first, only until every agent and the sim has had its last
     word (a final, or else its newest iteration or state: nothing it sent later is missing). What
     the verdict needs (finals, sim_final, setup, start and finish facts, the newest sim state); no
-    per-iteration metrics."""
+    per-iteration metrics, no sequence tally, and `skipped` counts only the bad messages among those read."""
     rec = open_recording(path)
     run = rec.run
     log, _ = _new_log(path, run, setup_of_recording(rec), rec.metadata.get("connect"))
@@ -215,8 +215,7 @@ def read_results(path: Path) -> RunLog:
             break
     log.start_ns, log.end_ns = rec.start_ns, rec.end_ns
     log.proxy_stats = merge_proxy_stats(proxy_by_inc)
-    log.seq = seq_report(path, run)
-    return log
+    return log  # without the sequence tally (read_log reads it; an older file's is counted by a scan)
 
 
 class LogBuilder:

@@ -39,6 +39,8 @@ class RecordedMessage:
     publish_time: int
     data: bytes
     fmt: str
+    encoding: str = ""  # the channel's message encoding (msgpack, protobuf, json), where the reader says
+    schema: str = ""  # the channel's schema name ("" for the schemaless msgpack channels)
 
 
 ARRIVAL = "arrival"  # the format of an `in` channel: when a delivery arrived, not its payload again
@@ -111,12 +113,12 @@ def iter_recording(path: Path, progress=None) -> Iterator[RecordedMessage]:
         it = reader.iter_messages(log_time_order=False)
         while True:
             try:
-                _schema, ch, msg = next(it)
+                schema, ch, msg = next(it)
             except StopIteration:
                 return
             except _TRUNCATED:
                 return
-            yield RecordedMessage(ch.topic, msg.log_time, msg.publish_time, bytes(msg.data), ch.metadata.get("format", ""))
+            yield RecordedMessage(ch.topic, msg.log_time, msg.publish_time, bytes(msg.data), ch.metadata.get("format", ""), ch.message_encoding, schema.name if schema is not None else "")
 
 
 def network_messages(path: Path) -> Iterator[tuple[str, bytes]]:

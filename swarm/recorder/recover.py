@@ -50,7 +50,8 @@ class RecoverResult:
     was_finished: bool
 
 
-def recover(src: Path, out: Path | None = None) -> RecoverResult:
+def recover(src: Path, out: Path | None = None, progress=None) -> RecoverResult:
+    """`src` rebuilt into `out` (default src.recovered.mcap); `progress(bytes read, bytes)`."""
     src = Path(src)
     if not src.is_file():
         raise RecordingError(f"{src}: no such file")
@@ -101,17 +102,24 @@ def recover(src: Path, out: Path | None = None) -> RecoverResult:
                 elif isinstance(r, Attachment):
                     w.add_attachment(r.create_time, r.log_time, r.name, r.media_type, r.data)
             good = cr.pos
+            if progress is not None:
+                progress(good, size)
         w.finish()
     os.replace(tmp, out)
     return RecoverResult(out, n_msgs, n_chunks, len(channels), good, max(0, size - good), finished)
 
 
-def recover_run(src: Path, out: Path | None = None) -> list[RecoverResult]:
+def recover_run(src: Path, out: Path | None = None, progress=None) -> list[RecoverResult]:
     """`src` and its continuation files (src.1.mcap, ... of restarted recorders), each rebuilt;
-    the outputs are named the same way (out, out.1.mcap, ...) so they read as one recording again."""
+    the outputs are named the same way (out, out.1.mcap, ...) so they read as one recording again.
+    `progress(bytes read, bytes)` over all the parts."""
     src = Path(src)
     out = Path(out) if out is not None else src.with_name(src.stem + ".recovered.mcap")
-    results = []
-    for k, part in enumerate(recording_parts(src)):
-        results.append(recover(part, out if k == 0 else out.with_name(f"{out.stem}.{k}{out.suffix}")))
+    parts = recording_parts(src) if src.is_file() else [src]
+    total = sum(p.stat().st_size for p in parts if p.is_file())
+    results, done = [], 0
+    for k, part in enumerate(parts):
+        tick = None if progress is None else (lambda pos, _size, base=done: progress(base + pos, total))
+        results.append(recover(part, out if k == 0 else out.with_name(f"{out.stem}.{k}{out.suffix}"), tick))
+        done += part.stat().st_size
     return results

@@ -18,6 +18,7 @@ from __future__ import annotations
 import errno
 import socket
 import threading
+import time
 from collections.abc import Iterable
 
 import foxglove
@@ -66,6 +67,7 @@ class _Listener(ServerListener):
         self.scene_subscribed = threading.Event()  # a new subscription to the scene: send it whole
         self.first = threading.Event()  # someone subscribed to something, ever
         self.all_gone = threading.Event()  # every subscription that was made has ended
+        self.gone_at = 0.0  # monotonic time it happened
 
     def on_subscribe(self, client, channel) -> None:
         with self.lock:
@@ -79,6 +81,7 @@ class _Listener(ServerListener):
         with self.lock:
             self.subscriptions.discard((client.id, channel.id))
             if not self.subscriptions:
+                self.gone_at = time.monotonic()
                 self.all_gone.set()
 
 
@@ -111,8 +114,13 @@ class VizServer:
 
     @property
     def clients_gone(self) -> threading.Event:
-        """Set once every subscription made so far has ended (the clients closed)."""
+        """Set while every subscription made so far has ended (the clients closed)."""
         return self._listener.all_gone
+
+    def idle_s(self) -> float:
+        """Seconds since the last subscription ended (0 while a client is subscribed, or before any was)."""
+        with self._listener.lock:
+            return time.monotonic() - self._listener.gone_at if self._listener.all_gone.is_set() else 0.0
 
     def channel(self, c: VizChannel) -> Channel:
         ch = self._channels.get(c.topic)

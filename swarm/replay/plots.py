@@ -90,13 +90,21 @@ def separation_lines(ax, t: np.ndarray, dmin: np.ndarray, nearest: np.ndarray, c
     return int(np.argmin(dmin))
 
 
-def write_plots(log: RunLog, out_dir: Path, dpi: int = 110) -> list[Path]:
-    """Every figure of `plot_names(log.receding)` as out_dir/<name>.png; returns the paths."""
+def write_plots(log: RunLog, out_dir: Path, dpi: int = 110, progress=None) -> list[Path]:
+    """Every figure of `plot_names(log.receding)` as out_dir/<name>.png; returns the paths.
+    `progress(figures written, figures)`."""
     from matplotlib.lines import Line2D
     from matplotlib.patches import Circle, Patch
 
     v = RunView.of_log(log)
-    plt, save, paths = figure_writer(out_dir, dpi)
+    plt, save_fig, paths = figure_writer(out_dir, dpi)
+    n_figures = len(plot_names(v.receding))
+
+    def save(fig, name: str) -> None:
+        save_fig(fig, name)
+        if progress is not None:
+            progress(len(paths), n_figures)
+
     cols = agent_colors(v.n)
     when = "sim time [s]" if v.receding else "time [s]"
 

@@ -105,8 +105,8 @@ def _frames(S: int, max_frames: int) -> list[int]:
     return [int(k) for k in np.unique(np.linspace(0, S - 1, min(S, max_frames)).round().astype(int))]
 
 
-def render_gif(v: RunView, out: Path, max_frames: int = 150, dpi: int = 90) -> tuple[Path, int]:
-    """Write the animation; returns the path and the number of frames."""
+def render_gif(v: RunView, out: Path, max_frames: int = 150, dpi: int = 90, progress=None) -> tuple[Path, int]:
+    """Write the animation; returns the path and the number of frames. `progress(frames drawn, frames)`."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -132,7 +132,8 @@ def render_gif(v: RunView, out: Path, max_frames: int = 150, dpi: int = 90) -> t
     anim = FuncAnimation(fig, draw, frames=frames, blit=False)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    anim.save(out, writer=PillowWriter(fps=fps), dpi=dpi)
+    tick = None if progress is None else (lambda i, n: progress(i + 1, n))
+    anim.save(out, writer=PillowWriter(fps=fps), dpi=dpi, progress_callback=tick)
     plt.close(fig)
     return out, len(frames)
 

@@ -23,8 +23,9 @@ class RepublishResult:
     recorded_s: float
 
 
-def republish(rec: Recording, connect: str, speed: float = 1.0, start_ns: int | None = None, end_ns: int | None = None, stop: ShutdownFlag | None = None) -> RepublishResult:
-    """Puts every envelope in [start_ns, end_ns) at t0 + (log_time - first) / speed; `stop` ends it early."""
+def republish(rec: Recording, connect: str, speed: float = 1.0, start_ns: int | None = None, end_ns: int | None = None, stop: ShutdownFlag | None = None, progress=None) -> RepublishResult:
+    """Puts every envelope in [start_ns, end_ns) at t0 + (log_time - first) / speed; `stop` ends it early.
+    `progress(messages read, messages in the file)` (the total from the summary; a window ends early)."""
     if not speed > 0:
         raise ConfigError("--speed", speed, "> 0 (1 = recorded timing, 10 = ten times faster)")
     stop = stop or ShutdownFlag(install=False)
@@ -34,7 +35,10 @@ def republish(rec: Recording, connect: str, speed: float = 1.0, start_ns: int | 
     last = 0
     with zenoh.open(client_config(connect)) as session:
         pubs: dict[str, zenoh.Publisher] = {}
-        for m in rec.messages(start_ns, end_ns):
+        total = rec.message_count
+        for k, m in enumerate(rec.messages(start_ns, end_ns)):
+            if progress is not None and k % 100 == 0:
+                progress(k, total)
             if m.fmt != "envelope":
                 skipped += 1
                 continue
