@@ -117,7 +117,7 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
             if server is not None:
                 try:
                     server.log(v)
-                except Exception as e:  # nor may the live view
+                except Exception as e:  # noqa: BLE001 - nor may the live view
                     viz_errors.append(f"live view: {type(e).__name__}: {e}")
 
     def write(item) -> None:

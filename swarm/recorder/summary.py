@@ -68,7 +68,7 @@ def not_delivered(finals: dict[int, dict], dropped: int) -> int:
 def _messages(log: RunLog, sim_rejected: dict | None) -> dict:
     """The messages section both schedules share: what agents sent and took in, what the proxy
     forwarded, delayed and dropped, every process's rejections, the sequence tally, the recording."""
-    finals, ps, counts, run = log.finals, log.proxy_stats, raw_counts(log.counts), log.run
+    finals, ps, counts = log.finals, log.proxy_stats, raw_counts(log.counts)
     rec = _recorded(log)
     dropped = int(ps.get("dropped", log.dropped_decisions))
     return {

@@ -19,7 +19,15 @@ import msgpack
 from swarm.core.errors import RecordingError, SwarmError
 from swarm.core.keys import parse_key
 from swarm.recorder.log import LogBuilder, read_results
-from swarm.recorder.reader import ARRIVAL, MAGIC, is_finished, iter_recording, open_recording, read_metadata, recording_parts
+from swarm.recorder.reader import (
+    ARRIVAL,
+    MAGIC,
+    is_finished,
+    iter_recording,
+    open_recording,
+    read_metadata,
+    recording_parts,
+)
 from swarm.recorder.summary import one_shot_result, summarize
 
 __all__ = ["format_report", "inspect_recording", "kind_of", "needs_scan"]

@@ -28,7 +28,15 @@ class _Bar:
         self._progress.update(self._task, completed=done, total=total)
 
     def _start(self) -> None:
-        from rich.progress import BarColumn, DownloadColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import (
+            BarColumn,
+            DownloadColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
         count = DownloadColumn() if self.unit == "bytes" else MofNCompleteColumn()
         cols = [TextColumn("{task.description}"), BarColumn(), count] + ([] if self.unit == "bytes" else [TextColumn(self.unit)])
