@@ -23,10 +23,10 @@ def inspect(
     from swarm.replay.inspect import format_report, inspect_recording, needs_scan
     from swarm.replay.progress import progress_bar
 
-    if needs_scan(file):
-        typer.echo(f"{file}: no summary section (its writer was killed?): reading every message; `swarm recover {file}` rebuilds the file", err=True)
-    with progress_bar("reading", "bytes") as bar:
+    with progress_bar("reading (no summary section)" if needs_scan(file) else "reading", "bytes") as bar:
         r = inspect_recording(file, bar)
+    if r.get("read") == "scan":
+        typer.echo(f"{file}: no summary section (its writer was killed?): every message was read; `swarm recover {file}` rebuilds the file", err=True)
     typer.echo(json.dumps(r, indent=2) if as_json else format_report(r, all_channels))
 
 

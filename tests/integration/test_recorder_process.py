@@ -1,6 +1,7 @@
 """The recorder as a real process on loopback: kill -9 mid-run then `swarm recover` keeps every message
-of every completed chunk; it keeps up with the traffic of 32 agents without losing a message; files
-that are not MCAP or are cut short get a one-line error and exit code 2.
+of every completed chunk (and `swarm inspect` reads the killed file through, saying so); it keeps up
+with the traffic of 32 agents without losing a message; files that are not MCAP, or cut short before
+any complete record, get a one-line error and exit code 2.
 """
 
 from __future__ import annotations
@@ -95,10 +96,12 @@ def test_kill_9_then_recover_keeps_every_completed_chunk(tmp_path, capsys):
             rec.kill_tree()
     kept, chunks = complete_chunk_messages(path)
     assert chunks >= 3
-    # the killed file has no summary: inspect says so in one line, exit 2
-    assert cli_main(["inspect", str(path)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "truncated" in err and "swarm recover" in err
+    # the killed file has no summary: inspect reads it through, says so in one line on stderr
+    assert cli_main(["inspect", str(path), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert len(err.strip().splitlines()) == 1 and "no summary section" in err and "swarm recover" in err
+    scanned = json.loads(out)
+    assert scanned["read"] == "scan" and scanned["kinds"]["copy"] == sum(1 for d in kept if d[:1] != b"\x82")
     out = tmp_path / "fixed.mcap"
     assert cli_main(["recover", str(path), "-o", str(out)]) == 0
     line = capsys.readouterr().out.strip()

@@ -1,6 +1,7 @@
 """`swarm replay / inspect` on one real deployed run (3 agents, delays): the summary recomputed from the
 MCAP equals the live one, the Foxglove channels agree with the raw messages, plots and GIF are written,
-republishing puts every recorded envelope back on Zenoh.
+republishing puts every recorded envelope back on Zenoh, inspect's counts (from the summary section)
+equal a full scan's, and `--foxglove` serves the /viz channels to a WebSocket client.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from swarm.core.transport import router_config
 from swarm.recorder import iter_recording
 from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder, staleness_color
 from swarm.run.spec import OneShot, RunSpec
-from tests.integration.util import Proc, envelopes, free_port, recomputed_summary, wait_for
+from tests.integration.util import Proc, envelopes, foxglove_scenes, free_port, recomputed_summary, wait_for
 
 RUN = "replay"
 
@@ -147,3 +148,42 @@ def test_from_to_cuts_by_log_time(run_dir, capsys):
     assert cli_main(["replay", str(run_dir / "run.mcap"), "--plot", str(run_dir / "cut"), "--from", f"{a:.9f}", "--to", f"{b:.9f}"]) == 0
     assert cli_main(["replay", str(run_dir / "run.mcap"), "--plot", str(run_dir / "cut"), "--from", "3", "--to", "2"]) == 2
     assert "--to" in capsys.readouterr().err
+
+
+def test_inspect_counts_equal_a_full_scan(run_dir, capsys):
+    """inspect reads no message through; its counts are checked against every message counted here."""
+    import msgpack
+
+    topics, kinds, times = Counter(), Counter(), []
+    for m in iter_recording(run_dir / "run.mcap"):
+        topics[m.topic] += 1
+        times.append(m.log_time)
+        if m.fmt == "envelope":
+            kinds[msgpack.unpackb(m.data, raw=False, strict_map_key=False)["kind"]] += 1
+        else:
+            kinds[{"liveliness": "liveliness", "arrival": "arrival"}.get(m.fmt) or "viz:" + m.topic.split("/")[2]] += 1
+    assert cli_main(["inspect", str(run_dir / "run.mcap"), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["read"] == "summary" and r["kinds_from"] == "recorder"
+    assert {c["topic"]: c["count"] for c in r["channels"]} == topics
+    assert r["kinds"] == dict(sorted(kinds.items()))
+    assert r["messages"] == len(times) and r["duration_s"] == pytest.approx((max(times) - min(times)) / 1e9, abs=1e-9)
+    assert sum(v["messages"] for v in r["channel_groups"].values()) == len(times)
+
+
+def test_replay_serves_the_viz_channels_to_a_foxglove_client(run_dir):
+    viz = Counter(m.topic for m in iter_recording(run_dir / "run.mcap") if m.fmt == "viz")
+    port = free_port()
+    p = Proc(["-m", "swarm.cli", "replay", str(run_dir / "run.mcap"), "--foxglove", "--foxglove-port", str(port), "--speed", "20"])
+    try:
+        robots = lambda got: {e.id for _, _, u in got for e in u.entities if e.id.startswith("robot/")} == {"robot/0", "robot/1", "robot/2"}
+        chans, got = foxglove_scenes(port, 30, until=robots)
+        assert p.wait(30) == 0, p.text  # the client closed: the replay ends
+    finally:
+        p.kill_tree()
+    assert set(chans) == set(viz)  # every /viz channel of the file, advertised from the start
+    assert chans[SCENE_TOPIC]["encoding"] == "protobuf" and chans[SCENE_TOPIC]["schemaName"] == "foxglove.SceneUpdate"
+    assert all(sid == 1 for sid, _, _ in got) and all(len(u.entities) >= 1 for _, _, u in got)
+    recorded = {m.log_time for m in iter_recording(run_dir / "run.mcap") if m.topic == SCENE_TOPIC}
+    assert {t for _, t, _ in got} <= recorded  # each frame carries its message's recorded log time
+    assert any(ln.startswith("served ") and "/viz messages on ws://localhost:" in ln for ln in p.lines), p.text

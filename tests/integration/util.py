@@ -141,3 +141,44 @@ def parse_pids(line: str) -> dict[str, int]:
             if v.isdigit():
                 out[k] = int(v)
     return out
+
+
+def foxglove_scenes(port: int, timeout: float, frames: int = 1, until=None) -> tuple[dict, list]:
+    """A Foxglove WebSocket client on 127.0.0.1:port (connecting until the server listens): the
+    channels its `advertise` lists by topic, then, subscribed to /viz/scene, the scene updates it
+    receives as (subscription id, log time ns, SceneUpdate), until it has `frames` of them (and
+    `until(updates)` holds, if given). Fails the test after `timeout` seconds."""
+    import struct
+
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+    from websockets.sync.client import connect
+
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            # the SDK's server (0.30) speaks foxglove.sdk.v1 and refuses foxglove.websocket.v1 alone
+            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.websocket.v1", "foxglove.sdk.v1"], open_timeout=2)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no Foxglove server on port {port} within {timeout} s") from None
+            threading.Event().wait(0.1)
+    left = lambda: max(0.1, deadline - time.monotonic())
+    with ws:
+        chans: dict = {}
+        while "/viz/scene" not in chans:
+            m = ws.recv(timeout=left())
+            if isinstance(m, str) and json.loads(m)["op"] == "advertise":
+                chans.update({c["topic"]: c for c in json.loads(m)["channels"]})
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": chans["/viz/scene"]["id"]}]}))
+        got: list = []
+        while len(got) < frames or (until is not None and not until(got)):
+            m = ws.recv(timeout=left())
+            if isinstance(m, str):
+                d = json.loads(m)
+                if d["op"] == "advertise":
+                    chans.update({c["topic"]: c for c in d["channels"]})
+            elif m[0] == 0x01:  # message data: op, subscription id (u32 LE), log time (u64 LE), payload
+                sid, t = struct.unpack_from("<IQ", m, 1)
+                got.append((sid, t, SceneUpdate.FromString(m[13:])))
+    return chans, got
