@@ -100,6 +100,8 @@ def replay(
         if not rec.viz_channels():
             raise ConfigError("--foxglove", True, f"a recording with /viz channels ({file} has none: recorded with --no-viz?)")
     mpc = is_receding_recording(rec)
+    if (plot or render) and mpc and rec.record != "all":
+        raise ConfigError("--plot" if plot else "--render", str(plot or render), f"a recording made with --record all for an MPC run ({file} was made with --record {rec.record}: no sim/state, no cmd)")
     if summary or summary_out:
         with progress_bar("reading") as bar:
             whole = read_log(file, progress=bar)

@@ -193,6 +193,8 @@ def _receding_of_log(log: RunLog) -> RunView:
     for _, p in log.states:
         by_step[int(p.get("step", len(by_step)))] = p
     if not by_step:
+        if log.record != "all":
+            raise RecordingError(f"a --record {log.record} recording keeps no sim/state: an MPC run's figures and animation need --record all")
         raise RecordingError("no sim/state message in the chosen window: nothing to draw (widen --from/--to)")
     steps = np.array(sorted(by_step))
     st = [by_step[s] for s in steps]

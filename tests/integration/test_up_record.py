@@ -83,3 +83,15 @@ def test_live_view_serves_the_running_scene(runs):
     assert any(i.startswith("robot/") for i in ids)
     log = (runs["dirs"]["viz"] / "logs" / "recorder.log").read_text()
     assert "live view on ws://localhost:" in log
+
+
+def test_mpc_figures_need_the_full_recording(runs, capsys, tmp_path):
+    from swarm.cli import main as cli_main
+
+    lean = runs["dirs"]["viz"] / "run.mcap"
+    assert cli_main(["replay", str(lean), "--plot", str(tmp_path / "p")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--record viz" in err and not (tmp_path / "p").exists()
+    assert cli_main(["inspect", str(lean)]) == 0
+    out = capsys.readouterr().out
+    assert "record viz:" in out and "(counted, not kept: --record viz)" in out and "success   False  (end: time limit" in out
