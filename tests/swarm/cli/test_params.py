@@ -20,8 +20,8 @@ from swarm.cli.params import (
     plain,
 )
 from swarm.deploy.roster import AGENT_LOSS
-from swarm.recorder.modes import RECORD_MODES
 from swarm.experiments.zenoh_trials import TRANSPORTS
+from swarm.recorder.modes import RECORD_MODES
 
 
 def _values(enum) -> tuple[str, ...]:

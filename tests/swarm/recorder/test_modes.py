@@ -5,7 +5,17 @@ from __future__ import annotations
 import pytest
 
 from swarm.core.errors import ConfigError
-from swarm.core.keys import cmd_key, control_key, decision_key, in_key, metrics_key, out_key, roster_key, sim_state_key, state_key
+from swarm.core.keys import (
+    cmd_key,
+    control_key,
+    decision_key,
+    in_key,
+    metrics_key,
+    out_key,
+    roster_key,
+    sim_state_key,
+    state_key,
+)
 from swarm.recorder.modes import Contents, check_record_mode, keeps
 
 RUN = "m"

@@ -6,6 +6,7 @@ against an independent full scan: tests/integration/test_replay.py.)"""
 from __future__ import annotations
 
 from collections import Counter
+from itertools import pairwise
 
 import mcap.reader
 import numpy as np
@@ -105,7 +106,7 @@ def test_a_killed_file_is_read_through_and_says_so(tmp_path, capsys):
     assert {c["topic"]: c["count"] for c in r["channels"]} == topics == Counter(m.topic for m in iter_recording(path))
     assert r["config"]["n_agents"] == N and "no final plan" in r["note"]
     assert seen and seen[-1][0] == seen[-1][1] == path.stat().st_size  # progress: bytes read of the file
-    assert all(a[0] <= b[0] for a, b in zip(seen, seen[1:]))
+    assert all(a[0] <= b[0] for a, b in pairwise(seen))
     assert cli_main(["inspect", str(path)]) == 0
     out, err = capsys.readouterr()
     assert "no summary section: read through" in out
