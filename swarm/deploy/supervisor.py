@@ -137,7 +137,8 @@ class Supervisor:
             if cfg.foxglove is not None:  # listening before the recorder declared its roster token
                 host, port = cfg.foxglove
                 url = f"ws://{'localhost' if host in ('127.0.0.1', '::1') else host}:{port}"
-                self.view.say(f"live view: {url} (Foxglove: Open connection -> {url}; the recorder's log says if it could not listen)")
+                # asked for, so said even with --quiet (like the join command)
+                print(f"live view: {url} (Foxglove: Open connection -> {url}; logs/recorder.log says if it could not listen)", flush=True)
         d = self.schedule.delay
         tree.spawn(PROXY, "bridge.proxy", ["--delay-prob", repr(d.delay_prob), "--max-delay", str(d.max_delay), "--drop-prob", repr(d.drop_prob),
                                            "--seed", str(d.seed), "--period-ms", repr(cfg.period_s * 1e3)] + (["--log-decisions"] if cfg.log_decisions else []))

@@ -83,6 +83,7 @@ def test_live_view_serves_the_running_scene(runs):
     assert any(i.startswith("robot/") for i in ids)
     log = (runs["dirs"]["viz"] / "logs" / "recorder.log").read_text()
     assert "live view on ws://localhost:" in log
+    assert any(ln.startswith("live view: ws://localhost:") for ln in runs["procs"]["viz"].lines)  # said with -q too
 
 
 def test_mpc_figures_need_the_full_recording(runs, capsys, tmp_path):
