@@ -22,6 +22,7 @@ __all__ = [
     "Executor",
     "GlobalUpdate",
     "Method",
+    "RecordMode",
     "Safety",
     "SafetyAxis",
     "Scenario",
@@ -130,3 +131,11 @@ class AgentLossPolicy(StrEnum):
 def plain(value: StrEnum | str | None) -> str | None:
     """The value as a plain str (what the configs and the wire carry), None kept."""
     return None if value is None else str(value.value if isinstance(value, StrEnum) else value)
+
+
+class RecordMode(StrEnum):
+    """`swarm up --record` (swarm.recorder.modes.RECORD_MODES)."""
+
+    all = "all"
+    viz = "viz"
+    none = "none"

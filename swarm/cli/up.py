@@ -20,6 +20,7 @@ from swarm.cli.params import (
     AgentLossPolicy,
     Backend,
     DistributedMethod,
+    RecordMode,
     Safety,
     Scenario,
     Solver,
@@ -165,6 +166,10 @@ def up(
     wait_timeout: float = typer.Option(120.0, "--wait-timeout", rich_help_panel=PANEL_RUNTIME, help="Seconds to wait for the roster and for readiness (> 0)."),
     run: str | None = typer.Option(None, "--run", rich_help_panel=PANEL_RUNTIME, help="Run id ([A-Za-z0-9_-], default run-<date>-<time>); joiners name it."),
     log_decisions: bool = typer.Option(False, "--log-decisions", rich_help_panel=PANEL_RECORDING, help="The proxy also publishes (and the recording keeps) every delay decision; without it replay recomputes them from the seed."),
+    record: RecordMode = typer.Option(RecordMode.all, "--record", case_sensitive=False, rich_help_panel=PANEL_RECORDING, help="What run.mcap keeps: all (every message and the /viz channels), viz (the /viz channels and the control and metrics channels the verdict needs), none (no recorder, no run.mcap; summary.json from live data)."),
+    foxglove: bool = typer.Option(False, "--foxglove/--no-foxglove", rich_help_panel=PANEL_RECORDING, help="Serve the run's /viz channels live over the Foxglove WebSocket protocol (Foxglove: Open connection -> ws://localhost:8765)."),
+    foxglove_port: int = typer.Option(8765, "--foxglove-port", rich_help_panel=PANEL_RECORDING, help="Port of the live view (1..65535)."),
+    foxglove_host: str = typer.Option("127.0.0.1", "--foxglove-host", rich_help_panel=PANEL_RECORDING, help="Address the live view listens on (0.0.0.0: every interface)."),
     secure: bool = typer.Option(False, "--secure", rich_help_panel=PANEL_SECURITY, help="User/password auth and a per-process ACL on the router; credentials written to <out>/secure/ (TLS too beyond loopback)."),
     tls: bool = typer.Option(False, "--tls", rich_help_panel=PANEL_SECURITY, help="With --secure: TLS on the router endpoint also on loopback."),
     out: Path | None = typer.Option(None, "--out", "-o", rich_help_panel=PANEL_OUTPUT, help="Output folder (default recordings/<run>); created once the checks before the start pass."),
@@ -176,12 +181,15 @@ def up(
     scenario, method, backend, solver, on_agent_loss, safety = map(plain, (scenario, method, backend, solver, on_agent_loss, safety))
     if scenario is None:
         scenario = "trajopt" if (iterations is not None or horizon is not None) else "circle"
+    record = plain(record)
+    live = _recording(record, foxglove, foxglove_host, foxglove_port, render, scenario)
     from swarm.run.spec import Phases
 
     phases = Phases(solve_by=_solve_by(solve_by, DEFAULT_MPC_SOLVE_BY if scenario != "trajopt" else None, Phases().global_at))
     if scenario != "trajopt":
         return _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss, secure, tls, phases, solver, log_decisions, safety)
+                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss, secure, tls, phases, solver, log_decisions, safety,
+                       record, live)
     _check("--safety", safety in ("on", "off"), safety, "on or off")
     _check("--on-agent-loss", on_agent_loss == "abort", on_agent_loss, "abort for --scenario trajopt (continue needs an MPC scenario: a trajopt result is every agent's final plan, one lost agent leaves none)")
     _check("--gui", not gui, gui, "only with an MPC scenario (circle, warehouse, drones): trajopt has no sim to show")
@@ -215,7 +223,7 @@ def up(
     plan = OneShot(scenario=sc, admm=admm, delay=delay, iterations=iterations)
     out = out or Path("recordings") / run
     cfg = UpConfig(spec=RunSpec(plan), run=run, out=out, agents=agents, wait_for=wait_for, listen=listen or DEFAULT_LISTEN, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls, phases=phases, log_decisions=log_decisions,
-                   render=render)
+                   render=render, record=record, foxglove=live)
     cfg = _preflight(cfg, listen)
     if not quiet:
         typer.echo(f"swarm up: run {run}, router on {cfg.listen}, output {out}")
@@ -241,7 +249,8 @@ def _safety(s: dict) -> str:
 
 
 def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False, phases=None, solver=None, log_decisions=False, safety="on") -> None:
+            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False, phases=None, solver=None, log_decisions=False, safety="on",
+            record="all", live=None) -> None:
     from agent.qp_solvers import with_backend
     from agent.safety import SafetyConfig
     from bridge.delay import DelayConfig
@@ -276,7 +285,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
         spec=RunSpec(mpc, SimOptions(realtime=realtime, cmd_timeout_s=cmd_timeout)), gui=gui, render=render,
         run=run, out=out, agents=agents, wait_for=wait_for, listen=listen or DEFAULT_LISTEN, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet,
         on_agent_loss=on_agent_loss,
-        secure=secure, tls=tls, phases=phases or Phases(), log_decisions=log_decisions,
+        secure=secure, tls=tls, phases=phases or Phases(), log_decisions=log_decisions, record=record, foxglove=live,
     )
     cfg = _preflight(cfg, listen)
     if realtime and not period_auto and mpc.iters_per_step * period_ms > 75.0:
@@ -337,6 +346,21 @@ def agent(
         typer.echo(f"error: {line}", err=True)
         raise typer.Exit(EXIT_TREE_FAILED) from None
     raise typer.Exit(code)
+
+
+def _recording(record: str, foxglove: bool, host: str, port: int, render: Path | None, scenario: str) -> tuple[str, int] | None:
+    """--record and the live view, checked before anything starts: (host, port) to serve on, or None."""
+    from swarm.recorder.modes import check_record_mode
+    from swarm.recorder.viewer import check_serve
+
+    check_record_mode("--record", record)
+    _check("--render", render is None or record == "all" or scenario == "trajopt", render,
+           "only with --record all for an MPC scenario (the animation is drawn from the recorded sim/state and cmd)")
+    if not foxglove:
+        return None
+    _check("--foxglove", record != "none", True, "with --record all or viz (the live view is served by the recorder process, which --record none does not start)")
+    check_serve(host, port)
+    return host, port
 
 
 def _period(text: str, default_ms: float, lo: float, hi: float, allowed: str) -> tuple[float, bool]:

@@ -15,6 +15,7 @@ from swarm.cli.params import (
     Executor,
     GlobalUpdate,
     Method,
+    RecordMode,
     Safety,
     SafetyAxis,
     Scenario,
@@ -25,6 +26,7 @@ from swarm.cli.params import (
 from swarm.deploy.roster import AGENT_LOSS
 from swarm.experiments.runner import EXECUTORS
 from swarm.experiments.zenoh_trials import TRANSPORTS
+from swarm.recorder.modes import RECORD_MODES
 
 
 def _values(enum) -> tuple[str, ...]:
@@ -41,6 +43,7 @@ def test_sets_equal_the_domain():
     assert _values(AgentLossPolicy) == AGENT_LOSS
     assert _values(Safety) == SAFETY_MODES and _values(SafetyAxis) == (*SAFETY_MODES, "both")
     assert _values(Executor) == EXECUTORS
+    assert _values(RecordMode) == RECORD_MODES
 
 
 def test_scenarios_are_the_mpc_ones_then_trajopt():
