@@ -350,7 +350,8 @@ class AgentNode(InboxLoop):
                     a.receive(m)
                 else:
                     self._held.append(m)
-            done += self.iterate(RunClock(int(st["epoch_ns"]) - it0 * period_ns, period_ns), phases, it0 + I, t_first=it0)
+            p_ns = int(st.get("period_ns") or period_ns)  # the sim's states carry the period (lengthened in lock-step when agents fall behind)
+            done += self.iterate(RunClock(int(st["epoch_ns"]) - it0 * p_ns, p_ns), phases, it0 + I, t_first=it0)
             x, u = a.plan()
             # the safety filter sees the sensed states of this step, as in-process (swarm/run/inproc.py)
             cmd, out = safe_command(self.safety, self.id, st["x"], u[0], bool(a.last_ok))

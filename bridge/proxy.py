@@ -73,8 +73,9 @@ class Proxy:
         cmd = env.payload.get("cmd")
         if cmd in ("stop", "finish"):
             self.stop_seen.set()
-        elif cmd == "start" and isinstance(env.payload.get("period_ns"), int) and env.payload["period_ns"] > 0:
-            self.queue.period_s = env.payload["period_ns"] / 1e9  # the run's period (chosen after spawn with --period-ms auto)
+        elif cmd in ("start", "period") and isinstance(env.payload.get("period_ns"), int) and env.payload["period_ns"] > 0:
+            # the run's period: chosen after spawn with --period-ms auto, lengthened while running in lock-step MPC
+            self.queue.period_s = env.payload["period_ns"] / 1e9
 
     def stats(self) -> dict:
         q = self.queue.stats

@@ -59,6 +59,7 @@ class SimNode(InboxLoop):
         self.stamper = Stamper(run, SIM)
         self.shapes: Shapes | None = None
         self.n = 0
+        self.period_ns = 0  # the iteration period, from the start message (or a later `period` control)
         self.live: set[int] = set()
         self.cmds: dict[int, dict[int, dict]] = {}  # robot -> step -> payload (newest per step)
         self.plans: dict[int, np.ndarray] = {}  # latest planned horizon per robot (for pictures)
@@ -139,6 +140,7 @@ class SimNode(InboxLoop):
             "reached": st.reached(),
             "fallbacks": st.fallbacks,
             "active": self.awaited(),
+            "period_ns": int(self.period_ns),
         }
         if reason:
             p["reason"] = reason
@@ -175,6 +177,8 @@ class SimNode(InboxLoop):
         elif kind == "control":
             if body.get("cmd") in ("stop", "finish"):
                 self.stop_cmd = True
+            elif body.get("cmd") == "period" and isinstance(body.get("period_ns"), int) and body["period_ns"] > 0:
+                self.period_ns = body["period_ns"]  # lock-step: from the next step on (swarm/deploy/adapt.py)
             elif control is not None and "to" not in body:  # `to`: for one rejoining agent
                 control.append(body)
 
@@ -222,12 +226,14 @@ class SimNode(InboxLoop):
         st, opts = self.stepper, self.opts
         lead = int(opts.lead_ms * 1e6)
         dt_ns = int(round(st.model.dt * 1e9))
-        window = self.iters * period_ns
+        self.period_ns = period_ns
         last_applied: dict[int, int] = {}
         t0 = time.time_ns() + lead
         self.running = True
         while not st.over:
             s = st.step
+            period_ns = self.period_ns  # the supervisor may lengthen it (lock-step); a step keeps the one it was published with
+            window = self.iters * period_ns
             now = time.time_ns()
             tick = t0 + s * dt_ns if opts.realtime else now
             if opts.realtime and now < tick:

@@ -160,6 +160,7 @@ def up(
     listen: str | None = typer.Option(None, "--listen", metavar="tcp/HOST:PORT", rich_help_panel=PANEL_NETWORK, help=f"Endpoint of the embedded router. Default {DEFAULT_LISTEN} (loopback only), moved to the next free port when taken; tcp/0.0.0.0:PORT lets other machines join (with --secure for authentication)."),
     wait_for: int | None = typer.Option(None, "--wait-for", rich_help_panel=PANEL_NETWORK, help="Start the clock once this many agents (local + joined) are on the roster (>= --agents); the join command is printed."),
     period_ms: str = typer.Option("auto", "--period-ms", metavar="MS|auto", rich_help_panel=PANEL_RUNTIME, help="Iteration period T in ms (trajopt [10, 600000], MPC [1, 60000]), or auto: chosen from a warm-up of every agent on this machine."),
+    adapt_period: bool | None = typer.Option(None, "--adapt-period/--fixed-period", rich_help_panel=PANEL_RUNTIME, show_default=False, help="MPC lock-step: lengthen the period (x1.5, announced, recorded) when more than 10 % of the agent-iterations of the last 5 steps missed it. Default: on with --period-ms auto, off with a fixed period; never with --realtime."),
     realtime: bool = typer.Option(False, "--realtime", rich_help_panel=PANEL_RUNTIME, help="MPC: a step every dt = 75 ms of wall time; late commands are late (default: lock-step)."),
     cmd_timeout: float = typer.Option(5.0, "--cmd-timeout", rich_help_panel=PANEL_RUNTIME, help="MPC lock-step: seconds past a step's last iteration to wait for a command before the fallback (> 0)."),
     on_agent_loss: AgentLossPolicy = typer.Option(AgentLossPolicy.abort, "--on-agent-loss", case_sensitive=False, rich_help_panel=PANEL_RUNTIME, help="abort: an agent that dies ends the run; continue (MPC only): the run goes on, its robot held in fallback, and `swarm agent --id K` may rejoin it."),
@@ -189,7 +190,7 @@ def up(
     if scenario != "trajopt":
         return _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
                        admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss, secure, tls, phases, solver, log_decisions, safety,
-                       record, live)
+                       record, live, adapt_period)
     _check("--safety", safety in ("on", "off"), safety, "on or off")
     _check("--on-agent-loss", on_agent_loss == "abort", on_agent_loss, "abort for --scenario trajopt (continue needs an MPC scenario: a trajopt result is every agent's final plan, one lost agent leaves none)")
     _check("--gui", not gui, gui, "only with an MPC scenario (circle, warehouse, drones): trajopt has no sim to show")
@@ -238,6 +239,12 @@ def up(
     _report(run_up(cfg), describe)
 
 
+def _lengthened(s: dict) -> str:
+    """The result line's note of a period lengthened while running (lock-step MPC)."""
+    ch = (s.get("deploy") or {}).get("period_changes") or []
+    return f" -> {ch[-1]['to_ms']:g}ms from step {ch[-1]['step'] + 1}" if ch else ""
+
+
 def _safety(s: dict) -> str:
     """The result line's safety field: how often the filter changed a command (and braked)."""
     sf = s.get("safety") or {}
@@ -250,7 +257,7 @@ def _safety(s: dict) -> str:
 
 def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
             admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False, phases=None, solver=None, log_decisions=False, safety="on",
-            record="all", live=None) -> None:
+            record="all", live=None, adapt_period=None) -> None:
     from agent.qp_solvers import with_backend
     from agent.safety import SafetyConfig
     from bridge.delay import DelayConfig
@@ -286,6 +293,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
         run=run, out=out, agents=agents, wait_for=wait_for, listen=listen or DEFAULT_LISTEN, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet,
         on_agent_loss=on_agent_loss,
         secure=secure, tls=tls, phases=phases or Phases(), log_decisions=log_decisions, record=record, foxglove=live,
+        adapt_period=(period_auto if adapt_period is None else adapt_period) and not realtime,
     )
     cfg = _preflight(cfg, listen)
     if realtime and not period_auto and mpc.iters_per_step * period_ms > 75.0:
@@ -299,7 +307,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
         capped = f"  capped={tm['capped_solves']}" if tm.get("capped_solves") is not None else ""
         extra = f"deliveries={s['deliveries']} deadlocks={s['deadlocks']}  " if "deliveries" in s else f"reached={s.get('reached')}/{len(s['goal_errors'])}  "
         lines = [
-            f"{_status(s)}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={s['timings']['period_ms']:g}ms{' (auto)' if period_auto else ''} {'realtime' if realtime else 'lock-step'} solver={mpc.solver.backend}  "
+            f"{_status(s)}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={s['timings']['period_ms']:g}ms{' (auto)' if period_auto else ''}{_lengthened(s)} {'realtime' if realtime else 'lock-step'} solver={mpc.solver.backend}  "
             f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {extra}"
             f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  max_goal_err={max(s['goal_errors']):.3f}  fallbacks={s['fallbacks']}  "
             f"{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}{capped}  {_safety(s)}wall={tm['wall_s']:.1f}s"

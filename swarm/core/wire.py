@@ -62,6 +62,7 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "fallbacks": ("i", False),
         "reason": ("s", False),
         "active": ("li", False),  # robots whose agents plan this step (the others are held in fallback)
+        "period_ns": ("i", False),  # the iteration period of this step (lock-step MPC may lengthen it)
     },
     # join: the first command of an agent that (re)joins mid-run (ok false: fallback this step)
     # u_nom, safety*: what the robot's safety filter did (agent/safety.py): the plan's first

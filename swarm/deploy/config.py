@@ -36,6 +36,7 @@ class UpConfig:
     listen: str = "tcp/127.0.0.1:7447"
     period_s: float = 1.0  # with period_auto: only until the agents' warm-ups have chosen it
     period_auto: bool = False  # --period-ms auto (swarm/deploy/period.py)
+    adapt_period: bool = False  # lock-step MPC: lengthen the period while running when agents fall behind (swarm/deploy/adapt.py)
     phases: Phases = field(default_factory=Phases)
     wait_timeout_s: float = 120.0  # for the roster (joiners) and for readiness
     start_lead_s: float = 0.5  # epoch = start message + this, so every agent has it in time

@@ -22,6 +22,7 @@ class LiveRun:
     metrics: dict[int, dict[int, IterationRecord]] = field(default_factory=lambda: defaultdict(dict))  # agent -> t -> record
     finals: dict[int, dict] = field(default_factory=dict)
     period_choice: dict | None = None  # --period-ms auto: how the period was chosen (swarm.deploy.period.PeriodChoice)
+    period_changes: list = field(default_factory=list)  # lock-step MPC: periods lengthened while running (swarm.deploy.adapt)
     warmups: dict[str, list[float]] = field(default_factory=dict)  # agent -> its warm-up iterations (ms), --period-ms auto
     proxy_stats: dict = field(default_factory=dict)  # merged over the proxy's incarnations
     proxy_stats_by_inc: dict[int, dict] = field(default_factory=dict)

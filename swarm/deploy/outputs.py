@@ -40,6 +40,7 @@ def deploy_facts(cfg, security, tree, live: LiveRun, loss, wall_s: float) -> dic
         "listen": cfg.listen if security is None else security.listen,
         "period_ms": cfg.period_s * 1e3,
         "period_auto": live.period_choice,  # --period-ms auto: the warm-up numbers the period came from; None otherwise
+        "period_changes": list(live.period_changes),  # lock-step MPC: the period lengthened while running (swarm/deploy/adapt.py)
         "phases": cfg.phases.as_list(),
         "agents_local": cfg.agents,
         "wait_for": cfg.n_expected,

@@ -25,6 +25,7 @@ from swarm.core.keys import PROXY, RECORDER, SIM, SUPERVISOR
 from swarm.core.lifecycle import ShutdownFlag
 from swarm.core.wire import Shapes, Stamper
 from swarm.deploy import outputs
+from swarm.deploy.adapt import PeriodAdapter
 from swarm.deploy.config import EXIT_INTERRUPTED, EXIT_OK, EXIT_TREE_FAILED, UpConfig, UpResult, join_command, router_of
 from swarm.deploy.events import Inlet, NodeState
 from swarm.deploy.live import LiveRun
@@ -234,9 +235,17 @@ class Supervisor:
         self.view.start()
         # a lock-step is bounded by its iterations plus the command timeout; anything longer is a hang
         stall_s = 30.0 + cfg.spec.sim.cmd_timeout_s + 2 * mpc.iters_per_step * cfg.period_s
+        adapt = PeriodAdapter(period_ns, mpc.iters_per_step) if cfg.adapt_period and not cfg.spec.sim.realtime else None
         last_seen, last_t = -1, time.monotonic()
         while lv.sim_final is None:
             self.watch.pump(0.2)
+            change = adapt.check(lv.metrics, lv.step) if adapt is not None else None
+            if change is not None:  # announced, and in the recording (a control message)
+                self.control("period", period_ns=change.to_ns, reason=change.say())
+                lv.period_changes.append(change.as_dict())
+                print(change.say(), flush=True)  # even with --quiet: the run is no longer at the period it was started with
+                self.view.period_ms = change.to_ns / 1e6
+                stall_s = 30.0 + cfg.spec.sim.cmd_timeout_s + 2 * mpc.iters_per_step * change.to_ns / 1e9
             step = lv.step if lv.step is not None else -1
             if step != last_seen:
                 last_seen, last_t = step, time.monotonic()

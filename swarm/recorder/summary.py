@@ -200,7 +200,7 @@ def _receding(log: RunLog) -> dict:
             "iterations_done": {str(i): f["iterations"] for i, f in sorted(finals.items())},
             "solve_ms_median": float(np.median(solve)) if solve else None,
         },
-        "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "period_auto", "phases", "agents_local", "wait_for", "pids", "wall_s", "agent_loss", "secure")},
+        "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "period_auto", "period_changes", "phases", "agents_local", "wait_for", "pids", "wall_s", "agent_loss", "secure")},
         "pids": dict(d.get("pids") or {}),
         "restarts": dict(d.get("restarts") or {}),
     }

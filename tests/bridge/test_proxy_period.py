@@ -32,3 +32,12 @@ def test_a_start_from_anyone_else_or_without_a_period_changes_nothing():
     p._on_control(control_key("r"), Stamper("r", 0).make("control", "all", -1, forged))  # an agent is no supervisor
     _start(p, "r", None)
     assert p.queue.period_s == 0.15
+
+
+def test_a_period_control_lengthens_the_delays_while_running():
+    hub = LoopbackHub()
+    p = Proxy(hub.bus(), "r", DelayConfig(0.5, 2, 0.0, 0), period_s=0.15)
+    p.start()
+    _start(p, "r", 130_000_000)
+    p._on_control(control_key("r"), Stamper("r", SUPERVISOR).make("control", "all", -1, {"cmd": "period", "period_ns": 195_000_000}))
+    assert p.queue.period_s == 0.195

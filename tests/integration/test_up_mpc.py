@@ -51,3 +51,30 @@ def test_realtime_paces_to_the_control_period(tmp_path):
     # a step is never shorter than dt of wall time (lock-step would take ~2 x 15 ms + lead)
     assert s["timings"]["mpc_step_ms_mean"] >= 74.9, s["timings"]
     assert s["missing_commands"] <= s["fallbacks"] <= 24
+
+
+def test_a_lock_step_run_that_falls_behind_lengthens_its_period(tmp_path, capsys):
+    """A 4 ms period no agent can keep: the supervisor lengthens it (announced, recorded), the sim's
+    states carry the new period, and the summary recomputed from the recording says the same."""
+    from swarm.core.wire import decode
+    from swarm.recorder import iter_recording
+    from tests.integration.util import recomputed_summary
+
+    p, _, out = start_up(tmp_path, "adapt", "--agents", "3", "--time-limit", "2.25", "--admm-iters", "3", "--period-ms", "4", "--adapt-period",
+                         "--backend", "kinematic", "-q", "--solve-by", "off")
+    rc = finish(p, 180)
+    assert rc in (0, 1), p.text
+    s = json.loads(open(os.path.join(out, "summary.json")).read())
+    ch = s["deploy"]["period_changes"]
+    assert ch and ch[0]["from_ms"] == 4 and ch[0]["to_ms"] == 10 and ch[0]["late"] > 0.1 * ch[0]["of"], ch
+    assert all(b["from_ms"] == a["to_ms"] and b["step"] > a["step"] for a, b in zip(ch, ch[1:]))
+    assert any("period 4 ms -> 10 ms after step" in ln for ln in p.lines) and any(" -> " in ln and ln.startswith(("SUCCESS", "FAILURE")) for ln in p.lines), p.text
+    envs = [(m.topic, decode(m.data, run="adapt", key=m.topic)) for m in iter_recording(os.path.join(out, "run.mcap")) if m.fmt == "envelope" and (m.topic.endswith("/control") or m.topic.endswith("/sim/state"))]
+    periods = [e.payload["period_ns"] for t, e in envs if t.endswith("/control") and e.payload["cmd"] == "period"]
+    assert [v / 1e6 for v in periods] == [c["to_ms"] for c in ch]
+    by_step = {e.payload["step"]: e.payload["period_ns"] for t, e in envs if t.endswith("/sim/state")}
+    assert by_step[0] == 4_000_000 and by_step[max(by_step)] == periods[-1]
+    first_new = min(k for k, v in by_step.items() if v == periods[0])
+    assert first_new > ch[0]["step"]  # from a step after the window that asked for it
+    live, again = recomputed_summary(__import__("pathlib").Path(out), capsys)
+    assert again["deploy"]["period_changes"] == ch
