@@ -179,6 +179,6 @@ def test_a_robot_at_rest_is_not_relied_on():
     x = np.array([[0.0, 0.0, 0.0, 0.0], [1.8, 0.02, np.pi, 1.4]])
     coast = [np.zeros(2), np.zeros(2)]
     off, _ = _fly(m, x, coast, None, steps=40)
-    on, modes = _fly(m, x, coast, SafetyFilter(m, R_MIN, CFG), steps=40)
+    on, _ = _fly(m, x, coast, SafetyFilter(m, R_MIN, CFG), steps=40)
     print(f"stander and mover: min separation without the filter {off:.3f}, with it {on:.3f}")
     assert off < R_MIN <= on

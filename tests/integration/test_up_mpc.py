@@ -3,6 +3,7 @@ writes run.mcap + summary.json + trajectories.npz (+ the GIF), and leaves no pro
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 
@@ -64,10 +65,10 @@ def test_a_lock_step_run_that_falls_behind_lengthens_its_period(tmp_path, capsys
                          "--backend", "kinematic", "-q", "--solve-by", "off")
     rc = finish(p, 180)
     assert rc in (0, 1), p.text
-    s = json.loads(open(os.path.join(out, "summary.json")).read())
+    s = json.loads((tmp_path / "adapt" / "summary.json").read_text())
     ch = s["deploy"]["period_changes"]
     assert ch and ch[0]["from_ms"] == 4 and ch[0]["to_ms"] == 10 and ch[0]["late"] > 0.1 * ch[0]["of"], ch
-    assert all(b["from_ms"] == a["to_ms"] and b["step"] > a["step"] for a, b in zip(ch, ch[1:]))
+    assert all(b["from_ms"] == a["to_ms"] and b["step"] > a["step"] for a, b in itertools.pairwise(ch))
     assert any("period 4 ms -> 10 ms after step" in ln for ln in p.lines) and any(" -> " in ln and ln.startswith(("SUCCESS", "FAILURE")) for ln in p.lines), p.text
     envs = [(m.topic, decode(m.data, run="adapt", key=m.topic)) for m in iter_recording(os.path.join(out, "run.mcap")) if m.fmt == "envelope" and (m.topic.endswith("/control") or m.topic.endswith("/sim/state"))]
     periods = [e.payload["period_ns"] for t, e in envs if t.endswith("/control") and e.payload["cmd"] == "period"]
@@ -76,5 +77,5 @@ def test_a_lock_step_run_that_falls_behind_lengthens_its_period(tmp_path, capsys
     assert by_step[0] == 4_000_000 and by_step[max(by_step)] == periods[-1]
     first_new = min(k for k, v in by_step.items() if v == periods[0])
     assert first_new > ch[0]["step"]  # from a step after the window that asked for it
-    live, again = recomputed_summary(__import__("pathlib").Path(out), capsys)
+    _, again = recomputed_summary(tmp_path / "adapt", capsys)
     assert again["deploy"]["period_changes"] == ch
