@@ -12,6 +12,7 @@ import os
 
 import numpy as np
 
+from agent.safety import SafetyConfig
 from bridge.delay import DelayConfig
 from sim.node import FUTURE_SLACK, MAX_AGE, SimNode
 from sim.scenarios.mpc import make_scenario
@@ -107,7 +108,8 @@ def test_mpc_run_under_attack_drops_and_counts_everything_result_unchanged(tmp_p
     assert s["end"] == "time limit" and s["fallbacks"] == 0 and s["missing_commands"] == 0
     # at zero delay any staleness is a missed phase deadline: the machine was too loaded to compare
     assert s["timings"]["late_iterations"] == 0 and s["staleness"]["max"] == 0, (s["timings"], s["staleness"])
-    ref = run_mpc(RecedingHorizon(scenario="circle", n_agents=N, method="da", delay=DelayConfig(0.0, 2, 0.0, SEED), admm_iters=ITERS, backend="kinematic", time_limit=T_LIMIT))
+    ref = run_mpc(RecedingHorizon(scenario="circle", n_agents=N, method="da", delay=DelayConfig(0.0, 2, 0.0, SEED), admm_iters=ITERS, backend="kinematic", time_limit=T_LIMIT,
+                                  safety=SafetyConfig(enabled=True)))  # swarm up's default
     tr = np.load(os.path.join(out, "trajectories.npz"))
     assert tr["x"].shape == ref.x.shape and ref.x.shape[1] == s["steps"] + 1 >= 4
     assert np.abs(ref.u).max() > 0.1  # the cars move: not a comparison of zeros
