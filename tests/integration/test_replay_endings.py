@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.integration.util import Proc, free_port, recomputed_summary
+from tests.integration.util import recomputed_summary, up_side_by_side
 
 COMMON = ["--method", "fc", "--period-ms", "60", "--backend", "kinematic", "--seed", "0", "-q", "--solve-by", "off"]
 RUNS = {
@@ -19,20 +19,8 @@ RUNS = {
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("endings")
-    procs = {}
-    try:
-        for name, args in RUNS.items():
-            out = root / f"end-{name}"
-            procs[name] = (out, Proc(["-m", "swarm.cli", "up", "--listen", f"tcp/127.0.0.1:{free_port()}", "--run", f"end-{name}", "--out", str(out), *args, *COMMON]))
-        for name, (out, p) in procs.items():
-            rc = p.wait(240)
-            assert rc in (0, 1), p.text
-    except Exception:
-        for _, p in procs.values():
-            p.kill_tree()
-        raise
-    return {name: out for name, (out, _) in procs.items()}
+    outs = up_side_by_side(tmp_path_factory.mktemp("endings"), {f"end-{name}": [*args, *COMMON] for name, args in RUNS.items()}, 240)
+    return {name: outs[f"end-{name}"] for name in RUNS}
 
 
 @pytest.mark.parametrize("name, end", [("done", "done"), ("collision", "collision"), ("saved", "time limit")])

@@ -21,7 +21,7 @@ from swarm.recorder.log import read_log
 from swarm.recorder.scene import SCENE_TOPIC, SceneBuilder
 from swarm.recorder.summary import summarize
 from swarm.replay.plots import plot_names
-from tests.integration.util import Proc, envelopes, free_port, recomputed_summary
+from tests.integration.util import envelopes, recomputed_summary, up_side_by_side
 
 COMMON = ["--admm-iters", "2", "--period-ms", "60", "--delay-prob", "0.5", "--seed", "1", "--backend", "kinematic", "-q"]
 RUNS = {
@@ -33,20 +33,8 @@ RUNS = {
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("mpcrec")
-    procs = {}
-    try:
-        for sc, args in RUNS.items():
-            out = root / f"m{sc}"
-            procs[sc] = (out, Proc(["-m", "swarm.cli", "up", "--scenario", sc, "--listen", f"tcp/127.0.0.1:{free_port()}", "--run", f"m{sc}", "--out", str(out), *args, *COMMON]))
-        for sc, (out, p) in procs.items():
-            rc = p.wait(60)
-            assert rc in (0, 1), p.text
-    except Exception:
-        for _, p in procs.values():
-            p.kill_tree()
-        raise
-    return {sc: out for sc, (out, _) in procs.items()}
+    outs = up_side_by_side(tmp_path_factory.mktemp("mpcrec"), {f"m{sc}": ["--scenario", sc, *args, *COMMON] for sc, args in RUNS.items()}, 60)
+    return {sc: outs[f"m{sc}"] for sc in RUNS}
 
 
 @pytest.mark.parametrize("sc", list(RUNS))

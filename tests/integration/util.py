@@ -99,6 +99,23 @@ def start_up(tmp_path: Path, run: str, *args: str) -> tuple[Proc, str, str]:
     return Proc(["-m", "swarm.cli", "up", "--listen", ep, "--run", run, "--out", str(out), *args]), ep, str(out)
 
 
+def up_side_by_side(root: Path, runs: dict[str, list[str]], timeout: float) -> dict[str, Path]:
+    """`swarm up` runs started together (run id = name, folder root/name, each on its own loopback
+    port), every one waited for and asserted to complete (exit 0 or 1); name -> output folder."""
+    procs = {}
+    try:
+        for name, args in runs.items():
+            procs[name] = (root / name, Proc(["-m", "swarm.cli", "up", "--listen", f"tcp/127.0.0.1:{free_port()}", "--run", name, "--out", str(root / name), *args]))
+        for _, (_, p) in procs.items():
+            rc = p.wait(timeout)
+            assert rc in (0, 1), p.text
+    except Exception:
+        for _, p in procs.values():
+            p.kill_tree()
+        raise
+    return {name: out for name, (out, _) in procs.items()}
+
+
 def finish(p: Proc, timeout: float) -> int:
     """The exit code of `p`; a process (tree) not done within `timeout` s is killed and the test fails."""
     try:
