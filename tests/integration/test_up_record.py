@@ -29,9 +29,8 @@ def runs(tmp_path_factory) -> dict:
         "none": start_up(root, "rnone", *TRAJOPT, "--record", "none"),
     }
     try:
-        # while the viz run goes on: a Foxglove client on its live view, until it has seen a robot
-        robot = lambda got: any(e.id.startswith("robot/") for _, _, u in got for e in u.entities)
-        live = foxglove_scenes(port, 60, until=robot)
+        # while the viz run goes on: a Foxglove client on its live view
+        live = foxglove_scenes(port, 90, to_close=True)  # the whole run, until its recorder closes the view
         rcs = {k: finish(p, 120) for k, (p, _, _) in procs.items()}
     finally:
         for p, _, _ in procs.values():
@@ -79,6 +78,9 @@ def test_live_view_serves_the_running_scene(runs):
     assert {"/viz/scene", "/viz/residuals"} <= set(chans)
     assert chans["/viz/scene"]["schemaName"] == "foxglove.SceneUpdate"
     assert got and all(len(u.entities) >= 1 for _, _, u in got)
+    steps = json.loads((runs["dirs"]["viz"] / "summary.json").read_text())["steps"]
+    print(f"live view: {len(got)} scene updates received over a run of {steps} control steps")
+    assert len(got) >= steps  # at least one scene update per control step
     ids = {e.id for _, _, u in got for e in u.entities}
     assert any(i.startswith("robot/") for i in ids)
     log = (runs["dirs"]["viz"] / "logs" / "recorder.log").read_text()

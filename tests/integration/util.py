@@ -160,14 +160,16 @@ def parse_pids(line: str) -> dict[str, int]:
     return out
 
 
-def foxglove_scenes(port: int, timeout: float, frames: int = 1, until=None) -> tuple[dict, list]:
+def foxglove_scenes(port: int, timeout: float, frames: int = 1, until=None, to_close: bool = False) -> tuple[dict, list]:
     """A Foxglove WebSocket client on 127.0.0.1:port (connecting until the server listens): the
     channels its `advertise` lists by topic, then, subscribed to /viz/scene, the scene updates it
     receives as (subscription id, log time ns, SceneUpdate), until it has `frames` of them (and
-    `until(updates)` holds, if given). Fails the test after `timeout` seconds."""
+    `until(updates)` holds, if given), or with `to_close` until the server closes (the run ended).
+    Fails the test after `timeout` seconds."""
     import struct
 
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+    from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
 
     deadline = time.monotonic() + timeout
@@ -189,8 +191,13 @@ def foxglove_scenes(port: int, timeout: float, frames: int = 1, until=None) -> t
                 chans.update({c["topic"]: c for c in json.loads(m)["channels"]})
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": chans["/viz/scene"]["id"]}]}))
         got: list = []
-        while len(got) < frames or (until is not None and not until(got)):
-            m = ws.recv(timeout=left())
+        while to_close or len(got) < frames or (until is not None and not until(got)):
+            try:
+                m = ws.recv(timeout=left())
+            except ConnectionClosed:
+                if to_close:
+                    break
+                raise
             if isinstance(m, str):
                 d = json.loads(m)
                 if d["op"] == "advertise":
