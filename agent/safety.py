@@ -44,7 +44,7 @@ class SafetyConfig:
 
     enabled: bool = False
     buffer: float = 0.05  # m over r_min that the barrier keeps
-    gamma: float = 0.3  # share of the barrier a step may use up, (0, 1]
+    gamma: float = 0.6  # share of the barrier a step may use up, (0, 1]
     brake: float = 0.8  # share of the model's braking deceleration the barrier counts on, (0, 1]
     radius: float = 4.0  # m: robots farther than this are not sensed
     sqp_steps: int = 8  # linearisations of the one-step model per filtered command (at most)
