@@ -106,18 +106,19 @@ def _traffic(s: dict) -> str:
 def _report(res, describe) -> None:
     """The end of both `up` paths: the pids and the files written, then, last, the result line(s)
     `describe(summary)` makes (or why the run failed); exits with the run's code."""
-    from swarm.deploy import EXIT_OK
+    from swarm.deploy import EXIT_OK, EXIT_TREE_FAILED
 
     if res.pids:
         typer.echo("pids: " + " ".join(f"{r}={p}" for r, p in res.pids.items()))
     for p in res.paths:
         typer.echo(f"wrote {p}")
     s = res.summary
+    logs = f"  (each process's log: {res.logs}/)" if res.logs is not None and res.code == EXIT_TREE_FAILED else ""
     if s is None:
-        typer.echo(f"FAILED: {res.reason}", err=True)
+        typer.echo(f"FAILED: {res.reason}{logs}", err=True)
     else:
         if res.code != EXIT_OK:
-            typer.echo(res.reason, err=True)
+            typer.echo(f"{res.reason}{logs}", err=True)
         for line in _behind(s):
             typer.echo(line, err=True)
         for line in describe(s):

@@ -102,6 +102,7 @@ class UpResult:
     summary: dict | None = None
     paths: list[Path] = field(default_factory=list)
     pids: dict[str, int] = field(default_factory=dict)
+    logs: Path | None = None  # <out>/logs/: each process's log, named in a failure line
 
 
 def _this_host() -> str:

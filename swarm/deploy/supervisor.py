@@ -118,7 +118,8 @@ class Supervisor:
         code, reason, summary, paths = outputs.finish(cfg.out, cfg.run, replace(cfg.spec, schedule=self.schedule), self.n, self.live, self.deploy_facts(),
                                                       bool(self.tree.restarts.get(RECORDER)), self.recordings, cfg.render, code, reason, self.view.say,
                                                       self.failure_detail)
-        return UpResult(code, reason, summary, paths, self.tree.pids())
+        logs = cfg.out / "logs"
+        return UpResult(code, reason, summary, paths, self.tree.pids(), logs if logs.is_dir() else None)
 
     def _router_config(self) -> zenoh.Config:
         conf, self.security = router_of(self.cfg, self.view.say)

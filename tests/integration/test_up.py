@@ -193,6 +193,7 @@ def test_kill_9_of_an_agent_brings_the_tree_down(tmp_path):
     assert elapsed < 5.0, elapsed
     assert rc == 3, p.text
     assert f"agent-1 (pid {victim}) killed by SIGKILL" in p.text
+    assert f"(each process's log: {out}/logs/)" in p.text and "\x1b[" not in p.text  # the failure line names the logs, no ANSI codes
     s = json.loads(open(os.path.join(out, "summary.json")).read())
     assert s["success"] is False and "agent-1" in s["failure"]
     assert s["failure_detail"]["process"] == "agent-1" and s["failure_detail"]["exit"] == "killed by SIGKILL", s["failure_detail"]
