@@ -10,11 +10,12 @@ n the unit vector from j to i, a_i the deceleration robot i's fallback is sure o
 `brake` of the model's), D_s = r_min + `buffer`. h_ij >= 0 keeps the centres D_s apart and
 leaves the pair room to stop. The filter asks of the command u_i (Wang, Ames & Egerstedt,
 T-RO 2017, in discrete time) h_ij(next) >= (1 - gamma) h_ij(now) with the responsibility
-shared: robot i answers for the decrease its own motion causes (j held where it is), within
-half of gamma h_ij, and j, running the same filter on the same sensed states, for its own. It changes the command as little as it can (a
-small QP in the input, range-scaled, over a few linearisations of the true one-step model),
-leaves a command that already satisfies every pair untouched, and brakes (the model's
-fallback) when the QP has no solution. It sees only sensed current states (the sim's state
+shared: robot i answers for the decrease its own motion causes (j held where it is), at most
+half of gamma h_ij, and j, running the same filter on the same sensed states, for its own.
+Where no input meets that, it asks no more than braking gives. It changes the command as
+little as it can (a small QP in the input, range-scaled, over a few linearisations of the true
+one-step model), leaves a command that already satisfies every pair untouched, and brakes
+(the model's fallback) when the QP has no solution. It sees only sensed current states (the sim's state
 message: on-board sensing, not delayed by the network), never the neighbours' stale plans.
 """
 
