@@ -37,6 +37,7 @@ class Episode:
         self.min_sep = math.inf
         self.steps = int(np.ceil(sc.time_limit / sc.model.dt - 1e-9))
         self.step = 0
+        self.stopped = False  # the run was stopped from outside before its end (the sim process's)
 
     @property
     def n(self) -> int:
@@ -52,7 +53,9 @@ class Episode:
             return "collision"
         if self.task.done:
             return "done"
-        return "time limit" if self.step >= self.steps else ""
+        if self.step >= self.steps:
+            return "time limit"
+        return "stopped" if self.stopped else ""
 
     def reached(self) -> int:
         r = getattr(self.task, "reached", None)

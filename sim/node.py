@@ -25,7 +25,7 @@ from sim.world import Z_CAR, _colour
 from swarm.core.config import to_jsonable
 from swarm.core.errors import MessageError
 from swarm.core.keys import SIM, SUPERVISOR, control_key, metrics_key, roster_key, sim_state_key
-from swarm.core.lifecycle import InboxLoop, ShutdownFlag, node_main, node_parser, run_lifecycle
+from swarm.core.lifecycle import InboxLoop, ShutdownFlag, Stopped, node_main, node_parser, run_lifecycle
 from swarm.core.transport import client_config, undeclare_all
 from swarm.core.wire import MAX_AGE, RejectCounter, Shapes, Stamper, decode, outside_window
 from swarm.run.build import build_scenario, config_record, make_backend
@@ -311,7 +311,13 @@ def run_sim(connect: str, run: str, parent_pid: int | None = None, gui: bool = F
             node.wait_setup(node.setup, setup_timeout_s)
             node.publish("status", {"state": "ready", "detail": f"{node.stepper.sc.name}, {node.n} robots, {node.mpc.backend}"})
             start = node.wait_control("start", 60.0)
-            node.loop(int(start["period_ns"]))
+            try:
+                node.loop(int(start["period_ns"]))
+            except Stopped:  # the run was stopped (interrupted, a process failed): the world so far
+                if node.stepper is not None and node.stepper.step > 0:
+                    node.stepper.stopped = True
+                    node.final()
+                raise
             node.final()
             return f"{node.stepper.step} steps, {node.stepper.reason}"
 

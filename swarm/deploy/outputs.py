@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.core.config import to_jsonable
-from swarm.core.errors import SwarmError
+from swarm.core.errors import RecordingError, SwarmError
 from swarm.deploy.config import EXIT_OK, EXIT_PLAN_FAILED, EXIT_TREE_FAILED
 from swarm.deploy.live import LiveRun
 from swarm.recorder.iteration import stale_values
@@ -33,7 +33,7 @@ from swarm.run.spec import RecedingHorizon
 __all__ = ["deploy_facts", "finish", "mpc_verdict", "repair_recordings", "run_summary", "verdict", "write_failure", "write_oneshot", "write_receding", "write_render"]
 
 
-def deploy_facts(cfg, security, tree, live: LiveRun, loss, wall_s: float) -> dict:
+def deploy_facts(cfg, security, tree, live: LiveRun, loss, wall_s: float, ending: dict | None = None) -> dict:
     """What summary.json says about the deployment; sent on `finish` so the recording has it too."""
     return {
         "run": cfg.run,
@@ -50,7 +50,7 @@ def deploy_facts(cfg, security, tree, live: LiveRun, loss, wall_s: float) -> dic
         "rejected": dict(sorted(live.rejected.items())),  # what this supervisor dropped (metrics, decisions, states)
         "agent_loss": loss.facts(),
         "record": cfg.record,
-    } | ({"secure": security.facts()} if security is not None else {})
+    } | ({"ending": ending} if ending else {}) | ({"secure": security.facts()} if security is not None else {})
 
 
 def repair_recordings(paths: list[Path], say) -> None:
@@ -199,6 +199,11 @@ def finish(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recor
             code, reason = EXIT_PLAN_FAILED, "run failed: " + mpc_verdict(summary)
     elif receding and code == EXIT_OK:
         code, reason = EXIT_TREE_FAILED, "the sim reported no final result"
+    elif receding:  # stopped early (interrupted, a process failed): the world's verdict if the sim gave its final
+        try:
+            summary, paths, log = write_receding(out, run, spec, n, live, deploy, recorder_restarted)
+        except RecordingError:
+            summary = None
     elif not receding and live.finals and len(live.finals) == n and code == EXIT_OK:
         summary, paths, log = write_oneshot(out, run, spec, n, live, deploy, recorder_restarted)
         if not summary["success"]:

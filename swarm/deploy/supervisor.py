@@ -61,6 +61,7 @@ class Supervisor:
         self._setup_msg: dict | None = None
         self._start_msg: dict | None = None
         self.failure_detail: dict = {}  # summary.json's failure_detail of a failed tree
+        self.ending: dict | None = None  # how the run ended when not by itself (interrupted, a failure), for the finish facts
         self.watch = Watch(self.events, self.live, self.tree, self.loss, self.view, self.stop, self.recordings, cfg.out, self._send_to)
 
     @property
@@ -101,6 +102,8 @@ class Supervisor:
         except TreeFailure as e:
             code, reason, self.failure_detail = EXIT_TREE_FAILED, str(e), e.detail
         finally:
+            if code != EXIT_OK:  # in the finish message's deploy facts, so the recording knows too
+                self.ending = {"code": code, "reason": reason, "detail": self.failure_detail or {}}
             self.shutdown()
         try:
             result = self._outputs(code, reason)
@@ -286,7 +289,7 @@ class Supervisor:
 
     def deploy_facts(self) -> dict:
         wall = self.wall_s if self.wall_s is not None else time.monotonic() - self.t_start
-        return outputs.deploy_facts(self.cfg, self.security, self.tree, self.live, self.loss, wall)
+        return outputs.deploy_facts(self.cfg, self.security, self.tree, self.live, self.loss, wall, self.ending)
 
 
 def run_up(cfg: UpConfig, stop: ShutdownFlag | None = None) -> UpResult:

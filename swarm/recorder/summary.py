@@ -218,4 +218,11 @@ def _receding(log: RunLog) -> dict:
         if "forwarded" in log.proxy_stats:
             msg["forwarded_not_reported_received"] = int(log.proxy_stats["forwarded"]) - msg["received"] - msg["received_by_lost_lives"]
     summary["config"] = {**summary["config"], "sim": to_jsonable(log.spec.sim), "deploy": {"run": run, "period_ms": d.get("period_ms"), "period_auto": d.get("period_auto"), "phases": d.get("phases")}}
+    ending = d.get("ending")
+    if isinstance(ending, dict) and ending.get("reason"):
+        # stopped before its own end (interrupted, or a process failed) after the sim's final
+        # result: the world's verdict, and why the tree ended (the supervisor's, in `finish`)
+        summary["success"] = False
+        summary["failure"] = str(ending["reason"])
+        summary["failure_detail"] = ending.get("detail") or {}
     return to_jsonable(summary)

@@ -27,7 +27,7 @@ from swarm.core.transport import LoopbackHub
 from swarm.core.wire import decode
 from swarm.recorder import iter_recording
 from swarm.run.spec import RecedingHorizon, RunSpec, SimOptions
-from tests.integration.util import Proc, parse_pids, pid_alive, start_up, wait_for
+from tests.integration.util import Proc, parse_pids, pid_alive, recomputed_summary, start_up, wait_for
 
 
 # ---- in process -----------------------------------------------------------------------------------
@@ -163,7 +163,7 @@ def _common_checks(out: str, run: str, s: dict, lost_at: int):
     return msgs
 
 
-def test_kill_9_with_continue_holds_the_robot_in_fallback_and_completes(tmp_path):
+def test_kill_9_with_continue_holds_the_robot_in_fallback_and_completes(tmp_path, capsys):
     run = "loss"
     p, ep, out = _up(tmp_path, run, "--time-limit", "2.25")  # 30 steps
     pids: dict = {}
@@ -192,6 +192,7 @@ def test_kill_9_with_continue_holds_the_robot_in_fallback_and_completes(tmp_path
     to1 = [e.it for _, e in msgs if e.kind == "copy" and e.dst == 1]
     assert not to1 or max(to1) < first_out * 2, (max(to1), first_out)
     assert "agent 1 lost at step" in p.text and "agent loss: robots lost [1]" in p.text
+    recomputed_summary(tmp_path / run, capsys)  # the agent-lost ending: replay gives the same summary
 
 
 def test_killed_agent_rejoins_and_its_commands_are_applied_again(tmp_path):

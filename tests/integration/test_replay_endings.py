@@ -33,3 +33,52 @@ def test_replay_summary_equals_live_for_each_ending(runs, name, end, capsys):
         assert live["collisions"] > 0 and not live["success"] and live["safety"]["filtered"] == 0
     if name == "saved":
         assert live["collisions"] == 0 and live["safety"]["interventions"] > 0 == live["safety"]["deadlocks"]
+
+
+def test_an_interrupted_run_keeps_the_world_so_far_and_replay_agrees(tmp_path, capsys):
+    """Ctrl-C (SIGINT to swarm up) mid-run: exit 130; the sim's last word is the world so far (end:
+    stopped), the summary says why the run ended, and replay --summary computes the same."""
+    import signal
+    import threading
+
+    import zenoh
+
+    from swarm.core.keys import sim_state_key
+    from swarm.core.transport import client_config
+    from swarm.core.wire import decode
+    from tests.integration.util import finish, start_up, wait_for
+
+    run = "end-interrupted"
+    p, ep, out = start_up(tmp_path, run, "--agents", "3", "--time-limit", "20", *COMMON)
+    seen = threading.Event()
+
+    def on(sample) -> None:
+        if decode(sample.payload.to_bytes(), run=run, key=str(sample.key_expr)).payload["step"] >= 8:
+            seen.set()
+
+    def session():  # once swarm up's router listens
+        box: list = []
+
+        def opened() -> bool:
+            try:
+                box.append(zenoh.open(client_config(ep)))
+            except Exception:  # noqa: BLE001 - not listening yet
+                return False
+            return True
+
+        wait_for(opened, 30, "the router to listen")
+        return box[0]
+
+    try:
+        with session() as s:
+            sub = s.declare_subscriber(sim_state_key(run), on)
+            wait_for(seen.is_set, 120, "the run to reach step 8")
+            sub.undeclare()
+        p.p.send_signal(signal.SIGINT)
+        rc = finish(p, 60)
+    finally:
+        p.kill_tree()
+    assert rc == 130, p.text
+    live, again = recomputed_summary(tmp_path / run, capsys)
+    assert live["end"] == "stopped" and live["steps"] >= 8 and live["success"] is False
+    assert live["failure"].startswith("interrupted") and again["failure"] == live["failure"]
