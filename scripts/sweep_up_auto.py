@@ -4,7 +4,9 @@ Runs `swarm up --agents 8 --delay-prob 0.4 --seed S` (the README's main job, aut
 seed, with `--burners B` busy-loop processes beside it, then `swarm replay --summary-out` of its
 recording and compares it with the live summary.json. One CSV row per run.
 
-    python scripts/sweep_up_auto.py --seeds 0 1 2 3 4 --burners 2 [--scenario circle] [--out docs/sweeps/up_auto.csv]
+    python scripts/sweep_up_auto.py --seeds 0 1 2 3 4 --burners 2 [--scenario circle] [--out docs/sweeps/up_safety.csv]
+
+(docs/sweeps/up_auto.csv holds the rows from before the safety and period-change columns.)
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ from swarm.core.transport import free_loopback_port  # noqa: E402
 from swarm.deploy.period import MARGIN  # noqa: E402
 
 FIELDS = ["scenario", "seed", "burners", "margin", "exit_code", "success", "end", "period_ms", "warmup_median_ms", "warmup_slowest_q90_ms", "late_iterations",
-          "agent_iterations", "capped_solves", "beyond_d_max", "staleness_max", "collisions", "reached", "makespan_s", "wall_s", "replay_equal"]
+          "agent_iterations", "capped_solves", "beyond_d_max", "staleness_max", "collisions", "reached", "makespan_s", "wall_s", "replay_equal",
+          "min_separation", "safety_interventions", "safety_brakes", "period_changes"]
 
 
 def one(scenario: str, seed: int, burners: int, extra: list[str]) -> dict:
@@ -53,7 +56,9 @@ def one(scenario: str, seed: int, burners: int, extra: list[str]) -> dict:
                 "period_ms": tm.get("period_ms", d.get("period_ms")), "warmup_median_ms": pa.get("median_ms"), "warmup_slowest_q90_ms": pa.get("slowest_ms"),
                 "late_iterations": tm.get("late_iterations"), "agent_iterations": n_it, "capped_solves": tm.get("capped_solves"), "beyond_d_max": st.get("beyond_d_max"),
                 "staleness_max": st.get("max"), "collisions": s.get("collisions"), "reached": s.get("reached"), "makespan_s": s.get("makespan_s"),
-                "wall_s": round(wall, 1), "replay_equal": equal}
+                "wall_s": round(wall, 1), "replay_equal": equal, "min_separation": s.get("min_separation"),
+                "safety_interventions": (s.get("safety") or {}).get("interventions"), "safety_brakes": (s.get("safety") or {}).get("brakes"),
+                "period_changes": " ".join(f"{c['from_ms']:g}->{c['to_ms']:g}@{c['step']}" for c in (s.get("deploy") or {}).get("period_changes") or [])}
 
 
 def main() -> int:
