@@ -143,8 +143,8 @@ def test_sim_cmd_window():
         cmd(0, step, float(step))
     assert node.rejected.as_dict() == {"stale": 2, "future": 2}
     assert sorted(node.cmds[0]) == [now - MAX_AGE, now, now + FUTURE_SLACK] and node.received == 3
-    u, ok = node._cmd_for(0, now, {})
-    assert ok and u[0] == now  # this step's command, not the newest
+    u, ok, safety = node._cmd_for(0, now, {})
+    assert ok and u[0] == now and safety is None  # this step's command, not the newest; sent without the filter
     assert sorted(node.cmds[0]) == [now + FUTURE_SLACK] and node.late_cmds == 1  # the old one: never applied, counted late
     assert node._cmd_for(1, now, {}) is None  # no command: the fallback
 

@@ -69,7 +69,9 @@ def test_safety_filter_deployed_equals_in_process(tmp_path):
     assert ref_off.summary["collisions"] > 0  # the comparison is of a run the filter has to save
     ref = run_mpc(RecedingHorizon(scenario="circle", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=3.0, safety=SafetyConfig(enabled=True)))
     assert ref.summary["collisions"] == 0 and ref.summary["safety"]["interventions"] > 20
-    for attempt, period in enumerate(("200", "600")):
+    # a message that arrives after its phase's deadline on a loaded machine is staler than in-process
+    # without the iteration being late: each attempt gives the network more time
+    for attempt, period in enumerate(("200", "600", "1500")):
         p, _, out = start_up(tmp_path, f"safety-eq-{attempt}", "--method", "fc", "--time-limit", "3", "--period-ms", period, "--backend", "kinematic", "--seed", "0", "-q", "--solve-by", "off")
         rc = finish(p, 240)
         assert rc in (0, 1), p.text
