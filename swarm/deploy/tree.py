@@ -99,7 +99,9 @@ class ProcessTree:
         connect, creds = (self.connect, []) if sec is None else (sec.connect, ["--credentials", str(sec.credentials(role))])
         cmd = [sys.executable, "-m", module, "--connect", connect, "--run", self.run, "--parent-pid", str(os.getpid()), *creds, *args]
         with open(log, "wb") as fh:
-            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, cwd=str(REPO_ROOT))
+            # the user's working directory, as the supervisor's: a relative --out (the default
+            # recordings/<run>) names the same folder for every process
+            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
         c = Child(role, proc, log, module, list(args))
         self.children[role] = c
         return c

@@ -11,6 +11,7 @@ import os
 import signal
 import time
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -264,3 +265,16 @@ def test_no_orphans_when_the_supervisor_is_killed(tmp_path):
         p.kill_tree(list(pids.values()))
     # the recorder still finished its file on the way out
     assert summary_counts(os.path.join(out, "run.mcap")) is not None
+
+
+def test_a_relative_out_is_the_same_folder_for_every_process(tmp_path):
+    """Run from a folder of the user's (not the repository) with the default relative output:
+    run.mcap lands beside summary.json, where the recorder process was told to write it."""
+    from tests.integration.util import Proc, free_port
+
+    p = Proc(["-m", "swarm.cli", "up", "--agents", "2", "--backend", "kinematic", "--admm-iters", "1", "--time-limit", "0.15", "--period-ms", "80", "-q",
+              "--listen", f"tcp/127.0.0.1:{free_port()}", "--run", "rel"], cwd=tmp_path)
+    assert finish(p, 120) in (0, 1), p.text
+    out = tmp_path / "recordings" / "rel"
+    assert (out / "run.mcap").is_file() and (out / "summary.json").is_file(), sorted(x.name for x in out.iterdir())
+    assert f"wrote {Path('recordings') / 'rel' / 'run.mcap'}" in p.text

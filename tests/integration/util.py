@@ -42,12 +42,13 @@ def pid_alive(pid: int) -> bool:
 class Proc:
     """A subprocess whose stdout lines are collected by a thread, so tests can wait on them."""
 
-    def __init__(self, args: list[str], env: dict | None = None, prefix: tuple[str, ...] = ()) -> None:
-        """`prefix`: a command that runs the interpreter, e.g. ("ip", "netns", "exec", NS)."""
+    def __init__(self, args: list[str], env: dict | None = None, prefix: tuple[str, ...] = (), cwd: Path | None = None) -> None:
+        """`prefix`: a command that runs the interpreter, e.g. ("ip", "netns", "exec", NS); `cwd`:
+        where it runs (default: the repository)."""
         e = dict(os.environ)
         e["PYTHONPATH"] = str(REPO)
         e.update(env or {})
-        self.p = subprocess.Popen([*prefix, sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=REPO, env=e, text=True, bufsize=1)
+        self.p = subprocess.Popen([*prefix, sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=cwd or REPO, env=e, text=True, bufsize=1)
         self.lines: list[str] = []
         self._q: queue.Queue = queue.Queue()
         self._t = threading.Thread(target=self._read, daemon=True)
