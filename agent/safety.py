@@ -93,7 +93,6 @@ class SafetyFilter:
         self.lo, self.hi = np.asarray(model.u_min, float), np.asarray(model.u_max, float)
         span = self.hi - self.lo
         self.scale = np.where(np.isfinite(span) & (span > 0), span, 1.0)
-        self._solver_mod = None
 
     # ---- the barrier ------------------------------------------------------------------------------
     def barrier(self, xi: np.ndarray, xj: np.ndarray) -> np.ndarray:
@@ -167,11 +166,7 @@ class SafetyFilter:
     def _qp(self, u: np.ndarray, u_nom: np.ndarray, h_of, need: np.ndarray) -> np.ndarray | None:
         """min |(v - u_nom)/scale|^2 s.t. h(u) + J (v - u) >= need, lo <= v <= hi (J: forward
         differences of the true one-step model); None when it has no solution."""
-        if self._solver_mod is None:
-            import piqp
-
-            self._solver_mod = piqp
-        piqp = self._solver_mod
+        import piqp  # here, not at the top: a run without the filter never loads it
         e = 1e-6 * self.scale
         H = h_of(np.vstack([u, u + np.diag(e)]))  # (1 + nu, m): u, then each input nudged
         h0 = H[0]

@@ -40,11 +40,9 @@ def main() -> None:
             dead = lambda r: not r["success"] and failure_mode(r) == "deadlock"
             iv = [r["interventions"] for r in on if r["interventions"] == r["interventions"]]
             p99 = [r["safety_ms_p99"] for r in on if r["safety_ms_p99"] == r["safety_ms_p99"]]
+            filt = f"{np.median(iv):.0f} | {max(p99):.2f}" if iv and p99 else "— | —"
             print(f"| {d.name} | {m.upper()} | {len(off)} / {len(on)} | {count(off, lambda r: r['success'])} → {count(on, lambda r: r['success'])} | "
-                  f"{count(off, coll)} → {count(on, coll)} | {count(off, dead)} → {count(on, dead)} | {mk(off)} → {mk(on)} | "
-                  f"{np.median(iv):.0f} | {max(p99):.2f} |" if iv and p99 else
-                  f"| {d.name} | {m.upper()} | {len(off)} / {len(on)} | {count(off, lambda r: r['success'])} → {count(on, lambda r: r['success'])} | "
-                  f"{count(off, coll)} → {count(on, coll)} | {count(off, dead)} → {count(on, dead)} | {mk(off)} → {mk(on)} | — | — |")
+                  f"{count(off, coll)} → {count(on, coll)} | {count(off, dead)} → {count(on, dead)} | {mk(off)} → {mk(on)} | {filt} |")
 
 
 if __name__ == "__main__":
