@@ -50,7 +50,7 @@ def test_an_interrupted_run_keeps_the_world_so_far_and_replay_agrees(tmp_path, c
     from tests.integration.util import finish, start_up, wait_for
 
     run = "end-interrupted"
-    p, ep, out = start_up(tmp_path, run, "--agents", "3", "--time-limit", "20", *COMMON)
+    p, ep, out = start_up(tmp_path, run, "--agents", "3", "--time-limit", "120", *COMMON)
     seen = threading.Event()
 
     def on(sample) -> None:
@@ -74,8 +74,10 @@ def test_an_interrupted_run_keeps_the_world_so_far_and_replay_agrees(tmp_path, c
         with session() as s:
             sub = s.declare_subscriber(sim_state_key(run), on)
             wait_for(seen.is_set, 120, "the run to reach step 8")
+            # at once: a lock-step step takes as long as its slowest agent, ~10 ms on a quiet
+            # machine, so closing this session first could let the run reach its time limit
+            p.p.send_signal(signal.SIGINT)
             sub.undeclare()
-        p.p.send_signal(signal.SIGINT)
         rc = finish(p, 60)
     finally:
         p.kill_tree()
