@@ -87,7 +87,7 @@ def experiment(
     keep_recordings: bool = typer.Option(True, "--keep-recordings/--no-keep-recordings", rich_help_panel=PANEL_RECORDING, help="zenoh: keep each trial's run.mcap in OUT/runs/ (summary.json is always kept)."),
     out: Path | None = typer.Option(None, "--out", "-o", rich_help_panel=PANEL_OUTPUT, help="Output folder (default recordings/<experiment>)."),
     report_only: bool = typer.Option(False, "--report-only", rich_help_panel=PANEL_OUTPUT, help="Write report.md and figures from the trials already run."),
-    executor: Executor = typer.Option(Executor.local, "--executor", case_sensitive=False, rich_help_panel=PANEL_RUNTIME, help="local (worker processes on this machine) or dask (a dask cluster: a local one of --workers processes, or --scheduler's workers; pip install 'swarm[dask]')."),
+    executor: Executor = typer.Option(Executor.local, "--executor", case_sensitive=False, rich_help_panel=PANEL_RUNTIME, help="local (worker processes on this machine) or dask (a dask cluster: a local one of --workers processes, or --scheduler's workers; pip install 'swarm\\[dask]')."),
     scheduler: str | None = typer.Option(None, "--scheduler", metavar="tcp://HOST:PORT", rich_help_panel=PANEL_RUNTIME, help="dask: a running scheduler, tcp://HOST:PORT (default: start a local cluster)."),
     verbose: bool = typer.Option(False, "--verbose", "-v", rich_help_panel=PANEL_OUTPUT, help="dask: show the cluster's log messages (default: errors only)."),
 ) -> None:
