@@ -104,9 +104,11 @@ class InboxLoop:
         """Deliver arriving messages until `cond()` holds or the deadline passes; returns cond()."""
         while True:
             self._drain(control)  # a late node still takes in everything that has arrived
+            # a stop is honoured first: a condition that holds at once (a sim whose agents are all
+            # gone awaits no command) would otherwise never let it be seen
+            self._check_alive()
             if cond is not None and cond():
                 return True
-            self._check_alive()
             now = self.now_ns()
             if now >= deadline_ns:
                 return cond() if cond is not None else True

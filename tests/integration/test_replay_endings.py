@@ -9,11 +9,14 @@ import pytest
 
 from tests.integration.util import recomputed_summary, up_side_by_side
 
-COMMON = ["--method", "fc", "--period-ms", "60", "--backend", "kinematic", "--seed", "0", "-q", "--solve-by", "off"]
+COMMON = ["--method", "fc", "--backend", "kinematic", "--seed", "0", "-q", "--solve-by", "off"]
 RUNS = {
-    "done": ["--agents", "2"],  # two cars swap across the circle: about 6 s of sim time
-    "collision": ["--agents", "8", "--safety", "off"],  # FC-Opt's 8-car swap collides at 2.5 s
-    "saved": ["--agents", "8", "--time-limit", "4"],  # the same with the filter (default on)
+    "done": ["--agents", "2", "--period-ms", "60"],  # two cars swap across the circle: about 6 s of sim time
+    # FC-Opt's 8-car swap collides at 2.5 s when every agent has its neighbours' plans of the step
+    # (as in-process); a period the three runs side by side can keep: late agents plan with older
+    # plans, and then the swap can end otherwise (it once did: done, min separation 0.598)
+    "collision": ["--agents", "8", "--safety", "off", "--period-ms", "400"],
+    "saved": ["--agents", "8", "--time-limit", "4", "--period-ms", "60"],  # the same with the filter (default on)
 }
 
 
@@ -30,6 +33,7 @@ def test_replay_summary_equals_live_for_each_ending(runs, name, end, capsys):
     if end == "done":
         assert live["success"] and live["reached"] == 2
     if end == "collision":
+        assert live["late_commands"] == 0 and live["timings"]["late_iterations"] == 0, "the run fell behind its period"
         assert live["collisions"] > 0 and not live["success"] and live["safety"]["filtered"] == 0
     if name == "saved":
         # (a robot the filter holds at the 4 s limit mid-swap counts as deadlocked: not asserted)
@@ -50,7 +54,7 @@ def test_an_interrupted_run_keeps_the_world_so_far_and_replay_agrees(tmp_path, c
     from tests.integration.util import finish, start_up, wait_for
 
     run = "end-interrupted"
-    p, ep, out = start_up(tmp_path, run, "--agents", "3", "--time-limit", "120", *COMMON)
+    p, ep, out = start_up(tmp_path, run, "--agents", "3", "--time-limit", "120", "--period-ms", "60", *COMMON)
     seen = threading.Event()
 
     def on(sample) -> None:
