@@ -1,4 +1,5 @@
-"""`swarm plan`: one trajectory optimisation in the in-process engine."""
+"""`swarm plan`: one run in this process: the circle swap's trajectory optimisation, or one
+receding-horizon MPC run (circle, warehouse, drones) with or without the safety filter."""
 
 from __future__ import annotations
 
@@ -11,12 +12,17 @@ from swarm.cli.params import (
     PANEL_NETWORK,
     PANEL_OUTPUT,
     PANEL_SCENARIO,
+    Backend,
     GlobalUpdate,
     Method,
+    Safety,
+    Scenario,
     Solver,
     plain,
 )
+from swarm.cli.fields import safety_field
 from swarm.core.errors import ConfigError
+from swarm.core.lifecycle import EXIT_OK, EXIT_PLAN_FAILED
 
 __all__ = ["METHOD_HELP", "SOLVER_HELP", "plan", "register"]
 
@@ -31,22 +37,53 @@ def _check_range(name: str, value, lo=None, hi=None, lo_open=False, allowed: str
 
 
 def plan(
-    agents: int = typer.Option(8, "--agents", "-n", rich_help_panel=PANEL_SCENARIO, help="Number of robots on the circle (>= 2)."),
-    neighbourhood: int | None = typer.Option(None, "--neighbourhood", rich_help_panel=PANEL_SCENARIO, help="k nearest agents (self included) instead of all agents."),
+    scenario: Scenario = typer.Option(Scenario.trajopt, "--scenario", "-s", case_sensitive=False, rich_help_panel=PANEL_SCENARIO, help="trajopt (default: the circle swap planned once, trajectory optimisation) or circle, warehouse, drones: one receding-horizon MPC run in this process (no processes, no network: the proxy's delays are drawn in-process)."),
+    agents: int | None = typer.Option(None, "--agents", "-n", rich_help_panel=PANEL_SCENARIO, help="Number of robots (>= 2); default: the scenario's (8, drones 10)."),
+    neighbourhood: int | None = typer.Option(None, "--neighbourhood", rich_help_panel=PANEL_SCENARIO, help="trajopt: k nearest agents (self included) instead of all agents."),
     margin: float | None = typer.Option(None, "--margin", rich_help_panel=PANEL_SCENARIO, help="Collision margin over r_min in metres (>= 0); default: the shared configuration."),
+    time_limit: float | None = typer.Option(None, "--time-limit", rich_help_panel=PANEL_SCENARIO, help="MPC: sim seconds before the run ends (> 0; default: the scenario's)."),
+    backend: Backend = typer.Option(Backend.pybullet, "--backend", case_sensitive=False, rich_help_panel=PANEL_SCENARIO, help="MPC sim backend: PyBullet physics, or the robots' own models integrated (no physics, fast)."),
     method: Method = typer.Option(Method.da, "--method", "-m", case_sensitive=False, rich_help_panel=PANEL_METHOD, help=METHOD_HELP),
-    iterations: int = typer.Option(30, "--iterations", rich_help_panel=PANEL_METHOD, help="ADMM iterations (>= 1)."),
-    sqp_steps: int = typer.Option(5, "--sqp-steps", rich_help_panel=PANEL_METHOD, help="Re-linearisations of the collision constraints per iteration (>= 1)."),
+    iterations: int | None = typer.Option(None, "--iterations", rich_help_panel=PANEL_METHOD, help="trajopt: ADMM iterations (>= 1, default 30)."),
+    admm_iters: int | None = typer.Option(None, "--admm-iters", rich_help_panel=PANEL_METHOD, help="MPC: ADMM iterations per control step (>= 1, default 10)."),
+    k_neighbours: int | None = typer.Option(None, "--k-neighbours", rich_help_panel=PANEL_METHOD, help="MPC: neighbours per robot, re-chosen every step (>= 1, default 3)."),
+    sqp_steps: int | None = typer.Option(None, "--sqp-steps", rich_help_panel=PANEL_METHOD, help="Re-linearisations of the collision constraints per iteration (>= 1; default trajopt 5, MPC 1)."),
     global_update: GlobalUpdate = typer.Option(GlobalUpdate.full, "--global-update", case_sensitive=False, rich_help_panel=PANEL_METHOD, help="full = sum(y + rho x)/sum(rho), avg = the paper's weighted average."),
     solver: Solver | None = typer.Option(None, "--solver", case_sensitive=False, rich_help_panel=PANEL_METHOD, help=SOLVER_HELP),
+    safety: Safety | None = typer.Option(None, "--safety", case_sensitive=False, rich_help_panel=PANEL_METHOD, help="MPC: the safety filter between each robot's plan and its motors, on (default, as in swarm up) or off (the paper's methods as they are; docs/safety.md)."),
     delay_prob: float = typer.Option(0.0, "--delay-prob", rich_help_panel=PANEL_NETWORK, help="Probability in [0, 1] that a message is delayed, per link, round and iteration."),
     max_delay: int = typer.Option(2, "--max-delay", rich_help_panel=PANEL_NETWORK, help="Largest delay in iterations (1 <= d_max < K); delays are uniform on 1..d_max."),
     drop_prob: float = typer.Option(0.0, "--drop-prob", rich_help_panel=PANEL_NETWORK, help="Probability in [0, 1] that a message is lost (beyond the paper)."),
     seed: int = typer.Option(0, "--seed", rich_help_panel=PANEL_NETWORK, help="Seed (>= 0) of the delay realisation and the start jitter."),
-    out: Path = typer.Option(None, "--out", "-o", rich_help_panel=PANEL_OUTPUT, help="Output folder for summary.json and trajectories.npz (default recordings/plan-<method>-<seed>)."),
+    out: Path = typer.Option(None, "--out", "-o", rich_help_panel=PANEL_OUTPUT, help="Output folder for summary.json and trajectories.npz (default recordings/plan-<method>-<seed>, MPC plan-<scenario>-<method>-<seed>)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", rich_help_panel=PANEL_OUTPUT, help="Print only the output paths."),
-) -> None:
-    """Plan the circle swap once (trajectory optimisation) in the in-process engine."""
+) -> int:
+    """Plan in this process: the circle swap once (trajectory optimisation), or one MPC run (--scenario circle|warehouse|drones)."""
+    method, global_update, solver, scenario, backend, safety = map(plain, (method, global_update, solver, scenario, backend, safety))
+    _check_range("--delay-prob", delay_prob, 0.0, 1.0, allowed="[0, 1]")
+    _check_range("--drop-prob", drop_prob, 0.0, 1.0, allowed="[0, 1]")
+    _check_range("--seed", seed, 0, None, allowed="an integer >= 0")
+    if sqp_steps is not None:
+        _check_range("--sqp-steps", sqp_steps, 1, None, allowed=">= 1")
+    if margin is not None:
+        _check_range("--margin", margin, 0.0, None, allowed=">= 0")
+    if global_update not in ("full", "avg"):
+        raise ConfigError("--global-update", global_update, "one of full, avg")
+    if agents is not None:
+        _check_range("--agents", agents, 2, None, allowed=">= 2")
+    if scenario == "trajopt":
+        for name, value, instead in (("--time-limit", time_limit, ""), ("--admm-iters", admm_iters, " (trajopt: --iterations)"), ("--k-neighbours", k_neighbours, " (trajopt: --neighbourhood)"), ("--safety", safety, "")):
+            if value is not None:
+                raise ConfigError(name, value, f"only with an MPC --scenario (circle, warehouse, drones){instead}")
+        return _plan_trajopt(agents or 8, neighbourhood, margin, method, 30 if iterations is None else iterations, 5 if sqp_steps is None else sqp_steps, global_update, solver, delay_prob, max_delay, drop_prob, seed, out, quiet)
+    else:
+        for name, value, instead in (("--iterations", iterations, " (MPC: --admm-iters per step)"), ("--neighbourhood", neighbourhood, " (MPC: --k-neighbours)")):
+            if value is not None:
+                raise ConfigError(name, value, f"only with --scenario trajopt{instead}")
+        return _plan_mpc(scenario, agents, margin, time_limit, backend, method, admm_iters, k_neighbours, sqp_steps, global_update, solver, safety or "on", delay_prob, max_delay, drop_prob, seed, out, quiet)
+
+
+def _plan_trajopt(agents, neighbourhood, margin, method, iterations, sqp_steps, global_update, solver, delay_prob, max_delay, drop_prob, seed, out, quiet) -> int:
     from agent.admm import ADMMConfig
     from agent.policies import METHODS
     from agent.qp_solvers import with_backend
@@ -57,21 +94,11 @@ def plan(
     from swarm.run.shared import SHARED
     from swarm.run.spec import OneShot
 
-    method, global_update, solver = map(plain, (method, global_update, solver))
     if method not in METHODS:
         raise ConfigError("--method", method, f"one of {', '.join(METHODS)}")
-    _check_range("--agents", agents, 2, None, allowed=">= 2")
-    _check_range("--delay-prob", delay_prob, 0.0, 1.0, allowed="[0, 1]")
-    _check_range("--drop-prob", drop_prob, 0.0, 1.0, allowed="[0, 1]")
-    _check_range("--seed", seed, 0, None, allowed="an integer >= 0")
     _check_range("--iterations", iterations, 1, None, allowed=">= 1")
-    _check_range("--sqp-steps", sqp_steps, 1, None, allowed=">= 1")
-    if global_update not in ("full", "avg"):
-        raise ConfigError("--global-update", global_update, "one of full, avg")
     K = SHARED.scenario.K
     _check_range("--max-delay", max_delay, 1 if delay_prob > 0 else 0, K - 1, allowed=f"{1 if delay_prob > 0 else 0} <= max_delay < K={K} (the planning horizon in knots)")
-    if margin is not None:
-        _check_range("--margin", margin, 0.0, None, allowed=">= 0")
     if neighbourhood is not None:
         _check_range("--neighbourhood", neighbourhood, 1, agents, allowed=f"1..{agents}")
     delay = DelayConfig(delay_prob, max_delay, drop_prob, seed)
@@ -101,6 +128,53 @@ def plan(
             f"max_goal_err={max(s['goal_errors']):.3f}  final_primal={pr:.3g}  wall={s['timings']['wall_s']:.1f}s"
         )
     typer.echo(f"wrote {sp}\nwrote {tp}")
+    return EXIT_OK if s["success"] else EXIT_PLAN_FAILED
+
+
+def _plan_mpc(scenario, agents, margin, time_limit, backend, method, admm_iters, k_neighbours, sqp_steps, global_update, solver, safety, delay_prob, max_delay, drop_prob, seed, out, quiet) -> int:
+    """One receding-horizon run in this process (swarm.run.inproc.run_mpc): the same planning,
+    filter and judge as `swarm up`, without processes or sockets."""
+    from dataclasses import replace
+
+    from agent.policies import ADMM_METHODS
+    from agent.qp_solvers import with_backend
+    from agent.safety import SafetyConfig
+    from bridge.delay import DelayConfig
+    from sim.scenarios.mpc import default_agents, make_scenario
+    from swarm.run.inproc import run_mpc
+    from swarm.run.outputs import write_outputs
+    from swarm.run.spec import RecedingHorizon
+
+    methods = (*ADMM_METHODS, "fc")
+    if method not in methods:
+        raise ConfigError("--method", method, f"one of {', '.join(methods)} in MPC (central is trajopt's reference)")
+    for name, value in (("--admm-iters", admm_iters), ("--k-neighbours", k_neighbours)):
+        if value is not None:
+            _check_range(name, value, 1, None, allowed=">= 1")
+    if time_limit is not None:
+        _check_range("--time-limit", time_limit, 0.0, None, lo_open=True, allowed="> 0 s")
+    n = default_agents(scenario) if agents is None else agents
+    K = make_scenario(scenario, n, seed).K
+    lo = 1 if delay_prob > 0 else 0
+    _check_range("--max-delay", max_delay, lo, K - 1, allowed=f"{lo} <= max_delay < K={K} (the planning horizon in knots)")
+    cfg = RecedingHorizon(scenario=scenario, n_agents=n, method=method, delay=DelayConfig(delay_prob, max_delay, drop_prob, seed), backend=backend, time_limit=time_limit,
+                          margin=margin, global_update=global_update, safety=SafetyConfig.of(safety),
+                          **{k: v for k, v in (("admm_iters", admm_iters), ("k_neighbours", k_neighbours), ("sqp_steps", sqp_steps)) if v is not None})
+    cfg = replace(cfg, solver=with_backend(cfg.solver, solver, "--solver"))
+    result = run_mpc(cfg)
+    out = out or Path("recordings") / f"plan-{scenario}-{method}-{seed}"
+    sp, tp = write_outputs(out, result)
+    s = result.summary
+    if not quiet:
+        mk = s["makespan_s"]
+        extra = f"deliveries={s['deliveries']} deadlocks={s['deadlocks']}  " if "deliveries" in s else f"reached={s.get('reached')}/{n}  "
+        typer.echo(
+            f"{'SUCCESS' if s['success'] else 'FAILURE'}: {scenario} {method} N={n} P_delay={delay_prob} d_max={max_delay} seed={seed} in-process solver={cfg.solver.backend}  "
+            f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {extra}"
+            f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  fallbacks={s['fallbacks']}  {safety_field(s)}wall={s['timings']['wall_s']:.1f}s"
+        )
+    typer.echo(f"wrote {sp}\nwrote {tp}")
+    return EXIT_OK if s["success"] else EXIT_PLAN_FAILED
 
 
 def register(app: typer.Typer) -> None:

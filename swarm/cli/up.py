@@ -9,6 +9,7 @@ from pathlib import Path
 
 import typer
 
+from swarm.cli.fields import safety_field
 from swarm.cli.params import (
     PANEL_METHOD,
     PANEL_NETWORK,
@@ -246,16 +247,6 @@ def _lengthened(s: dict) -> str:
     return f" -> {ch[-1]['to_ms']:g}ms from step {ch[-1]['step'] + 1}" if ch else ""
 
 
-def _safety(s: dict) -> str:
-    """The result line's safety field: how often the filter changed a command (and braked)."""
-    sf = s.get("safety") or {}
-    if not sf.get("filtered"):
-        return "safety=off  "
-    brakes = f", {sf['brakes']} brakes" if sf.get("brakes") else ""
-    dead = f", {sf['deadlocks']} deadlocked" if sf.get("deadlocks") else ""
-    return f"safety={sf['interventions']} interventions{brakes}{dead}  "
-
-
 def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
             admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False, phases=None, solver=None, log_decisions=False, safety="on",
             record="all", live=None, adapt_period=None) -> None:
@@ -311,7 +302,7 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
             f"{_status(s)}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={s['timings']['period_ms']:g}ms{' (auto)' if period_auto else ''}{_lengthened(s)} {'realtime' if realtime else 'lock-step'} solver={mpc.solver.backend}  "
             f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {extra}"
             f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  max_goal_err={max(s['goal_errors']):.3f}  fallbacks={s['fallbacks']}  "
-            f"{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}{capped}  {_safety(s)}wall={tm['wall_s']:.1f}s"
+            f"{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}{capped}  {safety_field(s)}wall={tm['wall_s']:.1f}s"
         ]
         al = s.get("agent_loss") or {}
         if al.get("events"):

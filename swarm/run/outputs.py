@@ -11,20 +11,14 @@ __all__ = ["write_outputs"]
 
 
 def write_outputs(out: Path, result) -> tuple[Path, Path]:
-    """summary.json and trajectories.npz in the format of docs/architecture.md §7."""
+    """summary.json and trajectories.npz (docs/outputs.md) of a one-shot plan (`OneShotResult`)
+    or an in-process MPC run (`MPCResult`: also the goals of every step, as `swarm up` writes)."""
     out.mkdir(parents=True, exist_ok=True)
     sp = out / "summary.json"
     sp.write_text(json.dumps(result.summary, indent=2))
     tp = out / "trajectories.npz"
-    m = result.problem.model
-    np.savez(
-        tp,
-        x=result.x,
-        u=result.u,
-        dt=m.dt,
-        r_min=result.problem.r_min,
-        u_max=m.u_max,
-        model=m.name,
-        goals=result.problem.goals,
-    )
+    world = getattr(result, "problem", None) or result.scenario
+    m = world.model
+    goals = {"goals": world.goals} if hasattr(result, "problem") else {"goals": result.goals[-1], "goals_per_step": result.goals}
+    np.savez(tp, x=result.x, u=result.u, dt=m.dt, r_min=world.r_min, u_max=m.u_max, model=m.name, **goals)
     return sp, tp

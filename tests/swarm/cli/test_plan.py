@@ -1,4 +1,5 @@
-"""`swarm plan`: outputs in the docs/architecture.md §7 format, and one-line errors for bad options."""
+"""`swarm plan`: outputs in the docs/architecture.md §7 format, one MPC run in this process equal
+to the engine's, and one-line errors for bad options."""
 
 from __future__ import annotations
 
@@ -19,8 +20,8 @@ SUMMARY_KEYS = {
 
 def test_plan_writes_design_outputs(tmp_path, capsys):
     rc = main(["plan", "--agents", "3", "--iterations", "2", "--sqp-steps", "1", "--delay-prob", "0.4", "--seed", "3", "--out", str(tmp_path)])
-    assert rc == 0
     s = json.loads((tmp_path / "summary.json").read_text())
+    assert rc == (0 if s["success"] else 1)  # the exit codes of swarm up
     assert SUMMARY_KEYS <= set(s)
     assert s["method"] == "da" and s["seed"] == 3 and len(s["primal_residual"]) == 2
     assert set(s["staleness"]) == {"mean", "p95", "max", "histogram"}
@@ -42,6 +43,14 @@ def test_plan_writes_design_outputs(tmp_path, capsys):
         (["--delay-prob", "0.2", "--max-delay", "40"], "--max-delay=40"),
         (["--method", "zz"], "--method='zz'"),
         (["--agents", "abc"], "--agents"),
+        (["--scenario", "drones", "--iterations", "3"], "--iterations=3"),
+        (["--scenario", "circle", "--neighbourhood", "3"], "--neighbourhood=3"),
+        (["--safety", "on"], "--safety='on'"),
+        (["--admm-iters", "4"], "--admm-iters=4"),
+        (["--scenario", "warehouse", "--method", "central"], "--method='central'"),
+        (["--scenario", "circle", "--time-limit", "0"], "--time-limit=0"),
+        (["--scenario", "circle", "--delay-prob", "0.3", "--max-delay", "0"], "--max-delay=0"),
+        (["--scenario", "moon"], "--scenario"),
     ],
 )
 def test_bad_options_one_line_exit_2(args, needle):
@@ -50,3 +59,29 @@ def test_bad_options_one_line_exit_2(args, needle):
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in p.stderr
     assert "allowed" in lines[0] or "Invalid value" in lines[0]
+
+
+def test_plan_mpc_is_the_in_process_run_with_the_filter_on_by_default(tmp_path, capsys):
+    """`swarm plan --scenario circle`: FC-Opt's 8-car swap at zero delay collides with --safety off
+    and not with the default (on); each run's files hold exactly what run_mpc computes."""
+    from agent.safety import SafetyConfig
+    from bridge.delay import DelayConfig
+    from swarm.run.inproc import run_mpc
+    from swarm.run.spec import RecedingHorizon
+
+    common = ["plan", "--scenario", "circle", "--method", "fc", "--backend", "kinematic", "--time-limit", "3"]
+    assert main([*common, "--safety", "off", "--out", str(tmp_path / "off")]) == 1  # a collision: FAILURE, exit 1
+    assert main([*common, "--out", str(tmp_path / "on")]) == 1  # 3 s do not bring them home: FAILURE at the time limit
+    out = capsys.readouterr().out
+    assert "end: collision" in out and "safety=off" in out and "end: time limit" in out and " interventions" in out
+    off, on = (json.loads((tmp_path / m / "summary.json").read_text()) for m in ("off", "on"))
+    assert off["collisions"] > 0 and off["safety"]["filtered"] == 0
+    assert on["collisions"] == 0 and on["min_separation"] >= 0.5 and on["safety"]["interventions"] > 20
+    cfg = RecedingHorizon(scenario="circle", n_agents=8, method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=3.0, safety=SafetyConfig(enabled=True))
+    ref = run_mpc(cfg)
+    t = np.load(tmp_path / "on" / "trajectories.npz")
+    np.testing.assert_array_equal(t["x"], ref.x)
+    np.testing.assert_array_equal(t["u"], ref.u)
+    np.testing.assert_array_equal(t["goals_per_step"], ref.goals)
+    assert str(t["model"]) == "dubins" and {"dt", "r_min", "u_max", "goals"} <= set(t.files)
+    assert on["safety"]["interventions"] == ref.summary["safety"]["interventions"] and on["steps"] == ref.summary["steps"]
