@@ -2,7 +2,10 @@
 method, the trials without the filter beside the trials with it (successes, collisions,
 deadlocks, makespan of the successes, interventions per trial). Markdown on stdout.
 
-    python scripts/safety_table.py [docs/experiments/safety]
+    python scripts/safety_table.py [docs/experiments/safety] [--paired]
+
+--paired keeps only the trials whose key was run both ways (the same method, condition and
+seed with the filter off and on), so that the two sides compare like with like.
 """
 
 from __future__ import annotations
@@ -20,11 +23,17 @@ from swarm.experiments.trials import read_rows  # noqa: E402
 
 
 def main() -> None:
-    base = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / "docs" / "experiments" / "safety"
+    args = [a for a in sys.argv[1:] if a != "--paired"]
+    paired = "--paired" in sys.argv[1:]
+    base = Path(args[0]) if args else ROOT / "docs" / "experiments" / "safety"
     print("| scenario | method | trials off / on | successes off → on | collisions off → on | deadlocks off → on | makespan of successes (s) off → on | interventions per trial (median, on) | filter p99 (ms, max over trials) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for d in sorted(p for p in base.iterdir() if (p / "trials.csv").exists()):
         rows = read_rows(d / "trials.csv")
+        if paired:  # a trial's condition without its safety mode: method, delay, d_max, seed
+            cond = lambda r: (r["method"], r["delay_prob"], r["max_delay"], r["seed"])
+            both = {cond(r) for r in rows if safety_of(r) == "off"} & {cond(r) for r in rows if safety_of(r) == "on"}
+            rows = [r for r in rows if cond(r) in both]
         for m in dict.fromkeys(r["method"] for r in rows):
             off = [r for r in rows if r["method"] == m and safety_of(r) == "off"]
             on = [r for r in rows if r["method"] == m and safety_of(r) == "on"]
