@@ -310,6 +310,8 @@ def write_report(rows: list[dict], spec: ExperimentSpec, out: Path, wall_s: floa
     figs = box_plots(rows, spec, out) + [trend_plot(rows, spec, out)] if rows else []
 
     trials = build_trials(spec)
+    if len(spec.safety) > 1:  # as many expected as the rows shown: the trials without the filter
+        trials = [t for t in trials if not (t.receding and t.schedule.safety.enabled)]
     n_expected = len(trials)
     text = [
         f"# Experiment `{spec.name}`\n",

@@ -380,3 +380,17 @@ def test_safety_is_an_axis_and_filter_off_keys_stay_as_published(tmp_path):
         ExperimentSpec("s", "trajopt", ("da",), (0.0,), safety=("on",))
     with pytest.raises(ConfigError):
         ExperimentSpec("s", "mpc", ("da",), (0.0,), safety=("maybe",))
+
+
+def test_a_report_of_both_safety_modes_counts_the_trials_it_shows(tmp_path):
+    """With `safety = ["off", "on"]` the paper's tables are of the filter-off trials: the count at
+    the top is of those (it once said 30 of 300 for 30 of 150), the on rows go to safety-on/."""
+    from swarm.experiments.report import write_report
+
+    spec = ExperimentSpec("s", "mpc", ("da", "fc"), (0.0, 0.6), (2,), trials=2, safety=("off", "on"))
+    base = {"max_delay": 2, "makespan_s": 6.0, "mean_primal": 1.0, "mean_dual": 0.1, "fallbacks": 0, "collisions": 0, "deadlocks": 0, "wall_s": 1.0,
+            "interventions": 0, "safety_brakes": 0, "safety_deadlocks": 0, "safety_ms_p99": 1.0, "success": 1}
+    rows = [{**base, "key": f"{m}{p}{s}{mode}", "method": m, "delay_prob": p, "seed": s, "safety": mode} for m in ("da", "fc") for p in (0.0, 0.6) for s in (0, 1) for mode in ("off", "on")]
+    some = [r for r in rows if not (r["safety"] == "on" and r["method"] == "fc" and r["seed"] == 1)]  # 14 rows: every off row, 6 of 8 on
+    assert "8 of 8 trials in trials.csv" in write_report(some, spec, tmp_path).read_text().splitlines()[2]
+    assert "7 of 8 trials in trials.csv" in write_report(some[1:], spec, tmp_path).read_text().splitlines()[2]
