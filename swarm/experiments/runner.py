@@ -83,29 +83,29 @@ def run_trials(
         groups.setdefault(getattr(t, "computation_key", t.key), []).append(t)
     runs = [g[0] for g in groups.values()]
     members = {g[0].key: g for g in groups.values()}
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        if new:
-            w.writeheader()
-            f.flush()
-        # `kill PID` (SIGTERM) or a closed terminal (SIGHUP) ends the sweep like Ctrl-C: through
-        # the `finally` below, which stops the executor's work instead of leaving it orphaned
-        restore = _exit_on_signals((signal.SIGTERM, signal.SIGHUP))
-        rows = executor.imap_unordered(fn, runs)
-        try:
-            n = 0
-            for row in rows:
-                for t in members[row["key"]]:
-                    r = row if t.key == row["key"] else {**row, "key": t.key, "method": t.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay}
-                    w.writerow(r)
-                    f.flush()
-                    n += 1
-                    if progress:
-                        progress(n, len(todo), r)
-        finally:
-            rows.close()
-            restore()
+    if not path.exists():
+        with path.open("w", newline="") as f:
+            csv.DictWriter(f, fieldnames=fields).writeheader()
+    # `kill PID` (SIGTERM) or a closed terminal (SIGHUP) ends the sweep like Ctrl-C: through
+    # the `finally` below, which stops the executor's work instead of leaving it orphaned
+    restore = _exit_on_signals((signal.SIGTERM, signal.SIGHUP))
+    rows = executor.imap_unordered(fn, runs)
+    try:
+        n = 0
+        for row in rows:
+            for t in members[row["key"]]:
+                r = row if t.key == row["key"] else {**row, "key": t.key, "method": t.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay}
+                # the file is opened for each row: a file replaced while the sweep runs (a
+                # checkout, an editor) gets the row, where a held handle would write to the
+                # unlinked old one and lose every row from then on
+                with path.open("a", newline="") as f:
+                    csv.DictWriter(f, fieldnames=fields).writerow(r)
+                n += 1
+                if progress:
+                    progress(n, len(todo), r)
+    finally:
+        rows.close()
+        restore()
     return len(todo)
 
 

@@ -394,3 +394,28 @@ def test_a_report_of_both_safety_modes_counts_the_trials_it_shows(tmp_path):
     some = [r for r in rows if not (r["safety"] == "on" and r["method"] == "fc" and r["seed"] == 1)]  # 14 rows: every off row, 6 of 8 on
     assert "8 of 8 trials in trials.csv" in write_report(some, spec, tmp_path).read_text().splitlines()[2]
     assert "7 of 8 trials in trials.csv" in write_report(some[1:], spec, tmp_path).read_text().splitlines()[2]
+
+
+def test_rows_land_in_a_results_file_replaced_while_the_sweep_runs(tmp_path):
+    """A checkout or an editor that replaces trials.csv mid-sweep (a new file under the same name):
+    every later row still lands in it. A handle held for the whole sweep wrote them to the
+    unlinked old file, and 27 warehouse trials were lost that way."""
+    import os
+    import shutil
+
+    from swarm.experiments.runner import run_trials
+    from swarm.experiments.trials import ONE_SHOT_FIELDS as FIELDS
+
+    trials = build_trials(ExperimentSpec(name="re", kind="trajopt", methods=("da", "fc"), delay_prob=(0.5,), max_delay=(1,), trials=3, agents=3, iterations=2))
+    path = tmp_path / "trials.csv"
+    calls = []
+
+    def fake(t):
+        calls.append(t.key)
+        if len(calls) == 3:  # as `git checkout` does: the content so far, in a new file, renamed over
+            shutil.copy(path, tmp_path / "copy.csv")
+            os.replace(tmp_path / "copy.csv", path)
+        return {f: "" for f in FIELDS} | {"key": t.key, "method": t.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay}
+
+    assert run_trials(trials, path, workers=1, fn=fake) == len(trials) == 6
+    assert sorted(r["key"] for r in _rows(path)) == sorted(t.key for t in trials)
