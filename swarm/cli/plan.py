@@ -20,7 +20,7 @@ from swarm.cli.params import (
     Solver,
     plain,
 )
-from swarm.cli.fields import safety_field
+from swarm.cli.fields import mpc_outcome, safety_field, status
 from swarm.core.errors import ConfigError
 from swarm.core.lifecycle import EXIT_OK, EXIT_PLAN_FAILED
 
@@ -121,9 +121,8 @@ def _plan_trajopt(agents, neighbourhood, margin, method, iterations, sqp_steps, 
     s = result.summary
     if not quiet:
         pr = s["primal_residual"][-1] if s["primal_residual"] else float("nan")
-        status = "SUCCESS" if s["success"] else "FAILURE"
         typer.echo(
-            f"{status}: {method} N={agents} P_delay={delay_prob} d_max={max_delay} seed={seed} solver={admm.solver.backend}  "
+            f"{status(s)}: {method} N={agents} P_delay={delay_prob} d_max={max_delay} seed={seed} solver={admm.solver.backend}  "
             f"cost={s['cost']:.3f}  min_sep={s['min_separation']:.3f} (r_min={sc.r_min})  collisions={s['collisions']}  "
             f"max_goal_err={max(s['goal_errors']):.3f}  final_primal={pr:.3g}  wall={s['timings']['wall_s']:.1f}s"
         )
@@ -166,12 +165,9 @@ def _plan_mpc(scenario, agents, margin, time_limit, backend, method, admm_iters,
     sp, tp = write_outputs(out, result)
     s = result.summary
     if not quiet:
-        mk = s["makespan_s"]
-        extra = f"deliveries={s['deliveries']} deadlocks={s['deadlocks']}  " if "deliveries" in s else f"reached={s.get('reached')}/{n}  "
         typer.echo(
-            f"{'SUCCESS' if s['success'] else 'FAILURE'}: {scenario} {method} N={n} P_delay={delay_prob} d_max={max_delay} seed={seed} in-process solver={cfg.solver.backend}  "
-            f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {extra}"
-            f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  fallbacks={s['fallbacks']}  {safety_field(s)}wall={s['timings']['wall_s']:.1f}s"
+            f"{status(s)}: {scenario} {method} N={n} P_delay={delay_prob} d_max={max_delay} seed={seed} in-process solver={cfg.solver.backend}  "
+            f"{mpc_outcome(s)}{safety_field(s)}wall={s['timings']['wall_s']:.1f}s"
         )
     typer.echo(f"wrote {sp}\nwrote {tp}")
     return EXIT_OK if s["success"] else EXIT_PLAN_FAILED

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import typer
 
-from swarm.cli.fields import safety_field
+from swarm.cli.fields import mpc_outcome, safety_field, status
 from swarm.cli.params import (
     PANEL_METHOD,
     PANEL_NETWORK,
@@ -77,10 +77,6 @@ def _preflight(cfg, listen: str | None):
     for note in pf.notes:
         typer.echo(note, err=True)
     return replace(cfg, listen=pf.listen)
-
-
-def _status(s: dict) -> str:
-    return "SUCCESS" if s["success"] else "FAILURE"
 
 
 def _behind(s: dict) -> list[str]:
@@ -233,7 +229,7 @@ def up(
 
     def describe(s: dict) -> list[str]:
         return [
-            f"{_status(s)}: {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={s['timings']['period_ms']:.0f}ms{' (auto)' if period_auto else ''} solver={admm.solver.backend}  "
+            f"{status(s)}: {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={s['timings']['period_ms']:.0f}ms{' (auto)' if period_auto else ''} solver={admm.solver.backend}  "
             f"cost={s['cost']:.3f}  min_sep={s['min_separation']:.3f}  collisions={s['collisions']}  max_goal_err={max(s['goal_errors']):.3f}  "
             f"{_traffic(s)}late={s['timings']['late_iterations']}  wall={s['timings']['wall_s']:.1f}s"
         ]
@@ -295,14 +291,10 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
 
     def describe(s: dict) -> list[str]:
         tm = s["timings"]
-        mk = s["makespan_s"]
         capped = f"  capped={tm['capped_solves']}" if tm.get("capped_solves") is not None else ""
-        extra = f"deliveries={s['deliveries']} deadlocks={s['deadlocks']}  " if "deliveries" in s else f"reached={s.get('reached')}/{len(s['goal_errors'])}  "
         lines = [
-            f"{_status(s)}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={s['timings']['period_ms']:g}ms{' (auto)' if period_auto else ''}{_lengthened(s)} {'realtime' if realtime else 'lock-step'} solver={mpc.solver.backend}  "
-            f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {extra}"
-            f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  max_goal_err={max(s['goal_errors']):.3f}  fallbacks={s['fallbacks']}  "
-            f"{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}{capped}  {safety_field(s)}wall={tm['wall_s']:.1f}s"
+            f"{status(s)}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={s['timings']['period_ms']:g}ms{' (auto)' if period_auto else ''}{_lengthened(s)} {'realtime' if realtime else 'lock-step'} solver={mpc.solver.backend}  "
+            f"{mpc_outcome(s)}{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}{capped}  {safety_field(s)}wall={tm['wall_s']:.1f}s"
         ]
         al = s.get("agent_loss") or {}
         if al.get("events"):

@@ -11,8 +11,6 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-import numpy as np
-
 from swarm.core.config import to_jsonable
 from swarm.core.errors import RecordingError, SwarmError
 from swarm.deploy.config import EXIT_OK, EXIT_PLAN_FAILED, EXIT_TREE_FAILED
@@ -27,7 +25,7 @@ from swarm.replay.render import render_gif
 from swarm.replay.view import RunView
 from swarm.run.build import build_scenario
 from swarm.run.metrics import staleness_stats
-from swarm.run.outputs import write_outputs
+from swarm.run.outputs import save_trajectories, write_outputs
 from swarm.run.spec import RecedingHorizon
 
 __all__ = ["deploy_facts", "finish", "mpc_verdict", "repair_recordings", "run_summary", "verdict", "write_failure", "write_oneshot", "write_receding", "write_render"]
@@ -158,7 +156,7 @@ def write_receding(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dic
     sp, tp = out / "summary.json", out / "trajectories.npz"
     sp.write_text(json.dumps(summary, indent=2))
     goals = fin["goals"]
-    np.savez(tp, x=fin["x"], u=fin["u"], dt=sc.model.dt, r_min=sc.r_min, u_max=sc.model.u_max, model=sc.model.name, goals=goals[-1], goals_per_step=goals)
+    save_trajectories(tp, fin["x"], fin["u"], sc, goals[-1], goals)
     return summary, [p for p in (out / "run.mcap", sp, tp) if p.exists()], log
 
 

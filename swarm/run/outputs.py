@@ -7,18 +7,27 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_outputs"]
+__all__ = ["save_trajectories", "write_outputs"]
+
+
+def save_trajectories(path: Path, x, u, world, goals, goals_per_step=None) -> None:
+    """trajectories.npz (docs/outputs.md): states, inputs, the model's dt, r_min, u_max and name,
+    the goals (an MPC run's last ones) and, for an MPC run, the goals of every step. `world`:
+    anything with `.model` and `.r_min` (a one-shot problem, an MPC scenario)."""
+    m = world.model
+    extra = {} if goals_per_step is None else {"goals_per_step": goals_per_step}
+    np.savez(path, x=x, u=u, dt=m.dt, r_min=world.r_min, u_max=m.u_max, model=m.name, goals=goals, **extra)
 
 
 def write_outputs(out: Path, result) -> tuple[Path, Path]:
-    """summary.json and trajectories.npz (docs/outputs.md) of a one-shot plan (`OneShotResult`)
-    or an in-process MPC run (`MPCResult`: also the goals of every step, as `swarm up` writes)."""
+    """summary.json and trajectories.npz of a one-shot plan (`OneShotResult`) or an in-process
+    MPC run (`MPCResult`: also the goals of every step, as `swarm up` writes)."""
     out.mkdir(parents=True, exist_ok=True)
     sp = out / "summary.json"
     sp.write_text(json.dumps(result.summary, indent=2))
     tp = out / "trajectories.npz"
-    world = getattr(result, "problem", None) or result.scenario
-    m = world.model
-    goals = {"goals": world.goals} if hasattr(result, "problem") else {"goals": result.goals[-1], "goals_per_step": result.goals}
-    np.savez(tp, x=result.x, u=result.u, dt=m.dt, r_min=world.r_min, u_max=m.u_max, model=m.name, **goals)
+    if hasattr(result, "problem"):
+        save_trajectories(tp, result.x, result.u, result.problem, result.problem.goals)
+    else:
+        save_trajectories(tp, result.x, result.u, result.scenario, result.goals[-1], result.goals)
     return sp, tp
