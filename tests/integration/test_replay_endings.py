@@ -78,8 +78,8 @@ def test_an_interrupted_run_keeps_the_world_so_far_and_replay_agrees(tmp_path, c
         with session() as s:
             sub = s.declare_subscriber(sim_state_key(run), on)
             wait_for(seen.is_set, 120, "the run to reach step 8")
-            # at once: a lock-step step takes as long as its slowest agent, ~10 ms on a quiet
-            # machine, so closing this session first could let the run reach its time limit
+            # at once, mid-run: closing this session first takes time in which a quiet machine's
+            # lock-step run (a step as long as its slowest agent) gets far past step 8
             p.p.send_signal(signal.SIGINT)
             sub.undeclare()
         rc = finish(p, 60)
