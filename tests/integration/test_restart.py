@@ -49,17 +49,23 @@ def test_proxy_killed_mid_run_is_restarted_and_the_loss_counted(tmp_path, capsys
     m = s["messages"]
     assert s["restarts"] == {"proxy": 1}
     # from the recording alone: agent messages sent on out/ that never came back on in/
-    outs, ins = set(), set()
+    # (a delivery is recorded as an arrival header, or in full when the recorder saw it before
+    # its `out` message: both are arrivals)
+    outs, ins, in_full = set(), set(), 0
     for r in iter_recording(out / "run.mcap"):
         a = arrival(r)
         if a is not None:
             ins.add((a.round, a.src, a.dst, a.it))
-        elif r.fmt == "envelope" and "/out/" in r.topic:
+        elif r.fmt == "envelope" and f"/{run}/in/" in r.topic:
+            e = decode(r.data, run=run, key=r.topic)
+            ins.add((r.topic.rsplit("/", 1)[-1], e.src, e.dst, e.it))
+            in_full += 1
+        elif r.fmt == "envelope" and f"/{run}/out/" in r.topic:
             e = decode(r.data, run=run, key=r.topic)
             outs.add((r.topic.rsplit("/", 1)[-1], e.src, e.dst, e.it))
     lost = outs - ins
     assert len(outs) == m["sent"] and ins <= outs
-    assert m["dropped_by_proxy"] == 0 and len(lost) == m["not_delivered"] > 0, (len(lost), m)
+    assert m["dropped_by_proxy"] == 0 and len(lost) == m["not_delivered"] > 0, (sorted(lost), in_full, m["seq"], m)
     assert m["received"] == len(ins)  # what was forwarded, the agents took in
     # the recorder lost nothing; each proxy incarnation counted its own seq from 1
     seq = m["seq"]
