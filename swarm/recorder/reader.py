@@ -20,8 +20,9 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Metadata
 from mcap.stream_reader import StreamReader
 
-from swarm.core.errors import RecordingError
+from swarm.core.errors import MessageError, RecordingError
 from swarm.core.keys import parse_key
+from swarm.core.wire import peek_header
 from swarm.recorder.modes import KINDS_METADATA, NOT_KEPT_METADATA, Contents
 
 __all__ = ["ARRIVAL", "MAGIC", "Arrival", "ChannelInfo", "RecordedMessage", "Recording", "arrival", "channel_counts", "delivery_ref", "is_finished", "iter_recording", "metadata_records", "mirror_out_topic", "network_messages", "not_kept_counts", "open_recording", "recording_counts", "recording_parts", "summary_counts"]
@@ -75,16 +76,25 @@ class Arrival:
 
 
 def arrival(m: RecordedMessage) -> Arrival | None:
-    """The Arrival an `in` record stands for (None for any other record, or a malformed one)."""
+    """The Arrival an `in` record stands for (None for any other record, or a malformed one).
+
+    A delivery is recorded as an arrival header, or in full when the recorder saw it before its
+    `out` message (under load the router may hand the two over in either order): both are
+    arrivals; the full one's `ref` is computed from its bytes."""
 
     k = parse_key(m.topic)
-    if m.fmt != ARRIVAL or k is None or k.section != "in" or k.link is None:
+    if m.fmt not in (ARRIVAL, "envelope") or k is None or k.section != "in" or k.link is None:
         return None
     try:
-        h = msgpack.unpackb(m.data, raw=False)
         src, dst, rnd = k.link
-        return Arrival(src, dst, rnd, int(h["it"]), int(h["seq"]), int(h["sent"]), m.log_time, bytes(h.get("ref", b"")))
-    except (ValueError, TypeError, KeyError, msgpack.UnpackException):
+        if m.fmt == ARRIVAL:
+            h = msgpack.unpackb(m.data, raw=False)
+            ref = bytes(h.get("ref", b""))
+        else:
+            h = peek_header(m.data)
+            ref = delivery_ref(mirror_out_topic(m.topic) or "", m.data)
+        return Arrival(src, dst, rnd, int(h["it"]), int(h["seq"]), int(h["sent"]), m.log_time, ref)
+    except (ValueError, TypeError, KeyError, MessageError, msgpack.UnpackException):
         return None
 
 

@@ -49,23 +49,17 @@ def test_proxy_killed_mid_run_is_restarted_and_the_loss_counted(tmp_path, capsys
     m = s["messages"]
     assert s["restarts"] == {"proxy": 1}
     # from the recording alone: agent messages sent on out/ that never came back on in/
-    # (a delivery is recorded as an arrival header, or in full when the recorder saw it before
-    # its `out` message: both are arrivals)
-    outs, ins, in_full = set(), set(), 0
+    outs, ins = set(), set()
     for r in iter_recording(out / "run.mcap"):
-        a = arrival(r)
+        a = arrival(r)  # a delivery: an arrival header, or recorded in full when seen before its `out`
         if a is not None:
             ins.add((a.round, a.src, a.dst, a.it))
-        elif r.fmt == "envelope" and f"/{run}/in/" in r.topic:
-            e = decode(r.data, run=run, key=r.topic)
-            ins.add((r.topic.rsplit("/", 1)[-1], e.src, e.dst, e.it))
-            in_full += 1
         elif r.fmt == "envelope" and f"/{run}/out/" in r.topic:
             e = decode(r.data, run=run, key=r.topic)
             outs.add((r.topic.rsplit("/", 1)[-1], e.src, e.dst, e.it))
     lost = outs - ins
     assert len(outs) == m["sent"] and ins <= outs
-    assert m["dropped_by_proxy"] == 0 and len(lost) == m["not_delivered"] > 0, (sorted(lost), in_full, m["seq"], m)
+    assert m["dropped_by_proxy"] == 0 and len(lost) == m["not_delivered"] > 0, (sorted(lost), m["seq"], m)
     assert m["received"] == len(ins)  # what was forwarded, the agents took in
     # the recorder lost nothing; each proxy incarnation counted its own seq from 1
     seq = m["seq"]
