@@ -255,7 +255,7 @@ class SceneBuilder:
         sec = rest[0]
         if sec == "out":  # what agent i sends about itself: z_i (ADMM) or its own plan (FC), what its holders receive
             return len(rest) == 4 and rest[3] == ("lg" if self.method == "fc" else "gl")
-        if sec == "in":  # a message recorded in full on an `in` key (an older recording): what an agent received
+        if sec == "in":  # a delivery recorded in full (seen before its `out`, or an older recording): what an agent received
             return len(rest) == 4 and rest[1] != rest[2] and rest[3] == ("lg" if self.method == "fc" else "gl")
         return sec in ("metrics", "state", "cmd", "control") or rest == ["sim", "state"]
 

@@ -6,6 +6,7 @@ import csv
 import itertools
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -400,9 +401,6 @@ def test_rows_land_in_a_results_file_replaced_while_the_sweep_runs(tmp_path):
     """A checkout or an editor that replaces trials.csv mid-sweep (a new file under the same name):
     every later row still lands in it. A handle held for the whole sweep wrote them to the
     unlinked old file, and 27 warehouse trials were lost that way."""
-    import os
-    import shutil
-
     from swarm.experiments.runner import run_trials
     from swarm.experiments.trials import ONE_SHOT_FIELDS as FIELDS
 
