@@ -187,18 +187,23 @@ class ADMMAgent(_Base):
         ]
 
     # ---- receiving --------------------------------------------------------------------------
-    def receive(self, msg: Message) -> None:
+    def receive(self, msg: Message) -> bool:
+        """Take a message in; False when it is not for this step's data (not a holder's or
+        neighbour's, not for me, or older than what is held)."""
         if isinstance(msg, CopyMsg):
             h = self.hindex.get(msg.src)
             if h is None or msg.dst != self.id or msg.it <= self.c_stamp[h]:
-                return
+                return False
             self.cx[h], self.cu[h], self.cy[h], self.cl[h] = msg.x, msg.u, msg.y, msg.lam
             self.c_rho[h], self.c_mu[h], self.c_stamp[h] = msg.rho, msg.mu, msg.it
-        elif isinstance(msg, ConsensusMsg):
+            return True
+        if isinstance(msg, ConsensusMsg):
             c = self.index.get(msg.src)
             if c is None or msg.dst != self.id or msg.it <= self.z_stamp[c]:
-                return
+                return False
             self.Z[c], self.W[c], self.z_stamp[c] = msg.z, msg.w, msg.it
+            return True
+        return False
 
     def fresh(self, rnd: str, t: int, dead=frozenset()) -> bool:
         """Every message of round `rnd` of iteration t is in (a peer in `dead` is not waited for):

@@ -103,12 +103,15 @@ class FCAgent(_Base):
         self.X[0], self.U[0] = Xr[0], Ur[0]
         return [PlanMsg(self.id, j, t, self.X[0].copy(), self.U[0].copy()) for j in self.nbrs[1:] if j not in self.pinned]
 
-    def receive(self, msg: Message) -> None:
+    def receive(self, msg: Message) -> bool:
+        """Take a neighbour's prediction in; False when it is not one this step uses."""
         if isinstance(msg, PlanMsg) and msg.dst == self.id:
             c = self.index.get(msg.src)
             if c is None or c == 0 or msg.it <= self.pred_stamp[c]:
-                return
+                return False
             self.X[c], self.U[c], self.pred_stamp[c] = msg.x, msg.u, msg.it
+            return True
+        return False
 
     def fresh(self, rnd: str, t: int, dead=frozenset()) -> bool:
         """Every neighbour's prediction of iteration t is in (lg); FC-Opt has no gl round."""

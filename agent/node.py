@@ -77,13 +77,14 @@ class AgentNode(InboxLoop):
         self.sent = 0
         self.received = 0
         self.late = 0
+        self.late_messages = 0  # agent messages that arrived after the phase that was to use them
         self.done = 0  # iterations completed
         self.stop_cmd = False
         self.sent_cmds = 0
         # MPC: agent messages of a step this agent has not re-based for yet wait here (a faster
         # peer may start step s+1 first); trajopt has one step, so nothing ever waits
         self._it_end = math.inf
-        self._held: list[Message] = []
+        self._held: list[tuple[Message, int, int]] = []  # (message, received, sent)
         self.states: dict[int, dict] = {}  # MPC: sim states not consumed yet, by step
         self._state_max = -1  # MPC: newest sim step seen
         self.mpc: RecedingHorizon | None = None
@@ -212,11 +213,13 @@ class AgentNode(InboxLoop):
             return
         self.received += 1
         if body.it >= self._it_end:
-            self._held.append(body)
+            self._held.append((body, recv, sent))
         elif self.sched is not None:
             self.sched.deliver(body, recv, sent)
         else:
-            self.agent.receive(body)
+            # MPC between steps: every phase of the message's iteration is over (trajopt has no
+            # iteration outside its scheduler)
+            self.late_messages += int(self.agent.receive(body) and self.mpc is not None)
 
     def _it_window(self) -> tuple[int, int]:
         """The iteration counters this agent accepts now (see FUTURE_SLACK / MAX_AGE)."""
@@ -281,9 +284,12 @@ class AgentNode(InboxLoop):
                                     self.now_ns, self.send, self._metrics, self.dead)
         return self.sched
 
-    def iterate(self, clock: RunClock, phases: Phases, iterations: int, t_first: int = 0) -> int:
-        """Run iterations until the budget is spent; returns how many this agent completed."""
+    def iterate(self, clock: RunClock, phases: Phases, iterations: int, t_first: int = 0, early: list = ()) -> int:
+        """Run iterations until the budget is spent; returns how many this agent completed.
+        `early`: (message, received, sent) of these iterations that came before them."""
         sched = self.scheduler(clock, phases, iterations, t_first)
+        for h in early:
+            sched.deliver(*h)
         try:
             while (wake := sched.advance()) is not None:
                 self.pump(wake, sched.ready)
@@ -291,6 +297,7 @@ class AgentNode(InboxLoop):
             self.sched = None
             self.done += sched.done
             self.late += sched.late
+            self.late_messages += sched.late_messages
         return sched.done
 
     def _metrics(self, r: IterationReport) -> None:
@@ -344,14 +351,12 @@ class AgentNode(InboxLoop):
             pinned = frozenset(j for j in nbrs[self.id][1:] if j not in active)
             rebase_agent(a, sc, it0, st["x"], nbrs[self.id], holders_of(nbrs, active)[self.id], st["goals"][self.id], pinned)
             self._it_end = it0 + I
-            held, self._held = self._held, []
-            for m in held:
-                if m.it < self._it_end:
-                    a.receive(m)
-                else:
-                    self._held.append(m)
+            # the messages of this step that came before it go to its scheduler, which hands each
+            # to the agent in the phase that uses it, as for a message that comes now
+            due = [h for h in self._held if h[0].it < self._it_end]
+            self._held = [h for h in self._held if h[0].it >= self._it_end]
             p_ns = int(st.get("period_ns") or period_ns)  # the sim's states carry the period (lengthened in lock-step when agents fall behind)
-            done += self.iterate(RunClock(int(st["epoch_ns"]) - it0 * p_ns, p_ns), phases, it0 + I, t_first=it0)
+            done += self.iterate(RunClock(int(st["epoch_ns"]) - it0 * p_ns, p_ns), phases, it0 + I, t_first=it0, early=due)
             x, u = a.plan()
             # the safety filter sees the sensed states of this step, as in-process (swarm/run/inproc.py)
             cmd, out = safe_command(self.safety, self.id, st["x"], u[0], bool(a.last_ok))
@@ -367,6 +372,7 @@ class AgentNode(InboxLoop):
         self.publish("final", {
             "x": x, "u": u, "sent": self.sent, "received": self.received, "rejected": rejected, "iterations": iterations_done,
             "late": self.late, "failures": int(self.agent.failures), "capped": int(self.agent.qp.capped),
+            "late_messages": self.late_messages,
         })
 
 

@@ -65,6 +65,12 @@ class _Phase(Enum):
     DUAL = "dual"
 
 
+# the order of the phases within an iteration, and the phase that uses each round's messages:
+# a copy (lg) is used by the global update, a consensus (gl) by the dual update
+_ORDER = {_Phase.LOCAL: 0, _Phase.GLOBAL: 1, _Phase.DUAL: 2}
+_USED_IN = {ROUND_LG: 1, ROUND_GL: 2}
+
+
 @dataclass
 class PhaseScheduler:
     """Iterations t_first .. t_end-1 of `agent` (an ADMMAgent or FCAgent) on `clock`."""
@@ -80,6 +86,7 @@ class PhaseScheduler:
     dead: set[int] = field(default_factory=set)  # peers whose token went: never waited for
     done: int = 0
     late: int = 0
+    late_messages: int = 0  # arrived after the phase of their own iteration that uses them
 
     def __post_init__(self) -> None:
         a = self.agent
@@ -89,6 +96,7 @@ class PhaseScheduler:
         self._compute = 0.0
         self._wait_ns = 0
         self._since = 0  # when the current wait began (clock ns)
+        self._early: list[tuple] = []  # (msg, recv, sent) of a phase this agent has not reached
 
     @property
     def finished(self) -> bool:
@@ -103,9 +111,30 @@ class PhaseScheduler:
         return False
 
     def deliver(self, msg, recv_ns: int, sent_ns: int) -> None:
+        if self._progress() < (msg.it, _USED_IN[msg.round]):
+            # from a peer ahead of this agent (its phase came first, or this one is slow to be
+            # scheduled): it waits for the phase of its iteration that uses it, as in the
+            # in-process engine, where a message of iteration t is never seen by an update of t
+            # that comes before it (an early plan would otherwise enter this agent's local update)
+            self._early.append((msg, recv_ns, sent_ns))
+            return
         if self._phase is not _Phase.LOCAL and msg.it >= self.t:
             self._arrival[msg.round] = (recv_ns, sent_ns)
-        self.agent.receive(msg)
+        if self.agent.receive(msg) and self._progress() > (msg.it, _USED_IN[msg.round]):
+            # taken in after the phase of iteration msg.it that was to use it: it is staler than
+            # at zero delay (a proxy delay of d iterations counts here too, by design)
+            self.late_messages += 1
+
+    def _progress(self) -> tuple[int, int]:
+        """Where this agent is: (iteration, phase), the phase's index in _ORDER."""
+        return self.t, _ORDER[self._phase]
+
+    def _enter(self, phase: _Phase) -> None:
+        """Move to `phase`; the messages that waited for it are delivered now."""
+        self._phase = phase
+        early, self._early = self._early, []
+        for m in early:
+            self.deliver(*m)
 
     def _comm_ms(self, rnd: str, wait_start_ns: int) -> float:
         """Transport time waited on: from max(sent, wait start) to the arrival of the round's last
@@ -136,7 +165,8 @@ class PhaseScheduler:
                 if ph.solve_by is not None:  # the local solves end by this point of the period
                     a.set_deadline(time.perf_counter() + (clock.at(t, ph.solve_by) - now_ns) / 1e9)
                 self.send(self._timed(lambda: a.local_update(t)))
-                self._phase, self._since = _Phase.GLOBAL, now_ns
+                self._since = now_ns
+                self._enter(_Phase.GLOBAL)
                 self._lg_wait_start = now_ns
             elif self._phase is _Phase.GLOBAL:
                 due = clock.at(t, ph.global_at)
@@ -144,7 +174,8 @@ class PhaseScheduler:
                     return due
                 self._wait_ns += now_ns - self._since
                 self.send(self._timed(lambda: a.global_update(t)))
-                self._phase, self._since = _Phase.DUAL, now_ns
+                self._since = now_ns
+                self._enter(_Phase.DUAL)
                 self._gl_wait_start = now_ns
             else:
                 due = clock.at(t, ph.dual_at)
@@ -162,5 +193,6 @@ class PhaseScheduler:
                     self._comm_ms(ROUND_LG, self._lg_wait_start) + self._comm_ms(ROUND_GL, self._gl_wait_start),
                     self._wait_ns / 1e6, late, t_next - t - 1,
                 ))
-                self.t, self._phase = t_next, _Phase.LOCAL
+                self.t = t_next
+                self._enter(_Phase.LOCAL)
         return None

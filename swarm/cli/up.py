@@ -80,15 +80,27 @@ def _preflight(cfg, listen: str | None):
 
 
 def _behind(s: dict) -> list[str]:
-    """A note when the runtime fell behind: late iterations, and staleness the proxy did not cause."""
-    tm, st = s.get("timings", {}), s.get("staleness", {})
-    late, beyond = tm.get("late_iterations") or 0, st.get("beyond_d_max") or 0
-    if not late and not beyond:
+    """A note when the runtime fell behind: late iterations, messages that came after the phase
+    that was to use them although the proxy did not delay them, and staleness beyond the proxy's
+    largest delay (not for FC-Opt, whose staleness is its own: a neighbour that does not count it
+    as a neighbour sends it nothing)."""
+    tm, st, msg = s.get("timings", {}), s.get("staleness", {}), s.get("messages", {})
+    cfg = s.get("config", {})
+    late = tm.get("late_iterations") or 0
+    lm = tm.get("late_messages")
+    late_msgs = max(0, lm - (msg.get("delayed_by_proxy") or 0)) if lm is not None else 0
+    fc = (s.get("method") or cfg.get("mpc", {}).get("method")) == "fc"
+    beyond = 0 if fc else st.get("beyond_d_max") or 0
+    if not late and not beyond and not late_msgs:
         return []
-    d_max = (s.get("config", {}).get("delay") or s.get("config", {}).get("mpc", {}).get("delay") or {}).get("max_delay", "d_max")
-    return [f"behind: {late} agent-iterations missed the {tm.get('period_ms', 0):.0f} ms period; {beyond} consumed messages "
-            f"({100 * st.get('beyond_d_max_share', 0.0):.2f} %) were staler than the proxy's largest delay ({d_max}): that staleness is the "
-            "runtime's, not the network model's. A longer --period-ms, or fewer agents per core, removes it."]
+    d_max = (cfg.get("delay") or cfg.get("mpc", {}).get("delay") or {}).get("max_delay", "d_max")
+    parts = [f"{late} agent-iterations missed the {tm.get('period_ms', 0):.0f} ms period"]
+    if late_msgs:
+        parts.append(f"{late_msgs} messages the proxy did not delay arrived after the phase that was to use them")
+    if beyond:
+        parts.append(f"{beyond} consumed messages ({100 * st.get('beyond_d_max_share', 0.0):.2f} %) were staler than the proxy's largest delay ({d_max})")
+    return ["behind: " + "; ".join(parts) + ": that staleness is the runtime's, not the network model's. "
+            "A longer --period-ms, or fewer agents per core, removes it."]
 
 
 def _traffic(s: dict) -> str:

@@ -102,6 +102,7 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "late": ("i", True),
         "failures": ("i", True),
         "capped": ("i", False),  # local solves stopped at their deadline (Phases.solve_by)
+        "late_messages": ("i", False),  # agent messages that arrived after the phase that was to use them
     },
     "control": {
         "cmd": ("s", True),

@@ -142,6 +142,7 @@ def one_shot_result(log: RunLog) -> PlanResult:
             "compute_ms_max": float(np.max([p.compute_ms for p in allm])) if allm else None,
             "comm_ms_median": float(np.median([p.comm_ms for p in allm])) if allm else None,
             "late_iterations": int(sum(int(p.late) for p in allm)),
+            "late_messages": _late_messages(log.finals),
             "skipped_iterations": int(sum(p.skipped for p in allm)),
             "iterations_per_agent": [log.finals[i]["iterations"] for i in range(n)],
         },
@@ -149,6 +150,14 @@ def one_shot_result(log: RunLog) -> PlanResult:
         "restarts": dict(d.get("restarts") or {}),
     }
     return PlanResult(to_jsonable(summary), x, u, problem)
+
+
+def _late_messages(finals: dict) -> int | None:
+    """Agent messages that reached their agent after the phase of their own iteration that uses
+    them (the proxy's delayed ones among them); None when an agent does not report it."""
+    if not finals or not all("late_messages" in f for f in finals.values()):
+        return None
+    return int(sum(f["late_messages"] for f in finals.values()))
 
 
 def _receding(log: RunLog) -> dict:
@@ -195,6 +204,7 @@ def _receding(log: RunLog) -> dict:
             "wall_s": d.get("wall_s"),
             "period_ms": d.get("period_ms"),
             "late_iterations": int(sum(f["late"] for f in finals.values())),
+            "late_messages": _late_messages(finals),
             # local solves stopped at their deadline (--solve-by); None when no agent reports it
             "capped_solves": int(sum(f["capped"] for f in finals.values())) if finals and all("capped" in f for f in finals.values()) else None,
             "iterations_done": {str(i): f["iterations"] for i, f in sorted(finals.items())},

@@ -94,7 +94,7 @@ def test_run_clock_counter():
 def test_lock_step_nodes_equal_the_engine_in_virtual_time():
     plan = _plan(3, iterations=4)
     hub, nodes, scheds = _run_virtual(plan)
-    assert [s.done for s in scheds] == [4, 4, 4] and all(s.late == 0 for s in scheds)
+    assert [s.done for s in scheds] == [4, 4, 4] and all(s.late == 0 and s.late_messages == 0 for s in scheds)
     ref = build_agents(problem_of(plan), plan.admm)
     Engine(ref, DelayModel(DelayConfig())).run(plan.iterations)
     for nd, a in zip(nodes, ref):
@@ -153,3 +153,5 @@ def test_a_late_agent_is_really_late():
     m0 = {e.payload["t"]: e.payload for k, d in hub.log if k.endswith("/metrics/0") for e in [decode(d, run=RUN, key=k)] if e.kind == "metrics"}
     lg = dict(zip(m0[2]["stale_lg_src"], m0[2]["stale_lg"]))
     assert lg[2] >= 1 and lg[1] == 0
+    # its messages of iteration 1 came after the phases of iteration 1 that were to use them
+    assert nodes[0].late_messages >= 1 and nodes[1].late_messages >= 1

@@ -69,18 +69,20 @@ def test_safety_filter_deployed_equals_in_process(tmp_path):
     assert ref_off.summary["collisions"] > 0  # the comparison is of a run the filter has to save
     ref = run_mpc(RecedingHorizon(scenario="circle", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=3.0, safety=SafetyConfig(enabled=True)))
     assert ref.summary["collisions"] == 0 and ref.summary["safety"]["interventions"] > 20
-    # a message that arrives after its phase's deadline on a loaded machine is staler than in-process
-    # without the iteration being late: each attempt gives the network more time
+    # on a loaded machine a message can reach its agent after the phase that was to use it (the
+    # agents count those): that run is staler than in-process, and the next attempt gives the
+    # network more time
     for attempt, period in enumerate(("200", "600", "1500")):
         p, _, out = start_up(tmp_path, f"safety-eq-{attempt}", "--method", "fc", "--time-limit", "3", "--period-ms", period, "--backend", "kinematic", "--seed", "0", "-q", "--solve-by", "off")
         rc = finish(p, 240)
         assert rc in (0, 1), p.text
         s = json.loads(open(os.path.join(out, "summary.json")).read())
-        # FC's staleness is its own (a new neighbour's last prediction may be steps old), the same
-        # in both runtimes when no iteration is late
-        if s["timings"]["late_iterations"] == 0 and s["staleness"]["histogram"] == ref.summary["staleness"]["histogram"]:
+        if s["timings"]["late_iterations"] == 0 and s["timings"]["late_messages"] == 0:
             break
-    assert s["timings"]["late_iterations"] == 0 and s["staleness"]["histogram"] == ref.summary["staleness"]["histogram"], (s["timings"], s["staleness"])
+    assert s["timings"]["late_iterations"] == 0 and s["timings"]["late_messages"] == 0, s["timings"]
+    # FC's staleness is its own (a new neighbour's last prediction may be steps old), the same in
+    # both runtimes when every message came in time
+    assert s["staleness"]["histogram"] == ref.summary["staleness"]["histogram"], (s["staleness"], ref.summary["staleness"])
     tr = np.load(os.path.join(out, "trajectories.npz"))
     err = max(np.abs(tr["x"] - ref.x).max(), np.abs(tr["u"] - ref.u).max())
     print(f"deployed vs in-process with the safety filter: max |dx|, |du| = {err:.3g}; interventions {s['safety']['interventions']} vs {ref.summary['safety']['interventions']}")
