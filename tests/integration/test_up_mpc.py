@@ -74,7 +74,11 @@ def test_a_lock_step_run_that_falls_behind_lengthens_its_period(tmp_path, capsys
     periods = [e.payload["period_ns"] for t, e in envs if t.endswith("/control") and e.payload["cmd"] == "period"]
     assert [v / 1e6 for v in periods] == [c["to_ms"] for c in ch]
     by_step = {e.payload["step"]: e.payload["period_ns"] for t, e in envs if t.endswith("/sim/state")}
-    assert by_step[0] == 4_000_000 and by_step[max(by_step)] == periods[-1]
+    # the states carry the periods in the order announced; the last change may come as the run
+    # ends, after the sim's last state
+    seq = [by_step[k] for k in sorted(by_step)]
+    assert seq[0] == 4_000_000 and seq == sorted(seq) and set(seq) <= {4_000_000, *periods}, (seq, periods)
+    assert set(periods[:-1]) <= set(seq), (seq, periods)
     first_new = min(k for k, v in by_step.items() if v == periods[0])
     assert first_new > ch[0]["step"]  # from a step after the window that asked for it
     _, again = recomputed_summary(tmp_path / "adapt", capsys)
