@@ -89,8 +89,7 @@ def _behind(s: dict) -> list[str]:
     late = tm.get("late_iterations") or 0
     lm = tm.get("late_messages")
     late_msgs = max(0, lm - (msg.get("delayed_by_proxy") or 0)) if lm is not None else 0
-    fc = (s.get("method") or cfg.get("mpc", {}).get("method")) == "fc"
-    beyond = 0 if fc else st.get("beyond_d_max") or 0
+    beyond = 0 if s.get("method") == "fc" else st.get("beyond_d_max") or 0
     if not late and not beyond and not late_msgs:
         return []
     d_max = (cfg.get("delay") or cfg.get("mpc", {}).get("delay") or {}).get("max_delay", "d_max")

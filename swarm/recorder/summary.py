@@ -142,7 +142,7 @@ def one_shot_result(log: RunLog) -> PlanResult:
             "compute_ms_max": float(np.max([p.compute_ms for p in allm])) if allm else None,
             "comm_ms_median": float(np.median([p.comm_ms for p in allm])) if allm else None,
             "late_iterations": int(sum(int(p.late) for p in allm)),
-            "late_messages": _late_messages(log.finals),
+            "late_messages": _reported_sum(log.finals, "late_messages"),  # taken in after the phase that was to use them
             "skipped_iterations": int(sum(p.skipped for p in allm)),
             "iterations_per_agent": [log.finals[i]["iterations"] for i in range(n)],
         },
@@ -152,12 +152,12 @@ def one_shot_result(log: RunLog) -> PlanResult:
     return PlanResult(to_jsonable(summary), x, u, problem)
 
 
-def _late_messages(finals: dict) -> int | None:
-    """Agent messages that reached their agent after the phase of their own iteration that uses
-    them (the proxy's delayed ones among them); None when an agent does not report it."""
-    if not finals or not all("late_messages" in f for f in finals.values()):
+def _reported_sum(finals: dict, key: str) -> int | None:
+    """The sum of an optional count of the agents' finals; None when an agent does not report it
+    (a recording of an older version)."""
+    if not finals or not all(key in f for f in finals.values()):
         return None
-    return int(sum(f["late_messages"] for f in finals.values()))
+    return int(sum(f[key] for f in finals.values()))
 
 
 def _receding(log: RunLog) -> dict:
@@ -204,9 +204,9 @@ def _receding(log: RunLog) -> dict:
             "wall_s": d.get("wall_s"),
             "period_ms": d.get("period_ms"),
             "late_iterations": int(sum(f["late"] for f in finals.values())),
-            "late_messages": _late_messages(finals),
+            "late_messages": _reported_sum(finals, "late_messages"),
             # local solves stopped at their deadline (--solve-by); None when no agent reports it
-            "capped_solves": int(sum(f["capped"] for f in finals.values())) if finals and all("capped" in f for f in finals.values()) else None,
+            "capped_solves": _reported_sum(finals, "capped"),
             "iterations_done": {str(i): f["iterations"] for i, f in sorted(finals.items())},
             "solve_ms_median": float(np.median(solve)) if solve else None,
         },
