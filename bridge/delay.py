@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.core.errors import ConfigError
+from swarm.core.limits import SEED_MAX, check_int, check_number
 
 __all__ = ["DelayConfig", "Decision", "DelayModel", "ROUND_IDS"]
 
@@ -28,16 +29,12 @@ class DelayConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not (0.0 <= self.delay_prob <= 1.0):
-            raise ConfigError("delay_prob", self.delay_prob, "[0, 1]")
-        if not (0.0 <= self.drop_prob <= 1.0):
-            raise ConfigError("drop_prob", self.drop_prob, "[0, 1]")
-        if int(self.max_delay) != self.max_delay or self.max_delay < 0:
-            raise ConfigError("max_delay", self.max_delay, "an integer >= 0")
+        check_number("delay_prob", self.delay_prob, 0.0, 1.0)
+        check_number("drop_prob", self.drop_prob, 0.0, 1.0)
+        check_int("max_delay", self.max_delay, 0)
         if self.delay_prob > 0 and self.max_delay < 1:
             raise ConfigError("max_delay", self.max_delay, ">= 1 when delay_prob > 0")
-        if int(self.seed) != self.seed or self.seed < 0:
-            raise ConfigError("seed", self.seed, "an integer >= 0")
+        check_int("seed", self.seed, 0, SEED_MAX, "(it travels on the wire as a 64-bit integer)")
 
     @property
     def d_max(self) -> int:

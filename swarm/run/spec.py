@@ -16,6 +16,7 @@ from sim.backend import BACKENDS
 from sim.scenarios.trajopt import CircleSwapConfig
 from swarm.core.config import from_dict, to_jsonable
 from swarm.core.errors import ConfigError
+from swarm.core.limits import MAX_ADMM_ITERS, MAX_AGENTS, MAX_HORIZON, MAX_ITERATIONS, MAX_SIM_S, MAX_SQP_STEPS, MAX_WAIT_S, check_int, check_number
 
 __all__ = ["OneShot", "Phases", "RecedingHorizon", "RunSpec", "Schedule", "SimOptions", "is_receding"]
 
@@ -32,8 +33,9 @@ class OneShot:
     goal_tol: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.iterations < 1:
-            raise ConfigError("iterations", self.iterations, ">= 1")
+        check_int("iterations", self.iterations, 1, MAX_ITERATIONS)
+        check_int("agents", self.scenario.n_agents, 2, MAX_AGENTS)
+        check_int("K", self.scenario.K, 2, MAX_HORIZON)
         if self.delay.max_delay >= self.scenario.K:
             raise ConfigError("max_delay", self.delay.max_delay, f"< K={self.scenario.K} (the paper's d_max < K)")
         if self.admm.d_max != self.delay.d_max:
@@ -81,10 +83,15 @@ class RecedingHorizon:
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ConfigError("backend", self.backend, f"one of {', '.join(BACKENDS)}")
-        if self.admm_iters < 1:
-            raise ConfigError("admm_iters", self.admm_iters, ">= 1")
-        if self.k_neighbours < 1:
-            raise ConfigError("k_neighbours", self.k_neighbours, ">= 1")
+        if self.n_agents is not None:
+            check_int("n_agents", self.n_agents, 2, MAX_AGENTS)
+        check_int("admm_iters", self.admm_iters, 1, MAX_ADMM_ITERS)
+        check_int("sqp_steps", self.sqp_steps, 1, MAX_SQP_STEPS)
+        check_int("k_neighbours", self.k_neighbours, 1, MAX_AGENTS)
+        if self.time_limit is not None:
+            check_number("time_limit", self.time_limit, 0.0, MAX_SIM_S, lo_open=True, unit="s")
+        if self.margin is not None:
+            check_number("margin", self.margin, 0.0)
         if self.method == "central":
             raise ConfigError("method", self.method, "a distributed method (da, lb, fp, rb, fc) for MPC")
 
@@ -121,10 +128,8 @@ class SimOptions:
     lead_ms: float = 5.0
 
     def __post_init__(self) -> None:
-        if not self.cmd_timeout_s > 0:
-            raise ConfigError("cmd_timeout", self.cmd_timeout_s, "> 0 s")
-        if not 0 <= self.lead_ms <= 10_000:
-            raise ConfigError("lead_ms", self.lead_ms, "[0, 10000] ms")
+        check_number("cmd_timeout", self.cmd_timeout_s, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
+        check_number("lead_ms", self.lead_ms, 0.0, 10_000.0, unit="ms")
 
 
 @dataclass(frozen=True)
