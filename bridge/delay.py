@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.core.errors import ConfigError
-from swarm.core.limits import SEED_MAX, check_int, check_number
+from swarm.core.limits import SEED_MAX, SEED_WHY, check_int, check_number
 
 __all__ = ["DelayConfig", "Decision", "DelayModel", "ROUND_IDS"]
 
@@ -34,7 +34,7 @@ class DelayConfig:
         check_int("max_delay", self.max_delay, 0)
         if self.delay_prob > 0 and self.max_delay < 1:
             raise ConfigError("max_delay", self.max_delay, ">= 1 when delay_prob > 0")
-        check_int("seed", self.seed, 0, SEED_MAX, "(it travels on the wire as a 64-bit integer)")
+        check_int("seed", self.seed, 0, SEED_MAX, SEED_WHY)
 
     @property
     def d_max(self) -> int:

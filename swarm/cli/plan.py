@@ -22,18 +22,13 @@ from swarm.cli.params import (
 )
 from swarm.cli.fields import mpc_outcome, safety_field, status
 from swarm.core.errors import ConfigError
+from swarm.core.limits import MAX_ADMM_ITERS, MAX_AGENTS, MAX_HORIZON, MAX_ITERATIONS, MAX_SIM_S, MAX_SQP_STEPS, SEED_MAX, SEED_WHY, check_int, check_number
 from swarm.core.lifecycle import EXIT_OK, EXIT_PLAN_FAILED
 
 __all__ = ["METHOD_HELP", "SOLVER_HELP", "plan", "register"]
 
 SOLVER_HELP = "Local-QP solver: osqp, piqp, or hybrid (OSQP capped, PIQP for the solves that reach the cap); default: the problem family's (docs/sweeps/solver.md)."
 METHOD_HELP = "da (delay-aware), lb (lower-bound), fp (fixed penalty), rb (residual balancing), fc (fixed-constraint) or central (joint QP reference)."
-
-
-def _check_range(name: str, value, lo=None, hi=None, lo_open=False, allowed: str | None = None) -> None:
-    bad = (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi)
-    if bad:
-        raise ConfigError(name, value, allowed or f"[{lo}, {hi}]")
 
 
 def plan(
@@ -60,17 +55,21 @@ def plan(
 ) -> int:
     """Plan in this process: the circle swap once (trajectory optimisation), or one MPC run (--scenario circle|warehouse|drones)."""
     method, global_update, solver, scenario, backend, safety = map(plain, (method, global_update, solver, scenario, backend, safety))
-    _check_range("--delay-prob", delay_prob, 0.0, 1.0, allowed="[0, 1]")
-    _check_range("--drop-prob", drop_prob, 0.0, 1.0, allowed="[0, 1]")
-    _check_range("--seed", seed, 0, None, allowed="an integer >= 0")
-    if sqp_steps is not None:
-        _check_range("--sqp-steps", sqp_steps, 1, None, allowed=">= 1")
+    check_number("--delay-prob", delay_prob, 0.0, 1.0)
+    check_number("--drop-prob", drop_prob, 0.0, 1.0)
+    check_int("--seed", seed, 0, SEED_MAX, SEED_WHY)
+    check_int("--max-delay", max_delay, 0, MAX_HORIZON - 1)  # and < the scenario's K, below
+    counts = (("--agents", agents, 2, MAX_AGENTS), ("--neighbourhood", neighbourhood, 1, MAX_AGENTS), ("--iterations", iterations, 1, MAX_ITERATIONS),
+              ("--admm-iters", admm_iters, 1, MAX_ADMM_ITERS), ("--k-neighbours", k_neighbours, 1, MAX_AGENTS), ("--sqp-steps", sqp_steps, 1, MAX_SQP_STEPS))
+    for name, value, lo, hi in counts:
+        if value is not None:
+            check_int(name, value, lo, hi)
     if margin is not None:
-        _check_range("--margin", margin, 0.0, None, allowed=">= 0")
+        check_number("--margin", margin, 0.0, unit="m")
+    if time_limit is not None:
+        check_number("--time-limit", time_limit, 0.0, MAX_SIM_S, lo_open=True, unit="s")
     if global_update not in ("full", "avg"):
         raise ConfigError("--global-update", global_update, "one of full, avg")
-    if agents is not None:
-        _check_range("--agents", agents, 2, None, allowed=">= 2")
     if scenario == "trajopt":
         for name, value, instead in (("--time-limit", time_limit, ""), ("--admm-iters", admm_iters, " (trajopt: --iterations)"), ("--k-neighbours", k_neighbours, " (trajopt: --neighbourhood)"), ("--safety", safety, "")):
             if value is not None:
@@ -96,11 +95,12 @@ def _plan_trajopt(agents, neighbourhood, margin, method, iterations, sqp_steps, 
 
     if method not in METHODS:
         raise ConfigError("--method", method, f"one of {', '.join(METHODS)}")
-    _check_range("--iterations", iterations, 1, None, allowed=">= 1")
     K = SHARED.scenario.K
-    _check_range("--max-delay", max_delay, 1 if delay_prob > 0 else 0, K - 1, allowed=f"{1 if delay_prob > 0 else 0} <= max_delay < K={K} (the planning horizon in knots)")
-    if neighbourhood is not None:
-        _check_range("--neighbourhood", neighbourhood, 1, agents, allowed=f"1..{agents}")
+    lo = 1 if delay_prob > 0 else 0
+    if not lo <= max_delay < K:
+        raise ConfigError("--max-delay", max_delay, f"{lo} <= max_delay < K={K} (the planning horizon in knots)")
+    if neighbourhood is not None and neighbourhood > agents:
+        raise ConfigError("--neighbourhood", neighbourhood, f"1..{agents} (--agents, self included)")
     delay = DelayConfig(delay_prob, max_delay, drop_prob, seed)
     sc = CircleSwapConfig(**{**SHARED.scenario_kwargs(), "n_agents": agents, "neighbourhood": neighbourhood})
     admm = ADMMConfig(
@@ -147,15 +147,11 @@ def _plan_mpc(scenario, agents, margin, time_limit, backend, method, admm_iters,
     methods = (*ADMM_METHODS, "fc")
     if method not in methods:
         raise ConfigError("--method", method, f"one of {', '.join(methods)} in MPC (central is trajopt's reference)")
-    for name, value in (("--admm-iters", admm_iters), ("--k-neighbours", k_neighbours)):
-        if value is not None:
-            _check_range(name, value, 1, None, allowed=">= 1")
-    if time_limit is not None:
-        _check_range("--time-limit", time_limit, 0.0, None, lo_open=True, allowed="> 0 s")
     n = default_agents(scenario) if agents is None else agents
     K = make_scenario(scenario, n, seed).K
     lo = 1 if delay_prob > 0 else 0
-    _check_range("--max-delay", max_delay, lo, K - 1, allowed=f"{lo} <= max_delay < K={K} (the planning horizon in knots)")
+    if not lo <= max_delay < K:
+        raise ConfigError("--max-delay", max_delay, f"{lo} <= max_delay < K={K} (the planning horizon in knots)")
     cfg = RecedingHorizon(scenario=scenario, n_agents=n, method=method, delay=DelayConfig(delay_prob, max_delay, drop_prob, seed), backend=backend, time_limit=time_limit,
                           margin=margin, global_update=global_update, safety=SafetyConfig.of(safety),
                           **{k: v for k, v in (("admm_iters", admm_iters), ("k_neighbours", k_neighbours), ("sqp_steps", sqp_steps)) if v is not None})

@@ -29,6 +29,7 @@ from swarm.cli.params import (
 )
 from swarm.cli.plan import SOLVER_HELP
 from swarm.core.errors import ConfigError
+from swarm.core.limits import MAX_ADMM_ITERS, MAX_AGENTS, MAX_HORIZON, MAX_ITERATIONS, MAX_SIM_S, MAX_WAIT_S, PERIOD_MS, PORT_MAX, SEED_MAX, SEED_WHY, check_int, check_number, is_int
 from swarm.deploy.config import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS, EXIT_TREE_FAILED
 from swarm.deploy.preflight import DEFAULT_LISTEN
 
@@ -50,11 +51,22 @@ def _check(name: str, ok: bool, value, allowed: str) -> None:
 def _check_shared(method: str, agents: int, wait_for: int | None, delay_prob: float, drop_prob: float, seed: int) -> None:
     """The options both `up` paths take alike."""
     _check("--method", method in DISTRIBUTED, method, f"one of {', '.join(DISTRIBUTED)}")
-    _check("--wait-for", wait_for is None or wait_for >= max(2, agents), wait_for, f">= max(2, --agents={agents})")
-    _check("--agents", agents >= (0 if wait_for is not None else 2), agents, ">= 2 (>= 0 with --wait-for)")
-    _check("--delay-prob", 0.0 <= delay_prob <= 1.0, delay_prob, "[0, 1]")
-    _check("--drop-prob", 0.0 <= drop_prob <= 1.0, drop_prob, "[0, 1]")
-    _check("--seed", seed >= 0, seed, "an integer >= 0")
+    check_int("--agents", agents, 0 if wait_for is not None else 2, MAX_AGENTS, "(each is a process of this machine)" if wait_for is not None else "(from 0 with --wait-for; each is a process of this machine)")
+    if wait_for is not None:
+        check_int("--wait-for", wait_for, max(2, agents), MAX_AGENTS, f"(>= max(2, --agents={agents}))")
+    check_number("--delay-prob", delay_prob, 0.0, 1.0)
+    check_number("--drop-prob", drop_prob, 0.0, 1.0)
+    check_int("--seed", seed, 0, SEED_MAX, SEED_WHY)
+
+
+def _check_max_delay(max_delay: int, delay_prob: float, K: int) -> None:
+    """--max-delay below the horizon (the paper's d_max < K) and within the iterations a deployed
+    receiver still takes (swarm.core.wire.MAX_AGE: a message older is dropped as stale)."""
+    from swarm.core.wire import MAX_AGE
+
+    lo, hi = (1 if delay_prob > 0 else 0), min(K - 1, MAX_AGE)
+    _check("--max-delay", is_int(max_delay) and lo <= max_delay <= hi, max_delay,
+           f"an integer in {lo}..{hi} (below K={K}, the planning horizon in knots, and at most {MAX_AGE}: a receiver drops older messages as stale)")
 
 
 def _run_id(run: str | None) -> str:
@@ -188,6 +200,7 @@ def up(
     quiet: bool = typer.Option(False, "--quiet", "-q", rich_help_panel=PANEL_OUTPUT, help="No live progress; only the result lines (and the join command, with --wait-for)."),
 ) -> None:
     """Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."""
+    _check("--foxglove-port", is_int(foxglove_port) and 1 <= foxglove_port <= PORT_MAX, foxglove_port, f"a TCP port in 1..{PORT_MAX}")
     scenario, method, backend, solver, on_agent_loss, safety = map(plain, (scenario, method, backend, solver, on_agent_loss, safety))
     if scenario is None:
         scenario = "trajopt" if (iterations is not None or horizon is not None) else "circle"
@@ -204,7 +217,7 @@ def up(
     _check("--on-agent-loss", on_agent_loss == "abort", on_agent_loss, "abort for --scenario trajopt (continue needs an MPC scenario: a trajopt result is every agent's final plan, one lost agent leaves none)")
     _check("--gui", not gui, gui, "only with an MPC scenario (circle, warehouse, drones): trajopt has no sim to show")
     agents = 8 if agents is None else agents
-    period_ms, period_auto = _period(period_ms, DEFAULT_PERIOD_MS, 10.0, 600_000.0, "[10, 600000] ms")
+    period_ms, period_auto = _period(period_ms, DEFAULT_PERIOD_MS, *PERIOD_MS["trajopt"], "[10, 600000] ms")
     iterations = 30 if iterations is None else iterations
     from agent.admm import ADMMConfig
     from agent.qp_solvers import with_backend
@@ -216,12 +229,10 @@ def up(
     from swarm.run.spec import OneShot, RunSpec
 
     _check_shared(method, agents, wait_for, delay_prob, drop_prob, seed)
-    _check("--iterations", iterations >= 1, iterations, ">= 1")
-    _check("--wait-timeout", wait_timeout > 0, wait_timeout, "> 0 s")
-    K = SHARED.scenario.K if horizon is None else horizon
-    _check("--horizon", K >= 2, horizon, ">= 2")
-    lo = 1 if delay_prob > 0 else 0
-    _check("--max-delay", lo <= max_delay < K, max_delay, f"{lo} <= max_delay < K={K} (the planning horizon in knots)")
+    check_int("--iterations", iterations, 1, MAX_ITERATIONS)
+    check_number("--wait-timeout", wait_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
+    K = SHARED.scenario.K if horizon is None else check_int("--horizon", horizon, 2, MAX_HORIZON)
+    _check_max_delay(max_delay, delay_prob, K)
     _check("--render", render is None or render.suffix.lower() == ".gif", render, "a path ending in .gif")
     if listen is not None:
         check_endpoint("--listen", listen)
@@ -267,19 +278,19 @@ def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, pe
     from swarm.run.spec import Phases, RecedingHorizon, RunSpec, SimOptions
 
     agents = default_agents(scenario) if agents is None else agents
-    period_ms, period_auto = _period(period_ms, DEFAULT_MPC_PERIOD_MS, 1.0, 60_000.0, "[1, 60000] ms for MPC")
+    period_ms, period_auto = _period(period_ms, DEFAULT_MPC_PERIOD_MS, *PERIOD_MS["mpc"], "[1, 60000] ms for MPC")
     _check("--iterations", iterations is None, iterations, "only with --scenario trajopt (MPC: --admm-iters per step)")
     _check("--horizon", horizon is None, horizon, "only with --scenario trajopt (the MPC horizon is the scenario's)")
     _check_shared(method, agents, wait_for, delay_prob, drop_prob, seed)
-    _check("--admm-iters", admm_iters >= 1, admm_iters, ">= 1")
-    _check("--k-neighbours", k_neighbours >= 1, k_neighbours, ">= 1")
-    _check("--cmd-timeout", cmd_timeout > 0, cmd_timeout, "> 0 s")
+    check_int("--admm-iters", admm_iters, 1, MAX_ADMM_ITERS)
+    check_int("--k-neighbours", k_neighbours, 1, MAX_AGENTS)
+    check_number("--cmd-timeout", cmd_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
     _check("--backend", backend in BACKENDS, backend, f"one of {', '.join(BACKENDS)}")
-    _check("--time-limit", time_limit is None or time_limit > 0, time_limit, "> 0 s")
-    _check("--wait-timeout", wait_timeout > 0, wait_timeout, "> 0 s")
+    if time_limit is not None:
+        check_number("--time-limit", time_limit, 0.0, MAX_SIM_S, lo_open=True, unit="s")
+    check_number("--wait-timeout", wait_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
     _check("--render", render is None or render.suffix.lower() == ".gif", render, "a path ending in .gif")
-    lo = 1 if delay_prob > 0 else 0
-    _check("--max-delay", lo <= max_delay < 40, max_delay, f"{lo} <= max_delay < K=40 (the planning horizon in knots)")
+    _check_max_delay(max_delay, delay_prob, 40)
     if listen is not None:
         check_endpoint("--listen", listen)
     run = _run_id(run)
@@ -332,8 +343,9 @@ def agent(
 
     check_endpoint("--connect", connect)
     run = _run_id(run)
-    _check("--id", id is None or id >= 0, id, "an integer >= 0")
-    _check("--setup-timeout", setup_timeout > 0, setup_timeout, "> 0 s")
+    if id is not None:
+        check_int("--id", id, 0, MAX_AGENTS - 1, "(an agent id of the run: 0..n-1)")
+    check_number("--setup-timeout", setup_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
     creds, id = agent_join(credentials, id)  # bad files fail here, in one line, before any connection
     client_config(connect, creds, run)  # and a run mismatch, or tls/ without the run's CA
     zenoh.init_log_from_env_or("error")

@@ -24,6 +24,7 @@ __all__ = [
     "PERIOD_MS",
     "PORT_MAX",
     "SEED_MAX",
+    "SEED_WHY",
     "check_int",
     "check_number",
     "is_int",
@@ -34,6 +35,7 @@ __all__ = [
 # it: msgpack's signed 64-bit integer is the widest every reader takes (beyond it `swarm up`
 # failed in the supervisor's first message, with the whole process tree started).
 SEED_MAX = 2**63 - 1
+SEED_WHY = "(it travels on the wire as a 64-bit integer)"
 PORT_MAX = 65535
 # Robots in one run. `swarm up` spawns a process per local agent (59 MB resident once numpy,
 # the QP solvers and zenoh are imported, measured), so 256 are 15 GB before their first solve;
