@@ -10,6 +10,7 @@ import typer
 
 from swarm.cli import _cx
 from swarm.core.errors import ConfigError
+from swarm.core.limits import PORT_MAX, check_number, is_int
 
 __all__ = ["inspect", "recover", "register", "replay"]
 
@@ -48,11 +49,15 @@ def recover(
         typer.echo(f"recovered {r.messages} messages in {r.chunks} chunks on {r.channels} channels ({state}) -> {r.out}")
 
 
+def _check_window(t_from: float | None, t_to: float | None) -> None:
+    if t_from is not None:
+        check_number("--from", t_from, 0.0, unit="s", why="from the start of the recording")
+    if t_to is not None:
+        check_number("--to", t_to, t_from or 0.0, lo_open=True, unit="s", why="from the start of the recording" + (" (after --from)" if t_from else ""))
+
+
 def _window(rec, t_from: float | None, t_to: float | None) -> tuple[int | None, int | None]:
-    if t_from is not None and t_from < 0:
-        raise ConfigError("--from", t_from, ">= 0 s from the start of the recording")
-    if t_to is not None and (t_to <= 0 or (t_from is not None and t_to <= t_from)):
-        raise ConfigError("--to", t_to, f"> {t_from or 0} s")
+    """The recording's log-time window of --from / --to (checked by _check_window), in ns."""
     lo = None if t_from is None else rec.start_ns + int(t_from * 1e9)
     hi = None if t_to is None else rec.start_ns + int(t_to * 1e9)
     return lo, hi
@@ -89,12 +94,14 @@ def replay(
 
     if not (plot or render or republish or summary or summary_out or foxglove):
         raise _cx.UsageError("say what to do with the recording: --plot DIR, --render FILE.gif, --republish, --summary and/or --foxglove")
+    check_number("--speed", speed, 0.0, lo_open=True)
+    if not (is_int(foxglove_port) and 1 <= foxglove_port <= PORT_MAX):
+        raise ConfigError("--foxglove-port", foxglove_port, f"a TCP port in 1..{PORT_MAX}")
+    _check_window(t_from, t_to)
     rec = open_recording(file)
     lo, hi = _window(rec, t_from, t_to)
     if render is not None and render.suffix.lower() != ".gif":
         raise ConfigError("--render", str(render), "a path ending in .gif")
-    if (republish or foxglove) and not speed > 0:
-        raise ConfigError("--speed", speed, "> 0")
     if republish:
         check_endpoint("--connect", connect)
     if foxglove:
