@@ -29,6 +29,7 @@ from swarm.core.errors import ConfigError, MessageError
 from swarm.core.keys import (
     SUPERVISOR,
     cmd_key,
+    sealed_key,
     control_key,
     in_pattern,
     metrics_key,
@@ -47,6 +48,7 @@ from swarm.core.lifecycle import (
     node_parser,
     run_lifecycle,
 )
+from swarm.core.seal import Replays, RunKey
 from swarm.core.secure import agent_join
 from swarm.core.transport import Bus, ZenohBus, client_config
 from swarm.core.wire import FUTURE_SLACK, MAX_AGE, RejectCounter, Shapes, Stamper, decode, outside_window
@@ -63,13 +65,14 @@ class AgentNode(InboxLoop):
     """The loop around one Agent: transport callbacks only decode and enqueue; every agent call is
     on the node's thread. The iterations themselves are a PhaseScheduler's."""
 
-    def __init__(self, bus: Bus, run: str, agent_id: int, stop: ShutdownFlag, parent_pid: int | None = None, clock: Clock | None = None) -> None:
+    def __init__(self, bus: Bus, run: str, agent_id: int, stop: ShutdownFlag, parent_pid: int | None = None, clock: Clock | None = None, incarnation: int = 0) -> None:
         self.bus, self.run, self.id = bus, run, agent_id
         self.stop, self.parent_pid = stop, parent_pid
         self.clock = clock or WallClock()
         self.inbox: queue.Queue = queue.Queue()
         self.rejected = RejectCounter()
-        self.stamper = Stamper(run, agent_id)
+        self.replays = Replays()  # a sealed message repeated by a stranger is taken once
+        self.stamper = Stamper(run, agent_id, incarnation)
         self.shapes: Shapes | None = None
         self.agent: ADMMAgent | FCAgent | None = None
         self.sched: PhaseScheduler | None = None  # the iterations under way
@@ -100,7 +103,10 @@ class AgentNode(InboxLoop):
         b.subscribe(in_pattern(self.run, self.id), self._on_in)
         b.subscribe(control_key(self.run), self._on_control)
         b.subscribe(sim_state_key(self.run), self._on_state)
-        b.roster(roster_pattern(self.run), self._on_roster)
+        # with history: a liveliness subscriber without it is still told when a token older than
+        # itself goes, and Zenoh (1.10) logs each such undeclaration, of a token it never declared
+        # to this session, as `ERROR ... Unknown token id=0` (the run's end, in every agent's log)
+        b.roster(roster_pattern(self.run), self._on_roster, history=True)
         b.token(roster_key(self.run, self.id))
 
     def close(self) -> None:
@@ -126,6 +132,7 @@ class AgentNode(InboxLoop):
             return
         try:
             env = decode(data, run=self.run, key=key, shapes=shapes)
+            self.replays.check(env.src, env.seq)
             msg = from_envelope(env)
         except MessageError as e:
             self.rejected.add(e)
@@ -139,6 +146,7 @@ class AgentNode(InboxLoop):
             return
         try:
             env = decode(data, run=self.run, key=key, shapes=shapes)
+            self.replays.check(env.src, env.seq)
             p = env.payload
             missing = [k for k in ("step", "goals", "done", "epoch_ns") if k not in p]
             if missing:
@@ -157,6 +165,7 @@ class AgentNode(InboxLoop):
     def _on_control(self, key: str, data: bytes) -> None:
         try:
             env = decode(data, run=self.run, key=key)
+            self.replays.check(env.src, env.seq)
         except MessageError as e:
             self.rejected.add(e)
             return
@@ -413,12 +422,21 @@ def _roster_has(session: zenoh.Session, key: str, wait_s: float, first: bool = T
     return set(found)
 
 
-def _find_run(session: zenoh.Session, run: str, connect: str) -> None:
+def _find_run(session: zenoh.Session, run: str, connect: str, seal: RunKey | None) -> None:
     """A joiner's first check: the run's supervisor is on this router, or one clear line naming
-    the runs that are."""
+    the runs that are; a joiner without the run's key is refused here (everyone would drop its
+    messages)."""
     if not _roster_has(session, roster_key(run, SUPERVISOR), FIND_RUN_S):
         runs = sorted({k.split("/")[1] for k in _roster_has(session, f"swarm/*/roster/{SUPERVISOR}", 2.0, first=False)})
         raise ConfigError("--run", run, f"a run on the router at {connect} (runs seen there: {', '.join(runs) or 'none'})")
+    if seal is None and _roster_has(session, sealed_key(run), 1.0):
+        raise ConfigError("--key", None, f"the run's key: run {run} seals its messages; use the exact join command swarm up printed (it has --key)")
+
+
+def joiner_incarnation() -> int:
+    """The seq incarnation of an agent that joins by hand (swarm/core/wire.py Stamper): its start
+    time in ms (mod 2^30), so a rejoin of a lost id never repeats the seqs of its earlier life."""
+    return max(1, (time.time_ns() // 1_000_000) % (1 << 30))
 
 
 def _describe_run(node: AgentNode, run: str) -> str:
@@ -429,19 +447,25 @@ def _describe_run(node: AgentNode, run: str) -> str:
     return f"joined run {run} as agent {node.id}: trajopt, {s.admm.method}, {node.n_robots} robots, {s.iterations} iterations"
 
 
-def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: int | None = None, setup_timeout_s: float = 600.0, stop: ShutdownFlag | None = None, credentials=None) -> int:
+def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: int | None = None, setup_timeout_s: float = 600.0, stop: ShutdownFlag | None = None, credentials=None,
+             seal: RunKey | None = None) -> int:
     """Join run `run` through the router at `connect` and plan until the budget is spent. Exit code:
     an agent of `swarm up` (parent_pid set) its own; a joined agent (`swarm agent`) the run's, as the
-    supervisor judged it (EXIT_TREE_FAILED when no verdict comes)."""
+    supervisor judged it (EXIT_TREE_FAILED when no verdict comes). `seal`: the run's key (a secure
+    run's credentials hold it too)."""
     stop = stop or ShutdownFlag()
     joined = parent_pid is None
     credentials, agent_id = agent_join(credentials, agent_id)  # a secure run's agent is the id its credentials name
+    if seal is None and credentials is not None and credentials.run_key:
+        seal = RunKey.from_hex(credentials.run_key, "--credentials")
     with zenoh.open(client_config(connect, credentials, run)) as session:
         if joined:
-            _find_run(session, run, connect)
+            _find_run(session, run, connect, seal)
         if agent_id is None:
             agent_id = _free_id(session, run)
-        node = AgentNode(ZenohBus(session), run, agent_id, stop, parent_pid)
+        bus = ZenohBus(session, seal)
+        node = AgentNode(bus, run, agent_id, stop, parent_pid, incarnation=joiner_incarnation() if joined else 0)
+        bus.reject = lambda key, err: node.rejected.add(err)
         node.open()
 
         def work() -> str:
@@ -487,7 +511,7 @@ def main(argv: list[str] | None = None) -> int:
     def body(a) -> int:
         if a.id is not None and a.id < 0:
             raise ConfigError("id", a.id, "an integer >= 0")
-        return run_node(a.connect, a.run, a.id, a.parent_pid, a.setup_timeout, credentials=a.credentials)
+        return run_node(a.connect, a.run, a.id, a.parent_pid, a.setup_timeout, credentials=a.credentials, seal=a.seal)
 
     return node_main(ap, argv, body)
 

@@ -33,6 +33,7 @@ from swarm.core.keys import (
     section_pattern,
 )
 from swarm.core.lifecycle import ShutdownFlag, node_main, node_parser, parent_alive
+from swarm.core.seal import Replays
 from swarm.core.transport import Bus, ZenohBus, client_config
 from swarm.core.wire import RejectCounter, Stamper, decode
 
@@ -50,6 +51,7 @@ class Proxy:
         self.rejected = RejectCounter()
         self.stamper = Stamper(run, PROXY, incarnation)
         self._in: queue.Queue = queue.Queue()
+        self.replays = Replays()  # a sealed message repeated by a stranger is forwarded once
         self.stop_seen = threading.Event()
         self.received = 0  # agent messages taken in, valid or not
         self.held_at_stop = 0
@@ -62,9 +64,19 @@ class Proxy:
     def _on_out(self, key: str, data: bytes) -> None:
         self._in.put((time.monotonic(), key, data))
 
+    def on_unsealed(self, key: str, err: MessageError) -> None:
+        """A message whose seal failed (the bus's reject): an agent message is counted on the
+        proxy's thread, with the others taken in."""
+        k = parse_key(key)
+        if k is not None and k.section == "out":
+            self._in.put((time.monotonic(), None, err))
+        else:
+            self.rejected.add(err)
+
     def _on_control(self, key: str, data: bytes) -> None:
         try:
             env = decode(data, run=self.run, key=key)
+            self.replays.check(env.src, env.seq)
         except MessageError as e:
             self.rejected.add(e)
             return
@@ -81,10 +93,13 @@ class Proxy:
         q = self.queue.stats
         return {"received": self.received, "forwarded": q.forwarded, "dropped": q.dropped, "delayed": q.delayed, "rejected": self.rejected.as_dict()}
 
-    def _handle(self, t_recv: float, key: str, data: bytes) -> None:
+    def _handle(self, t_recv: float, key: str | None, data) -> None:
         self.received += 1
         try:
+            if key is None:  # its seal failed: the bus's verdict
+                raise data
             env = decode(data, run=self.run, key=key)
+            self.replays.check(env.src, env.seq)
         except MessageError as e:
             self.rejected.add(e)
             return
@@ -121,11 +136,12 @@ class Proxy:
 
 
 def run_proxy(connect: str, run: str, delay: DelayConfig, period_s: float, parent_pid: int | None = None, stop: ShutdownFlag | None = None,
-              incarnation: int = 0, credentials=None, log_decisions: bool = False) -> dict:
+              incarnation: int = 0, credentials=None, log_decisions: bool = False, seal=None) -> dict:
     stop = stop or ShutdownFlag()
     with zenoh.open(client_config(connect, credentials, run)) as session:
-        bus = ZenohBus(session)
+        bus = ZenohBus(session, seal)
         proxy = Proxy(bus, run, delay, period_s, incarnation, log_decisions)
+        bus.reject = proxy.on_unsealed
         proxy.start()
         last_stats = time.monotonic()
         try:
@@ -155,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         delay = DelayConfig(a.delay_prob, a.max_delay, a.drop_prob, a.seed)
         if a.incarnation < 0:
             raise ConfigError("incarnation", a.incarnation, ">= 0")
-        stats = run_proxy(a.connect, a.run, delay, a.period_ms / 1e3, a.parent_pid, incarnation=a.incarnation, credentials=a.credentials, log_decisions=a.log_decisions)
+        stats = run_proxy(a.connect, a.run, delay, a.period_ms / 1e3, a.parent_pid, incarnation=a.incarnation, credentials=a.credentials, log_decisions=a.log_decisions, seal=a.seal)
         print(json.dumps({"proxy": stats}), flush=True)
         return 0
 

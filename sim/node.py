@@ -26,7 +26,8 @@ from swarm.core.config import to_jsonable
 from swarm.core.errors import MessageError
 from swarm.core.keys import SIM, SUPERVISOR, control_key, metrics_key, roster_key, sim_state_key
 from swarm.core.lifecycle import InboxLoop, ShutdownFlag, Stopped, node_main, node_parser, run_lifecycle
-from swarm.core.transport import client_config, undeclare_all
+from swarm.core.seal import Replays, RunKey
+from swarm.core.transport import client_config, opened, seal_of, undeclare_all
 from swarm.core.wire import MAX_AGE, RejectCounter, Shapes, Stamper, decode, outside_window
 from swarm.run.build import build_scenario, config_record, make_backend
 from swarm.run.spec import RecedingHorizon, RunSpec, SimOptions
@@ -51,11 +52,12 @@ def sim_summary(mpc, ep: Episode) -> dict:
 class SimNode(InboxLoop):
     """The loop of the sim process. Zenoh callbacks only enqueue; the world lives on one thread."""
 
-    def __init__(self, session: zenoh.Session, run: str, stop: ShutdownFlag, parent_pid: int | None = None, gui: bool = False) -> None:
+    def __init__(self, session: zenoh.Session, run: str, stop: ShutdownFlag, parent_pid: int | None = None, gui: bool = False, seal: RunKey | None = None) -> None:
         self.session, self.run, self.stop, self.parent_pid = session, run, stop, parent_pid
-        self.gui = gui
+        self.gui, self.seal = gui, seal
         self.inbox: queue.Queue = queue.Queue()
         self.rejected = RejectCounter()
+        self.replays = Replays()
         self.stamper = Stamper(run, SIM)
         self.shapes: Shapes | None = None
         self.n = 0
@@ -102,7 +104,9 @@ class SimNode(InboxLoop):
             self.rejected.add(MessageError("early", "cmd before setup"))
             return
         try:
-            env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr), shapes=shapes)
+            key, data = opened(self.seal, sample)
+            env = decode(data, run=self.run, key=key, shapes=shapes)
+            self.replays.check(env.src, env.seq)
             if isinstance(env.src, str) or not (0 <= env.src < self.n):
                 raise MessageError("src", f"cmd from {env.src!r}, robots are 0..{self.n - 1}")
             if "step" not in env.payload or "ok" not in env.payload:
@@ -114,7 +118,9 @@ class SimNode(InboxLoop):
 
     def _on_control(self, sample: zenoh.Sample) -> None:
         try:
-            env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr))
+            key, data = opened(self.seal, sample)
+            env = decode(data, run=self.run, key=key)
+            self.replays.check(env.src, env.seq)
         except MessageError as e:
             self.rejected.add(e)
             return
@@ -126,7 +132,8 @@ class SimNode(InboxLoop):
             self.inbox.put(("roster", (int(who), sample.kind == zenoh.SampleKind.PUT)))
 
     def publish(self, kind: str, payload: dict) -> None:
-        self._metrics_pub.put(self.stamper.make(kind, SUPERVISOR, -1, payload))
+        data = self.stamper.make(kind, SUPERVISOR, -1, payload)
+        self._metrics_pub.put(data, attachment=seal_of(self.seal, metrics_key(self.run, SIM), data))
 
     def publish_state(self, done: bool, epoch_ns: int, reason: str = "") -> None:
         st = self.stepper
@@ -144,7 +151,8 @@ class SimNode(InboxLoop):
         }
         if reason:
             p["reason"] = reason
-        self._state_pub.put(self.stamper.make("state", "all", st.step, p))
+        data = self.stamper.make("state", "all", st.step, p)
+        self._state_pub.put(data, attachment=seal_of(self.seal, sim_state_key(self.run), data))
 
     # ---- waiting ---------------------------------------------------------------------------------
     def _handle(self, item, control: list | None) -> None:
@@ -299,11 +307,12 @@ class SimNode(InboxLoop):
         self.publish("sim_final", {"x": x, "u": u, "goals": g if len(g) else st.task.goals[None], "metrics": m, "rejected": self.rejected.as_dict()})
 
 
-def run_sim(connect: str, run: str, parent_pid: int | None = None, gui: bool = False, setup_timeout_s: float = 600.0, stop: ShutdownFlag | None = None, credentials=None) -> int:
+def run_sim(connect: str, run: str, parent_pid: int | None = None, gui: bool = False, setup_timeout_s: float = 600.0, stop: ShutdownFlag | None = None, credentials=None,
+            seal: RunKey | None = None) -> int:
     """Join run `run` as its simulation and step it until the run ends. Exit code."""
     stop = stop or ShutdownFlag()
     with zenoh.open(client_config(connect, credentials, run)) as session:
-        node = SimNode(session, run, stop, parent_pid, gui)
+        node = SimNode(session, run, stop, parent_pid, gui, seal)
         node.open()
 
         def work() -> str:
@@ -332,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = node_parser("swarm-sim", __doc__)
     ap.add_argument("--gui", action="store_true")
     ap.add_argument("--setup-timeout", type=float, default=600.0)
-    return node_main(ap, argv, lambda a: run_sim(a.connect, a.run, a.parent_pid, a.gui, a.setup_timeout, credentials=a.credentials))
+    return node_main(ap, argv, lambda a: run_sim(a.connect, a.run, a.parent_pid, a.gui, a.setup_timeout, credentials=a.credentials, seal=a.seal))
 
 
 if __name__ == "__main__":

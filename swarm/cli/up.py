@@ -333,11 +333,14 @@ def agent(
     id: int | None = typer.Option(None, "--id", rich_help_panel=PANEL_RUNTIME, help="Agent id (>= 0); default: the lowest id not on the roster."),
     setup_timeout: float = typer.Option(600.0, "--setup-timeout", rich_help_panel=PANEL_RUNTIME, help="Seconds to wait for the run's setup (> 0)."),
     credentials: Path | None = typer.Option(None, "--credentials", rich_help_panel=PANEL_SECURITY, help="A secure run's credentials file for this agent (<out>/secure/agent-<id>.json from swarm up --secure); sets --id."),
+    key: str | None = typer.Option(None, "--key", metavar="HEX", rich_help_panel=PANEL_SECURITY, help="The run's key, which seals every message (in the join command swarm up prints; or set SWARM_RUN_KEY). A secure run's credentials file holds it."),
 ) -> None:
     """Join a running `swarm up` as one more agent process, or (--id K, MPC with --on-agent-loss continue) rejoin as lost agent K."""
     import zenoh
 
     from agent.node import run_node
+    from swarm.core.lifecycle import init_zenoh_log
+    from swarm.core.seal import RunKey, key_from_env
     from swarm.core.secure import agent_join
     from swarm.core.transport import check_endpoint, client_config
 
@@ -348,9 +351,10 @@ def agent(
     check_number("--setup-timeout", setup_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
     creds, id = agent_join(credentials, id)  # bad files fail here, in one line, before any connection
     client_config(connect, creds, run)  # and a run mismatch, or tls/ without the run's CA
-    zenoh.init_log_from_env_or("error")
+    seal = RunKey.from_hex(key) if key is not None else key_from_env()
+    init_zenoh_log(terminal=True)  # its lines are not this command's output
     try:
-        code = run_node(connect, run, id, None, setup_timeout, credentials=creds)
+        code = run_node(connect, run, id, None, setup_timeout, credentials=creds, seal=seal)
     except zenoh.ZError as e:  # the router refused us (or is not there): say so in one line
         why = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(e)).strip()  # no Rust source paths
         if "Unable to connect" in why and not _listening(connect):

@@ -31,6 +31,7 @@ __all__ = [
     "parse_key",
     "roster_key",
     "roster_pattern",
+    "sealed_key",
     "run_pattern",
     "run_prefix",
     "section_pattern",
@@ -144,6 +145,12 @@ def in_pattern(run: str, dst: int) -> str:
 
 def roster_pattern(run: str) -> str:
     return f"swarm/{run}/roster/*"
+
+
+def sealed_key(run: str) -> str:
+    """A liveliness token of the supervisor: the run's messages are sealed (swarm/core/seal.py), so
+    a joiner without the run's key is refused at once rather than ignored by everyone."""
+    return f"swarm/{run}/sealed/{SUPERVISOR}"
 
 
 def reserve_key(run: str, agent: int | str) -> str:

@@ -23,9 +23,10 @@ from typing import Protocol
 import zenoh
 
 from swarm.core.errors import ConfigError, MessageError
+from swarm.core.seal import key_from_env
 from swarm.core.transport import check_run_id
 
-__all__ = ["EXIT_INTERRUPTED", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "POLL_S", "InboxLoop", "LifecycleNode", "ShutdownFlag", "Stopped", "node_main", "node_parser", "parent_alive", "run_lifecycle"]
+__all__ = ["EXIT_INTERRUPTED", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "POLL_S", "InboxLoop", "LifecycleNode", "ShutdownFlag", "Stopped", "init_zenoh_log", "node_main", "node_parser", "parent_alive", "run_lifecycle"]
 
 class ShutdownFlag:
     """Set by SIGINT / SIGTERM (or by code); loops poll it or wait on it with a timeout."""
@@ -164,13 +165,37 @@ def node_parser(prog: str, description: str | None) -> argparse.ArgumentParser:
     return ap
 
 
+def init_zenoh_log(terminal: bool) -> None:
+    """Zenoh's own log, which its Rust side writes to stdout. A node process's stdout is its
+    logs/<role>.log: errors go there, as plain text (NO_COLOR while the logger is made: no ANSI
+    colour codes in a file). A command in the user's terminal (a joined `swarm agent`, `swarm
+    replay --republish`) leaves its output to its own lines: Zenoh logs nothing there unless
+    RUST_LOG asks (a joiner's failures reach it as the run's verdict or a ZError). RUST_LOG, when
+    set, chooses the level in both."""
+    if terminal:
+        if os.environ.get("RUST_LOG"):
+            zenoh.try_init_log_from_env()
+        return
+    before = os.environ.get("NO_COLOR")
+    os.environ["NO_COLOR"] = "1"
+    try:
+        zenoh.init_log_from_env_or("error")
+    finally:
+        if before is None:
+            del os.environ["NO_COLOR"]
+        else:
+            os.environ["NO_COLOR"] = before
+
+
 def node_main(ap: argparse.ArgumentParser, argv: list[str] | None, body: Callable[[argparse.Namespace], int]) -> int:
     """Parse the command line, check the run id, quiet Zenoh's log, then `body(args)`; a ConfigError
-    (a bad option, or one the body's configs refuse) is one line on stderr and exit code 2."""
+    (a bad option, or one the body's configs refuse) is one line on stderr and exit code 2.
+    `args.seal`: the run's key (swarm/core/seal.py) from the environment swarm up gave the process."""
     a = ap.parse_args(argv)
-    zenoh.init_log_from_env_or("error")
+    init_zenoh_log(terminal=False)
     try:
         check_run_id(a.run)
+        a.seal = key_from_env()
         return body(a)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)

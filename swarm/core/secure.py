@@ -132,6 +132,7 @@ class Credentials:
     password: str
     connect: str
     ca_pem: str | None  # the run's CA (TLS); None on a plain-TCP secure run
+    run_key: str | None = None  # the key that seals the run's messages (swarm/core/seal.py), hex
 
     @property
     def agent_id(self) -> int | None:
@@ -163,8 +164,11 @@ def load_credentials(path: Path) -> Credentials:
     ca = raw.get("ca_pem")
     if ca is not None and not (isinstance(ca, str) and "BEGIN CERTIFICATE" in ca):
         raise _bad(path, "'ca_pem' is not a PEM certificate")
+    rk = raw.get("run_key")
+    if rk is not None and not (isinstance(rk, str) and len(rk) == 64 and all(c in "0123456789abcdef" for c in rk)):
+        raise _bad(path, "'run_key' is not 64 hex digits")
     role_keys(raw["run"], raw["role"])  # an unknown role is an error here, not at the router
-    return Credentials(path, raw["run"], raw["role"], raw["user"], raw["password"], raw["connect"], ca)
+    return Credentials(path, raw["run"], raw["role"], raw["user"], raw["password"], raw["connect"], ca, rk)
 
 
 def apply_client(conf: zenoh.Config, connect: str, creds: Credentials | None, run: str | None = None) -> None:
@@ -316,8 +320,9 @@ def _make_tls(run: str, listen: str) -> tuple[bytes, bytes, bytes]:
     return ca.public_bytes(pem), cert.public_bytes(pem), key.private_bytes(pem, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
 
 
-def generate(run: str, folder: Path, listen: str, connect: str, agent_ids: range, tls: bool) -> SecureSetup:
-    """Fresh credentials for every role of run `run` (agents `agent_ids`, local or joining)."""
+def generate(run: str, folder: Path, listen: str, connect: str, agent_ids: range, tls: bool, run_key: str | None = None) -> SecureSetup:
+    """Fresh credentials for every role of run `run` (agents `agent_ids`, local or joining); each
+    file also holds `run_key`, the key that seals the run's messages (hex)."""
     folder = Path(folder).resolve()
     folder.mkdir(parents=True, exist_ok=True)
     os.chmod(folder, 0o700)
@@ -335,7 +340,8 @@ def generate(run: str, folder: Path, listen: str, connect: str, agent_ids: range
     for role in roles:
         pw = secrets.token_urlsafe(24)  # [A-Za-z0-9_-]: no ':' or newline to break the dictionary
         lines.append(f"{role}:{pw}\n")
-        creds = {"format": CREDENTIALS_FORMAT, "run": run, "role": role, "user": role, "password": pw, "connect": connect, "ca_pem": ca_pem.decode() if ca_pem else None}
+        creds = {"format": CREDENTIALS_FORMAT, "run": run, "role": role, "user": role, "password": pw, "connect": connect, "ca_pem": ca_pem.decode() if ca_pem else None,
+                 "run_key": run_key}
         _write_private(folder / f"{role}.json", (json.dumps(creds, indent=2) + "\n").encode())
     dictionary = folder / "router-users.txt"
     _write_private(dictionary, "".join(lines).encode())

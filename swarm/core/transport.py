@@ -13,8 +13,10 @@ from typing import Protocol
 
 import zenoh
 
-from swarm.core.errors import ConfigError
+from swarm.core.errors import ConfigError, MessageError
+from swarm.core.seal import RunKey
 from swarm.core.secure import Credentials, apply_client, load_credentials
+from swarm.core.wire import MAX_BYTES
 
 __all__ = [
     "Bus",
@@ -26,7 +28,9 @@ __all__ = [
     "client_config",
     "free_loopback_port",
     "key_matches",
+    "opened",
     "router_config",
+    "seal_of",
     "undeclare_all",
 ]
 
@@ -96,6 +100,26 @@ def free_loopback_port() -> int:
         return s.getsockname()[1]
 
 
+# ---- sealed messages (swarm/core/seal.py) ----------------------------------------------------------
+
+
+def seal_of(seal: RunKey | None, key: str, data: bytes) -> bytes | None:
+    """The attachment that seals `data` on `key` (None on an unsealed run)."""
+    return seal.tag(key, data) if seal is not None else None
+
+
+def opened(seal: RunKey | None, sample: zenoh.Sample) -> tuple[str, bytes]:
+    """(key, bytes) of a sample whose seal holds; MessageError("unsigned" / "forged") otherwise. On
+    an unsealed run (no key) every sample opens."""
+    key, data = str(sample.key_expr), sample.payload.to_bytes()
+    if len(data) > MAX_BYTES:  # before the seal is computed over it: no receiver hashes 8 MB for a stranger
+        raise MessageError("too_large", f"{len(data)} bytes > {MAX_BYTES}")
+    if seal is not None:
+        att = sample.attachment
+        seal.check(key, data, att.to_bytes() if att is not None else None)
+    return key, data
+
+
 # ---- the bus: what a node needs of the transport ---------------------------------------------------
 
 
@@ -133,10 +157,15 @@ def key_matches(pattern: str, key: str) -> bool:
 
 class ZenohBus:
     """The Bus over a zenoh.Session (which the caller opens and closes): publishers per key with
-    congestion control BLOCK (Zenoh's DROP would lose messages silently under bursts)."""
+    congestion control BLOCK (Zenoh's DROP would lose messages silently under bursts). With the
+    run's key every put is sealed and a sample whose seal fails goes to `reject(key, error)`, not
+    to the subscriber. `sealed_seen`: a sealed message reached a bus that has no key (a joiner that was
+    not given the run's key)."""
 
-    def __init__(self, session: zenoh.Session) -> None:
-        self.session = session
+    def __init__(self, session: zenoh.Session, seal: RunKey | None = None, reject: Callable[[str, MessageError], None] | None = None) -> None:
+        self.session, self.seal = session, seal
+        self.reject = reject or (lambda key, err: None)
+        self.sealed_seen = False
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._declared: list = []
 
@@ -144,10 +173,20 @@ class ZenohBus:
         p = self._pubs.get(key)
         if p is None:
             p = self._pubs[key] = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-        p.put(data)
+        p.put(data, attachment=seal_of(self.seal, key, data))
 
     def subscribe(self, pattern: str, callback: Callable[[str, bytes], None]) -> None:
-        self._declared.append(self.session.declare_subscriber(pattern, lambda s: callback(str(s.key_expr), s.payload.to_bytes())))
+        def on(sample: zenoh.Sample) -> None:
+            if self.seal is None and sample.attachment is not None:
+                self.sealed_seen = True
+            try:
+                key, data = opened(self.seal, sample)
+            except MessageError as e:
+                self.reject(str(sample.key_expr), e)
+                return
+            callback(key, data)
+
+        self._declared.append(self.session.declare_subscriber(pattern, on))
 
     def roster(self, pattern: str, callback: Callable[[str, bool], None], history: bool = False) -> None:
         cb = lambda s: callback(str(s.key_expr), s.kind == zenoh.SampleKind.PUT)

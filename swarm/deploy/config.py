@@ -124,10 +124,13 @@ def reachable(listen: str) -> str:
     return listen
 
 
-def join_command(cfg: UpConfig, security=None) -> str:
-    """The exact `swarm agent` line that joins this run (a secure run's with its credentials file)."""
+def join_command(cfg: UpConfig, security=None, key=None) -> str:
+    """The exact `swarm agent` line that joins this run: with the run's key (swarm/core/seal.py), or
+    on a secure run with its credentials file (which holds the key)."""
     listen = security.listen if security is not None else cfg.listen
     line = f"swarm agent --connect {reachable(listen)} --run {cfg.run}"
+    if security is None and key is not None:
+        line += f" --key {key.hex}"
     if security is not None:
         ids = cfg.joiners
         which = f"agent-{ids[0]}.json" if len(ids) == 1 else f"agent-<id>.json, <id> one of {ids[0]}..{ids[-1]}" if ids else "agent-<id>.json"
@@ -135,14 +138,15 @@ def join_command(cfg: UpConfig, security=None) -> str:
     return line
 
 
-def router_of(cfg: UpConfig, say):
+def router_of(cfg: UpConfig, say, key=None):
     """The embedded router's config and, with --secure, the run's credentials (generated into
-    <out>/secure: user/password per process, the ACL, TLS beyond loopback): (config, SecureSetup or None)."""
+    <out>/secure: user/password per process, the ACL, TLS beyond loopback, the run's key `key`):
+    (config, SecureSetup or None)."""
     if not cfg.secure:
         return router_config(cfg.listen), None
 
     tls = cfg.tls or cfg.listen.startswith("tls/") or needs_tls(cfg.listen)
-    sec = generate(cfg.run, cfg.out / "secure", cfg.listen, cfg.connect, range(cfg.n_expected), tls)
+    sec = generate(cfg.run, cfg.out / "secure", cfg.listen, cfg.connect, range(cfg.n_expected), tls, key.hex if key is not None else None)
     conf = router_config(sec.listen)
     sec.apply_router(conf)
     # with joiners expected the supervisor prints the join line itself, with their credentials files

@@ -7,6 +7,8 @@ from enum import StrEnum
 
 from swarm.core.errors import MessageError
 from swarm.core.keys import parse_key
+from swarm.core.seal import Replays, RunKey
+from swarm.core.transport import opened
 from swarm.core.wire import Envelope, decode
 
 __all__ = ["Decision", "Event", "Inlet", "NodeState", "Rejected", "Report", "RosterChange", "SimState"]
@@ -63,16 +65,24 @@ Event = Rejected | Report | Decision | SimState | RosterChange
 
 
 class Inlet:
-    """The supervisor's Zenoh callbacks: each decodes one sample into an event on `queue` (a message
-    that fails validation becomes `Rejected`); all handling happens on the supervisor's thread."""
+    """The supervisor's Zenoh callbacks: each opens (swarm/core/seal.py) and decodes one sample into
+    an event on `queue` (a message that fails either, or repeats one taken before, becomes
+    `Rejected`); all handling happens on the supervisor's thread."""
 
-    def __init__(self, run: str, queue) -> None:
-        self.run, self.queue = run, queue
+    def __init__(self, run: str, queue, seal: RunKey | None = None) -> None:
+        self.run, self.queue, self.seal = run, queue, seal
+        self.replays = Replays()
         self.state_shapes = None  # MPC: Shapes of the sim's state, pinned once the scenario is known
+
+    def _envelope(self, sample, shapes=None) -> Envelope:
+        key, data = opened(self.seal, sample)
+        env = decode(data, run=self.run, key=key, shapes=shapes)
+        self.replays.check(env.src, env.seq)
+        return env
 
     def on_metrics(self, sample) -> None:
         try:
-            env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr))
+            env = self._envelope(sample)
         except MessageError as e:
             self.queue.put(Rejected(e.reason))
             return
@@ -80,7 +90,7 @@ class Inlet:
 
     def on_decision(self, sample) -> None:
         try:
-            env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr))
+            env = self._envelope(sample)
         except MessageError as e:
             self.queue.put(Rejected(e.reason))
             return
@@ -88,7 +98,7 @@ class Inlet:
 
     def on_state(self, sample) -> None:
         try:
-            env = decode(sample.payload.to_bytes(), run=self.run, key=str(sample.key_expr), shapes=self.state_shapes)
+            env = self._envelope(sample, self.state_shapes)
             if not isinstance(env.payload.get("step"), int):
                 raise MessageError("schema", "sim state without a step")
         except MessageError as e:

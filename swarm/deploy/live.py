@@ -34,7 +34,9 @@ class LiveRun:
     state_msgs: int = 0
 
     def agents_present(self) -> list[int]:
-        return sorted(int(w) for w in self.roster if w.isdigit())
+        """Agents on the roster that have spoken (a sealed status): anyone can declare a liveliness
+        token, so a token alone is no agent."""
+        return sorted(int(w) for w in self.roster if w.isdigit() and w in self.status)
 
     @property
     def step(self) -> int | None:

@@ -23,6 +23,8 @@ import zenoh
 from swarm.core import keys
 from swarm.core.keys import PROXY, RECORDER, SIM, SUPERVISOR
 from swarm.core.lifecycle import ShutdownFlag
+from swarm.core.seal import RunKey, key_from_env
+from swarm.core.transport import seal_of
 from swarm.core.wire import Shapes, Stamper
 from swarm.deploy import outputs
 from swarm.deploy.adapt import PeriodAdapter
@@ -44,9 +46,11 @@ class Supervisor:
         self.schedule = cfg.schedule  # with the run's robot count once the roster is known
         self.receding = cfg.spec.receding
         self.events: queue.Queue = queue.Queue()
-        self.inlet = Inlet(cfg.run, self.events)
+        self.key = key_from_env() or RunKey.new()  # seals every message of the run (swarm/core/seal.py)
+        self.inlet = Inlet(cfg.run, self.events, self.key)
         self.live = LiveRun(cfg.n_expected)
         self.tree = ProcessTree(cfg.run, cfg.out / "logs", cfg.connect)
+        self.tree.run_key = self.key
         self.loss = AgentLoss(cfg.on_agent_loss)
         self.stamper = Stamper(cfg.run, SUPERVISOR)
         s = self.schedule
@@ -69,7 +73,8 @@ class Supervisor:
         return self.live.n
 
     def control(self, cmd: str, **payload) -> None:
-        self.session.put(keys.control_key(self.cfg.run), self.stamper.make("control", "all", -1, {"cmd": cmd, **payload}), congestion_control=zenoh.CongestionControl.BLOCK)
+        key, data = keys.control_key(self.cfg.run), self.stamper.make("control", "all", -1, {"cmd": cmd, **payload})
+        self.session.put(key, data, attachment=seal_of(self.key, key, data), congestion_control=zenoh.CongestionControl.BLOCK)
 
     def _send_to(self, cmd: str, agent: int) -> None:
         self.control(cmd, **(self._setup_msg if cmd == "setup" else self._start_msg), to=agent)
@@ -95,6 +100,7 @@ class Supervisor:
                 s.declare_subscriber(keys.section_pattern(cfg.run, "decision"), self.inlet.on_decision),
                 s.liveliness().declare_subscriber(keys.roster_pattern(cfg.run), self.inlet.on_roster, history=True),
                 s.liveliness().declare_token(keys.roster_key(cfg.run, SUPERVISOR)),
+                s.liveliness().declare_token(keys.sealed_key(cfg.run)),
             ]
             code, reason = self._receding() if self.receding else self._one_shot()
         except Interrupted as e:
@@ -125,7 +131,7 @@ class Supervisor:
         return UpResult(code, reason, summary, paths, self.tree.pids(), logs if logs.is_dir() else None)
 
     def _router_config(self) -> zenoh.Config:
-        conf, self.security = router_of(self.cfg, self.view.say)
+        conf, self.security = router_of(self.cfg, self.view.say, self.key)
         self.tree.credentials = self.security
         return conf
 
@@ -157,7 +163,7 @@ class Supervisor:
             tree.spawn(f"agent-{i}", "agent.node", ["--id", str(i)])
         self.view.say("pids: " + ", ".join(f"{r}={p}" for r, p in tree.pids().items()) + f"  (supervisor/router {os.getpid()})")
         if cfg.joiners:  # the run cannot start without them: said even with --quiet
-            print(f"waiting for {len(cfg.joiners)} more agent{'s' if len(cfg.joiners) > 1 else ''} to join; on each: {join_command(cfg, self.security)}", flush=True)
+            print(f"waiting for {len(cfg.joiners)} more agent{'s' if len(cfg.joiners) > 1 else ''} to join; on each: {join_command(cfg, self.security, self.key)}", flush=True)
         self._wait_roster()
         ids = self.live.agents_present()
         if ids != list(range(len(ids))):

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
 
+from swarm.core.seal import KEY_ENV
+
 __all__ = ["MAX_RESTARTS", "REPO_ROOT", "Child", "ChildState", "Exit", "ProcessTree", "describe_exit"]
 
 MAX_RESTARTS = 3  # of the proxy, and of the recorder, in one run; one that keeps dying is a tree failure
@@ -85,6 +87,7 @@ class ProcessTree:
         self.children: dict[str, Child] = {}
         self.restarts: dict[str, int] = {}
         self.credentials = None  # a secure run's SecureSetup: (connect endpoint, per-role credentials file)
+        self.run_key = None  # swarm.core.seal.RunKey: every child seals its messages with it
 
     def spawn(self, role: str, module: str, args: list[str], log_name: str | None = None) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -95,6 +98,8 @@ class ProcessTree:
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             env.setdefault(var, "1")
         env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+        if self.run_key is not None:  # in the environment, not the command line (ps shows that to everyone)
+            env[KEY_ENV] = self.run_key.hex
         sec = self.credentials
         connect, creds = (self.connect, []) if sec is None else (sec.connect, ["--credentials", str(sec.credentials(role))])
         cmd = [sys.executable, "-m", module, "--connect", connect, "--run", self.run, "--parent-pid", str(os.getpid()), *creds, *args]

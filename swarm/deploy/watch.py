@@ -155,8 +155,9 @@ class Watch:
                 lv.decisions += 1
                 lv.dropped_decisions += int(dropped)
             case SimState(p):
-                # the agents' window on the sim's steps: a forged far step is not the run's progress
-                why = outside_window(p["step"], lv.step) if lv.step is not None else None
+                # the sim's steps only go forward, one at a time, and only the sim's seal opens here
+                # (swarm/core/seal.py): a state before the newest is no progress, one far ahead none either
+                why = outside_window(p["step"], lv.step, behind=0) if lv.step is not None else None
                 if why is not None:
                     lv.rejected[why] += 1
                     return

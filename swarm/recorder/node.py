@@ -23,9 +23,10 @@ import msgpack
 import zenoh
 
 from swarm.core.errors import MessageError
-from swarm.core.keys import RECORDER, SUPERVISOR, control_key, roster_key
+from swarm.core.keys import RECORDER, SUPERVISOR, control_key, parse_key, roster_key
 from swarm.core.lifecycle import ShutdownFlag, node_main, node_parser, parent_alive
-from swarm.core.transport import client_config
+from swarm.core.seal import Replays
+from swarm.core.transport import client_config, opened
 from swarm.core.wire import decode, peek_header
 from swarm.recorder.modes import Contents, keeps
 from swarm.recorder.reader import ARRIVAL, delivery_ref, mirror_out_topic
@@ -36,6 +37,23 @@ from swarm.recorder.writer import McapRecorder
 __all__ = ["main", "run_recorder"]
 
 _STOP = object()
+_REFUSED = "refused"  # a queue item: a sample whose seal failed, or a sealed message repeated
+
+
+def _replay_id(key: str, data: bytes, fmt: str) -> tuple[tuple[str, object], int] | None:
+    """((section, sender), seq) of a recorded message, None when it has no header to tell (then
+    the tally judges it). An `in` delivery repeats its `out` message's sender and seq: the two
+    sections are told apart."""
+    k = parse_key(key)
+    if k is None or fmt not in ("envelope", ARRIVAL):
+        return None
+    try:
+        h = msgpack.unpackb(data) if fmt == ARRIVAL else peek_header(data)
+        src = h["src"] if fmt == "envelope" else (k.link[0] if k.link is not None else None)
+        seq = h["seq"]
+    except (MessageError, ValueError, TypeError, KeyError, msgpack.UnpackException):
+        return None
+    return ((k.section, src), seq) if isinstance(seq, int) and src is not None else None
 
 
 class Deliveries:
@@ -95,7 +113,7 @@ def _viewer(serve: tuple[str, int] | None, run: str):
 
 
 def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent_pid: int | None = None, stop: ShutdownFlag | None = None, viz: bool = True, credentials=None,
-                 record: str = "all", serve: tuple[str, int] | None = None) -> dict:
+                 record: str = "all", serve: tuple[str, int] | None = None, seal=None) -> dict:
     """Records the run into `out` (`record`: all or viz, swarm.recorder.modes); with `serve` =
     (host, port) it also serves the visualisation channels live."""
     stop = stop or ShutdownFlag()
@@ -107,6 +125,7 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
     viz_errors: list[str] = []
 
     tally = SeqTally(run)
+    replays = Replays()
     contents = Contents()
     server = _viewer(serve, run)
 
@@ -122,6 +141,16 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
 
     def write(item) -> None:
         key, data, t, fmt = item
+        if fmt == _REFUSED:  # not the run's: counted, never recorded
+            tally.rejected[data.reason] += 1
+            return
+        rid = _replay_id(key, data, fmt)
+        if rid is not None:
+            try:
+                replays.check(*rid)
+            except MessageError as e:
+                tally.rejected[e.reason] += 1
+                return
         kind = tally.add(key, data) if fmt == "envelope" else None  # every publisher's seq numbers: the gaps are lost messages
         if not keeps(record, key):
             contents.left_out(key)
@@ -141,9 +170,12 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
     deliveries = Deliveries(run)
 
     def on_sample(sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        data = sample.payload.to_bytes()
         now = time.time_ns()
+        try:
+            key, data = opened(seal, sample)
+        except MessageError as e:
+            q.put((str(sample.key_expr), e, now, _REFUSED))
+            return
         ref = deliveries.ref(key, data) if key.startswith(deliveries.in_prefix) else None
         if ref is not None:
             # the delivery of an `out` message the recording already holds: its arrival and a
@@ -247,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def body(a) -> int:
         serve = (a.foxglove_host, a.foxglove_port) if a.foxglove_port is not None else None
-        stats = run_recorder(a.connect, a.run, a.out, flush_s=a.flush_s, parent_pid=a.parent_pid, viz=not a.no_viz, credentials=a.credentials, record=a.record, serve=serve)
+        stats = run_recorder(a.connect, a.run, a.out, flush_s=a.flush_s, parent_pid=a.parent_pid, viz=not a.no_viz, credentials=a.credentials, record=a.record, serve=serve, seal=a.seal)
         print(json.dumps({"recorder": stats}), flush=True)
         return 0
 

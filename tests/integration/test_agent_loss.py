@@ -27,7 +27,7 @@ from swarm.core.transport import LoopbackHub
 from swarm.core.wire import decode
 from swarm.recorder import iter_recording
 from swarm.run.spec import RecedingHorizon, RunSpec, SimOptions
-from tests.integration.util import Proc, parse_pids, pid_alive, recomputed_summary, start_up, wait_for
+from tests.integration.util import Proc, keyed, parse_pids, pid_alive, recomputed_summary, start_up, wait_for
 
 
 # ---- in process -----------------------------------------------------------------------------------
@@ -113,11 +113,14 @@ def test_continue_is_refused_for_trajopt(capsys):
 
 
 # ---- processes ------------------------------------------------------------------------------------
+KEYED = keyed()  # the run key of these runs, so that a rejoining agent can be given it
+
+
 def _up(tmp_path, run: str, *args: str) -> tuple[Proc, str, str]:
     # 3 cars (2 cores shared with other work: more processes make most iterations late and the
     # planner, not the loss handling, the subject), kinematic; --cmd-timeout 20: a sim that waited for a dead robot's command would take
     # 20 s for that step, which the step-time assertions below (and the deadlines) would catch
-    return start_up(tmp_path, run, "--agents", "3", "--backend", "kinematic", "--admm-iters", "2", "--period-ms", "100", "--cmd-timeout", "20", "--on-agent-loss", "continue", *args)
+    return start_up(tmp_path, run, "--agents", "3", "--backend", "kinematic", "--admm-iters", "2", "--period-ms", "100", "--cmd-timeout", "20", "--on-agent-loss", "continue", *args, env=KEYED)
 
 
 def _read(out: str, run: str):
@@ -202,7 +205,7 @@ def test_killed_agent_rejoins_and_its_commands_are_applied_again(tmp_path):
     pids: dict = {}
     try:
         pids, lost_at = _kill_agent_1(p)
-        joiner = Proc(["-m", "swarm.cli", "agent", "--connect", ep, "--run", run, "--id", "1"])
+        joiner = Proc(["-m", "swarm.cli", "agent", "--connect", ep, "--run", run, "--id", "1"], env=KEYED)
         back_at = _step_of(p.wait_line("agent 1 rejoined at step", 60))
         rc = p.wait(90)
         assert joiner.wait(30) == rc, joiner.text  # a joined agent exits with the run's verdict

@@ -1,8 +1,11 @@
-"""Hostile input on a running `swarm up`: an attacker Zenoh session publishes bad messages of every
-class on the real keys of the agents (in/, control, sim/state), the proxy (out/), the sim (cmd/) and
-the supervisor (metrics/, decision/); everything also reaches the recorder. Each message is dropped
-with the reason this file predicts, counted in summary.json per process; no process crashes, no
-solve is refused for non-finite data, and the run's result equals the in-process engine's.
+"""Hostile input on a running `swarm up` from a member gone wrong: a Zenoh session that holds the
+run's key (so its messages pass the seal, swarm/core/seal.py; a stranger's would all be dropped as
+`unsigned`, test_fuzz_flood.py) publishes bad messages of every class on the real keys of the agents
+(in/, control, sim/state), the proxy (out/), the sim (cmd/) and the supervisor (metrics/,
+decision/); everything also reaches the recorder. Each message is dropped with the reason this file
+predicts, counted in summary.json per process; no process crashes, no solve is refused for
+non-finite data, and the run's result equals the in-process engine's. Each hostile message has a
+seq of its own (incarnation FORGED of its sender), so none is dropped as a replay.
 
 Both runs are at zero delay, lock-step, with periods long enough that no deadline is missed on a
 loaded machine (a missed deadline would change the result without any attack).
@@ -23,28 +26,44 @@ import zenoh
 from agent.messages import CopyMsg
 from swarm.core.errors import MessageError
 from swarm.core.keys import in_key, out_key
+from swarm.core.seal import KEY_ENV, RunKey
 from swarm.core.transport import client_config
 from swarm.core.wire import MAX_BYTES, Stamper, decode, encode
 from swarm.recorder.reader import network_messages
+from swarm.recorder.seqs import INCARNATION_SHIFT
 from swarm.run.inproc import run_plan
 from swarm.run.spec import RunSpec
-from tests.integration.util import Proc, start_up, wait_for
+from tests.integration.util import Proc, keyed, start_up, wait_for
 
 FRAGMENTED = 64 * 1024  # larger than one Zenoh batch: sent in fragments
 BIG_GAP_S = 0.1
+FORGED = 7  # the seq incarnation of the hostile messages: seqs of their own, never a real sender's
 
 
 class Attack:
-    """The hostile messages, each with the process(es) that must drop it and the reason."""
+    """The hostile messages, each with the process(es) that must drop it and the reason; sealed with
+    the run's key `key` (hex)."""
 
-    def __init__(self, run: str, seed: int) -> None:
-        self.run = run
+    def __init__(self, run: str, seed: int, key: str) -> None:
+        self.run, self.key = run, RunKey.from_hex(key)
         self.rng = np.random.default_rng(seed)
         self.msgs: list[tuple[str, bytes]] = []
         self.expect: dict[str, Counter] = defaultdict(Counter)  # process -> reason -> count
         self.sent: Counter = Counter()  # class -> count
+        self._seq: Counter = Counter()  # per claimed sender
+
+    def _own_seq(self, data: bytes) -> bytes:
+        try:
+            env = msgpack.unpackb(data, raw=False, strict_map_key=False)
+        except Exception:  # noqa: BLE001 - not msgpack: nothing to stamp
+            return data
+        if not isinstance(env, dict) or type(env.get("seq")) is not int or not isinstance(env.get("src"), (int, str)):
+            return data
+        self._seq[env["src"]] += 1
+        return _pack({**env, "seq": (FORGED << INCARNATION_SHIFT) | self._seq[env["src"]]})
 
     def add(self, cls: str, key: str, data: bytes, **who: str) -> None:
+        data = self._own_seq(data)
         self.msgs.append((key, data))
         self.sent[cls] += 1
         for proc, reason in who.items():
@@ -61,7 +80,7 @@ class Attack:
             big = len(data) > FRAGMENTED
             if big:  # apart from the burst, in which Zenoh has lost fragmented messages (_check_rejections)
                 time.sleep(BIG_GAP_S)
-            p.put(data)
+            p.put(data, attachment=self.key.tag(key, data))
             if big:
                 time.sleep(BIG_GAP_S)
 
@@ -131,7 +150,8 @@ def agent_and_proxy_attacks(a: Attack, run: str, K: int) -> None:
         a.add("not msgpack", out_key(run, 1, 0, "lg"), a.garbage(), proxy="malformed", recorder="malformed")
     for cls, (data, reason) in copy_variants(run, 1, 0, K, a.rng).items():
         for _ in range(3):
-            a.add(cls, in_key(run, 0, 1, "lg"), data, agent_0=reason)
+            # too large for anyone: the recorder refuses it before its seal is even checked
+            a.add(cls, in_key(run, 0, 1, "lg"), data, agent_0=reason, **({"recorder": reason} if reason == "too_large" else {}))
             if reason in ("shape", "future"):  # valid without pinned shapes: the proxy forwards, the agent drops
                 a.add(cls, out_key(run, 1, 0, "lg"), data, agent_0=reason)
             else:
@@ -185,8 +205,9 @@ def _check_recorded(out: str, attack: Attack) -> None:
 
 def test_trajopt_run_under_attack_drops_and_counts_everything_result_unchanged(tmp_path):
     run, K = "fuzztraj", 12
-    p, ep, out = start_up(tmp_path, run, "--agents", "3", "--iterations", "8", "--horizon", str(K), "--period-ms", "700")
-    a = Attack(run, seed=7)
+    env = keyed()
+    p, ep, out = start_up(tmp_path, run, "--agents", "3", "--iterations", "8", "--horizon", str(K), "--period-ms", "700", env=env)
+    a = Attack(run, seed=7, key=env[KEY_ENV])
     agents = ["agent_0", "agent_1", "agent_2"]
     agent_and_proxy_attacks(a, run, K)
     control_attacks(a, run, agents + ["proxy", "recorder"])
@@ -204,9 +225,12 @@ def test_trajopt_run_under_attack_drops_and_counts_everything_result_unchanged(t
     s = json.loads(open(os.path.join(out, "summary.json")).read())
     _check_rejections(s, a)
     _check_recorded(out, a)
-    # forged-but-valid messages on out/ carry the real sender's first seq: duplicates, never gaps
+    # the forged messages have seqs of their own (incarnation FORGED): the real senders' are whole,
+    # and the forged ones that decode are tallied apart (the others are counted by reason)
     seq = s["messages"]["seq"]
-    assert seq["missing"] == 0 and seq["per_source"]["1"]["duplicates"] == 6, seq
+    real = {w: v for w, v in seq["per_source"].items() if "#" not in w}
+    assert sum(v["missing"] for v in real.values()) == 0 and seq["duplicates"] == 0, seq
+    assert seq["per_source"][f"1#{FORGED}"]["received"] == 6, seq  # the future and shape variants to the proxy
     assert s["timings"]["late_iterations"] == 0, "an agent overran its period: too loaded to compare results"
     c = s["config"]
     plan = RunSpec.from_dict({"one_shot": {k: c[k] for k in ("scenario", "admm", "delay", "iterations", "goal_tol")}}).schedule

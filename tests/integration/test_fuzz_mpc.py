@@ -19,10 +19,12 @@ from sim.scenarios.mpc import make_scenario
 from swarm.cli import main as cli_main
 from swarm.core.keys import SIM, cmd_key, sim_state_key
 from swarm.core.lifecycle import ShutdownFlag
+from swarm.core.seal import KEY_ENV
 from swarm.core.wire import Shapes, Stamper, decode, encode
 from swarm.run.inproc import run_mpc
 from swarm.run.spec import RecedingHorizon
 from tests.integration.test_fuzz import (
+    FORGED,
     Attack,
     _attack_when,
     _check_recorded,
@@ -31,14 +33,14 @@ from tests.integration.test_fuzz import (
     _pack,
     control_attacks,
 )
-from tests.integration.util import start_up
+from tests.integration.util import keyed, start_up
 
 N, SEED, T_LIMIT, ITERS = 3, 2, 0.3, 2
 
 
 def cmd_attacks(a: Attack, run: str, K: int, nx: int, nu: int) -> int:
-    """Commands to the sim on cmd/0; returns how many decode without shapes (seq 1 of agent 0 again:
-    duplicates in the recorder's tally, never gaps)."""
+    """Commands to the sim on cmd/0; returns how many decode without shapes (the recorder tallies
+    them apart, under agent 0's incarnation FORGED)."""
     key = cmd_key(run, 0)
     good = {"u": np.zeros(nu), "x": np.zeros((K + 1, nx)), "t": 0.0, "step": 0, "ok": True}
     mk = lambda p, src=0, r=run: Stamper(r, src).make("cmd", "sim", 1, p)
@@ -61,7 +63,8 @@ def cmd_attacks(a: Attack, run: str, K: int, nx: int, nu: int) -> int:
 
 
 def state_attacks(a: Attack, run: str, n: int, nx: int, agents: list[str]) -> int:
-    """Sim states to the agents (and the supervisor) on sim/state; returns the duplicates of the sim's seq 1."""
+    """Sim states to the agents (and the supervisor) on sim/state; returns how many decode without
+    shapes (tallied under the sim's incarnation FORGED)."""
     key = sim_state_key(run)
     x = np.zeros((n, nx))
     good = {"x": x, "t": 0.0, "step": 1, "goals": x, "done": False, "epoch_ns": 0, "active": list(range(n))}
@@ -85,10 +88,11 @@ def state_attacks(a: Attack, run: str, n: int, nx: int, agents: list[str]) -> in
 
 def test_mpc_run_under_attack_drops_and_counts_everything_result_unchanged(tmp_path):
     run = "fuzzmpc"
-    p, ep, out = start_up(tmp_path, run, "--scenario", "circle", "--agents", str(N), "--backend", "kinematic", "--admm-iters", str(ITERS), "--period-ms", "600", "--time-limit", str(T_LIMIT), "--seed", str(SEED))
+    env = keyed()
+    p, ep, out = start_up(tmp_path, run, "--scenario", "circle", "--agents", str(N), "--backend", "kinematic", "--admm-iters", str(ITERS), "--period-ms", "600", "--time-limit", str(T_LIMIT), "--seed", str(SEED), env=env)
     sc = make_scenario("circle", N, SEED)
     K, nx, nu = sc.K, sc.model.nx, sc.model.nu
-    a = Attack(run, seed=11)
+    a = Attack(run, seed=11, key=env[KEY_ENV])
     agents = [f"agent_{i}" for i in range(N)]
     dup_cmd = cmd_attacks(a, run, K, nx, nu)
     dup_state = state_attacks(a, run, N, nx, agents)
@@ -104,7 +108,9 @@ def test_mpc_run_under_attack_drops_and_counts_everything_result_unchanged(tmp_p
     _check_rejections(s, a)
     _check_recorded(out, a)
     seq = s["messages"]["seq"]
-    assert seq["missing"] == 0 and seq["per_source"]["0"]["duplicates"] == dup_cmd and seq["per_source"]["sim"]["duplicates"] == dup_state, seq
+    real = {w: v for w, v in seq["per_source"].items() if "#" not in w}
+    assert sum(v["missing"] for v in real.values()) == 0 and seq["duplicates"] == 0, seq
+    assert seq["per_source"][f"0#{FORGED}"]["received"] == dup_cmd and seq["per_source"][f"sim#{FORGED}"]["received"] == dup_state, seq
     assert s["end"] == "time limit" and s["fallbacks"] == 0 and s["missing_commands"] == 0
     # at zero delay any staleness is a missed phase deadline: the machine was too loaded to compare
     assert s["timings"]["late_iterations"] == 0 and s["staleness"]["max"] == 0, (s["timings"], s["staleness"])

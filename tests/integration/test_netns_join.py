@@ -51,8 +51,8 @@ def test_an_agent_joins_from_another_namespace_over_a_veth_pair(tmp_path, two_ho
                "--iterations", "3", "--horizon", "12", "--period-ms", "500"], prefix=("ip", "netns", "exec", a))
     joiner = None
     try:
-        up.wait_line("pids:", 60)
-        joiner = Proc(["-m", "swarm.cli", "agent", "--connect", ep, "--run", run], prefix=("ip", "netns", "exec", b))
+        join = up.wait_line("waiting for 1 more agent to join; on each: ", 60).split("on each: ", 1)[1]
+        joiner = Proc(["-m", "swarm.cli", *join.split()[1:]], prefix=("ip", "netns", "exec", b))
         rc = finish(up, 120)
         assert joiner.wait(60) == rc, joiner.text  # the verdict reached the other host
     finally:

@@ -7,6 +7,7 @@ Every run uses its own free port and a small problem (K=12..20, 3-4 agents) to s
 from __future__ import annotations
 
 import json
+import re
 import os
 import signal
 import time
@@ -134,7 +135,7 @@ def test_second_terminal_agent_joins(tmp_path):
         assert set(k for k in pids if k.startswith("agent-")) == {"agent-0", "agent-1"}
         # the join line is the exact command, with the endpoint the router listens on
         join = p.wait_line("waiting for 1 more agent to join; on each: ", 30).split("on each: ", 1)[1]
-        assert join == f"swarm agent --connect {ep} --run {run}", join
+        assert re.fullmatch(f"swarm agent --connect {ep} --run {run} --key [0-9a-f]{{64}}", join), join
         joiner = Proc(["-m", "swarm.cli", *join.split()[1:]])
         rc = finish(p, 90)
         assert joiner.wait(30) == rc, joiner.text  # a joined agent exits with the run's verdict

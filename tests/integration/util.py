@@ -92,12 +92,20 @@ class Proc:
             pass
 
 
-def start_up(tmp_path: Path, run: str, *args: str) -> tuple[Proc, str, str]:
+def start_up(tmp_path: Path, run: str, *args: str, env: dict | None = None) -> tuple[Proc, str, str]:
     """`swarm up` of run `run` on a free loopback port, writing to tmp_path/run: the process, its
-    endpoint and its output folder."""
+    endpoint and its output folder. `env`: e.g. `keyed()`, the run's key known to the test."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / run
-    return Proc(["-m", "swarm.cli", "up", "--listen", ep, "--run", run, "--out", str(out), *args]), ep, str(out)
+    return Proc(["-m", "swarm.cli", "up", "--listen", ep, "--run", run, "--out", str(out), *args], env=env), ep, str(out)
+
+
+def keyed() -> dict[str, str]:
+    """An environment that gives `swarm up` (and a joiner, or a test's own session) one run key,
+    which the test then also knows (swarm/core/seal.py)."""
+    from swarm.core.seal import KEY_ENV, RunKey
+
+    return {KEY_ENV: RunKey.new().hex}
 
 
 def up_side_by_side(root: Path, runs: dict[str, list[str]], timeout: float) -> dict[str, Path]:
