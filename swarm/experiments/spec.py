@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import tomllib
 from dataclasses import dataclass, fields, replace
 from importlib import resources
@@ -10,17 +11,21 @@ from pathlib import Path
 from agent.qp_solvers import SOLVERS, with_backend
 from agent.safety import SAFETY_MODES, SafetyConfig
 from bridge.delay import DelayConfig
+from sim.scenarios.mpc import make_scenario
 from swarm.core.errors import ConfigError
+from swarm.core.limits import MAX_AGENTS, MAX_ITERATIONS, MAX_TRIALS, SEED_MAX, SEED_WHY, check_int, is_int, is_number
+from swarm.core.wire import MAX_AGE
 from swarm.experiments.trials import Trial
 from swarm.run.shared import SHARED
 from swarm.run.spec import OneShot, RecedingHorizon
 
-__all__ = ["ExperimentSpec", "build_trials", "builtin_names", "load_spec"]
+__all__ = ["ExperimentSpec", "build_trials", "builtin_names", "in_file", "load_spec"]
 
 KINDS = ("trajopt", "mpc")
 MPC_SCENARIOS = ("circle", "warehouse", "drones")
 TRAJOPT_METHODS = ("da", "lb", "fp", "rb", "fc", "central")
 MPC_METHODS = ("da", "lb", "fp", "rb", "fc")
+_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}")
 
 
 @dataclass(frozen=True)
@@ -40,44 +45,56 @@ class ExperimentSpec:
     safety: tuple[str, ...] = ("off",)  # MPC: the safety filter as an axis (agent/safety.py), "off" and/or "on"
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ConfigError("kind", self.kind, f"one of {', '.join(KINDS)}")
+        # every field's type too: a TOML file gives str, int, float, bool and lists of any of them,
+        # and `trials = "two"` must be refused here, not fail in a comparison deep in the runner
+        _name("name", self.name)
+        _one_of("kind", self.kind, KINDS)
         allowed = TRAJOPT_METHODS if self.kind == "trajopt" else MPC_METHODS
-        for m in self.methods:
-            if m not in allowed:
-                raise ConfigError("methods", m, f"one of {', '.join(allowed)}")
-        if not self.methods:
-            raise ConfigError("methods", list(self.methods), "at least one method")
+        _list("methods", self.methods, lambda m: m in allowed, f"methods from {', '.join(allowed)}")
+        if not isinstance(self.scenario, str):
+            raise ConfigError("scenario", self.scenario, "a string")
         if self.kind == "mpc" and self.scenario not in MPC_SCENARIOS:
             raise ConfigError("scenario", self.scenario, f"one of {', '.join(MPC_SCENARIOS)} for kind = 'mpc'")
-        for p in self.delay_prob:
-            if not 0.0 <= p <= 1.0:
-                raise ConfigError("delay_prob", p, "[0, 1]")
-        for d in self.max_delay:
-            if not (isinstance(d, int) and d >= 1):
-                raise ConfigError("max_delay", d, "an integer >= 1")
-        for g in self.global_update:
-            if g not in ("full", "avg"):
-                raise ConfigError("global_update", g, "'full' or 'avg'")
-        if self.trials < 1:
-            raise ConfigError("trials", self.trials, ">= 1")
-        if self.seed0 < 0:
-            raise ConfigError("seed0", self.seed0, ">= 0")
-        if self.agents < 2:
-            raise ConfigError("agents", self.agents, ">= 2")
-        if self.iterations < 1:
-            raise ConfigError("iterations", self.iterations, ">= 1")
-        for s in self.solver:
-            if s not in SOLVERS:
-                raise ConfigError("solver", s, f"one of {', '.join(SOLVERS)}")
-        if not self.safety or any(s not in SAFETY_MODES for s in self.safety):
-            raise ConfigError("safety", list(self.safety), f"a list of {' and/or '.join(SAFETY_MODES)}")
+        _list("delay_prob", self.delay_prob, lambda p: is_number(p) and 0.0 <= p <= 1.0, "numbers in [0, 1]")
+        K = SHARED.scenario.K if self.kind == "trajopt" else make_scenario(self.scenario, None, 0).K
+        _list("max_delay", self.max_delay, lambda d: is_int(d) and 1 <= d < K, f"integers in 1..{K - 1}, below K={K} (the planning horizon in knots)")
+        _list("global_update", self.global_update, lambda g: g in ("full", "avg"), "'full' and/or 'avg'")
+        check_int("trials", self.trials, 1, MAX_TRIALS)
+        last = SEED_MAX - (self.trials - 1)  # the seeds are seed0 .. seed0 + trials - 1
+        check_int("seed0", self.seed0, 0, last, f"(with trials = {self.trials}: the last seed travels on the wire as a 64-bit integer)" if last < SEED_MAX else SEED_WHY)
+        check_int("agents", self.agents, 2, MAX_AGENTS)
+        check_int("iterations", self.iterations, 1, MAX_ITERATIONS)
+        _list("solver", self.solver, lambda b: b in SOLVERS, f"solvers from {', '.join(SOLVERS)}", empty=True)
+        _list("safety", self.safety, lambda f: f in SAFETY_MODES, f"{' and/or '.join(SAFETY_MODES)}")
         if self.kind != "mpc" and self.safety != ("off",):
             raise ConfigError("safety", list(self.safety), "[\"off\"] for kind = 'trajopt' (the filter acts on MPC commands)")
 
     @property
     def seeds(self) -> range:
         return range(self.seed0, self.seed0 + self.trials)
+
+
+def _name(key: str, v: object) -> None:
+    # the report's title and the default output folder recordings/<name>: no path in it
+    if not (isinstance(v, str) and _NAME.fullmatch(v)):
+        raise ConfigError(key, v, "1-64 characters from A-Z, a-z, 0-9, _, - and . (not first): it names the output folder")
+
+
+def _one_of(key: str, v: object, allowed: tuple[str, ...]) -> None:
+    if not (isinstance(v, str) and v in allowed):
+        raise ConfigError(key, v, f"one of {', '.join(allowed)}")
+
+
+def _list(key: str, v: object, ok, what: str, empty: bool = False) -> None:
+    """A list (a tuple once loaded) of distinct values each `ok`: a repeated value would be a
+    repeated trial with the same key."""
+    if not isinstance(v, tuple) or (not v and not empty):
+        raise ConfigError(key, list(v) if isinstance(v, tuple) else v, f"a list of {what}" + ("" if empty else ", at least one"))
+    for x in v:
+        if not ok(x):
+            raise ConfigError(key, list(v), f"a list of {what} ({x!r} is not)")
+    if len(set(v)) != len(v):
+        raise ConfigError(key, list(v), f"a list of {what}, each once")
 
 
 def builtin_names() -> list[str]:
@@ -97,7 +114,18 @@ def _from_dict(d: dict, where: str) -> ExperimentSpec:
     for k in ("solver", "safety"):
         if isinstance(kw.get(k), str):
             kw[k] = (kw[k],)
-    return ExperimentSpec(**kw)
+    if isinstance(kw["delay_prob"], tuple):  # `[0, 0.2]`: 0 is the 0.0 of the trial keys, not a new condition
+        kw["delay_prob"] = tuple(float(p) if is_int(p) else p for p in kw["delay_prob"])
+    try:
+        return ExperimentSpec(**kw)
+    except ConfigError as e:
+        raise in_file(where, e) from None
+
+
+def in_file(where: str, e: ConfigError) -> ConfigError:
+    """The error of a field of an experiment file, naming the file and the key."""
+    value = list(e.value) if isinstance(e.value, tuple) else e.value  # as the file has it (a TOML list)
+    return ConfigError(f"{where}: {e.name}", value, e.allowed)
 
 
 def load_spec(name: str | None = None, config: Path | None = None) -> ExperimentSpec:
@@ -111,7 +139,10 @@ def load_spec(name: str | None = None, config: Path | None = None) -> Experiment
         except tomllib.TOMLDecodeError as e:
             raise ConfigError("--config", str(path), f"valid TOML ({e})") from None
         spec = _from_dict(d, str(path))
-        return spec if name is None else replace(spec, name=name)
+        if name is not None:
+            _name("NAME", name)
+            spec = replace(spec, name=name)
+        return spec
     names = builtin_names()
     if name not in names:
         raise ConfigError("experiment", name, f"one of {', '.join(names)}, or --config FILE")
@@ -125,6 +156,8 @@ def build_trials(spec: ExperimentSpec, zenoh=None) -> list:
     out: list = []
     if zenoh is not None and "central" in spec.methods:
         raise ConfigError("methods", "central", "distributed methods only with --transport zenoh (the centralised reference has no network)")
+    if zenoh is not None and max(spec.max_delay) > MAX_AGE:
+        raise ConfigError("max_delay", list(spec.max_delay), f"integers <= {MAX_AGE} with --transport zenoh (a receiver drops older messages as stale)")
     if spec.kind == "mpc":
         solvers = [with_backend(RecedingHorizon().solver, b) for b in spec.solver] or [RecedingHorizon().solver]
         for s in spec.seeds:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from sim.scenarios.mpc import default_agents
-from swarm.core.errors import ConfigError
+from swarm.core.limits import check_number
 from swarm.core.transport import free_loopback_port
 from swarm.deploy import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS, EXIT_OK, EXIT_PLAN_FAILED, UpConfig, run_up
 from swarm.run.spec import RecedingHorizon, RunSpec
@@ -33,8 +33,8 @@ class ZenohOptions:
     wait_timeout_s: float = 120.0
 
     def __post_init__(self) -> None:
-        if self.period_ms is not None and not self.period_ms > 0:
-            raise ConfigError("--period-ms", self.period_ms, "> 0 ms")
+        if self.period_ms is not None:
+            check_number("--period-ms", self.period_ms, 0.0, lo_open=True, unit="ms")
 
 
 def _run_id(key: str) -> str:
