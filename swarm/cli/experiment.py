@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import os
+import sys
 import time
 from contextlib import ExitStack
 from dataclasses import replace
+from datetime import timedelta
 from pathlib import Path
 
 import typer
@@ -24,6 +26,7 @@ from swarm.cli.params import (
     plain,
 )
 from swarm.core.errors import ConfigError
+from swarm.core.limits import MAX_TRIALS, MAX_WORKERS, PERIOD_MS, SEED_MAX, check_int, check_number
 
 __all__ = ["experiment", "register", "run_experiment"]
 
@@ -97,7 +100,7 @@ def experiment(
 
     OUT/report.md has the paper's tables with Fisher / Mann-Whitney tests against DA-ADMM; box_*.png and trend.png are its figures.
     """
-    from swarm.experiments.spec import build_trials, load_spec
+    from swarm.experiments.spec import build_trials, in_file, load_spec
 
     transport, solver, safety, executor = plain(transport), plain(solver), plain(safety), plain(executor)
     if name is None and config is None:
@@ -112,17 +115,19 @@ def experiment(
     if workers is None and scheduler is None:
         # a zenoh trial is already N + 4 processes: one tree at a time unless asked
         workers = 1 if transport == "zenoh" else (os.cpu_count() or 1)
-    if workers is not None and workers < 1:
-        raise ConfigError("--workers", workers, ">= 1")
+    if workers is not None:
+        check_int("--workers", workers, 1, MAX_WORKERS, "(each a process of this machine)")
     if executor == "dask":
         from swarm.experiments.dask_executor import DaskOptions
 
         dask_opts = DaskOptions(scheduler=scheduler, workers=workers, verbose=verbose)
     spec = load_spec(name, config)
-    if trials is not None:
-        if trials < 1:
-            raise ConfigError("--trials", trials, ">= 1")
+    where = str(config) if config is not None else f"{name}.toml"
+    if trials is not None:  # the last seed, seed0 + trials - 1, travels on the wire as a 64-bit integer
+        check_int("--trials", trials, 1, min(MAX_TRIALS, SEED_MAX - spec.seed0 + 1))
         spec = replace(spec, trials=trials)
+    if period_ms is not None:
+        check_number("--period-ms", period_ms, *PERIOD_MS[spec.kind], unit="ms", why=f"for a {spec.kind} experiment")
     if safety is not None:
         modes = {"off": ("off",), "on": ("on",), "both": ("off", "on")}
         if safety not in modes:
@@ -136,20 +141,45 @@ def experiment(
         spec = replace(spec, solver=(solver,))
     out = out or Path("recordings") / (spec.name if transport == "inproc" else f"{spec.name}-zenoh")
     zenoh = ZenohOptions(out.resolve(), period_ms, keep_recordings) if transport == "zenoh" else None
-    total = len(build_trials(spec, zenoh))
-    with ExitStack() as stack:
-        ex = None
-        if executor == "dask" and not report_only:
-            from swarm.experiments.dask_executor import DaskExecutor, dask_client
+    try:
+        keys = {t.key for t in build_trials(spec, zenoh)}
+    except ConfigError as e:  # a field of the file that --transport zenoh cannot run
+        raise in_file(where, e) from None
+    if report_only:
+        facts = run_experiment(spec, out, workers, True, None, zenoh)
+        typer.echo(f"report:  {facts['report']}, from {facts['rows']}/{facts['expected']} trials in {facts['csv']}")
+        return
+    try:
+        with ExitStack() as stack:
+            ex = None
+            if executor == "dask":
+                from swarm.experiments.dask_executor import DaskExecutor, dask_client
 
-            client = stack.enter_context(dask_client(dask_opts))
-            ex = DaskExecutor(client)
-            if client.dashboard_link:
-                typer.echo(f"dask dashboard: {client.dashboard_link}")
-        facts = _run_with_bar(spec, out, workers, report_only, zenoh, ex, total)
+                client = stack.enter_context(dask_client(dask_opts))
+                ex = DaskExecutor(client)
+                if client.dashboard_link:
+                    typer.echo(f"dask dashboard: {client.dashboard_link}")
+            facts = _run_with_progress(spec, out, workers, zenoh, ex, len(keys))
+    except (KeyboardInterrupt, SystemExit) as e:  # Ctrl-C, or `kill PID` (the runner's SystemExit(128 + signal))
+        path = out / "trials.csv"
+        kept = _rows_of(path, keys)
+        typer.echo(f"interrupted: {kept}/{len(keys)} trials are done, their rows kept in {path}; the same command resumes with the other {len(keys) - kept}", err=True)
+        if isinstance(e, KeyboardInterrupt):
+            raise typer.Exit(130) from None
+        raise
     typer.echo(f"{facts['rows']}/{facts['expected']} trials ({facts['ran']} run now in {facts['wall_s']:.0f} s)")
     typer.echo(f"trials:  {facts['csv']}")
     typer.echo(f"report:  {facts['report']}")
+
+
+def _rows_of(path: Path, keys: set[str]) -> int:
+    """The rows of trials.csv that are trials of this experiment."""
+    import csv
+
+    if not path.exists():
+        return 0
+    with path.open(newline="") as f:
+        return sum(r.get("key") in keys for r in csv.DictReader(f))
 
 
 def _check_executor(executor: str, scheduler: str | None, transport: str) -> None:
@@ -173,7 +203,11 @@ def _check_executor(executor: str, scheduler: str | None, transport: str) -> Non
                           "loopback with its run folder on that worker's disk): use --executor local for zenoh")
 
 
-def _run_with_bar(spec, out: Path, workers: int | None, report_only: bool, zenoh, executor, total: int) -> dict:
+def _run_with_progress(spec, out: Path, workers: int | None, zenoh, executor, total: int) -> dict:
+    """run_experiment with its progress shown: a bar on a terminal, else (a log file, a pipe, CI)
+    one flushed line per finished trial, so a long sweep's log says how far it is."""
+    if not sys.stdout.isatty():
+        return run_experiment(spec, out, workers, False, _trial_lines(spec, total), zenoh, executor)
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -193,7 +227,46 @@ def _run_with_bar(spec, out: Path, workers: int | None, report_only: bool, zenoh
                 bar.update(task, completed=done_before[0])
             bar.update(task, completed=done_before[0] + n, last=f"{row['key']} success={row['success']}")
 
-        return run_experiment(spec, out, workers, report_only, progress, zenoh, executor)
+        return run_experiment(spec, out, workers, False, progress, zenoh, executor)
+
+
+def _trial_lines(spec, total: int):
+    """The runner's progress callback that prints `trial 12/150 done: mpc circle da P=0.2 seed 3:
+    success, 41.2 s (ETA 0:35:10)`; the ETA from this run's mean time per finished trial."""
+    t0 = time.monotonic()
+    done_before: list[int] = []
+
+    def progress(n: int, todo: int, row: dict) -> None:
+        if not done_before:
+            done_before.append(total - todo)
+        eta = (time.monotonic() - t0) / n * (todo - n)
+        ok = "success" if str(row.get("success")) in ("1", "True") else "failure"
+        typer.echo(f"trial {done_before[0] + n}/{total} done: {_trial_name(spec, row)}: {ok}, {_num(row.get('wall_s'), '.1f')} s (ETA {timedelta(seconds=round(eta))})")
+
+    return progress
+
+
+def _num(v, fmt: str = "g") -> str:
+    try:
+        return format(float(v), fmt)
+    except (TypeError, ValueError):
+        return str(v)
+
+
+def _trial_name(spec, row: dict) -> str:
+    """What makes the trial, in words: the axes of the experiment that have more than one value."""
+    parts = [spec.kind, *([row.get("scenario")] if spec.kind == "mpc" else []), row.get("method")]
+    if len(spec.global_update) > 1 and row.get("method") not in ("fc", "central"):
+        parts.append(row.get("global_update"))
+    parts.append(f"P={_num(row.get('delay_prob'))}")
+    if len(spec.max_delay) > 1:
+        parts.append(f"d_max={row.get('max_delay')}")
+    if len(spec.solver) > 1:
+        parts.append(row.get("solver"))
+    if len(spec.safety) > 1:
+        parts.append(f"safety {row.get('safety')}")
+    parts.append(f"seed {row.get('seed')}")
+    return " ".join(str(p) for p in parts)
 
 
 def register(app: typer.Typer) -> None:

@@ -46,12 +46,18 @@ class LocalPool:
         if workers == 1 or not runs:
             yield from map(fn, runs)
             return
-        pool = mp.get_context("spawn").Pool(workers)
+        pool = mp.get_context("spawn").Pool(workers, initializer=_leave_sigint_to_the_parent)
         try:
             yield from pool.imap_unordered(fn, runs)
         finally:
             pool.terminate()
             pool.join()
+
+
+def _leave_sigint_to_the_parent() -> None:
+    """A pool worker ignores Ctrl-C (the terminal sends it to the whole process group): the parent
+    stops the sweep and terminates the pool, without a traceback from every worker."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _done_keys(path: Path) -> set[str]:
