@@ -147,11 +147,10 @@ def replay(
                 p, n = render_gif(RunView.of_log(log), render, progress=bar)
             typer.echo(f"wrote {p} ({n} frames)")
     if republish:
-        import zenoh
-
+        from swarm.core.lifecycle import init_zenoh_log
         from swarm.replay.republish import republish as do_republish
 
-        zenoh.init_log_from_env_or("error")
+        init_zenoh_log(terminal=True)  # its lines are not this command's output
         with progress_bar("republishing") as bar:
             r = do_republish(rec, connect, speed, lo, hi, ShutdownFlag(), progress=bar)
         typer.echo(f"republished {r.published} messages on {connect} in {r.wall_s:.2f} s (recorded span {r.recorded_s:.2f} s, speed {speed:g}); skipped {r.skipped} liveliness/visualisation")
