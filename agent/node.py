@@ -44,6 +44,7 @@ from swarm.core.lifecycle import (
     InboxLoop,
     ShutdownFlag,
     Stopped,
+    guarded,
     node_main,
     node_parser,
     run_lifecycle,
@@ -99,14 +100,14 @@ class AgentNode(InboxLoop):
     # ---- transport ------------------------------------------------------------------------
     def open(self) -> None:
         # subscriptions first, token last: whoever sees the token can already reach us
-        b = self.bus
-        b.subscribe(in_pattern(self.run, self.id), self._on_in)
-        b.subscribe(control_key(self.run), self._on_control)
-        b.subscribe(sim_state_key(self.run), self._on_state)
+        b, q = self.bus, self.inbox
+        b.subscribe(in_pattern(self.run, self.id), guarded(self._on_in, q))
+        b.subscribe(control_key(self.run), guarded(self._on_control, q))
+        b.subscribe(sim_state_key(self.run), guarded(self._on_state, q))
         # with history: a liveliness subscriber without it is still told when a token older than
         # itself goes, and Zenoh (1.10) logs each such undeclaration, of a token it never declared
         # to this session, as `ERROR ... Unknown token id=0` (the run's end, in every agent's log)
-        b.roster(roster_pattern(self.run), self._on_roster, history=True)
+        b.roster(roster_pattern(self.run), guarded(self._on_roster, q), history=True)
         b.token(roster_key(self.run, self.id))
 
     def close(self) -> None:

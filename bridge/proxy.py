@@ -32,7 +32,7 @@ from swarm.core.keys import (
     roster_key,
     section_pattern,
 )
-from swarm.core.lifecycle import ShutdownFlag, node_main, node_parser, parent_alive
+from swarm.core.lifecycle import Crashed, ShutdownFlag, guarded, node_main, node_parser, parent_alive
 from swarm.core.seal import Replays
 from swarm.core.transport import Bus, ZenohBus, client_config
 from swarm.core.wire import RejectCounter, Stamper, decode
@@ -57,8 +57,8 @@ class Proxy:
         self.held_at_stop = 0
 
     def start(self) -> None:
-        self.bus.subscribe(section_pattern(self.run, "out"), self._on_out)
-        self.bus.subscribe(control_key(self.run), self._on_control)
+        self.bus.subscribe(section_pattern(self.run, "out"), guarded(self._on_out, self._in))
+        self.bus.subscribe(control_key(self.run), guarded(self._on_control, self._in))
         self.bus.token(roster_key(self.run, PROXY))
 
     def _on_out(self, key: str, data: bytes) -> None:
@@ -123,6 +123,8 @@ class Proxy:
         except queue.Empty:
             item = None
         while item is not None:
+            if isinstance(item, Crashed):  # a callback's bug ends the proxy (swarm up restarts it)
+                item.reraise()
             self._handle(*item)
             self._release_due()
             try:

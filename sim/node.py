@@ -25,7 +25,7 @@ from sim.world import Z_CAR, _colour
 from swarm.core.config import to_jsonable
 from swarm.core.errors import MessageError
 from swarm.core.keys import SIM, SUPERVISOR, control_key, metrics_key, roster_key, sim_state_key
-from swarm.core.lifecycle import InboxLoop, ShutdownFlag, Stopped, node_main, node_parser, run_lifecycle
+from swarm.core.lifecycle import InboxLoop, ShutdownFlag, Stopped, guarded, node_main, node_parser, run_lifecycle
 from swarm.core.seal import Replays, RunKey
 from swarm.core.transport import client_config, opened, seal_of, undeclare_all
 from swarm.core.wire import MAX_AGE, RejectCounter, Shapes, Stamper, decode, outside_window
@@ -85,10 +85,10 @@ class SimNode(InboxLoop):
 
     # ---- transport -------------------------------------------------------------------------------
     def open(self) -> None:
-        s = self.session
-        self._subs.append(s.declare_subscriber(f"swarm/{self.run}/cmd/*", self._on_cmd))
-        self._subs.append(s.declare_subscriber(control_key(self.run), self._on_control))
-        self._subs.append(s.liveliness().declare_subscriber(f"swarm/{self.run}/roster/*", self._on_roster, history=True))
+        s, q = self.session, self.inbox
+        self._subs.append(s.declare_subscriber(f"swarm/{self.run}/cmd/*", guarded(self._on_cmd, q)))
+        self._subs.append(s.declare_subscriber(control_key(self.run), guarded(self._on_control, q)))
+        self._subs.append(s.liveliness().declare_subscriber(f"swarm/{self.run}/roster/*", guarded(self._on_roster, q), history=True))
         self._state_pub = s.declare_publisher(sim_state_key(self.run), congestion_control=zenoh.CongestionControl.BLOCK)
         self._metrics_pub = s.declare_publisher(metrics_key(self.run, SIM), congestion_control=zenoh.CongestionControl.BLOCK)
         self._token = s.liveliness().declare_token(roster_key(self.run, SIM))

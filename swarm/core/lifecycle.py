@@ -26,7 +26,7 @@ from swarm.core.errors import ConfigError, MessageError
 from swarm.core.seal import key_from_env
 from swarm.core.transport import check_run_id
 
-__all__ = ["EXIT_INTERRUPTED", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "POLL_S", "InboxLoop", "LifecycleNode", "ShutdownFlag", "Stopped", "init_zenoh_log", "node_main", "node_parser", "parent_alive", "run_lifecycle"]
+__all__ = ["EXIT_INTERRUPTED", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "POLL_S", "Crashed", "InboxLoop", "LifecycleNode", "ShutdownFlag", "Stopped", "init_zenoh_log", "node_main", "guarded", "node_parser", "parent_alive", "run_lifecycle"]
 
 class ShutdownFlag:
     """Set by SIGINT / SIGTERM (or by code); loops poll it or wait on it with a timeout."""
@@ -70,6 +70,30 @@ class Stopped(Exception):
     """The run was stopped (control stop, signal, parent gone) before this node finished."""
 
 
+class Crashed:
+    """A queue item: a transport callback raised (a bug, not a bad message, which is counted). The
+    node's own thread raises it again, so the process ends and reports it instead of losing
+    messages in silence on Zenoh's thread."""
+
+    def __init__(self, where: str, error: BaseException) -> None:
+        self.where, self.error = where, error
+
+    def reraise(self):
+        raise RuntimeError(f"{self.where} failed: {type(self.error).__name__}: {self.error}") from self.error
+
+
+def guarded(callback: Callable, inbox: queue.Queue) -> Callable:
+    """`callback` for a transport thread: an exception it raises goes to `inbox` as `Crashed`."""
+
+    def run(*args) -> None:
+        try:
+            callback(*args)
+        except Exception as e:  # noqa: BLE001 - handed to the node's thread, which ends the process
+            inbox.put(Crashed(getattr(callback, "__name__", "a callback"), e))
+
+    return run
+
+
 class InboxLoop:
     """The waiting loop of a node process: Zenoh callbacks only enqueue on `inbox`; the node's
     thread takes items off it with `_handle(item, control)` (the subclass's) until a condition
@@ -93,13 +117,18 @@ class InboxLoop:
         if not parent_alive(self.parent_pid):
             raise Stopped("parent process gone")
 
+    def _take(self, item, control: list | None) -> None:
+        if isinstance(item, Crashed):
+            item.reraise()
+        self._handle(item, control)
+
     def _drain(self, control: list | None) -> None:
         while True:
             try:
                 item = self.inbox.get_nowait()
             except queue.Empty:
                 return
-            self._handle(item, control)
+            self._take(item, control)
 
     def pump(self, deadline_ns: int, cond=None, control: list | None = None) -> bool:
         """Deliver arriving messages until `cond()` holds or the deadline passes; returns cond()."""
@@ -117,7 +146,7 @@ class InboxLoop:
                 item = self.inbox.get(timeout=min((deadline_ns - now) / 1e9, POLL_S))
             except queue.Empty:
                 continue
-            self._handle(item, control)
+            self._take(item, control)
 
     def wait_setup(self, apply, timeout_s: float, fatal: tuple[str, ...] = ()) -> dict:
         """The first setup that `apply(body)` accepts. One whose config fails validation (a forged

@@ -11,7 +11,7 @@ from swarm.core.seal import Replays, RunKey
 from swarm.core.transport import opened
 from swarm.core.wire import Envelope, decode
 
-__all__ = ["Decision", "Event", "Inlet", "NodeState", "Rejected", "Report", "RosterChange", "SimState"]
+__all__ = ["Crashed", "Decision", "Event", "Inlet", "NodeState", "Rejected", "Report", "RosterChange", "SimState"]
 
 
 class NodeState(StrEnum):
@@ -61,7 +61,29 @@ class RosterChange:
     alive: bool
 
 
-Event = Rejected | Report | Decision | SimState | RosterChange
+@dataclass(frozen=True)
+class Crashed:
+    """An exception in one of the supervisor's own threads (a callback, the live view): a bug, which
+    ends the tree with its name rather than leaving a thread dead and the run waiting."""
+
+    where: str
+    error: BaseException
+
+
+Event = Rejected | Report | Decision | SimState | RosterChange | Crashed
+
+
+def _guarded(callback):
+    """An Inlet callback whose exception (not a bad message: those are Rejected) becomes Crashed."""
+
+    def run(self, sample) -> None:
+        try:
+            callback(self, sample)
+        except Exception as e:  # noqa: BLE001 - handed to the supervisor's thread
+            self.queue.put(Crashed(callback.__name__, e))
+
+    run.__name__ = callback.__name__
+    return run
 
 
 class Inlet:
@@ -80,6 +102,7 @@ class Inlet:
         self.replays.check(env.src, env.seq)
         return env
 
+    @_guarded
     def on_metrics(self, sample) -> None:
         try:
             env = self._envelope(sample)
@@ -88,6 +111,7 @@ class Inlet:
             return
         self.queue.put(Report(env.src, env))
 
+    @_guarded
     def on_decision(self, sample) -> None:
         try:
             env = self._envelope(sample)
@@ -96,6 +120,7 @@ class Inlet:
             return
         self.queue.put(Decision(bool(env.payload["dropped"])))
 
+    @_guarded
     def on_state(self, sample) -> None:
         try:
             env = self._envelope(sample, self.state_shapes)
@@ -106,6 +131,7 @@ class Inlet:
             return
         self.queue.put(SimState(env.payload))
 
+    @_guarded
     def on_roster(self, sample) -> None:
         import zenoh
 

@@ -14,7 +14,9 @@ import os
 import queue
 import re
 import shutil
+import threading
 import time
+import traceback
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -29,13 +31,13 @@ from swarm.core.wire import Shapes, Stamper
 from swarm.deploy import outputs
 from swarm.deploy.adapt import PeriodAdapter
 from swarm.deploy.config import EXIT_INTERRUPTED, EXIT_OK, EXIT_TREE_FAILED, UpConfig, UpResult, join_command, router_of
-from swarm.deploy.events import Inlet, NodeState
+from swarm.deploy.events import Crashed, Inlet, NodeState
 from swarm.deploy.live import LiveRun
 from swarm.deploy.period import WARMUP_ITERATIONS, choose_period
 from swarm.deploy.progress import ProgressView
 from swarm.deploy.roster import AgentLoss
 from swarm.deploy.tree import ProcessTree
-from swarm.deploy.watch import Interrupted, TreeFailure, Watch
+from swarm.deploy.watch import Interrupted, TreeFailure, Watch, crash_detail
 from swarm.run.build import build_scenario
 
 __all__ = ["Interrupted", "Supervisor", "TreeFailure", "run_up"]
@@ -91,9 +93,31 @@ class Supervisor:
                 shutil.rmtree(cfg.out, ignore_errors=True)
             why = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(e)).strip()  # no Rust source paths
             return UpResult(EXIT_TREE_FAILED, f"cannot open the router on {cfg.listen}: {why}")
-        reason, code = "", EXIT_OK
         try:
-            s = self.session
+            code, reason = self._run()
+            try:
+                result = self._outputs(code, reason)
+            except Exception as e:  # noqa: BLE001 - the run is over; its verdict must still come out
+                result = UpResult(EXIT_TREE_FAILED, f"writing the outputs failed: {type(e).__name__}: {e}")
+            try:  # the agents that joined from elsewhere exit with the run's verdict (after the recording ends)
+                self.control("verdict", code=result.code, reason=result.reason)
+            except Exception as e:  # noqa: BLE001 - they then say that none came
+                print(f"the verdict could not be sent to joined agents: {type(e).__name__}: {e}", flush=True)
+            return result
+        finally:  # always: a Zenoh session left open keeps the interpreter from exiting (a futex wait)
+            try:
+                self.session.close()
+            except Exception:
+                pass
+
+    def _run(self) -> tuple[int, str]:
+        """The run from the router's first subscription to the tree's shutdown: (exit code, reason).
+        Any exception of the supervisor itself ends the tree too, as a failure that names it."""
+        cfg, s = self.cfg, self.session
+        reason, code = "", EXIT_OK
+        hook = threading.excepthook  # a thread of this process that dies (the live view's) ends the tree, by name
+        threading.excepthook = lambda a: self.events.put(Crashed(a.thread.name if a.thread else "a thread", a.exc_value))
+        try:
             # held for the whole run: zenoh undeclares a subscriber or token when it is dropped
             self._declared = [
                 s.declare_subscriber(keys.metrics_key(cfg.run, "*"), self.inlet.on_metrics),
@@ -107,20 +131,15 @@ class Supervisor:
             code, reason = EXIT_INTERRUPTED, f"interrupted ({e})"
         except TreeFailure as e:
             code, reason, self.failure_detail = EXIT_TREE_FAILED, str(e), e.detail
+        except Exception as e:  # noqa: BLE001 - a fault of the supervisor: the tree ends, and says why
+            code, reason, self.failure_detail = EXIT_TREE_FAILED, f"the supervisor failed: {type(e).__name__}: {e}", crash_detail(e, "up")
+            traceback.print_exc()
         finally:
             if code != EXIT_OK:  # in the finish message's deploy facts, so the recording knows too
                 self.ending = {"code": code, "reason": reason, "detail": self.failure_detail or {}}
             self.shutdown()
-        try:
-            result = self._outputs(code, reason)
-            # the agents that joined from elsewhere exit with the run's verdict (after the recording ends)
-            self.control("verdict", code=result.code, reason=result.reason)
-            return result
-        finally:
-            try:
-                self.session.close()
-            except Exception:
-                pass
+            threading.excepthook = hook
+        return code, reason
 
     def _outputs(self, code: int, reason: str) -> UpResult:
         cfg = self.cfg

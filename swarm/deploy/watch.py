@@ -4,14 +4,16 @@ the run cannot go on and `Interrupted` on a signal."""
 
 from __future__ import annotations
 
+import os
 import queue
 import time
+import traceback
 from pathlib import Path
 
 from swarm.core.keys import PROXY, RECORDER, SIM
 from swarm.core.lifecycle import ShutdownFlag
 from swarm.core.wire import outside_window
-from swarm.deploy.events import Decision, NodeState, Rejected, Report, RosterChange, SimState
+from swarm.deploy.events import Crashed, Decision, NodeState, Rejected, Report, RosterChange, SimState
 from swarm.deploy.live import LiveRun
 from swarm.deploy.progress import ProgressView
 from swarm.deploy.roster import AgentLoss
@@ -20,7 +22,7 @@ from swarm.recorder.iteration import iteration_record
 from swarm.recorder.log import merge_proxy_stats
 from swarm.recorder.seqs import INCARNATION_SHIFT
 
-__all__ = ["DONE", "Interrupted", "TreeFailure", "Watch"]
+__all__ = ["DONE", "Interrupted", "TreeFailure", "Watch", "crash_detail"]
 
 DONE = (NodeState.FINISHED, NodeState.STOPPED)
 
@@ -36,6 +38,12 @@ class TreeFailure(Exception):
 
 class Interrupted(Exception):
     pass
+
+
+def crash_detail(e: BaseException, process: str) -> dict:
+    """summary.json's failure_detail of an exception in `process` itself (a bug, not an input)."""
+    return {"process": process, "pid": os.getpid(), "exception": type(e).__name__, "message": str(e),
+            "traceback": traceback.format_exception(e)[-6:]}
 
 
 class Watch:
@@ -151,6 +159,8 @@ class Watch:
                 self._gone(who)
             case Rejected(reason):
                 lv.rejected[reason] += 1
+            case Crashed(where, err):
+                raise TreeFailure(f"the supervisor failed in {where}: {type(err).__name__}: {err}", crash_detail(err, "up"))
             case Decision(dropped):
                 lv.decisions += 1
                 lv.dropped_decisions += int(dropped)

@@ -24,7 +24,7 @@ import zenoh
 
 from swarm.core.errors import MessageError
 from swarm.core.keys import RECORDER, SUPERVISOR, control_key, parse_key, roster_key
-from swarm.core.lifecycle import ShutdownFlag, node_main, node_parser, parent_alive
+from swarm.core.lifecycle import Crashed, ShutdownFlag, guarded, node_main, node_parser, parent_alive
 from swarm.core.seal import Replays
 from swarm.core.transport import client_config, opened
 from swarm.core.wire import decode, peek_header
@@ -205,8 +205,8 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
 
     stats: dict = {}
     with zenoh.open(client_config(connect, credentials, run)) as session:
-        sub = session.declare_subscriber(f"swarm/{run}/**", on_sample)
-        lsub = session.liveliness().declare_subscriber(f"swarm/{run}/roster/**", on_liveliness, history=True)
+        sub = session.declare_subscriber(f"swarm/{run}/**", guarded(on_sample, q))
+        lsub = session.liveliness().declare_subscriber(f"swarm/{run}/roster/**", guarded(on_liveliness, q), history=True)
         token = session.liveliness().declare_token(roster_key(run, RECORDER))
         last_flush = time.monotonic()
         try:
@@ -217,6 +217,8 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
                     item = None
                 if item is _STOP:
                     break
+                if isinstance(item, Crashed):  # a callback's bug: the file is finished below, swarm up restarts the recorder
+                    item.reraise()
                 if item is not None:
                     write(item)
                     backlog = max(backlog, q.qsize())
@@ -237,7 +239,7 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
                     item = q.get_nowait()
                 except queue.Empty:
                     break
-                if item is not _STOP:
+                if item is not _STOP and not isinstance(item, Crashed):
                     write(item)
             if scene is not None:
                 emit(scene.flush(time.time_ns()))

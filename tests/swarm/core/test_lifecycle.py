@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from swarm.core.lifecycle import InboxLoop, ShutdownFlag, Stopped
+from swarm.core.lifecycle import InboxLoop, ShutdownFlag, Stopped, guarded
 
 
 class Loop(InboxLoop):
@@ -46,3 +46,17 @@ def test_the_shutdown_flag_ends_the_wait_even_when_the_condition_holds():
     loop.stop.set()
     with pytest.raises(Stopped):
         loop.pump(time.time_ns() + 10**9, lambda: True)
+
+
+def test_a_callback_that_raises_ends_the_nodes_wait_with_its_error():
+    """A bug in a transport callback (not a bad message) is raised on the node's own thread, so the
+    node ends and reports it, rather than Zenoh's thread dropping messages in silence."""
+    node = Loop()
+
+    def on_sample(key, data):
+        raise KeyError("a bug")
+
+    cb = guarded(on_sample, node.inbox)
+    cb("swarm/r/in/0/1/lg", b"x")  # on the transport's thread: nothing raises there
+    with pytest.raises(RuntimeError, match="on_sample failed: KeyError"):
+        node.pump(time.time_ns() + 10**9)
