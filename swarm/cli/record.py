@@ -21,15 +21,19 @@ def inspect(
     all_channels: bool = typer.Option(False, "--all-channels", help="List every channel, not one line per key pattern."),
 ) -> None:
     """Channels, message counts per kind, duration, run config, seed and success of a recording, from its
-    summary section (a file without one, cut by a kill, is read through)."""
+    summary section (a file without one, cut by a kill, is read through).
+
+    Exit code 2 for a file that is no finished recording of a run, as `swarm replay` gives for it:
+    one cut short (after its report of what it read), damaged, or holding no run."""
+    from swarm.core.errors import RecordingError
     from swarm.replay.inspect import format_report, inspect_recording, needs_scan
     from swarm.replay.progress import progress_bar
 
     with progress_bar("reading (no summary section)" if needs_scan(file) else "reading", "bytes") as bar:
         r = inspect_recording(file, bar)
-    if r.get("read") == "scan":
-        typer.echo(f"{file}: no summary section (its writer was killed?): every message was read; `swarm recover {file}` rebuilds the file", err=True)
     typer.echo(json.dumps(r, indent=2) if as_json else format_report(r, all_channels))
+    if r.get("unreadable"):
+        raise RecordingError(r["unreadable"])
 
 
 def recover(
@@ -46,6 +50,8 @@ def recover(
         results = recover_run(file, out, bar)
     for r in results:
         state = "was already finished" if r.was_finished else f"torn tail of {r.bytes_lost} bytes dropped"
+        if r.damaged_chunks:
+            state += f"; {r.damaged_chunks} damaged chunk{'s' if r.damaged_chunks > 1 else ''} skipped" + (f", and {r.orphaned} later messages of the channels declared in them" if r.orphaned else "")
         typer.echo(f"recovered {r.messages} messages in {r.chunks} chunks on {r.channels} channels ({state}) -> {r.out}")
 
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import msgpack
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Metadata
@@ -25,12 +26,13 @@ from swarm.core.keys import parse_key
 from swarm.core.wire import peek_header
 from swarm.recorder.modes import KINDS_METADATA, NOT_KEPT_METADATA, Contents
 
-__all__ = ["ARRIVAL", "MAGIC", "Arrival", "ChannelInfo", "RecordedMessage", "Recording", "arrival", "channel_counts", "delivery_ref", "is_finished", "iter_recording", "metadata_records", "mirror_out_topic", "network_messages", "not_kept_counts", "open_recording", "recording_counts", "recording_parts", "summary_counts"]
+__all__ = ["ARRIVAL", "MAGIC", "READ_ERRORS", "Arrival", "ChannelInfo", "RecordedMessage", "Recording", "arrival", "channel_counts", "delivery_ref", "is_finished", "iter_recording", "metadata_records", "mirror_out_topic", "network_messages", "not_finished", "not_kept_counts", "open_recording", "recording_counts", "recording_parts", "summary_counts"]
 
 MAGIC = b"\x89MCAP0\r\n"
 
-# what the mcap reader raises on a file that ends mid-record
-_TRUNCATED = (McapError, EOFError, ValueError, OSError, struct.error)
+# what the mcap reader raises on a file that ends mid-record, or on a chunk whose bytes were
+# damaged (its CRC: McapError; its zstd stream, the compression every recorder writes: ZstdError)
+READ_ERRORS = (McapError, EOFError, ValueError, OSError, struct.error, zstandard.ZstdError)
 
 
 @dataclass(frozen=True)
@@ -126,7 +128,7 @@ def iter_recording(path: Path, progress=None) -> Iterator[RecordedMessage]:
                 schema, ch, msg = next(it)
             except StopIteration:
                 return
-            except _TRUNCATED:
+            except READ_ERRORS:
                 return
             yield RecordedMessage(ch.topic, msg.log_time, msg.publish_time, bytes(msg.data), ch.metadata.get("format", ""), ch.message_encoding, schema.name if schema is not None else "")
 
@@ -159,7 +161,7 @@ def summary_counts(path: Path) -> Counter[str] | None:
     try:
         with open(path, "rb") as fh:
             s = make_reader(fh).get_summary()
-    except _TRUNCATED:
+    except READ_ERRORS:
         return None
     if s is None or s.statistics is None:
         return None
@@ -176,7 +178,7 @@ def metadata_records(path: Path) -> dict[str, dict[str, str]]:
         with open(path, "rb") as fh:
             for m in make_reader(fh).iter_metadata():
                 out[m.name] = dict(m.metadata)
-    except _TRUNCATED:
+    except READ_ERRORS:
         return {}
     return out
 
@@ -277,7 +279,7 @@ class Recording:
             try:
                 for _schema, ch, msg in r.iter_messages(topics=topics, start_time=start_ns, end_time=end_ns, log_time_order=True, reverse=reverse):
                     yield RecordedMessage(ch.topic, msg.log_time, msg.publish_time, bytes(msg.data), ch.metadata.get("format", ""))
-            except _TRUNCATED as e:
+            except READ_ERRORS as e:
                 raise RecordingError(f"{path}: damaged recording ({type(e).__name__}: {e}); try `swarm recover {path}`") from None
 
     def messages(self, start_ns: int | None = None, end_ns: int | None = None, topics: list[str] | None = None, reverse: bool = False) -> Iterator[RecordedMessage]:
@@ -333,7 +335,7 @@ def read_metadata(path: Path) -> dict[str, str]:
                 if isinstance(rec, Metadata) and rec.name == "run":
                     out = dict(rec.metadata)
                     break
-    except _TRUNCATED:
+    except READ_ERRORS:
         pass
     return out
 
@@ -345,6 +347,13 @@ def open_recording(path: Path) -> Recording:
     summary = _finished_summary(path)
     more = [(p, _finished_summary(p)) for p in recording_parts(path)[1:]]
     return Recording(path, summary, read_metadata(path), more)
+
+
+def not_finished(path: Path) -> RecordingError:
+    """The error of an MCAP file cut short (no summary section), the same for every command that
+    reads recordings: `swarm inspect` (after reading it through) and `swarm replay` alike."""
+    size = Path(path).stat().st_size
+    return RecordingError(f"{path}: truncated MCAP ({size} bytes, no summary section: was its writer killed?); `swarm recover {path}` rebuilds it")
 
 
 def _finished_summary(path: Path):
@@ -360,11 +369,11 @@ def _finished_summary(path: Path):
         what = "an empty file" if size == 0 else f"starts with {head[:8]!r}"
         raise RecordingError(f"{path}: not an MCAP file ({what}; an MCAP file starts with {MAGIC!r})")
     if size < 2 * len(MAGIC) or tail != MAGIC:
-        raise RecordingError(f"{path}: truncated MCAP ({size} bytes, no summary section: was its writer killed?); `swarm recover {path}` rebuilds it")
+        raise not_finished(path)
     try:
         with open(path, "rb") as fh:
             summary = make_reader(fh).get_summary()
-    except _TRUNCATED as e:
+    except READ_ERRORS as e:
         raise RecordingError(f"{path}: damaged MCAP summary ({e}); `swarm recover {path}` rebuilds it") from None
     if summary is None:
         raise RecordingError(f"{path}: MCAP without a summary section; `swarm recover {path}` rebuilds it")

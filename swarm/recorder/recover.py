@@ -3,7 +3,9 @@
 The recorder closes a chunk every second, so a killed recorder leaves the header, the
 metadata and every completed chunk on disk, followed by at most one torn record. The
 records are read in order until the first incomplete one; every schema, channel, message
-and metadata record before it is written again into a new file with a summary section.
+and metadata record before it is written again into a new file with a summary section. A
+complete chunk whose bytes were damaged (its CRC or its compressed stream) is skipped and
+counted, with the messages after it whose channel was declared in it.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from swarm.core.errors import RecordingError
-from swarm.recorder.reader import _TRUNCATED, MAGIC, recording_parts
+from swarm.recorder.reader import MAGIC, READ_ERRORS, recording_parts
 from swarm.recorder.writer import CHUNK_SIZE, PROFILE
 
 __all__ = ["RecoverResult", "recover", "recover_run"]
@@ -48,6 +50,8 @@ class RecoverResult:
     bytes_read: int  # up to the end of the last complete record
     bytes_lost: int  # the torn tail
     was_finished: bool
+    damaged_chunks: int = 0  # complete chunks that did not read back (skipped)
+    orphaned: int = 0  # messages dropped after them: their channel was declared in a damaged chunk
 
 
 def recover(src: Path, out: Path | None = None, progress=None) -> RecoverResult:
@@ -64,7 +68,7 @@ def recover(src: Path, out: Path | None = None, progress=None) -> RecoverResult:
             raise RecordingError(f"{src}: not an MCAP file (no MCAP magic at the start): nothing to recover")
     schemas: dict[int, int] = {}
     channels: dict[int, int] = {}
-    n_msgs = n_chunks = 0
+    n_msgs = n_chunks = damaged = orphaned = 0
     good = len(MAGIC)
     finished = False
     tmp = out.with_name(out.name + ".part")
@@ -80,15 +84,16 @@ def recover(src: Path, out: Path | None = None, progress=None) -> RecoverResult:
             except StopIteration:
                 finished = True
                 break
-            except _TRUNCATED:
+            except READ_ERRORS:
                 break  # the torn tail: everything before it is kept
             inner = [rec]
             if isinstance(rec, Chunk):
                 try:
                     inner = list(breakup_chunk(rec, validate_crc=True))
-                except _TRUNCATED:
-                    break
-                n_chunks += 1
+                    n_chunks += 1
+                except READ_ERRORS:  # a whole record that does not read back: damaged, not torn
+                    inner = []
+                    damaged += 1
             for r in inner:
                 if isinstance(r, Schema) and r.id not in schemas:
                     schemas[r.id] = w.register_schema(r.name, r.encoding, r.data)
@@ -97,6 +102,8 @@ def recover(src: Path, out: Path | None = None, progress=None) -> RecoverResult:
                 elif isinstance(r, Message) and r.channel_id in channels:
                     w.add_message(channels[r.channel_id], r.log_time, r.data, r.publish_time, r.sequence)
                     n_msgs += 1
+                elif isinstance(r, Message):
+                    orphaned += 1
                 elif isinstance(r, Metadata):
                     w.add_metadata(r.name, dict(r.metadata))
                 elif isinstance(r, Attachment):
@@ -106,7 +113,7 @@ def recover(src: Path, out: Path | None = None, progress=None) -> RecoverResult:
                 progress(good, size)
         w.finish()
     os.replace(tmp, out)
-    return RecoverResult(out, n_msgs, n_chunks, len(channels), good, max(0, size - good), finished)
+    return RecoverResult(out, n_msgs, n_chunks, len(channels), good, max(0, size - good), finished, damaged, orphaned)
 
 
 def recover_run(src: Path, out: Path | None = None, progress=None) -> list[RecoverResult]:

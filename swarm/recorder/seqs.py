@@ -19,7 +19,7 @@ from pathlib import Path
 
 from swarm.core.errors import MessageError
 from swarm.core.wire import decode
-from swarm.recorder.reader import _TRUNCATED, MAGIC, iter_recording, recording_parts
+from swarm.recorder.reader import MAGIC, READ_ERRORS, iter_recording, recording_parts
 
 __all__ = ["INCARNATION_SHIFT", "TALLY_METADATA", "SeqTally", "recording_parts", "seq_report", "tally_of_recording"]
 
@@ -175,7 +175,7 @@ def tally_of_recording(path: Path, run: str) -> SeqTally:
                 for m in make_reader(fh).iter_metadata():
                     if m.name == TALLY_METADATA:
                         found = m.metadata.get("tally")
-    except _TRUNCATED:
+    except READ_ERRORS:
         found = None
     if found is not None:
         return SeqTally.from_json(found)

@@ -24,6 +24,7 @@ from swarm.recorder.reader import (
     MAGIC,
     is_finished,
     iter_recording,
+    not_finished,
     open_recording,
     read_metadata,
     recording_parts,
@@ -71,13 +72,17 @@ def needs_scan(path: Path) -> bool:
 
 
 def inspect_recording(path: Path, progress=None) -> dict:
-    """A JSON-able report; raises RecordingError for a file that is not MCAP. `progress(bytes read,
-    bytes)` follows the read-through of a file without a summary section."""
+    """A JSON-able report; raises RecordingError for a file that is not MCAP. `unreadable` says why
+    an MCAP file is no finished recording of a run (cut short, damaged, no run configuration in it:
+    what `swarm replay` refuses it for), None when it is one. `progress(bytes read, bytes)` follows
+    the read-through of a file without a summary section."""
     path = Path(path)
     if needs_scan(path):
         report, log, err = _scan(path, progress)
+        report["unreadable"] = str(next(not_finished(p) for p in recording_parts(path) if not is_finished(p)))
     else:
         report, log, err = _from_summary(path)
+        report["unreadable"] = err
     channels = report.pop("_channels", None)
     if log is None:
         report["note"] = err

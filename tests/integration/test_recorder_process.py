@@ -96,8 +96,9 @@ def test_kill_9_then_recover_keeps_every_completed_chunk(tmp_path, capsys):
             rec.kill_tree()
     kept, chunks = complete_chunk_messages(path)
     assert chunks >= 3
-    # the killed file has no summary: inspect reads it through, says so in one line on stderr
-    assert cli_main(["inspect", str(path), "--json"]) == 0
+    # the killed file has no summary: inspect reads it through, says so in one line on stderr and
+    # exits 2 (as swarm replay does for the file)
+    assert cli_main(["inspect", str(path), "--json"]) == 2
     out, err = capsys.readouterr()
     assert len(err.strip().splitlines()) == 1 and "no summary section" in err and "swarm recover" in err
     scanned = json.loads(out)
@@ -112,9 +113,11 @@ def test_kill_9_then_recover_keeps_every_completed_chunk(tmp_path, capsys):
     assert len(got) == len(kept)
     assert data == sent[: len(data)] and 0 < len(data) < 301
     assert line.startswith(f"recovered {len(kept)} messages in {chunks} chunks")
-    assert cli_main(["inspect", str(out), "--json"]) == 0
+    # finished now; this run had no supervisor, so no setup: the report, and 2 as from swarm replay
+    assert cli_main(["inspect", str(out), "--json"]) == 2
     r = json.loads(capsys.readouterr().out)
     assert r["run"] == run and r["kinds"]["copy"] == len(data)
+    assert r["read"] == "summary" and "no setup message" in r["unreadable"]
 
 
 def test_recorder_keeps_up_with_32_agents(tmp_path):

@@ -1,7 +1,8 @@
 """`swarm inspect` on a synthetic recording of many chunks: everything but the verdict from the summary
 section and the recorder's metadata, the verdict from a few chunks (no message iterated through);
-and a file whose writer was killed, read through instead, saying so. (The counts of a real run
-against an independent full scan: tests/integration/test_replay.py.)"""
+a file whose writer was killed, read through instead, saying so; one exit code (2) from every
+command for the same unreadable file. (The counts of a real run against an independent full scan:
+tests/integration/test_replay.py.)"""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ from collections import Counter
 from itertools import pairwise
 
 import mcap.reader
+import mcap.writer
 import numpy as np
+import pytest
 
 from agent.admm import ADMMConfig
 from agent.messages import CopyMsg
@@ -107,7 +110,63 @@ def test_a_killed_file_is_read_through_and_says_so(tmp_path, capsys):
     assert r["config"]["n_agents"] == N and "no final plan" in r["note"]
     assert seen and seen[-1][0] == seen[-1][1] == path.stat().st_size  # progress: bytes read of the file
     assert all(a[0] <= b[0] for a, b in pairwise(seen))
-    assert cli_main(["inspect", str(path)]) == 0
+    assert cli_main(["inspect", str(path)]) == 2  # the report, then the code swarm replay gives the file
     out, err = capsys.readouterr()
     assert "no summary section: read through" in out
     assert len(err.strip().splitlines()) == 1 and "no summary section" in err and "swarm recover" in err
+
+
+def _damage_chunk(path, k: int) -> tuple[int, int]:
+    """Chunk k's zstd stream made unreadable (its magic zeroed); returns the (first, last) log
+    times of the messages it held."""
+    with open(path, "rb") as fh:
+        ci = mcap.reader.make_reader(fh).get_summary().chunk_indexes[k]
+    assert ci.compression == "zstd"
+    with open(path, "r+b") as fh:
+        fh.seek(ci.chunk_start_offset + ci.chunk_length - ci.compressed_size)
+        fh.write(b"\0\0\0\0")
+    return ci.message_start_time, ci.message_end_time
+
+
+def _unreadable(tmp_path, kind: str):
+    path = tmp_path / f"{kind}.mcap"
+    if kind == "cut":
+        _write(path, finish=False)
+    elif kind == "damaged":
+        _write(path)
+        _damage_chunk(path, 0)  # the chunk of the setup, which every command reads
+    else:  # an MCAP file of something else: no run in it
+        with open(path, "wb") as fh:
+            w = mcap.writer.Writer(fh)
+            w.start()
+            w.add_message(w.register_channel("x", "json", 0), 1, b"{}", 1)
+            w.finish()
+    return path
+
+
+@pytest.mark.parametrize("kind", ["cut", "damaged", "foreign"])
+def test_every_command_that_reads_a_recording_gives_one_code_for_an_unreadable_file(tmp_path, capsys, kind):
+    # swarm inspect once said "success unknown" and exited 0 for a cut file swarm replay refused
+    # with 2; a damaged chunk crashed swarm replay with a traceback (exit 1)
+    path = _unreadable(tmp_path, kind)
+    lines = {}
+    for cmd in (["inspect"], ["inspect", "--json"], ["replay", "--summary"], ["replay", "--plot", str(tmp_path / "plots")], ["replay", "--render", str(tmp_path / "x.gif")]):
+        assert cli_main([*cmd, str(path)]) == 2, cmd
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err and err[-1].startswith("error: "), (cmd, err)
+        lines[" ".join(cmd[:2])] = err[-1]
+    assert len(set(lines.values())) == 1, lines  # the same words for the same file
+    assert str(path) in lines["inspect"]
+
+
+def test_recover_skips_a_damaged_chunk_and_keeps_the_rest(tmp_path, capsys):
+    path = tmp_path / "run.mcap"
+    _write(path)
+    every = list(iter_recording(path))
+    lo, hi = _damage_chunk(path, 5)  # an iteration's chunk: its channels were declared before it
+    kept = [m for m in every if not lo <= m.log_time <= hi]
+    assert cli_main(["recover", str(path), "-o", str(tmp_path / "fixed.mcap")]) == 0
+    assert "1 damaged chunk skipped" in capsys.readouterr().out
+    fixed = list(iter_recording(tmp_path / "fixed.mcap"))
+    assert [(m.topic, m.log_time) for m in fixed] == [(m.topic, m.log_time) for m in kept] and len(kept) < len(every)
+    assert insp.inspect_recording(tmp_path / "fixed.mcap")["unreadable"] is None

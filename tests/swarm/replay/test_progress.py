@@ -20,11 +20,11 @@ def test_no_bar_off_a_terminal(capsys, monkeypatch):
 def test_a_bar_on_stderr_of_a_terminal_and_the_same_stdout(tmp_path, capsys, monkeypatch):
     killed = tmp_path / "killed.mcap"
     _write(killed, finish=False)
-    assert cli_main(["inspect", str(killed), "--json"]) == 0  # read through: the bar follows the bytes
+    assert cli_main(["inspect", str(killed), "--json"]) == 2  # read through (the bar follows the bytes), then refused
     plain = capsys.readouterr().out
     monkeypatch.setenv("TTY_COMPATIBLE", "1")
     monkeypatch.setenv("TERM", "xterm")
-    assert cli_main(["inspect", str(killed), "--json"]) == 0
+    assert cli_main(["inspect", str(killed), "--json"]) == 2
     out, err = capsys.readouterr()
     assert json.loads(out) == json.loads(plain)
     assert "reading" in err
