@@ -176,7 +176,8 @@ class SimNode(InboxLoop):
         elif kind == "roster":
             i, alive = body
             (self.live.add if alive else self.live.discard)(i)
-            if self.running and 0 <= i < self.n:
+            # once the run is being stopped, agents leave as told: no loss
+            if self.running and 0 <= i < self.n and not (self.stop_cmd or self.stop.is_set()):
                 if not alive and i not in self.gone:
                     self.gone.add(i)
                     self._loss_event(i, "lost")

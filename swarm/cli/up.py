@@ -102,10 +102,10 @@ def _behind(s: dict) -> list[str]:
     lm = tm.get("late_messages")
     late_msgs = max(0, lm - (msg.get("delayed_by_proxy") or 0)) if lm is not None else 0
     beyond = 0 if s.get("method") == "fc" else st.get("beyond_d_max") or 0
-    if not late and not beyond and not late_msgs:
+    if not late and not beyond:  # behind means late: messages after their phase alone are the transport's (a stopped run has many)
         return []
     d_max = (cfg.get("delay") or cfg.get("mpc", {}).get("delay") or {}).get("max_delay", "d_max")
-    parts = [f"{late} agent-iterations missed the {tm.get('period_ms', 0):.0f} ms period"]
+    parts = [f"{late} agent-iterations missed the {tm.get('period_ms', 0):.0f} ms period"] if late else []
     if late_msgs:
         parts.append(f"{late_msgs} messages the proxy did not delay arrived after the phase that was to use them")
     if beyond:
@@ -117,9 +117,11 @@ def _behind(s: dict) -> list[str]:
 def _traffic(s: dict) -> str:
     """The staleness and message counts of a summary, as the `up` result line shows them."""
     m = s["messages"]
+    # an agent killed mid-run never reports its count: what its lost life sent is said beside it
+    lost = f" (+{m['sent_by_lost_lives']} by agent lives lost mid-run, +{m['recorded_not_reported_sent']} unreported)" if m.get("sent_by_lost_lives") is not None else ""
     return (
         f"staleness mean={s['staleness']['mean']:.2f} max={s['staleness']['max']}  "
-        f"messages sent={m['sent']} recorded={m['recorded']} dropped={m['dropped_by_proxy']} rejected={m['rejected']}  "
+        f"messages sent={m['sent']}{lost} recorded={m['recorded']} dropped={m['dropped_by_proxy']} rejected={m['rejected']}  "
     )
 
 
@@ -128,8 +130,8 @@ def _report(res, describe) -> None:
     `describe(summary)` makes (or why the run failed); exits with the run's code."""
     from swarm.deploy import EXIT_OK, EXIT_TREE_FAILED
 
-    if res.pids:
-        typer.echo("pids: " + " ".join(f"{r}={p}" for r, p in res.pids.items()))
+    if res.pids_line:
+        typer.echo(res.pids_line)
     for p in res.paths:
         typer.echo(f"wrote {p}")
     s = res.summary

@@ -101,7 +101,7 @@ class UpResult:
     reason: str
     summary: dict | None = None
     paths: list[Path] = field(default_factory=list)
-    pids: dict[str, int] = field(default_factory=dict)
+    pids_line: str | None = None  # the processes at the end, when the live view did not show them or they changed
     logs: Path | None = None  # <out>/logs/: each process's log, named in a failure line
 
 

@@ -25,7 +25,7 @@ from swarm.replay.render import render_gif
 from swarm.replay.view import RunView
 from swarm.run.build import build_scenario
 from swarm.run.metrics import staleness_stats
-from swarm.run.outputs import save_trajectories, write_outputs
+from swarm.run.outputs import save_trajectories, task_outcome, write_outputs
 from swarm.run.spec import RecedingHorizon
 
 __all__ = ["deploy_facts", "finish", "mpc_verdict", "repair_recordings", "run_summary", "verdict", "write_failure", "write_oneshot", "write_receding", "write_render"]
@@ -68,7 +68,7 @@ def verdict(s: dict) -> str:
 
 
 def mpc_verdict(s: dict) -> str:
-    return f"end={s.get('end')} collisions={s['collisions']} min_sep={s['min_separation']:.3f} reached={s.get('reached', '-')} fallbacks={s['fallbacks']}"
+    return f"end={s.get('end')} collisions={s['collisions']} min_sep={s['min_separation']:.3f} {' '.join(task_outcome(s))} fallbacks={s['fallbacks']}"
 
 
 def write_failure(out: Path, run: str, schedule, sim, live: LiveRun, deploy: dict, reason: str, detail: dict | None = None) -> Path:
@@ -108,17 +108,19 @@ def write_failure(out: Path, run: str, schedule, sim, live: LiveRun, deploy: dic
     return sp
 
 
-def _from_recording(read, mcap: Path, live, complete):
+def _from_recording(read, mcap: Path, live, complete, stopped: bool):
     """The run's log read from the recording, the source of truth, so that `swarm replay
     --summary` equals summary.json; `live` if the recording cannot give a summary at all (the end
-    of the run itself was lost)."""
+    of the run itself was lost, or a stopped run ended before its last results were recorded)."""
     try:
         log = read(mcap)
     except SwarmError as e:
         print(f"summary from live data: the recording cannot give one ({e})", file=sys.stderr)
         return live
     if not complete(log):
-        print("summary from live data: the recording lost the end of the run (a final result)", file=sys.stderr)
+        why = ("the run was stopped before the recording had every process's last result" if stopped
+               else "the recording lost the end of the run (a final result)")
+        print(f"summary from live data: {why}", file=sys.stderr)
         return live
     return log
 
@@ -138,7 +140,7 @@ def run_summary(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, 
     # the file's own facts (counts, sequence tally) come from the file, for either log
     mine.counts, mine.seq = Counter(recording_counts(mcap) if mcap.exists() else {}), seq_report(mcap, run) if mcap.exists() else {}
     done = lambda r: set(r.finals) == set(live.finals) and (r.sim_final is not None or not spec.receding)
-    log = _from_recording(read_log, mcap, mine, done) if mcap.exists() else mine
+    log = _from_recording(read_log, mcap, mine, done, bool(deploy.get("ending"))) if mcap.exists() else mine
     s = summarize(log)
     if log is not mine and not recorder_restarted:
         mine.counts, mine.seq = log.counts, log.seq

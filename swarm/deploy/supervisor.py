@@ -147,7 +147,11 @@ class Supervisor:
                                                       bool(self.tree.restarts.get(RECORDER)), self.recordings, cfg.render, code, reason, self.view.say,
                                                       self.failure_detail)
         logs = cfg.out / "logs"
-        return UpResult(code, reason, summary, paths, self.tree.pids(), logs if logs.is_dir() else None)
+        # the processes again at the end only when the live view did not show them (--quiet) or they changed
+        back = {str(e["agent"]) for e in self.loss.log if e["event"] == "rejoined"}
+        lost = {w: "lost" for w in self.loss.lost} | {w: "remote" for w in back - set(self.loss.lost)}
+        line = self.tree.pids_line(lost) if not cfg.progress or lost or self.tree.restarts else None
+        return UpResult(code, reason, summary, paths, line, logs if logs.is_dir() else None)
 
     def _router_config(self) -> zenoh.Config:
         conf, self.security = router_of(self.cfg, self.view.say, self.key)
@@ -180,7 +184,7 @@ class Supervisor:
         self._declared += [self.session.liveliness().declare_token(keys.reserve_key(cfg.run, i)) for i in range(cfg.agents)]  # ids a joiner must not take
         for i in range(cfg.agents):
             tree.spawn(f"agent-{i}", "agent.node", ["--id", str(i)])
-        self.view.say("pids: " + ", ".join(f"{r}={p}" for r, p in tree.pids().items()) + f"  (supervisor/router {os.getpid()})")
+        self.view.say(tree.pids_line())
         if cfg.joiners:  # the run cannot start without them: said even with --quiet
             print(f"waiting for {len(cfg.joiners)} more agent{'s' if len(cfg.joiners) > 1 else ''} to join; on each: {join_command(cfg, self.security, self.key)}", flush=True)
         self._wait_roster()
@@ -250,6 +254,7 @@ class Supervisor:
         ids = self._spawn_common(with_sim=True)
         self.schedule = mpc = replace(self.schedule, n_agents=self.n)
         sc = build_scenario(mpc, self.n)
+        self.view.set_task(sc)  # the live line's step total and the task's progress
         self.inlet.state_shapes = Shapes(sc.K, sc.model.nx, sc.model.nu, n=sc.n)
         ready = lambda: lv.status.get(SIM) == NodeState.READY and all(lv.status.get(str(i)) == NodeState.READY for i in ids)
         late = lambda: [w for w in [SIM, *map(str, ids)] if lv.status.get(w) != NodeState.READY]

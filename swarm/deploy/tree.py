@@ -106,7 +106,10 @@ class ProcessTree:
         with open(log, "wb") as fh:
             # the user's working directory, as the supervisor's: a relative --out (the default
             # recordings/<run>) names the same folder for every process
-            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+            # its own process group: a Ctrl-C in the terminal reaches the supervisor only, which then
+            # stops the tree in order (agents' finals recorded before the recorder ends); each
+            # child still ends on its own when the supervisor is gone (parent_alive)
+            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, process_group=0)
         c = Child(role, proc, log, module, list(args))
         self.children[role] = c
         return c
@@ -146,6 +149,17 @@ class ProcessTree:
 
     def pids(self) -> dict[str, int]:
         return {r: c.pid for r, c in self.children.items()}
+
+    def pids_line(self, lost: dict[str, str] | None = None) -> str:
+        """`pids: role=pid, ...  (supervisor/router PID)`, a lost agent as `agent-K=lost (pid)` or,
+        back from elsewhere, `agent-K=remote (was pid)`; the restarts said."""
+        lost = lost or {}
+        parts = []
+        for r, c in self.children.items():
+            who = r.removeprefix("agent-")
+            parts.append(f"{r}={lost[who]} ({'was ' if lost[who] == 'remote' else ''}pid {c.pid})" if who in lost else f"{r}={c.pid}")
+        again = ", ".join(f"{r} {k}x" for r, k in self.restarts.items())
+        return "pids: " + ", ".join(parts) + f"  (supervisor/router {os.getpid()})" + (f"; restarted: {again}" if again else "")
 
     def reap(self, children: list[Child], grace_s: float) -> None:
         """Wait `grace_s` for them to exit, then SIGTERM, then SIGKILL what is left."""

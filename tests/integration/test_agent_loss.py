@@ -133,7 +133,7 @@ def _step_of(line: str) -> int:
 
 def _kill_agent_1(p: Proc) -> tuple[dict, int]:
     pids = parse_pids(p.wait_line("pids:", 60))
-    p.wait_line("step 10 ", 60)  # the run is under way
+    p.wait_line("step 10/", 60)  # the run is under way (step 10 of its total)
     os.kill(pids["agent-1"], signal.SIGKILL)
     lost_at = _step_of(p.wait_line("agent 1 lost at step", 15))
     return pids, lost_at

@@ -17,6 +17,7 @@ from swarm.cli import main
 from swarm.core.lifecycle import ShutdownFlag
 from swarm.deploy import UpConfig, UpResult
 from swarm.deploy.config import join_command, reachable
+from swarm.deploy.events import NodeState
 from swarm.deploy.preflight import PreflightError, port_problem, preflight, unwritable
 from swarm.deploy.supervisor import Supervisor, TreeFailure
 from swarm.run.spec import OneShot, RunSpec
@@ -219,8 +220,10 @@ def test_the_roster_wait_counts_joiners(tmp_path, capsys):
     sup = Supervisor(_cfg(tmp_path), ShutdownFlag(install=False))
     arrivals = iter(["0", "1", "2", "3"])
 
-    def pump(timeout_s):  # one agent more on the roster per event-loop turn
-        sup.live.roster.add(next(arrivals))
+    def pump(timeout_s):  # one agent more on the roster per event-loop turn, and its first (sealed) status
+        who = next(arrivals)
+        sup.live.roster.add(who)
+        sup.live.status[who] = NodeState.JOINED
 
     sup.watch.pump = pump
     sup._wait_roster()
@@ -230,9 +233,18 @@ def test_the_roster_wait_counts_joiners(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def test_a_liveliness_token_alone_is_no_agent(tmp_path):
+    """Anyone who reaches the router can declare roster/<id>: an agent counts once it has spoken."""
+    sup = Supervisor(_cfg(tmp_path), ShutdownFlag(install=False))
+    sup.live.roster.update({"0", "1", "4242"})
+    sup.live.status.update({"0": NodeState.JOINED, "1": NodeState.READY})
+    assert sup.live.agents_present() == [0, 1]
+
+
 def test_the_roster_wait_ends_at_its_deadline(tmp_path):
     sup = Supervisor(_cfg(tmp_path, wait_timeout_s=0.3), ShutdownFlag(install=False))
     sup.live.roster.update({"0", "1"})
+    sup.live.status.update({"0": NodeState.JOINED, "1": NodeState.JOINED})
     sup.watch.pump = sup.stop.wait  # nobody joins: the event loop only waits its turn
     with pytest.raises(TreeFailure, match=r"waiting for 4 agents on the roster \(2/4 came\)"):
         sup._wait_roster()
