@@ -39,6 +39,12 @@ BAD = [
 
 @pytest.fixture
 def nothing_runs(tmp_path, monkeypatch):
+    # the modules that bind these names at their import are imported first, so that none keeps a
+    # patched one beyond this test
+    import swarm.experiments.report  # noqa: F401
+    import swarm.experiments.trials  # noqa: F401
+    import swarm.experiments.zenoh_trials  # noqa: F401
+
     monkeypatch.chdir(tmp_path)
 
     def refuse(*a, **k):

@@ -22,6 +22,12 @@ class Started(Exception):
 @pytest.fixture
 def nothing_runs(tmp_path, monkeypatch):
     """cwd a fresh folder, and every way a command starts work replaced by a refusal."""
+    # the modules that bind these names at their import are imported first, so that none keeps a
+    # patched one beyond this test
+    import swarm.experiments.report  # noqa: F401
+    import swarm.experiments.trials  # noqa: F401
+    import swarm.experiments.zenoh_trials  # noqa: F401
+
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("DISPLAY", raising=False)
 
