@@ -119,8 +119,8 @@ def preflight(listen: str | None, out: Path, gui: bool = False, secure: bool = F
         endpoint = _with_port(endpoint, nxt)
         notes.append(f"note: {why}; the router listens on {endpoint} instead")
     if needs_tls(endpoint) and not secure:
-        notes.append(f"warning: --listen {endpoint} opens the router beyond this machine without authentication: anyone who reaches it can join or "
-                     "publish into the run; add --secure for user/password, a per-process ACL and TLS")
+        notes.append(f"warning: --listen {endpoint} opens the router beyond this machine without authentication: anyone who reaches it can read the run "
+                     "(what they publish fails the run's seal and is dropped); add --secure for user/password, a per-process ACL and TLS")
     return Preflight(endpoint, tuple(notes))
 
 
