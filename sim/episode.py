@@ -35,7 +35,7 @@ class Episode:
         self.collisions: set[tuple[int, int]] = set()
         self.contacts = 0
         self.min_sep = math.inf
-        self.steps = int(np.ceil(sc.time_limit / sc.model.dt - 1e-9))
+        self.steps = sc.steps
         self.step = 0
         self.stopped = False  # the run was stopped from outside before its end (the sim process's)
 

@@ -64,6 +64,11 @@ class MPCScenario:
     def n(self) -> int:
         return len(self.x0)
 
+    @property
+    def steps(self) -> int:
+        """Control steps until the time limit: the most a run takes (it ends sooner when done)."""
+        return int(np.ceil(self.time_limit / self.model.dt - 1e-9))
+
     def cost(self, goal: np.ndarray) -> StageCost:
         return StageCost(goal=np.array(goal, float), q=self.q, r=self.r, qf=self.qf)
 
@@ -74,11 +79,14 @@ class MPCScenario:
 
 
 class TaskLogic:
-    """What the sim asks of the scenario every control step."""
+    """What the sim asks of the scenario every control step. The sim's progress count (`Episode.reached`,
+    on the live line) counts what `counts` names, of which the task needs `needed` at least."""
 
     goals: np.ndarray
     done: bool
     makespan: float | None
+    counts: str
+    needed: int
 
     def update(self, states: np.ndarray, t: float) -> None: ...
 
@@ -94,6 +102,7 @@ class GoalReaching(TaskLogic):
         self.done = False
         self.makespan: float | None = None
         self.reached = np.zeros(sc.n, dtype=bool)
+        self.counts, self.needed = "reached", sc.n
 
     def errors(self, states: np.ndarray) -> np.ndarray:
         pos = np.array(self.sc.model.pos_idx)
@@ -127,6 +136,7 @@ class WarehouseTasks(TaskLogic):
         self.belt_x = np.array(sc.geometry["belt_x"])
         self.deliveries = np.zeros(sc.n, dtype=int)
         self.target = deliveries_target
+        self.counts, self.needed = "delivered", deliveries_target * sc.n  # done takes `target` from each robot
         self.deadlock_s = deadlock_s
         self.best = np.full(sc.n, np.inf)
         self.best_t = np.zeros(sc.n)
@@ -164,7 +174,7 @@ class WarehouseTasks(TaskLogic):
             self.makespan = t
 
     def metrics(self) -> dict:
-        return {"deliveries": int(self.deliveries.sum()), "deliveries_per_robot": self.deliveries.tolist(), "deadlocks": self.deadlocks}
+        return {"deliveries": int(self.deliveries.sum()), "deliveries_per_robot": self.deliveries.tolist(), "deliveries_target": self.target, "deadlocks": self.deadlocks}
 
 
 def _dubins_costs():

@@ -11,13 +11,15 @@ def status(s: dict) -> str:
 
 
 def mpc_outcome(s: dict) -> str:
-    """What an MPC run's world ended as: makespan, steps and ending, robots home (or deliveries and
-    deadlocks in the warehouse), collisions, separation, goal error, fallbacks."""
+    """What an MPC run's world ended as: makespan, steps and ending, what its task judges (robots
+    home and the largest goal error; deliveries and deadlocks in the warehouse: swarm.run.outputs.
+    task_outcome), collisions, separation, fallbacks."""
+    from swarm.run.outputs import task_outcome
+
     mk = s["makespan_s"]
-    extra = f"deliveries={s['deliveries']} deadlocks={s['deadlocks']}  " if "deliveries" in s else f"reached={s.get('reached')}/{len(s['goal_errors'])}  "
     return (
-        f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {extra}"
-        f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  max_goal_err={max(s['goal_errors']):.3f}  fallbacks={s['fallbacks']}  "
+        f"makespan={'-' if mk is None else f'{mk:.2f}s'} (sim time, {s['steps']} steps, end: {s['end']})  {'  '.join(task_outcome(s))}  "
+        f"collisions={s['collisions']}  min_sep={s['min_separation']:.3f}  fallbacks={s['fallbacks']}  "
     )
 
 

@@ -13,6 +13,16 @@ from swarm.recorder.iteration import stale_values
 __all__ = ["ProgressView"]
 
 
+def _duration(s: float) -> str:
+    """12s, 8m20s, 1h05m."""
+    s = int(round(s))
+    if s < 60:
+        return f"{s}s"
+    if s < 3600:
+        return f"{s // 60}m{s % 60:02d}s"
+    return f"{s // 3600}h{s % 3600 // 60:02d}m"
+
+
 class ProgressView:
     """Shows a LiveRun. `title` is the run's one-line header (scenario, method, N)."""
 
@@ -27,6 +37,15 @@ class ProgressView:
         self._printed_step = -1
         self.t0: float | None = None  # wall clock at the start
         self.period_ms = period_ms  # the iteration period, for the "behind" rows
+        # a receding horizon's step total and what the sim's progress count counts (set_task)
+        self.steps: int | None = None
+        self.counts, self.needed = "reached", None
+
+    def set_task(self, sc) -> None:
+        """What the live line shows of an MPC scenario (sim/scenarios/mpc.py): its control steps
+        and its progress against what its task needs (robots home; deliveries in the warehouse)."""
+        task = sc.task_logic()
+        self.steps, self.counts, self.needed = sc.steps, task.counts, task.needed
 
     def say(self, text: str) -> None:
         if self.enabled:
@@ -66,7 +85,24 @@ class ProgressView:
         if not self.receding:
             return f"wall {wall:.0f}s"
         t = float((self.live.sim_state or {}).get("t", 0.0))
-        return f"wall {wall:.0f}s  sim {t:.2f}s  ({t / wall if wall > 0 else 0.0:.2f}x real time)"
+        rt = t / wall if wall > 0 else 0.0
+        return f"wall {wall:.0f}s  sim {t:.2f}s  ({rt:.2f}x real time)" if rt >= 0.01 or rt == 0 else f"wall {wall:.0f}s  sim {t:.2f}s  ({rt:.1g}x real time)"
+
+    def left(self) -> str:
+        """The wall time the steps still to go take at the mean wall time per step so far: the most
+        the run has left (it ends sooner when its task is done)."""
+        st = self.live.sim_state or {}
+        step = st.get("step") or 0
+        if self.t0 is None or self.steps is None or step <= 0 or st.get("done") or step >= self.steps:
+            return ""
+        per = (time.monotonic() - self.t0) / step
+        return f"at most {_duration((self.steps - step) * per)} left ({per:.2f} s/step)"
+
+    def head(self) -> str:
+        """A receding horizon's progress: step of the total, sim time, the task's count, fallbacks."""
+        st = self.live.sim_state or {}
+        of = f"/{self.steps}" if self.steps is not None else ""
+        return f"step {st.get('step', '-')}{of}  t={st.get('t', 0.0):.2f}s  {self.counts} {st.get('reached', 0)}/{self.needed or self.live.n}  fallbacks {st.get('fallbacks', 0)}"
 
     def behind(self) -> list[str]:
         """One warning per agent late in its recent iterations: its compute against the period."""
@@ -87,7 +123,7 @@ class ProgressView:
             st = lv.sim_state
             if st is not None and "step" in st and (st["step"] // 10 > self._printed_step // 10 or st.get("done")) and st["step"] != self._printed_step:
                 self._printed_step = st["step"]
-                print(f"step {st['step']}  t={st['t']:.2f}s  reached {st.get('reached', 0)}/{lv.n}  fallbacks {st.get('fallbacks', 0)}  {self.clocks()}", flush=True)
+                print(f"{self.head()}  {self.clocks()}  {self.left()}".rstrip(), flush=True)
         elif self.enabled:
             t_done = lv.iteration_done()
             if t_done > self._printed:
@@ -99,12 +135,11 @@ class ProgressView:
 
         lv = self.live
         if self.receding:
-            st = lv.sim_state or {}
-            head = f"step {st.get('step', '-')}  t={st.get('t', 0.0):.2f}s  reached {st.get('reached', 0)}/{lv.n}  fallbacks {st.get('fallbacks', 0)}"
+            head, left = self.head(), self.left()
         else:
             t_done = lv.iteration_done()
-            head = f"iteration {t_done}/{self.iterations}  primal {lv.residual_at(t_done - 1):.3g}"
-        tab = Table(title=f"swarm up  run={self.run}  {self.title}  {head}  {self.clocks()}")
+            head, left = f"iteration {t_done}/{self.iterations}  primal {lv.residual_at(t_done - 1):.3g}", ""
+        tab = Table(title=f"swarm up  run={self.run}  {self.title}  {head}  {self.clocks()}" + (f"  {left}" if left else ""))
         for col in ("agent", "pid", "state", "it", "primal", "dual", "stale mean", "solve ms", "late", "sent"):
             tab.add_column(col, justify="right")
         pids = self.pids()

@@ -30,6 +30,7 @@ from swarm.recorder.reader import (
     recording_parts,
 )
 from swarm.recorder.summary import one_shot_result, summarize
+from swarm.run.outputs import task_outcome
 
 __all__ = ["format_report", "inspect_recording", "kind_of", "needs_scan"]
 
@@ -281,6 +282,7 @@ def _inspect_mpc(report: dict, log) -> dict:
     report["outcome"] = {k: s.get(k) for k in ("end", "steps", "collisions", "min_separation", "makespan_s", "sim_time_s", "cost", "fallbacks", "missing_commands", "reached", "deliveries", "deadlocks")}
     report["outcome"] = {k: v for k, v in report["outcome"].items() if v is not None or k == "makespan_s"}
     report["outcome"]["max_goal_error"] = max(s["goal_errors"]) if s["goal_errors"] else None
+    report["outcome"]["task"] = task_outcome(s)  # what the scenario's task judges, as on the result lines
     return report
 
 
@@ -297,10 +299,9 @@ def _format_mpc(r: dict, lines: list[str]) -> None:
     if r.get("success") is not None:
         o = r["outcome"]
         ms = "never" if o.get("makespan_s") is None else f"{o['makespan_s']:.2f} s"
-        extra = "".join(f", {k} {o[k]}" for k in ("reached", "deliveries", "deadlocks") if k in o)
         lines.append(
             f"success   {r['success']}  (end: {o.get('end')}, makespan {ms}, {o.get('steps')} steps, sim time {o.get('sim_time_s', 0):.2f} s, collisions {o.get('collisions')}, "
-            f"min separation {o['min_separation']:.3f} m, max goal error {o['max_goal_error']:.3f} m, fallbacks {o.get('fallbacks')}{extra})"
+            f"min separation {o['min_separation']:.3f} m, fallbacks {o.get('fallbacks')}; {'  '.join(o['task'])})"
         )
     else:
         p = r.get("progress")

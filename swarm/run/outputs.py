@@ -7,7 +7,20 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["save_trajectories", "write_outputs"]
+__all__ = ["save_trajectories", "task_outcome", "write_outputs"]
+
+
+def task_outcome(s: dict) -> list[str]:
+    """What an MPC run's task judges, as the `key=value` fields of its result lines (from its
+    summary.json): robots home and the largest distance to a goal; in the warehouse, whose goals
+    move on when reached (a goal error there means nothing), the deliveries, the robots that made
+    the target each had to make, and the deadlocks."""
+    if "deliveries" in s:
+        per, target = s.get("deliveries_per_robot"), s.get("deliveries_target")
+        made = f" ({sum(d >= target for d in per)}/{len(per)} robots made {target})" if per and target else ""
+        return [f"deliveries={s['deliveries']}{made}", f"deadlocks={s['deadlocks']}"]
+    err = max(s["goal_errors"]) if s.get("goal_errors") else None
+    return [f"reached={s.get('reached', '-')}/{len(s.get('goal_errors') or [])}", f"max_goal_err={'-' if err is None else f'{err:.3f}'}"]
 
 
 def save_trajectories(path: Path, x, u, world, goals, goals_per_step=None) -> None:
