@@ -15,7 +15,7 @@ from agent.fc import FCAgent
 from agent.local_qp import LocalQP, StageCost, collision_normals
 from agent.messages import ROUND_LG, ConsensusMsg, CopyMsg, Message
 from agent.models import DynamicsModel
-from agent.policies import ADMM_METHODS, PenaltyPolicy, make_policy
+from agent.policies import NOT_POLICIES, PenaltyPolicy, make_policy
 from swarm.core.errors import ConfigError
 
 __all__ = ["ADMMConfig", "ADMMAgent", "FCAgent", "IterationStats", "make_agent", "GLOBAL_UPDATES", "PIN_STAMP"]
@@ -270,8 +270,8 @@ def make_agent(
     cfg: ADMMConfig,
     x_bounds: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> ADMMAgent | FCAgent:
-    if cfg.method in ADMM_METHODS:
-        return ADMMAgent(agent_id, model, K, cost, neighbours, holders, x0, x_init, u_init, cfg, x_bounds=x_bounds)
     if cfg.method == "fc":
         return FCAgent(agent_id, model, K, cost, neighbours, x0, x_init, u_init, cfg, x_bounds=x_bounds)
-    raise ConfigError("method", cfg.method, f"a distributed method ({', '.join(ADMM_METHODS)}, fc)")
+    if cfg.method in NOT_POLICIES:
+        raise ConfigError("method", cfg.method, "a distributed method (a penalty policy, or fc)")
+    return ADMMAgent(agent_id, model, K, cost, neighbours, holders, x0, x_init, u_init, cfg, x_bounds=x_bounds)

@@ -11,7 +11,8 @@ import numpy as np
 
 from agent.local_qp import LocalQP, SolverConfig, StageCost
 from agent.models import DynamicsModel
-from agent.policies import METHODS
+from agent.policies import methods
+from swarm.core import registry
 from swarm.core.errors import ConfigError
 
 __all__ = ["ADMMConfig", "IterationStats", "GLOBAL_UPDATES", "PIN_STAMP"]
@@ -40,8 +41,9 @@ class ADMMConfig:
     solver: SolverConfig = field(default_factory=SolverConfig)  # local-QP backend and its settings
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ConfigError("method", self.method, f"one of {', '.join(METHODS)}")
+        if self.method not in methods():
+            registry.raise_problem("policy", self.method)  # a plug-in of that name that cannot serve says why
+            raise ConfigError("method", self.method, f"one of {', '.join(methods())}")
         if self.global_update not in GLOBAL_UPDATES:
             raise ConfigError("global_update", self.global_update, "'full' or 'avg'")
         if self.sqp_steps < 1:

@@ -16,7 +16,7 @@ import numpy as np
 
 from agent.models import DynamicsModel
 from agent.qp_layout import QPLayout
-from agent.qp_solvers import OsqpSettings, QPBackend, QPData, SolverConfig, make_backend
+from agent.qp_solvers import OsqpSettings, QPBackend, QPData, SolverConfig, make_solver
 from swarm.core.errors import ConfigError
 
 __all__ = ["OsqpSettings", "SolverConfig", "StageCost", "LocalQP", "QPResult", "collision_normals", "NON_FINITE"]
@@ -126,7 +126,7 @@ class LocalQP:
         self.deadline: float | None = None
         self.capped = 0
         self.fallbacks = 0  # hybrid backend: solves that went on to PIQP
-        self.backend: QPBackend = make_backend(self.structure, solver)
+        self.backend: QPBackend = make_solver(self.structure, solver)
         self._q = self._q_cost.copy()
         self._dirty_P = True
         self._dirty_A = True

@@ -10,6 +10,7 @@ from typing import Protocol
 
 import numpy as np
 
+from swarm.core import registry
 from swarm.core.errors import ConfigError
 
 __all__ = [
@@ -18,18 +19,25 @@ __all__ = [
     "DubinsCar",
     "Drone3D",
     "make_model",
-    "MODEL_NAMES",
 ]
 
 
 class DynamicsModel(Protocol):
-    """What the local QP needs of a robot's dynamics."""
+    """What the local QP, the safety filter and the sims need of a robot's dynamics.
+
+    Besides the dynamics, a model says how it is shown, so that no sim, scene or plot asks for
+    it by name: `pos_idx` (2 entries: planar, 3: in space), `heading_idx` (the state index of
+    a heading angle, None when the robot has none), `vel_idx` (the state indices of a velocity,
+    None when it has none) and `shape` ("car": a box along its heading, "disc", "sphere")."""
 
     name: str
     nx: int
     nu: int
     dt: float
     pos_idx: tuple[int, ...]
+    heading_idx: int | None
+    vel_idx: tuple[int, ...] | None
+    shape: str
     linear: bool
 
     @property
@@ -50,7 +58,12 @@ class DynamicsModel(Protocol):
         ...
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The model's own next state (the true dynamics, not a linearisation)."""
+        """The model's own next state (the discrete dynamics the QP plans with, not a linearisation)."""
+        ...
+
+    def motion(self, x: np.ndarray, u: np.ndarray, h: float, substeps: int = 10) -> np.ndarray:
+        """The robots' true motion over h seconds under a zero-order-hold input: x (N, nx), u (N, nu)
+        (what the sims integrate; a nonlinear model integrates its continuous dynamics in `substeps`)."""
         ...
 
     def fallback(self, x: np.ndarray) -> np.ndarray:
@@ -81,6 +94,19 @@ class _LinearModel:
 
     A: np.ndarray
     B: np.ndarray
+    heading_idx = None
+
+    def motion(self, x: np.ndarray, u: np.ndarray, h: float, substeps: int = 10) -> np.ndarray:
+        """Exact over h: the model's own (A, B) at h (its closed form at dt = h)."""
+        if h == self.dt:
+            A, B = self.A, self.B
+        else:
+            subs = self.__dict__.setdefault("_at", {})
+            if h not in subs:
+                m = type(self)(h)
+                subs[h] = (m.A, m.B)
+            A, B = subs[h]
+        return x @ A.T + u @ B.T
 
     def linearize(self, x_ref: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         lead = u_ref.shape[:-1]  # (..., K)
@@ -102,6 +128,8 @@ class DoubleIntegrator2D(_LinearModel):
     """Planar double integrator, state (px, py, vx, vy), input (ax, ay), exact zero-order hold."""
 
     name = "double_integrator_2d"
+    vel_idx = (2, 3)
+    shape = "disc"
     nx = 4
     nu = 2
     pos_idx = (0, 1)
@@ -162,6 +190,8 @@ class Drone3D(_LinearModel):
     """
 
     name = "drone_3d"
+    vel_idx = (3, 4, 5)
+    shape = "sphere"
     nx = 9
     nu = 6
     pos_idx = (0, 1, 2)
@@ -220,6 +250,9 @@ class DubinsCar:
     nx = 4
     nu = 2
     pos_idx = (0, 1)
+    heading_idx = 2
+    vel_idx = None  # a speed along the heading, not a velocity vector
+    shape = "car"
     linear = False
     # the linearisation is trusted within 0.3 rad of the reference heading per SQP step
     trust_region = ((2, 0.3),)
@@ -325,6 +358,19 @@ class DubinsCar:
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return x + self.dt * self._f(x, u)
 
+    def motion(self, x: np.ndarray, u: np.ndarray, h: float, substeps: int = 10) -> np.ndarray:
+        """The continuous dynamics integrated by RK4 over h, the speed held within its bounds."""
+        dt = h / substeps
+        f = self._f
+        for _ in range(substeps):
+            k1 = f(x, u)
+            k2 = f(x + 0.5 * dt * k1, u)
+            k3 = f(x + 0.5 * dt * k2, u)
+            k4 = f(x + dt * k3, u)
+            x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            x[:, 3] = np.clip(x[:, 3], self.v_min, self.v_max)
+        return x
+
     def linearize(self, x_ref: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         lead, K = u_ref.shape[:-2], u_ref.shape[-2]
         xr = x_ref[..., :K, :]
@@ -343,15 +389,7 @@ class DubinsCar:
         return A, B, c
 
 
-MODEL_NAMES = ("double_integrator_2d", "dubins", "drone_3d")
-
-
 def make_model(name: str, dt: float) -> DynamicsModel:
-    """The model called `name` with its default limits."""
-    if name == "double_integrator_2d":
-        return DoubleIntegrator2D(dt)
-    if name == "dubins":
-        return DubinsCar(dt)
-    if name == "drone_3d":
-        return Drone3D(dt)
-    raise ConfigError("model", name, f"one of {', '.join(MODEL_NAMES)}")
+    """The registered model `name` (swarm/core/registry.py, kind "model": the three above, then
+    installed plug-ins) with its default limits; a model factory is `factory(dt)`."""
+    return registry.make("model", name, dt, what="model")

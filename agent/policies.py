@@ -4,6 +4,10 @@ Every method answers two questions: which (rho, mu) agent i uses for its copy of
 the local and dual updates, given the staleness d of z_j at i; and which weight owner l
 gives a copy from i in the global update, given that copy's staleness. RB-ADMM also
 adapts its own penalty from residuals.
+
+A method is a factory `factory(rho_base, mu_base, d_max) -> PenaltyPolicy` registered by name
+(swarm/core/registry.py, kind "policy"): the four of the paper below, and any an installed
+package adds through the `swarm.policies` entry-point group (docs/extending.md).
 """
 
 from __future__ import annotations
@@ -13,21 +17,35 @@ from typing import Protocol
 
 import numpy as np
 
+from swarm.core import registry
 from swarm.core.errors import ConfigError
 
 __all__ = [
     "PenaltyPolicy",
     "DelayAware",
-    "LowerBound",
-    "FixedPenalty",
+    "FixedPolicy",
     "ResidualBalancing",
+    "NOT_POLICIES",
+    "admm_methods",
+    "delay_aware",
+    "fixed_penalty",
+    "lower_bound",
     "make_policy",
-    "ADMM_METHODS",
-    "METHODS",
+    "methods",
+    "residual_balancing",
 ]
 
-ADMM_METHODS = ("da", "lb", "fp", "rb")
-METHODS = ADMM_METHODS + ("fc", "central")
+NOT_POLICIES = ("fc", "central")  # methods without consensus: FC-Opt (agent/fc.py) and the joint QP (agent/central.py)
+
+
+def admm_methods() -> tuple[str, ...]:
+    """Every registered penalty policy: the paper's four, then installed plug-ins."""
+    return registry.names("policy")
+
+
+def methods() -> tuple[str, ...]:
+    """Every method a run may name: the ADMM ones, FC-Opt and the centralised reference."""
+    return admm_methods() + NOT_POLICIES
 
 
 class PenaltyPolicy(Protocol):
@@ -75,7 +93,9 @@ class DelayAware:
 
 
 @dataclass
-class _Fixed:
+class FixedPolicy:
+    """A penalty fixed for the whole run; the paper's `avg` update weights copies equally."""
+
     rho: float
     mu: float
     rho_base: float
@@ -96,15 +116,20 @@ class _Fixed:
         pass
 
 
-def LowerBound(rho_base: float, mu_base: float, d_max: int) -> _Fixed:
+def delay_aware(rho_base: float, mu_base: float, d_max: int) -> DelayAware:
+    """DA-ADMM (d_max unused: the penalty follows each message's own staleness)."""
+    return DelayAware(rho_base, mu_base)
+
+
+def lower_bound(rho_base: float, mu_base: float, d_max: int) -> FixedPolicy:
     """LB-ADMM: rho_base / (1 + d_max), fixed for the whole run."""
     s = 1.0 / (1.0 + d_max)
-    return _Fixed(rho_base * s, mu_base * s, rho_base, mu_base, "lb")
+    return FixedPolicy(rho_base * s, mu_base * s, rho_base, mu_base, "lb")
 
 
-def FixedPenalty(rho_base: float, mu_base: float) -> _Fixed:
+def fixed_penalty(rho_base: float, mu_base: float, d_max: int) -> FixedPolicy:
     """FP-ADMM: rho_base, fixed."""
-    return _Fixed(rho_base, mu_base, rho_base, mu_base, "fp")
+    return FixedPolicy(rho_base, mu_base, rho_base, mu_base, "fp")
 
 
 @dataclass
@@ -143,15 +168,13 @@ class ResidualBalancing:
         self.scale = float(np.clip(self.scale, 0.01, 100.0))
 
 
+def residual_balancing(rho_base: float, mu_base: float, d_max: int) -> ResidualBalancing:
+    """RB-ADMM (d_max unused: the penalty follows the residuals)."""
+    return ResidualBalancing(rho_base, mu_base)
+
+
 def make_policy(method: str, rho_base: float, mu_base: float, d_max: int) -> PenaltyPolicy:
+    """The registered policy `method` (built-in or plug-in) for these bases."""
     if not (rho_base > 0 and mu_base > 0):
         raise ConfigError("rho_base/mu_base", (rho_base, mu_base), "both > 0")
-    if method == "da":
-        return DelayAware(rho_base, mu_base)
-    if method == "lb":
-        return LowerBound(rho_base, mu_base, d_max)
-    if method == "fp":
-        return FixedPenalty(rho_base, mu_base)
-    if method == "rb":
-        return ResidualBalancing(rho_base, mu_base)
-    raise ConfigError("method", method, f"one of {', '.join(ADMM_METHODS)} for a penalty policy")
+    return registry.make("policy", method, rho_base, mu_base, d_max, what="method")

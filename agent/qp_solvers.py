@@ -17,10 +17,11 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from swarm.core import registry
 from swarm.core.errors import ConfigError
 
 __all__ = [
-    "SOLVERS",
+    "solvers",
     "OsqpSettings",
     "PiqpSettings",
     "SolverConfig",
@@ -31,7 +32,7 @@ __all__ = [
     "OsqpBackend",
     "PiqpBackend",
     "HybridBackend",
-    "make_backend",
+    "make_solver",
     "with_backend",
     "ROW_EQ",
     "ROW_BOX",
@@ -39,7 +40,11 @@ __all__ = [
     "KKT_MODES",
 ]
 
-SOLVERS = ("osqp", "piqp", "hybrid")
+def solvers() -> tuple[str, ...]:
+    """Every registered local-QP backend (swarm/core/registry.py, kind "solver"): the three below,
+    then any an installed package adds through the `swarm.solvers` entry-point group."""
+    return registry.names("solver")
+
 KKT_MODES = ("auto", "sparse", "multistage")
 MULTISTAGE_MIN = 40  # variables per knot from which PIQP's multistage KKT solver is used ("auto")
 ROW_EQ, ROW_BOX, ROW_GENERAL = 0, 1, 2  # row kinds of a QPStructure
@@ -122,8 +127,9 @@ class SolverConfig:
     hybrid_cap: int = 25  # docs/sweeps/solver.md: the trajopt replay's fastest mean (25 and 50 tie; 25 has the lower p95)
 
     def __post_init__(self) -> None:
-        if self.backend not in SOLVERS:
-            raise ConfigError("solver", self.backend, f"one of {', '.join(SOLVERS)}")
+        if self.backend not in solvers():
+            registry.raise_problem("solver", self.backend)
+            raise ConfigError("solver", self.backend, f"one of {', '.join(solvers())}")
         if self.hybrid_cap < 1:
             raise ConfigError("hybrid_cap", self.hybrid_cap, ">= 1 OSQP iterations")
 
@@ -198,6 +204,10 @@ class OsqpBackend:
 
     name = "osqp"
 
+    @classmethod
+    def of(cls, st: QPStructure, cfg: SolverConfig) -> OsqpBackend:
+        return cls(st, cfg.osqp)
+
     def __init__(self, st: QPStructure, settings: OsqpSettings) -> None:
         self.st, self.settings = st, settings
         self._solver: osqp.OSQP | None = None
@@ -263,6 +273,10 @@ class PiqpBackend:
     iterate."""
 
     name = "piqp"
+
+    @classmethod
+    def of(cls, st: QPStructure, cfg: SolverConfig) -> PiqpBackend:
+        return cls(st, cfg.piqp)
 
     def __init__(self, st: QPStructure, settings: PiqpSettings) -> None:
         import piqp
@@ -393,6 +407,10 @@ class HybridBackend:
 
     name = "hybrid"
 
+    @classmethod
+    def of(cls, st: QPStructure, cfg: SolverConfig) -> HybridBackend:
+        return cls(st, cfg)
+
     def __init__(self, st: QPStructure, cfg: SolverConfig) -> None:
         self.osqp = OsqpBackend(st, replace(cfg.osqp, max_iter=min(cfg.osqp.max_iter, cfg.hybrid_cap)))
         self.piqp = PiqpBackend(st, cfg.piqp)
@@ -425,16 +443,13 @@ def with_backend(cfg: SolverConfig, name: str | None, option: str = "solver") ->
     backend stay the family's."""
     if name is None:
         return cfg
-    if name not in SOLVERS:
-        raise ConfigError(option, name, f"one of {', '.join(SOLVERS)}")
+    if name not in solvers():
+        registry.raise_problem("solver", name)
+        raise ConfigError(option, name, f"one of {', '.join(solvers())}")
     return replace(cfg, backend=name)
 
 
-def make_backend(st: QPStructure, cfg: SolverConfig) -> QPBackend:
-    if cfg.backend == "osqp":
-        return OsqpBackend(st, cfg.osqp)
-    if cfg.backend == "piqp":
-        return PiqpBackend(st, cfg.piqp)
-    if cfg.backend == "hybrid":
-        return HybridBackend(st, cfg)
-    raise ConfigError("solver", cfg.backend, f"one of {', '.join(SOLVERS)}")
+def make_solver(st: QPStructure, cfg: SolverConfig) -> QPBackend:
+    """The registered backend `cfg.backend` for a QP of structure `st` (a solver plug-in's factory
+    is `factory(structure, config)`)."""
+    return registry.make("solver", cfg.backend, st, cfg, what="solver")

@@ -13,7 +13,7 @@ import numpy as np
 
 from agent.models import DynamicsModel
 
-__all__ = ["SimBackend", "KinematicBackend", "integrate", "BACKENDS"]
+__all__ = ["SimBackend", "KinematicBackend", "BACKENDS"]
 
 BACKENDS = ("pybullet", "kinematic")
 
@@ -29,23 +29,6 @@ class SimBackend(Protocol):
     def shutdown(self) -> None: ...
 
 
-def integrate(model: DynamicsModel, x: np.ndarray, u: np.ndarray, dt: float, substeps: int = 10) -> np.ndarray:
-    """The robots' true motion over dt under a zero-order-hold input; x (N, nx), u (N, nu)."""
-    if model.linear:
-        return x @ model.A.T + u @ model.B.T
-    h = dt / substeps
-    f = model._f
-    for _ in range(substeps):
-        k1 = f(x, u)
-        k2 = f(x + 0.5 * h * k1, u)
-        k3 = f(x + 0.5 * h * k2, u)
-        k4 = f(x + h * k3, u)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        if model.name == "dubins":
-            x[:, 3] = np.clip(x[:, 3], model.v_min, model.v_max)
-    return x
-
-
 class KinematicBackend:
     def __init__(self, model: DynamicsModel, dt: float) -> None:
         self.model, self.dt = model, dt
@@ -58,7 +41,7 @@ class KinematicBackend:
 
     def step(self, u: np.ndarray) -> None:
         lo, hi = self.model.u_min, self.model.u_max
-        self._x = integrate(self.model, self._x, np.clip(u, lo, hi), self.dt)
+        self._x = self.model.motion(self._x, np.clip(u, lo, hi), self.dt)
         self.time += self.dt
 
     def states(self) -> np.ndarray:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 
 from agent.models import DynamicsModel
-from sim.backend import integrate
 from sim.scenarios.mpc import MPCScenario
 
 __all__ = ["PyBulletWorld"]
@@ -42,10 +41,8 @@ class PyBulletWorld:
         self.cid = p.connect(p.GUI if gui else p.DIRECT)
         p.setGravity(0, 0, 0, physicsClientId=self.cid)
         p.setTimeStep(self.dt / substeps, physicsClientId=self.cid)
-        self.planar = self.model.name == "dubins"
-        if self.model.linear:
-            sub = type(self.model)(self.dt / substeps)
-            self._A_sub, self._B_sub = sub.A, sub.B
+        self.planar = len(self.model.pos_idx) == 2  # on the ground; otherwise in space
+        self.heading = self.model.heading_idx  # the yaw of the body, when the model has one
         self.bodies: list[int] = []
         self.goal_markers: list[int] = []
         self.static: list[int] = []
@@ -64,7 +61,7 @@ class PyBulletWorld:
             self.static.append(p.createMultiBody(0, col, vis, b.center, physicsClientId=cid))
         for i in range(n):
             c = _colour(i, n)
-            if self.planar:
+            if self.model.shape == "car":
                 col = p.createCollisionShape(p.GEOM_BOX, halfExtents=CAR_HALF, physicsClientId=cid)
                 vis = p.createVisualShapeArray(
                     shapeTypes=[p.GEOM_BOX, p.GEOM_BOX],
@@ -84,9 +81,11 @@ class PyBulletWorld:
         self.show_goals(self.sc.goals)
 
     def _pose(self, x: np.ndarray) -> tuple[list[float], list[float]]:
+        pos = [float(x[k]) for k in self.model.pos_idx]
         if self.planar:
-            return [float(x[0]), float(x[1]), Z_CAR], list(self.p.getQuaternionFromEuler([0, 0, float(x[2])]))
-        return [float(x[0]), float(x[1]), float(x[2])], [0.0, 0.0, 0.0, 1.0]
+            yaw = float(x[self.heading]) if self.heading is not None else 0.0
+            return [*pos, Z_CAR], list(self.p.getQuaternionFromEuler([0, 0, yaw]))
+        return pos, [0.0, 0.0, 0.0, 1.0]
 
     def show_goals(self, goals: np.ndarray) -> None:
         for i, m in enumerate(self.goal_markers):
@@ -107,16 +106,15 @@ class PyBulletWorld:
         u = np.clip(u, self.model.u_min, self.model.u_max)
         h = self.dt / self.substeps
         for _ in range(self.substeps):
-            if self.model.linear:
-                nxt = self._x @ self._A_sub.T + u @ self._B_sub.T  # exact over the sub-step
-            else:
-                nxt = integrate(self.model, self._x, u, h, substeps=2)
+            nxt = self.model.motion(self._x, u, h, substeps=2)
             vel = (nxt - self._x) / h
+            pi, hi = list(self.model.pos_idx), self.heading
             for i, b in enumerate(self.bodies):
+                v = [float(c) for c in vel[i, pi]]
                 if self.planar:
-                    p.resetBaseVelocity(b, [float(vel[i, 0]), float(vel[i, 1]), 0.0], [0.0, 0.0, float(vel[i, 2])], physicsClientId=cid)
+                    p.resetBaseVelocity(b, [*v, 0.0], [0.0, 0.0, float(vel[i, hi]) if hi is not None else 0.0], physicsClientId=cid)
                 else:
-                    p.resetBaseVelocity(b, [float(v) for v in vel[i, :3]], [0.0, 0.0, 0.0], physicsClientId=cid)
+                    p.resetBaseVelocity(b, v, [0.0, 0.0, 0.0], physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
             self._x = nxt
             self._read_back()
@@ -125,16 +123,17 @@ class PyBulletWorld:
     def _read_back(self) -> None:
         """PyBullet is the truth for poses (contacts push bodies); speeds follow the model."""
         p, cid = self.p, self.cid
+        pi, h = list(self.model.pos_idx), self.heading
         for i, b in enumerate(self.bodies):
             pos, orn = p.getBasePositionAndOrientation(b, physicsClientId=cid)
             if self.planar:
-                yaw = p.getEulerFromQuaternion(orn)[2]
-                self._x[i, 0], self._x[i, 1] = pos[0], pos[1]
-                # keep the continuous heading (no wrap) close to the model's
-                self._x[i, 2] = self._x[i, 2] + np.arctan2(np.sin(yaw - self._x[i, 2]), np.cos(yaw - self._x[i, 2]))
+                yaw = p.getEulerFromQuaternion(orn)[2] if h is not None else 0.0
+                self._x[i, pi[0]], self._x[i, pi[1]] = pos[0], pos[1]
+                if h is not None:  # keep the continuous heading (no wrap) close to the model's
+                    self._x[i, h] = self._x[i, h] + np.arctan2(np.sin(yaw - self._x[i, h]), np.cos(yaw - self._x[i, h]))
                 p.resetBasePositionAndOrientation(b, [pos[0], pos[1], Z_CAR], p.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=cid)
             else:
-                self._x[i, :3] = pos
+                self._x[i, pi] = pos
                 p.resetBasePositionAndOrientation(b, pos, [0, 0, 0, 1], physicsClientId=cid)
 
     def states(self) -> np.ndarray:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from agent import local_qp
-from agent.qp_solvers import QPBackend, QPData, QPStructure, SolverConfig, make_backend, with_backend
+from agent.qp_solvers import QPBackend, QPData, QPStructure, SolverConfig, make_solver, with_backend
 from bridge.delay import DelayConfig
 from swarm.run.inproc import run_mpc, run_plan
 from swarm.run.shared import SHARED
@@ -71,18 +71,18 @@ class _Recording:
 def capture_solves():
     """Record the QPs of every LocalQP built inside the block; yields the list of sequences."""
     seqs: list[Sequence] = []
-    make = local_qp.make_backend
+    make = local_qp.make_solver
 
     def recording(st: QPStructure, cfg: SolverConfig):
         seq = Sequence(st)
         seqs.append(seq)
         return _Recording(make(st, cfg), seq)
 
-    local_qp.make_backend = recording
+    local_qp.make_solver = recording
     try:
         yield seqs
     finally:
-        local_qp.make_backend = make
+        local_qp.make_solver = make
 
 
 def objective(d: QPData, v: np.ndarray) -> float:
@@ -157,7 +157,7 @@ def replay(sequences: list[Sequence], configs: dict[str, SolverConfig], seed: in
     out = {name: Timed() for name in configs}
     names = list(configs)
     for seq in sequences:
-        backends = {name: make_backend(seq.structure, cfg) for name, cfg in configs.items()}
+        backends = {name: make_solver(seq.structure, cfg) for name, cfg in configs.items()}
         for kind, obj in seq.events:
             for name in rng.permutation(names):
                 b, t = backends[name], out[name]

@@ -11,7 +11,7 @@ import scipy.sparse as sp
 
 from agent.local_qp import LocalQP, StageCost, collision_normals
 from agent.models import DoubleIntegrator2D
-from agent.qp_solvers import SOLVERS, OsqpSettings, PiqpSettings, QPData, SolverConfig, make_backend
+from agent.qp_solvers import OsqpSettings, PiqpSettings, QPData, SolverConfig, make_solver, solvers
 from swarm.bench.solvers import Capture, objective, violation
 from swarm.core.errors import ConfigError
 
@@ -63,7 +63,7 @@ def test_fixtures_cover_every_problem_family():
 def test_every_backend_solves_the_captured_problems_exactly(name):
     for cap in _fixtures():
         for seq in cap.sequences:
-            b = make_backend(seq.structure, TIGHT[name])
+            b = make_solver(seq.structure, TIGHT[name])
             for d in seq.solves():
                 _, ref = reference(seq.structure, d)
                 sol = b.solve(d, None)
@@ -78,7 +78,7 @@ def test_piqp_at_its_default_settings_is_exact_too():
     for cap in _fixtures():
         for seq in cap.sequences:
             for name in worst:
-                b = make_backend(seq.structure, SolverConfig(name))
+                b = make_solver(seq.structure, SolverConfig(name))
                 for d in seq.solves():
                     _, ref = reference(seq.structure, d)
                     sol = b.solve(d, None)
@@ -182,4 +182,4 @@ def test_bad_solver_settings_are_refused_with_the_allowed_values():
         PiqpSettings(kkt="dense")
     with pytest.raises(ConfigError, match="hybrid_cap"):
         SolverConfig("hybrid", hybrid_cap=0)
-    assert set(SOLVERS) == {"osqp", "piqp", "hybrid"}
+    assert set(solvers()) == {"osqp", "piqp", "hybrid"}

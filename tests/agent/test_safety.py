@@ -11,13 +11,17 @@ from scipy.optimize import minimize
 
 from agent.models import DoubleIntegrator2D, Drone3D, DubinsCar
 from agent.safety import BRAKE, FILTER, PASS, SafetyConfig, SafetyFilter, outcome_fields, outcome_of, safe_command
-from sim.backend import integrate
 from sim.safety import separation
 from swarm.core.errors import ConfigError
 from swarm.core.wire import Shapes, decode, encode
 
 R_MIN = 0.5
 CFG = SafetyConfig(enabled=True)
+
+
+def _motion(model, x, u, dt):
+    """The true motion over dt, as the kinematic sim steps it."""
+    return model.motion(x, u, dt)
 
 
 def _head_on(name: str):
@@ -39,7 +43,7 @@ def _head_on(name: str):
 
 
 def _fly(m, x, push, flt, steps=120):
-    """Steps of the true dynamics (sim/backend.integrate); the smallest separation and the modes."""
+    """Steps of the true dynamics (the model's own motion, as the sims integrate it); the smallest separation and the modes."""
     d_min, modes = np.inf, []
     for _ in range(steps):
         u = np.stack(push)
@@ -47,7 +51,7 @@ def _fly(m, x, push, flt, steps=120):
             outs = [flt.filter(i, x, push[i]) for i in range(len(x))]
             u = np.stack([o.u for o in outs])
             modes += [o.mode for o in outs]
-        x = integrate(m, x, np.clip(u, m.u_min, m.u_max), m.dt)
+        x = _motion(m, x, np.clip(u, m.u_min, m.u_max), m.dt)
         d_min = min(d_min, separation(x, m.pos_idx, R_MIN)[0])
     return d_min, modes
 

@@ -58,11 +58,14 @@ def test_the_behind_note_names_late_iterations_and_runtime_staleness():
     (line,) = _behind(s)
     assert line.startswith("behind: 9 agent-iterations missed the 135 ms period; 55 consumed messages (0.15 %)") and "largest delay (2)" in line
     assert _behind({"timings": {"late_iterations": 0}, "staleness": {"beyond_d_max": 0}}) == []
-    # messages after their phase are the runtime's beyond those the proxy delayed
+    # messages after their phase alone are no lateness (a stopped run has many): no note; with
+    # late iterations they are named, beyond those the proxy delayed
     late = {"timings": {"late_iterations": 0, "late_messages": 12, "period_ms": 200.0}, "messages": {"delayed_by_proxy": 5}, "staleness": {"beyond_d_max": 0}}
-    (line,) = _behind(late)
-    assert line.startswith("behind: 0 agent-iterations missed the 200 ms period; 7 messages the proxy did not delay arrived after the phase")
-    assert _behind({**late, "messages": {"delayed_by_proxy": 12}}) == []
+    assert _behind(late) == []
+    (line,) = _behind({**late, "timings": {**late["timings"], "late_iterations": 3}})
+    assert line.startswith("behind: 3 agent-iterations missed the 200 ms period; 7 messages the proxy did not delay arrived after the phase")
+    (line,) = _behind({**late, "staleness": {"beyond_d_max": 4, "beyond_d_max_share": 0.01}})
+    assert line.startswith("behind: 7 messages the proxy did not delay") and "0 agent-iterations" not in line
     # FC-Opt's staleness beyond d_max is its own (asymmetric neighbourhoods), not the runtime's
     fc = {"method": "fc", "timings": {"late_iterations": 0, "late_messages": 0}, "staleness": {"beyond_d_max": 42, "beyond_d_max_share": 0.04}}
     assert _behind(fc) == [] and _behind({**fc, "method": "da"}) != []

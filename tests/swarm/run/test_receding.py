@@ -9,11 +9,16 @@ import pytest
 from agent import horizon
 from agent.models import DubinsCar
 from bridge.delay import DelayConfig
-from sim.backend import KinematicBackend, integrate
+from sim.backend import KinematicBackend
 from sim.scenarios.mpc import WarehouseTasks, circle, make_scenario, warehouse
 from swarm.core.errors import ConfigError
 from swarm.run import build, inproc
 from swarm.run.spec import RecedingHorizon
+
+
+def _motion(model, x, u, dt):
+    """The true motion over dt, as the kinematic sim steps it."""
+    return model.motion(x, u, dt)
 
 
 def _small_circle(n: int, x0_patch=None):
@@ -41,7 +46,7 @@ def test_four_car_circle_reaches_goals_without_collision(monkeypatch):
     assert s["makespan_s"] == pytest.approx(u.shape[1] * sc.model.dt)
     # what the sim did is the true model under the applied inputs (within the limits)
     for t in range(u.shape[1]):
-        assert np.allclose(x[:, t + 1], integrate(sc.model, x[:, t], np.clip(u[:, t], sc.model.u_min, sc.model.u_max), sc.model.dt), atol=1e-9)
+        assert np.allclose(x[:, t + 1], _motion(sc.model, x[:, t], np.clip(u[:, t], sc.model.u_min, sc.model.u_max), sc.model.dt), atol=1e-9)
     assert np.all(np.abs(u) <= sc.model.u_max + 1e-12)  # commands are clipped to the limits
 
 
@@ -58,7 +63,7 @@ def test_infeasible_local_problem_applies_the_fallback(monkeypatch):
     assert r.summary["fallbacks"] >= 1
     assert r.summary["solver_failures"] >= r.summary["fallbacks"]
     np.testing.assert_allclose(r.u[0, 0], [-model.a_max, 0.0])  # maximum deceleration, zero turn rate
-    x1 = integrate(model, r.x[:, 0], r.u[:, 0], model.dt)
+    x1 = _motion(model, r.x[:, 0], r.u[:, 0], model.dt)
     np.testing.assert_allclose(r.x[0, 1], x1[0], atol=1e-12)
     assert r.x[0, 1, 3] < 3.0
     # once braked into range, robot 0 plans again (its later inputs are not the fallback)
