@@ -73,6 +73,7 @@ class AgentNode(InboxLoop):
         self.inbox: queue.Queue = queue.Queue()
         self.rejected = RejectCounter()
         self.replays = Replays()  # a sealed message repeated by a stranger is taken once
+        self.sealed = getattr(bus, "seal", None) is not None  # then every setup is the supervisor's (swarm/core/lifecycle.py wait_setup)
         self.stamper = Stamper(run, agent_id, incarnation)
         self.shapes: Shapes | None = None
         self.agent: ADMMAgent | FCAgent | None = None
@@ -471,7 +472,7 @@ def run_node(connect: str, run: str, agent_id: int | None = None, parent_pid: in
 
         def work() -> str:
             node.publish("status", {"state": "joined", "detail": f"agent {agent_id}"})
-            body = node.wait_setup(node.setup, setup_timeout_s, fatal=("agent id",))
+            body = node.wait_setup(node.setup, setup_timeout_s)
             if joined:
                 print(_describe_run(node, run), flush=True)
             ready = {"state": "ready", "detail": f"neighbours {node.agent.nbrs}"}

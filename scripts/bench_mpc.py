@@ -33,6 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
+from agent.safety import SafetyConfig
 from bridge.delay import DelayConfig
 from sim.scenarios.mpc import make_scenario
 from swarm.core.transport import free_loopback_port
@@ -62,7 +63,7 @@ def _after_first_step(mcap: Path, iters: int) -> dict:
 
 def in_process(scenario: str, time_limit: float, iters: int, backend: str) -> dict:
     c0 = time.process_time()
-    r = run_mpc(RecedingHorizon(scenario=scenario, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), admm_iters=iters, backend=backend, time_limit=time_limit))
+    r = run_mpc(RecedingHorizon(scenario=scenario, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), admm_iters=iters, backend=backend, time_limit=time_limit, safety=SafetyConfig()))
     cpu = time.process_time() - c0
     t = r.summary["timings"]
     n, steps = r.u.shape[0], r.u.shape[1]
@@ -74,7 +75,7 @@ def in_process(scenario: str, time_limit: float, iters: int, backend: str) -> di
 
 
 def multi_process(scenario: str, time_limit: float, iters: int, backend: str, period_ms: float) -> dict:
-    mpc = RecedingHorizon(scenario=scenario, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), admm_iters=iters, backend=backend, time_limit=time_limit)
+    mpc = RecedingHorizon(scenario=scenario, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), admm_iters=iters, backend=backend, time_limit=time_limit, safety=SafetyConfig())
     n = 10 if scenario == "drones" else 8
     with tempfile.TemporaryDirectory() as tmp:
         cfg = UpConfig(spec=RunSpec(mpc, SimOptions()), run=f"bench-{scenario}-{int(period_ms)}", out=Path(tmp), agents=n, listen=f"tcp/127.0.0.1:{free_loopback_port()}", period_s=period_ms / 1e3, progress=False)

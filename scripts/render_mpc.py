@@ -13,6 +13,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from agent.safety import SafetyConfig
 from bridge.delay import DelayConfig  # noqa: E402
 from swarm.replay.render import render_gif, render_strip  # noqa: E402
 from swarm.replay.view import RunView  # noqa: E402
@@ -28,7 +29,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--backend", default="pybullet")
     a = ap.parse_args()
-    r = run_mpc(RecedingHorizon(scenario=a.scenario, method=a.method, delay=DelayConfig(a.delay_prob, 2, 0.0, a.seed), backend=a.backend))
+    r = run_mpc(RecedingHorizon(scenario=a.scenario, method=a.method, delay=DelayConfig(a.delay_prob, 2, 0.0, a.seed), backend=a.backend, safety=SafetyConfig()))
     out = ROOT / "docs" / "mpc"
     stem = f"{a.scenario}_{a.method}_p{a.delay_prob}_s{a.seed}"
     v = RunView.of_result(r)

@@ -26,6 +26,7 @@ sys.path.insert(0, str(ROOT))
 
 import sim.scenarios.mpc as scenarios  # noqa: E402
 from agent.horizon import neighbourhoods  # noqa: E402
+from agent.safety import SafetyConfig
 from bridge.delay import DelayConfig  # noqa: E402
 from swarm.experiments.runner import run_trials  # noqa: E402
 from swarm.run.inproc import run_mpc  # noqa: E402
@@ -53,7 +54,7 @@ def run(t: SpeedTrial) -> dict:
     v, method, seed = t.v_max, t.method, t.seed
     scenarios.DRONE_V_MAX = v  # this worker process's scenario (the sweep runs one trial at a time per worker)
     nbrs: list[list[list[int]]] = []
-    r = run_mpc(RecedingHorizon(scenario="drones", method=method, delay=DelayConfig(0.0, 2, 0.0, seed), backend="kinematic"),
+    r = run_mpc(RecedingHorizon(scenario="drones", method=method, delay=DelayConfig(0.0, 2, 0.0, seed), backend="kinematic", safety=SafetyConfig()),
                 on_step=lambda s, states, task: nbrs.append(neighbourhoods(states, (0, 1, 2), 3)))
     s = r.summary
     x = r.x[:, :, :3]

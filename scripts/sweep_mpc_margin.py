@@ -19,6 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agent.qp_solvers import with_backend  # noqa: E402
+from agent.safety import SafetyConfig
 from bridge.delay import DelayConfig  # noqa: E402
 from swarm.experiments.runner import run_trials  # noqa: E402
 from swarm.experiments.trials import Trial, read_rows  # noqa: E402
@@ -36,7 +37,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1)
     a = ap.parse_args()
     path = ROOT / "docs" / "sweeps" / "mpc_margin.csv"
-    trials = [Trial(RecedingHorizon(scenario="circle", method=m, delay=DelayConfig(0.6, 2, 0.0, s), backend="kinematic", margin=g, solver=OSQP))
+    trials = [Trial(RecedingHorizon(scenario="circle", method=m, delay=DelayConfig(0.6, 2, 0.0, s), backend="kinematic", margin=g, solver=OSQP, safety=SafetyConfig()))
               for s in SEEDS for g in MARGINS for m in METHODS]
     run_trials(trials, path, workers=a.workers, progress=lambda n, t, r: print(f"{n}/{t} {r['key']} success={r['success']}", flush=True))
     rows = read_rows(path)

@@ -102,12 +102,13 @@ def run_inprocess(seed: int, solver: str = "piqp") -> dict:
     from dataclasses import replace
 
     from agent.qp_solvers import with_backend
+    from agent.safety import SafetyConfig
     from bridge.delay import DelayConfig
     from swarm.run.inproc import run_mpc
     from swarm.run.spec import RecedingHorizon
 
     t0 = time.time()
-    cfg = RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(delay_prob=P_DELAY, max_delay=D_MAX, seed=seed))
+    cfg = RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(delay_prob=P_DELAY, max_delay=D_MAX, seed=seed), safety=SafetyConfig())
     r = run_mpc(replace(cfg, solver=with_backend(cfg.solver, solver)))
     s = r.summary
     st = s["staleness"]

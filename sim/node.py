@@ -55,6 +55,7 @@ class SimNode(InboxLoop):
     def __init__(self, session: zenoh.Session, run: str, stop: ShutdownFlag, parent_pid: int | None = None, gui: bool = False, seal: RunKey | None = None) -> None:
         self.session, self.run, self.stop, self.parent_pid = session, run, stop, parent_pid
         self.gui, self.seal = gui, seal
+        self.sealed = seal is not None  # then every setup is the supervisor's (swarm/core/lifecycle.py wait_setup)
         self.inbox: queue.Queue = queue.Queue()
         self.rejected = RejectCounter()
         self.replays = Replays()

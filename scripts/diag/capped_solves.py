@@ -50,6 +50,7 @@ class BudgetRun:
 
 def run_one(t: BudgetRun) -> dict:
     from agent.local_qp import LocalQP
+    from agent.safety import SafetyConfig
     from bridge.delay import DelayConfig
     from swarm.run.inproc import run_mpc
     from swarm.run.spec import RecedingHorizon
@@ -67,7 +68,7 @@ def run_one(t: BudgetRun) -> dict:
     LocalQP.solve = bounded
     try:
         t0 = time.time()
-        r = run_mpc(RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(delay_prob=P_DELAY, max_delay=D_MAX, seed=t.seed)))
+        r = run_mpc(RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(delay_prob=P_DELAY, max_delay=D_MAX, seed=t.seed), safety=SafetyConfig()))
     finally:
         LocalQP.solve = solve
     s = r.summary

@@ -24,6 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from agent.safety import SafetyConfig
 from bridge.delay import DelayConfig  # noqa: E402
 from swarm.experiments.runner import run_trials  # noqa: E402
 from swarm.run.inproc import run_mpc  # noqa: E402
@@ -47,7 +48,7 @@ class HardTrial:
 
 
 def run_hard(t: HardTrial) -> dict:
-    cfg = RecedingHorizon(scenario="drones", method=t.method, delay=DelayConfig(t.delay_prob, 2, 0.0, t.seed), backend="kinematic", soft_collisions=None)
+    cfg = RecedingHorizon(scenario="drones", method=t.method, delay=DelayConfig(t.delay_prob, 2, 0.0, t.seed), backend="kinematic", soft_collisions=None, safety=SafetyConfig())
     s = run_mpc(cfg).summary
     return {
         "key": t.key, "method": t.method, "delay_prob": t.delay_prob, "seed": t.seed, "success": int(s["success"]),
@@ -76,7 +77,7 @@ def probe(method: str, time_limit: float, soft: float | None) -> None:
 
     lq.LocalQP.solve = counted
     t0 = time.time()
-    s = run_mpc(RecedingHorizon(scenario="drones", method=method, delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", soft_collisions=soft, time_limit=time_limit)).summary
+    s = run_mpc(RecedingHorizon(scenario="drones", method=method, delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", soft_collisions=soft, time_limit=time_limit, safety=SafetyConfig())).summary
     it = np.array(iters)
     print(f"{method} {'hard' if soft is None else f'soft {soft:g}'} rows, first {time_limit:g} s: {len(it)} solves, OSQP iterations median {np.median(it):.0f}"
           f" p90 {np.percentile(it, 90):.0f}, statuses {dict(status)}; fallbacks {s['fallbacks']}, solver failures {s['solver_failures']},"

@@ -19,6 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+from agent.safety import SafetyConfig
 from bridge.delay import DelayConfig  # noqa: E402
 from swarm.run.inproc import run_mpc  # noqa: E402
 from swarm.run.spec import RecedingHorizon  # noqa: E402
@@ -47,7 +48,7 @@ def main() -> None:
 
         swarm.run.inproc.rebase_agent = rebase
     goals: list[np.ndarray] = []
-    cfg = RecedingHorizon(scenario="warehouse", method=a.method, delay=DelayConfig(a.delay_prob, 2, 0.0, a.seed), backend="kinematic", sqp_steps=a.sqp_steps)
+    cfg = RecedingHorizon(scenario="warehouse", method=a.method, delay=DelayConfig(a.delay_prob, 2, 0.0, a.seed), backend="kinematic", sqp_steps=a.sqp_steps, safety=SafetyConfig())
     r = run_mpc(cfg, on_step=lambda s, states, task: goals.append(task.goals.copy()))
     s = r.summary
     print({k: s.get(k) for k in ("success", "collisions", "deliveries", "deadlocks", "sim_time_s", "fallbacks", "solver_failures")}, "restarts at rest:", restarts[0] if a.restart_at_rest else "off")

@@ -3,22 +3,24 @@
 A scenario is data (model, starts, goals, limits, scenery) plus task logic that the sim
 runs every control step (`TaskLogic.update`): it may hand out new goals (warehouse) and
 decides when the run is done. The same definition feeds the in-process runtime and the
-multi-process sim.
+multi-process sim. A scenario is a factory `factory(n, seed) -> MPCScenario` registered by
+name (swarm/core/registry.py, kind "scenario"): the three below, and any an installed package
+adds through the `swarm.scenarios` entry-point group (docs/extending.md).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from agent.local_qp import StageCost
 from agent.models import Drone3D, DubinsCar, DynamicsModel
+from swarm.core import registry
 from swarm.core.errors import ConfigError
 
-__all__ = ["Box", "MPCScenario", "TaskLogic", "GoalReaching", "WarehouseTasks", "make_scenario", "default_agents", "SCENARIOS"]
-
-SCENARIOS = ("circle", "warehouse", "drones")
+__all__ = ["Box", "MPCScenario", "TaskLogic", "GoalReaching", "WarehouseTasks", "make_scenario", "default_agents", "scenarios"]
 # collision margin over r_min planned by every method in every MPC scenario, chosen once by
 # scripts/sweep_mpc_margin.py (docs/sweeps/mpc_margin.md: 0.1 -> 4/8, 0.2 -> 6/8, 0.3 -> 6/8
 # successes at P_delay 0.6 over DA/FP/RB/FC; ties to the smaller margin)
@@ -59,6 +61,7 @@ class MPCScenario:
     boxes: list[Box] = field(default_factory=list)
     geometry: dict = field(default_factory=dict)
     seed: int = 0
+    task: Callable[[MPCScenario], TaskLogic] | None = None  # what the sim runs every step; None: everyone to its goal
 
     @property
     def n(self) -> int:
@@ -72,10 +75,8 @@ class MPCScenario:
     def cost(self, goal: np.ndarray) -> StageCost:
         return StageCost(goal=np.array(goal, float), q=self.q, r=self.r, qf=self.qf)
 
-    def task_logic(self) -> "TaskLogic":
-        if self.name == "warehouse":
-            return WarehouseTasks(self)
-        return GoalReaching(self)
+    def task_logic(self) -> TaskLogic:
+        return (self.task or GoalReaching)(self)
 
 
 class TaskLogic:
@@ -222,7 +223,7 @@ def warehouse(n: int = 8, seed: int = 0) -> MPCScenario:
     ]
     q, r, qf = _dubins_costs()
     return MPCScenario(
-        "warehouse", model, x0, goals, r_min, MARGIN, 60.0, 0.25, q, r, qf, x_bounds=(lo, hi), boxes=boxes, seed=seed,
+        "warehouse", model, x0, goals, r_min, MARGIN, 60.0, 0.25, q, r, qf, x_bounds=(lo, hi), boxes=boxes, seed=seed, task=WarehouseTasks,
         geometry={"belt_x": belt_x, "slots_y": slots.tolist(), "goal_side": goal_side.tolist(), "belt_half_length": half_len},
     )
 
@@ -250,19 +251,24 @@ def drones(n: int = 10, seed: int = 0) -> MPCScenario:
     )
 
 
-DEFAULT_AGENTS = {"circle": 8, "warehouse": 8, "drones": 10}  # the paper's team sizes
+DEFAULT_N = 8  # a plug-in scenario's team when neither its registration nor its factory says (`agents`)
+
+
+def scenarios() -> tuple[str, ...]:
+    """Every registered MPC scenario: the three above, then installed plug-ins."""
+    return registry.names("scenario")
 
 
 def default_agents(name: str) -> int:
-    """The scenario's robot count when none is given."""
-    if name not in DEFAULT_AGENTS:
-        raise ConfigError("scenario", name, f"one of {', '.join(SCENARIOS)}")
-    return DEFAULT_AGENTS[name]
+    """The scenario's robot count when none is given: its registered `agents` (the paper's team
+    sizes for the built-ins), else the factory's own `agents` attribute, else DEFAULT_N."""
+    e = registry.entry("scenario", name, "scenario")
+    n = e.meta.get("agents")
+    return int(n) if n is not None else int(getattr(e.load(), "agents", DEFAULT_N))
 
 
 def make_scenario(name: str, n: int | None = None, seed: int = 0) -> MPCScenario:
     if name == "double_integrator":
         raise ConfigError("scenario", name, "trajectory optimisation: use `swarm plan`")
-    default = default_agents(name)  # refuses an unknown name
-    return {"circle": circle, "warehouse": warehouse, "drones": drones}[name](n or default, seed)
+    return registry.make("scenario", name, n or default_agents(name), seed, what="scenario")
 

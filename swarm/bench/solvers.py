@@ -18,6 +18,7 @@ import numpy as np
 
 from agent import local_qp
 from agent.qp_solvers import QPBackend, QPData, QPStructure, SolverConfig, make_solver, with_backend
+from agent.safety import SafetyConfig
 from bridge.delay import DelayConfig
 from swarm.run.inproc import run_mpc, run_plan
 from swarm.run.shared import SHARED
@@ -210,7 +211,7 @@ def capture_mpc(scenario: str = "circle", n_agents: int | None = 8, windows=((10
     (DA, P_delay, d_max 2, kinematic backend, OSQP as the run's solver), each window primed."""
 
     cfg = RecedingHorizon(scenario=scenario, n_agents=n_agents, method="da", delay=DelayConfig(delay_prob, 2, 0.0, seed), backend="kinematic",
-                    solver=family_solver("mpc", "osqp"))
+                    solver=family_solver("mpc", "osqp"), safety=SafetyConfig())
     last = max(b for _, b in windows)
     cfg = replace(cfg, time_limit=last * 0.075 + 1e-6)
     with capture_solves() as seqs:
@@ -270,7 +271,7 @@ def mpc_step_ms_by_solver(solvers=("osqp", "piqp", "hybrid"), steps: int = 12, r
     for _ in range(repeats):
         for b in solvers:
             cfg = RecedingHorizon(scenario="circle", n_agents=8, method="da", delay=DelayConfig(0.4, 2, 0.0, 0), backend="kinematic",
-                            time_limit=steps * 0.075 - 1e-6, solver=family_solver("mpc", b))
+                            time_limit=steps * 0.075 - 1e-6, solver=family_solver("mpc", b), safety=SafetyConfig())
             r = run_mpc(cfg)
             walls[b] += r.summary["timings"]["mpc_step_ms"]
     return {b: _stats(v) for b, v in walls.items()}

@@ -70,11 +70,11 @@ def _root(
 
 def _register() -> None:
     """Every command, from its module (imported here, so `swarm --help` lists them all)."""
-    from swarm.cli import bench, experiment, plan, record, up
+    from swarm.cli import bench, experiment, plan, plugins, record, up
 
     if app.registered_commands:
         return  # main() called again in the same process (tests)
-    for m in (plan, up, record, experiment, bench):
+    for m in (plan, up, record, experiment, bench, plugins):
         m.register(app)
     for info in app.registered_commands:
         if info.cls in (None, TyperCommand):

@@ -103,6 +103,9 @@ def experiment(
     from swarm.experiments.spec import build_trials, in_file, load_spec
 
     transport, solver, safety, executor = plain(transport), plain(solver), plain(safety), plain(executor)
+    from swarm.core import registry
+
+    registry.check()  # a broken plug-in installed: one line naming it, no trial run
     if name is None and config is None:
         raise _cx.UsageError(f"say which experiment: a name ({', '.join(_builtin_names())}) or --config FILE")
     from swarm.experiments.zenoh_trials import TRANSPORTS, ZenohOptions
@@ -134,10 +137,6 @@ def experiment(
             raise ConfigError("--safety", safety, "off, on or both")
         spec = replace(spec, safety=modes[safety])
     if solver is not None:
-        from agent.qp_solvers import SOLVERS
-
-        if solver not in SOLVERS:
-            raise ConfigError("--solver", solver, f"one of {', '.join(SOLVERS)}")
         spec = replace(spec, solver=(solver,))
     out = out or Path("recordings") / (spec.name if transport == "inproc" else f"{spec.name}-zenoh")
     zenoh = ZenohOptions(out.resolve(), period_ms, keep_recordings) if transport == "zenoh" else None

@@ -1,12 +1,17 @@
 """The command line's shared vocabulary: the closed sets of values (str enums, so `--help` lists
-them and the shell completes them) and the names of the help panels the options are grouped in.
+them and the shell completes them), the open ones (`open_set`: the names of a registry kind,
+plug-ins included) and the names of the help panels the options are grouped in.
 
-The sets are spelled out here, not imported from the domain, so that `swarm --help` does not load
-the solvers; tests/swarm/cli/test_params.py holds them equal to the domain's."""
+The closed sets are spelled out here, not imported from the domain, so that `swarm --help` does
+not load the solvers; tests/swarm/cli/test_params.py holds them equal to the domain's. The open
+ones are read from swarm/core/registry.py, which lists names without importing their code."""
 
 from __future__ import annotations
 
+import keyword
 from enum import StrEnum
+
+from swarm.core import registry
 
 __all__ = [
     "PANEL_METHOD",
@@ -28,6 +33,7 @@ __all__ = [
     "Scenario",
     "Solver",
     "Transport",
+    "open_set",
     "plain",
 ]
 
@@ -40,34 +46,19 @@ PANEL_OUTPUT = "Output"
 PANEL_RUNTIME = "Runtime"
 
 
-class Scenario(StrEnum):
-    """`swarm up --scenario` (sim.scenarios.mpc.SCENARIOS, then trajopt)."""
-
-    circle = "circle"
-    warehouse = "warehouse"
-    drones = "drones"
-    trajopt = "trajopt"
-
-
-class Method(StrEnum):
-    """`swarm plan --method` (agent.policies.METHODS)."""
-
-    da = "da"
-    lb = "lb"
-    fp = "fp"
-    rb = "rb"
-    fc = "fc"
-    central = "central"
+def open_set(name: str, values: tuple[str, ...], doc: str) -> type[StrEnum]:
+    """A StrEnum of a registry's names, made when the command line is built (one scan of the
+    installed entry points, a few ms): `--help` lists them, the shell completes them."""
+    member = lambda v: v if v.isidentifier() and not keyword.iskeyword(v) and v not in ("name", "value") else "v_" + v.encode().hex()  # noqa: E731
+    e = StrEnum(name, {member(v): v for v in values})
+    e.__doc__ = doc
+    return e
 
 
-class DistributedMethod(StrEnum):
-    """`swarm up --method`: the methods that run as one process per agent (no central)."""
-
-    da = "da"
-    lb = "lb"
-    fp = "fp"
-    rb = "rb"
-    fc = "fc"
+Scenario = open_set("Scenario", (*registry.names("scenario"), "trajopt"), "`--scenario` of swarm up and plan: the MPC scenarios (plug-ins too), then trajopt.")
+Method = open_set("Method", (*registry.names("policy"), "fc", "central"), "`swarm plan --method`: every penalty policy (plug-ins too), FC-Opt, the joint QP.")
+DistributedMethod = open_set("DistributedMethod", (*registry.names("policy"), "fc"), "`swarm up --method`: the methods that run as one process per agent (no central).")
+Solver = open_set("Solver", registry.names("solver"), "`--solver`: every local-QP backend (plug-ins too).")
 
 
 class Executor(StrEnum):
@@ -90,14 +81,6 @@ class SafetyAxis(StrEnum):
     off = "off"
     on = "on"
     both = "both"
-
-
-class Solver(StrEnum):
-    """`--solver` (agent.qp_solvers.SOLVERS)."""
-
-    osqp = "osqp"
-    piqp = "piqp"
-    hybrid = "hybrid"
 
 
 class Backend(StrEnum):

@@ -27,18 +27,18 @@ from swarm.core.lifecycle import EXIT_OK, EXIT_PLAN_FAILED
 
 __all__ = ["METHOD_HELP", "SOLVER_HELP", "plan", "register"]
 
-SOLVER_HELP = "Local-QP solver: osqp, piqp, or hybrid (OSQP capped, PIQP for the solves that reach the cap); default: the problem family's (docs/sweeps/solver.md)."
-METHOD_HELP = "da (delay-aware), lb (lower-bound), fp (fixed penalty), rb (residual balancing), fc (fixed-constraint) or central (joint QP reference)."
+SOLVER_HELP = "Local-QP solver: osqp, piqp, hybrid (OSQP capped, PIQP for the solves that reach the cap) or an installed solver plug-in; default: the problem family's (docs/sweeps/solver.md)."
+METHOD_HELP = "da (delay-aware), lb (lower-bound), fp (fixed penalty), rb (residual balancing), an installed policy plug-in, fc (fixed-constraint) or central (joint QP reference)."
 
 
 def plan(
-    scenario: Scenario = typer.Option(Scenario.trajopt, "--scenario", "-s", case_sensitive=False, rich_help_panel=PANEL_SCENARIO, help="trajopt (default: the circle swap planned once, trajectory optimisation) or circle, warehouse, drones: one receding-horizon MPC run in this process (no processes, no network: the proxy's delays are drawn in-process)."),
+    scenario: Scenario = typer.Option("trajopt", "--scenario", "-s", case_sensitive=False, rich_help_panel=PANEL_SCENARIO, help="trajopt (default: the circle swap planned once, trajectory optimisation) or circle, warehouse, drones, an installed scenario plug-in: one receding-horizon MPC run in this process (no processes, no network: the proxy's delays are drawn in-process)."),
     agents: int | None = typer.Option(None, "--agents", "-n", rich_help_panel=PANEL_SCENARIO, help="Number of robots (>= 2); default: the scenario's (8, drones 10)."),
     neighbourhood: int | None = typer.Option(None, "--neighbourhood", rich_help_panel=PANEL_SCENARIO, help="trajopt: k nearest agents (self included) instead of all agents."),
     margin: float | None = typer.Option(None, "--margin", rich_help_panel=PANEL_SCENARIO, help="Collision margin over r_min in metres (>= 0); default: the shared configuration."),
     time_limit: float | None = typer.Option(None, "--time-limit", rich_help_panel=PANEL_SCENARIO, help="MPC: sim seconds before the run ends (> 0; default: the scenario's)."),
     backend: Backend = typer.Option(Backend.pybullet, "--backend", case_sensitive=False, rich_help_panel=PANEL_SCENARIO, help="MPC sim backend: PyBullet physics, or the robots' own models integrated (no physics, fast)."),
-    method: Method = typer.Option(Method.da, "--method", "-m", case_sensitive=False, rich_help_panel=PANEL_METHOD, help=METHOD_HELP),
+    method: Method = typer.Option("da", "--method", "-m", case_sensitive=False, rich_help_panel=PANEL_METHOD, help=METHOD_HELP),
     iterations: int | None = typer.Option(None, "--iterations", rich_help_panel=PANEL_METHOD, help="trajopt: ADMM iterations (>= 1, default 30)."),
     admm_iters: int | None = typer.Option(None, "--admm-iters", rich_help_panel=PANEL_METHOD, help="MPC: ADMM iterations per control step (>= 1, default 10)."),
     k_neighbours: int | None = typer.Option(None, "--k-neighbours", rich_help_panel=PANEL_METHOD, help="MPC: neighbours per robot, re-chosen every step (>= 1, default 3)."),
@@ -55,6 +55,9 @@ def plan(
 ) -> int:
     """Plan in this process: the circle swap once (trajectory optimisation), or one MPC run (--scenario circle|warehouse|drones)."""
     method, global_update, solver, scenario, backend, safety = map(plain, (method, global_update, solver, scenario, backend, safety))
+    from swarm.core import registry
+
+    registry.check()  # a broken plug-in installed: one line naming it
     check_number("--delay-prob", delay_prob, 0.0, 1.0)
     check_number("--drop-prob", drop_prob, 0.0, 1.0)
     check_int("--seed", seed, 0, SEED_MAX, SEED_WHY)
@@ -84,7 +87,6 @@ def plan(
 
 def _plan_trajopt(agents, neighbourhood, margin, method, iterations, sqp_steps, global_update, solver, delay_prob, max_delay, drop_prob, seed, out, quiet) -> int:
     from agent.admm import ADMMConfig
-    from agent.policies import METHODS
     from agent.qp_solvers import with_backend
     from bridge.delay import DelayConfig
     from sim.scenarios.trajopt import CircleSwapConfig
@@ -93,8 +95,6 @@ def _plan_trajopt(agents, neighbourhood, margin, method, iterations, sqp_steps, 
     from swarm.run.shared import SHARED
     from swarm.run.spec import OneShot
 
-    if method not in METHODS:
-        raise ConfigError("--method", method, f"one of {', '.join(METHODS)}")
     K = SHARED.scenario.K
     lo = 1 if delay_prob > 0 else 0
     if not lo <= max_delay < K:
@@ -135,7 +135,6 @@ def _plan_mpc(scenario, agents, margin, time_limit, backend, method, admm_iters,
     filter and judge as `swarm up`, without processes or sockets."""
     from dataclasses import replace
 
-    from agent.policies import ADMM_METHODS
     from agent.qp_solvers import with_backend
     from agent.safety import SafetyConfig
     from bridge.delay import DelayConfig
@@ -144,9 +143,8 @@ def _plan_mpc(scenario, agents, margin, time_limit, backend, method, admm_iters,
     from swarm.run.outputs import write_outputs
     from swarm.run.spec import RecedingHorizon
 
-    methods = (*ADMM_METHODS, "fc")
-    if method not in methods:
-        raise ConfigError("--method", method, f"one of {', '.join(methods)} in MPC (central is trajopt's reference)")
+    if method == "central":
+        raise ConfigError("--method", method, "a distributed method in MPC (central is trajopt's reference)")
     n = default_agents(scenario) if agents is None else agents
     K = make_scenario(scenario, n, seed).K
     lo = 1 if delay_prob > 0 else 0

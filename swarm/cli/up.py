@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import re
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from enum import StrEnum
 from pathlib import Path
 
 import typer
@@ -33,13 +34,11 @@ from swarm.core.limits import MAX_ADMM_ITERS, MAX_AGENTS, MAX_HORIZON, MAX_ITERA
 from swarm.deploy.config import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS, EXIT_TREE_FAILED
 from swarm.deploy.preflight import DEFAULT_LISTEN
 
-__all__ = ["DISTRIBUTED", "UP_SCENARIOS", "agent", "register", "up"]
+__all__ = ["UpArgs", "agent", "register", "up"]
 
 # MPC: every local solve stops at 0.65 T with its current iterate, so that solve-time tails do
 # not make agents late (docs/sweeps/up_period.md). trajopt keeps solves to convergence.
 DEFAULT_MPC_SOLVE_BY = 0.65
-DISTRIBUTED = tuple(m.value for m in DistributedMethod)
-UP_SCENARIOS = tuple(s.value for s in Scenario)
 UP_METHOD_HELP = "da (delay-aware), lb (lower-bound), fp (fixed penalty), rb (residual balancing) or fc (fixed-constraint); central has no network, see swarm plan."
 
 
@@ -50,7 +49,7 @@ def _check(name: str, ok: bool, value, allowed: str) -> None:
 
 def _check_shared(method: str, agents: int, wait_for: int | None, delay_prob: float, drop_prob: float, seed: int) -> None:
     """The options both `up` paths take alike."""
-    _check("--method", method in DISTRIBUTED, method, f"one of {', '.join(DISTRIBUTED)}")
+    _check("--method", method != "central", method, "a distributed method: central has no network (swarm plan --method central)")
     check_int("--agents", agents, 0 if wait_for is not None else 2, MAX_AGENTS, "(each is a process of this machine)" if wait_for is not None else "(from 0 with --wait-for; each is a process of this machine)")
     if wait_for is not None:
         check_int("--wait-for", wait_for, max(2, agents), MAX_AGENTS, f"(>= max(2, --agents={agents}))")
@@ -164,13 +163,13 @@ def _solve_by(value: str | None, default: float | None, latest: float) -> float 
 
 
 def up(
-    scenario: Scenario | None = typer.Option(None, "--scenario", "-s", case_sensitive=False, rich_help_panel=PANEL_SCENARIO, help="circle (default: Dubins cars, MPC), warehouse, drones (MPC) or trajopt (circle-swap trajectory optimisation; implied by --iterations / --horizon)."),
+    scenario: Scenario | None = typer.Option(None, "--scenario", "-s", case_sensitive=False, rich_help_panel=PANEL_SCENARIO, help="circle (default: Dubins cars, MPC), warehouse, drones (MPC), an installed scenario plug-in, or trajopt (circle-swap trajectory optimisation; implied by --iterations / --horizon)."),
     agents: int | None = typer.Option(None, "--agents", "-n", rich_help_panel=PANEL_SCENARIO, help="Agent processes to spawn here (ids 0..n-1); default: the scenario's (8, drones 10)."),
     iterations: int | None = typer.Option(None, "--iterations", rich_help_panel=PANEL_SCENARIO, help="trajopt: ADMM iterations (>= 1, default 30); the run lasts iterations x T."),
     horizon: int | None = typer.Option(None, "--horizon", rich_help_panel=PANEL_SCENARIO, help="trajopt: planning horizon K in knots (>= 2; default: the shared configuration)."),
     time_limit: float | None = typer.Option(None, "--time-limit", rich_help_panel=PANEL_SCENARIO, help="MPC: sim seconds before the run ends (> 0; default: the scenario's)."),
     backend: Backend = typer.Option(Backend.pybullet, "--backend", case_sensitive=False, rich_help_panel=PANEL_SCENARIO, help="MPC sim backend: PyBullet physics, or the robots' own models integrated (no physics, fast)."),
-    method: DistributedMethod = typer.Option(DistributedMethod.da, "--method", "-m", case_sensitive=False, rich_help_panel=PANEL_METHOD, help=UP_METHOD_HELP),
+    method: DistributedMethod = typer.Option("da", "--method", "-m", case_sensitive=False, rich_help_panel=PANEL_METHOD, help=UP_METHOD_HELP),
     solver: Solver | None = typer.Option(None, "--solver", case_sensitive=False, rich_help_panel=PANEL_METHOD, help=SOLVER_HELP),
     solve_by: str | None = typer.Option(None, "--solve-by", metavar="FRACTION|off", rich_help_panel=PANEL_METHOD, help=f"Stop every local solve at this fraction of the period, in (0, 0.7], with the solver's current iterate (counted as capped), or `off`: solves run to convergence. Default: {DEFAULT_MPC_SOLVE_BY} for MPC scenarios, off for trajopt."),
     safety: Safety = typer.Option(Safety.on, "--safety", case_sensitive=False, rich_help_panel=PANEL_METHOD, help="MPC: the safety filter between each robot's plan and its motors: on (default) keeps robots r_min apart from their sensed states whatever the plans say; off runs the paper's methods as they are (docs/safety.md)."),
@@ -202,63 +201,129 @@ def up(
     quiet: bool = typer.Option(False, "--quiet", "-q", rich_help_panel=PANEL_OUTPUT, help="No live progress; only the result lines (and the join command, with --wait-for)."),
 ) -> None:
     """Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."""
-    _check("--foxglove-port", is_int(foxglove_port) and 1 <= foxglove_port <= PORT_MAX, foxglove_port, f"a TCP port in 1..{PORT_MAX}")
-    scenario, method, backend, solver, on_agent_loss, safety = map(plain, (scenario, method, backend, solver, on_agent_loss, safety))
-    if scenario is None:
-        scenario = "trajopt" if (iterations is not None or horizon is not None) else "circle"
-    record = plain(record)
-    live = _recording(record, foxglove, foxglove_host, foxglove_port, render, scenario)
+    a = UpArgs(**{k: plain(v) if isinstance(v, StrEnum) else v for k, v in locals().items()})
+    _check("--foxglove-port", is_int(a.foxglove_port) and 1 <= a.foxglove_port <= PORT_MAX, a.foxglove_port, f"a TCP port in 1..{PORT_MAX}")
+    if a.scenario is None:
+        a = replace(a, scenario="trajopt" if (a.iterations is not None or a.horizon is not None) else "circle")
+    from swarm.core import registry
     from swarm.run.spec import Phases
 
-    phases = Phases(solve_by=_solve_by(solve_by, DEFAULT_MPC_SOLVE_BY if scenario != "trajopt" else None, Phases().global_at))
-    if scenario != "trajopt":
-        return _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-                       admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss, secure, tls, phases, solver, log_decisions, safety,
-                       record, live, adapt_period)
-    _check("--safety", safety in ("on", "off"), safety, "on or off")
-    _check("--on-agent-loss", on_agent_loss == "abort", on_agent_loss, "abort for --scenario trajopt (continue needs an MPC scenario: a trajopt result is every agent's final plan, one lost agent leaves none)")
-    _check("--gui", not gui, gui, "only with an MPC scenario (circle, warehouse, drones): trajopt has no sim to show")
-    agents = 8 if agents is None else agents
-    period_ms, period_auto = _period(period_ms, DEFAULT_PERIOD_MS, *PERIOD_MS["trajopt"], "[10, 600000] ms")
-    iterations = 30 if iterations is None else iterations
+    registry.check()  # a broken plug-in installed: one line naming it, nothing started
+    a = replace(a, live=_recording(a.record, a.foxglove, a.foxglove_host, a.foxglove_port, a.render, a.scenario),
+                phases=Phases(solve_by=_solve_by(a.solve_by, DEFAULT_MPC_SOLVE_BY if a.scenario != "trajopt" else None, Phases().global_at)))
+    _check_shared(a.method, a.agents if a.agents is not None else 2, a.wait_for, a.delay_prob, a.drop_prob, a.seed)
+    check_number("--wait-timeout", a.wait_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
+    _check("--render", a.render is None or a.render.suffix.lower() == ".gif", a.render, "a path ending in .gif")
+    if a.listen is not None:
+        from swarm.core.transport import check_endpoint
+
+        check_endpoint("--listen", a.listen)
+    a = replace(a, run=_run_id(a.run))
+    return _up_mpc(a) if a.scenario != "trajopt" else _up_oneshot(a)
+
+
+@dataclass(frozen=True)
+class UpArgs:
+    """`swarm up`'s options as given (plain values), then filled in: what the two paths read."""
+
+    scenario: str | None
+    agents: int | None
+    iterations: int | None
+    horizon: int | None
+    time_limit: float | None
+    backend: str
+    method: str
+    solver: str | None
+    solve_by: str | None
+    safety: str
+    admm_iters: int
+    k_neighbours: int
+    delay_prob: float
+    max_delay: int
+    drop_prob: float
+    seed: int
+    listen: str | None
+    wait_for: int | None
+    period_ms: str
+    adapt_period: bool | None
+    realtime: bool
+    cmd_timeout: float
+    on_agent_loss: str
+    wait_timeout: float
+    run: str | None
+    log_decisions: bool
+    record: str
+    foxglove: bool
+    foxglove_port: int
+    foxglove_host: str
+    secure: bool
+    tls: bool
+    out: Path | None
+    render: Path | None
+    gui: bool
+    quiet: bool
+    live: tuple[str, int] | None = None  # the Foxglove live view's (host, port), when asked for
+    phases: object = None  # swarm.run.spec.Phases, with --solve-by
+
+    def config(self, spec, agents: int, period_ms: float, period_auto: bool, **more):
+        """The deployment's config (swarm.deploy.UpConfig) of this run and its spec."""
+        from swarm.deploy import UpConfig
+
+        return UpConfig(spec=spec, run=self.run, out=self.out or Path("recordings") / self.run, agents=agents, wait_for=self.wait_for, listen=self.listen or DEFAULT_LISTEN,
+                        period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=self.wait_timeout, progress=not self.quiet, secure=self.secure, tls=self.tls,
+                        phases=self.phases, log_decisions=self.log_decisions, render=self.render, record=self.record, foxglove=self.live, **more)
+
+    def head(self, n: int, s: dict, period_auto: bool) -> str:
+        """The result line's start: the method and the network of the run."""
+        return f"{self.method} N={n} P_delay={self.delay_prob} d_max={self.max_delay} seed={self.seed} period={s['timings']['period_ms']:g}ms{' (auto)' if period_auto else ''}"
+
+
+def _up_oneshot(a: UpArgs) -> None:
+    """swarm up --scenario trajopt: every agent plans the circle swap once."""
+    _check("--safety", a.safety in ("on", "off"), a.safety, "on or off")
+    _check("--on-agent-loss", a.on_agent_loss == "abort", a.on_agent_loss, "abort for --scenario trajopt (continue needs an MPC scenario: a trajopt result is every agent's final plan, one lost agent leaves none)")
+    _check("--gui", not a.gui, a.gui, "only with an MPC scenario (circle, warehouse, drones): trajopt has no sim to show")
+    agents = 8 if a.agents is None else a.agents
+    period_ms, period_auto = _period(a.period_ms, DEFAULT_PERIOD_MS, *PERIOD_MS["trajopt"], "[10, 600000] ms")
+    iterations = 30 if a.iterations is None else a.iterations
     from agent.admm import ADMMConfig
     from agent.qp_solvers import with_backend
     from bridge.delay import DelayConfig
     from sim.scenarios.trajopt import CircleSwapConfig
-    from swarm.core.transport import check_endpoint
-    from swarm.deploy import UpConfig, run_up
+    from swarm.deploy import run_up
     from swarm.run.shared import SHARED
     from swarm.run.spec import OneShot, RunSpec
 
-    _check_shared(method, agents, wait_for, delay_prob, drop_prob, seed)
+    _check_shared(a.method, agents, a.wait_for, a.delay_prob, a.drop_prob, a.seed)
     check_int("--iterations", iterations, 1, MAX_ITERATIONS)
-    check_number("--wait-timeout", wait_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
-    K = SHARED.scenario.K if horizon is None else check_int("--horizon", horizon, 2, MAX_HORIZON)
-    _check_max_delay(max_delay, delay_prob, K)
-    _check("--render", render is None or render.suffix.lower() == ".gif", render, "a path ending in .gif")
-    if listen is not None:
-        check_endpoint("--listen", listen)
-    run = _run_id(run)
-    delay = DelayConfig(delay_prob, max_delay, drop_prob, seed)
-    n = wait_for if wait_for is not None else agents
-    sc = CircleSwapConfig(**{**SHARED.scenario_kwargs(), "n_agents": n, "K": K})
-    admm = ADMMConfig(**{**SHARED.admm_kwargs(), "method": method, "d_max": delay.d_max, "r_min": sc.r_min, "solver": with_backend(SHARED.admm.solver, solver, "--solver")})
+    K = SHARED.scenario.K if a.horizon is None else check_int("--horizon", a.horizon, 2, MAX_HORIZON)
+    _check_max_delay(a.max_delay, a.delay_prob, K)
+    delay = DelayConfig(a.delay_prob, a.max_delay, a.drop_prob, a.seed)
+    sc = CircleSwapConfig(**{**SHARED.scenario_kwargs(), "n_agents": a.wait_for if a.wait_for is not None else agents, "K": K})
+    admm = ADMMConfig(**{**SHARED.admm_kwargs(), "method": a.method, "d_max": delay.d_max, "r_min": sc.r_min, "solver": with_backend(SHARED.admm.solver, a.solver, "--solver")})
     plan = OneShot(scenario=sc, admm=admm, delay=delay, iterations=iterations)
-    out = out or Path("recordings") / run
-    cfg = UpConfig(spec=RunSpec(plan), run=run, out=out, agents=agents, wait_for=wait_for, listen=listen or DEFAULT_LISTEN, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet, secure=secure, tls=tls, phases=phases, log_decisions=log_decisions,
-                   render=render, record=record, foxglove=live)
-    cfg = _preflight(cfg, listen)
-    if not quiet:
-        typer.echo(f"swarm up: run {run}, router on {cfg.listen}, output {out}")
+    _policy_builds(a.method, admm.rho_x, admm.rho_u, admm.d_max)
+    cfg = _preflight(a.config(RunSpec(plan), agents, period_ms, period_auto), a.listen)
+    if not a.quiet:
+        typer.echo(f"swarm up: run {a.run}, router on {cfg.listen}, output {cfg.out}")
 
     def describe(s: dict) -> list[str]:
         return [
-            f"{status(s)}: {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={s['timings']['period_ms']:.0f}ms{' (auto)' if period_auto else ''} solver={admm.solver.backend}  "
+            f"{status(s)}: {a.head(len(s['goal_errors']), s, period_auto)} solver={admm.solver.backend}  "
             f"cost={s['cost']:.3f}  min_sep={s['min_separation']:.3f}  collisions={s['collisions']}  max_goal_err={max(s['goal_errors']):.3f}  "
             f"{_traffic(s)}late={s['timings']['late_iterations']}  wall={s['timings']['wall_s']:.1f}s"
         ]
 
     _report(run_up(cfg), describe)
+
+
+def _policy_builds(method: str, rho: float, mu: float, d_max: int) -> None:
+    """The run's penalty policy is made once here, so that a plug-in that cannot serve is refused
+    in one line before anything starts (every agent process makes its own the same way)."""
+    from agent.policies import NOT_POLICIES, make_policy
+
+    if method not in NOT_POLICIES:
+        make_policy(method, rho, mu, d_max)
 
 
 def _lengthened(s: dict) -> str:
@@ -267,57 +332,46 @@ def _lengthened(s: dict) -> str:
     return f" -> {ch[-1]['to_ms']:g}ms from step {ch[-1]['step'] + 1}" if ch else ""
 
 
-def _up_mpc(scenario, agents, method, delay_prob, max_delay, drop_prob, seed, period_ms, out, listen, wait_for, run, wait_timeout, quiet,
-            admm_iters, k_neighbours, realtime, cmd_timeout, backend, time_limit, gui, render, iterations, horizon, on_agent_loss="abort", secure=False, tls=False, phases=None, solver=None, log_decisions=False, safety="on",
-            record="all", live=None, adapt_period=None) -> None:
+def _up_mpc(a: UpArgs) -> None:
+    """swarm up with an MPC scenario: the sim steps the world, every agent plans each control step."""
     from agent.qp_solvers import with_backend
     from agent.safety import SafetyConfig
     from bridge.delay import DelayConfig
     from sim.backend import BACKENDS
-    from sim.scenarios.mpc import default_agents
-    from swarm.core.transport import check_endpoint
-    from swarm.deploy import UpConfig, run_up
-    from swarm.run.spec import Phases, RecedingHorizon, RunSpec, SimOptions
+    from sim.scenarios.mpc import default_agents, make_scenario
+    from swarm.deploy import run_up
+    from swarm.run.spec import RecedingHorizon, RunSpec, SimOptions
 
-    agents = default_agents(scenario) if agents is None else agents
-    period_ms, period_auto = _period(period_ms, DEFAULT_MPC_PERIOD_MS, *PERIOD_MS["mpc"], "[1, 60000] ms for MPC")
-    _check("--iterations", iterations is None, iterations, "only with --scenario trajopt (MPC: --admm-iters per step)")
-    _check("--horizon", horizon is None, horizon, "only with --scenario trajopt (the MPC horizon is the scenario's)")
-    _check_shared(method, agents, wait_for, delay_prob, drop_prob, seed)
-    check_int("--admm-iters", admm_iters, 1, MAX_ADMM_ITERS)
-    check_int("--k-neighbours", k_neighbours, 1, MAX_AGENTS)
-    check_number("--cmd-timeout", cmd_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
-    _check("--backend", backend in BACKENDS, backend, f"one of {', '.join(BACKENDS)}")
-    if time_limit is not None:
-        check_number("--time-limit", time_limit, 0.0, MAX_SIM_S, lo_open=True, unit="s")
-    check_number("--wait-timeout", wait_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
-    _check("--render", render is None or render.suffix.lower() == ".gif", render, "a path ending in .gif")
-    _check_max_delay(max_delay, delay_prob, 40)
-    if listen is not None:
-        check_endpoint("--listen", listen)
-    run = _run_id(run)
-    n = wait_for if wait_for is not None else agents
-    mpc = RecedingHorizon(scenario=scenario, n_agents=n, method=method, delay=DelayConfig(delay_prob, max_delay, drop_prob, seed), admm_iters=admm_iters, k_neighbours=k_neighbours, backend=backend, time_limit=time_limit)
-    mpc = replace(mpc, solver=with_backend(mpc.solver, solver, "--solver"), safety=SafetyConfig.of(safety))
-    out = out or Path("recordings") / run
-    cfg = UpConfig(
-        spec=RunSpec(mpc, SimOptions(realtime=realtime, cmd_timeout_s=cmd_timeout)), gui=gui, render=render,
-        run=run, out=out, agents=agents, wait_for=wait_for, listen=listen or DEFAULT_LISTEN, period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=wait_timeout, progress=not quiet,
-        on_agent_loss=on_agent_loss,
-        secure=secure, tls=tls, phases=phases or Phases(), log_decisions=log_decisions, record=record, foxglove=live,
-        adapt_period=(period_auto if adapt_period is None else adapt_period) and not realtime,
-    )
-    cfg = _preflight(cfg, listen)
-    if realtime and not period_auto and mpc.iters_per_step * period_ms > 75.0:
+    agents = default_agents(a.scenario) if a.agents is None else a.agents
+    period_ms, period_auto = _period(a.period_ms, DEFAULT_MPC_PERIOD_MS, *PERIOD_MS["mpc"], "[1, 60000] ms for MPC")
+    _check("--iterations", a.iterations is None, a.iterations, "only with --scenario trajopt (MPC: --admm-iters per step)")
+    _check("--horizon", a.horizon is None, a.horizon, "only with --scenario trajopt (the MPC horizon is the scenario's)")
+    _check_shared(a.method, agents, a.wait_for, a.delay_prob, a.drop_prob, a.seed)
+    check_int("--admm-iters", a.admm_iters, 1, MAX_ADMM_ITERS)
+    check_int("--k-neighbours", a.k_neighbours, 1, MAX_AGENTS)
+    check_number("--cmd-timeout", a.cmd_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
+    _check("--backend", a.backend in BACKENDS, a.backend, f"one of {', '.join(BACKENDS)}")
+    if a.time_limit is not None:
+        check_number("--time-limit", a.time_limit, 0.0, MAX_SIM_S, lo_open=True, unit="s")
+    # the scenario's horizon; a scenario plug-in that cannot serve is refused here, in one line
+    _check_max_delay(a.max_delay, a.delay_prob, make_scenario(a.scenario, agents, a.seed).K)
+    mpc = RecedingHorizon(scenario=a.scenario, n_agents=a.wait_for if a.wait_for is not None else agents, method=a.method,
+                          delay=DelayConfig(a.delay_prob, a.max_delay, a.drop_prob, a.seed), admm_iters=a.admm_iters, k_neighbours=a.k_neighbours,
+                          backend=a.backend, time_limit=a.time_limit)
+    mpc = replace(mpc, solver=with_backend(mpc.solver, a.solver, "--solver"), safety=SafetyConfig.of(a.safety))
+    _policy_builds(a.method, mpc.rho_x, mpc.rho_u, mpc.delay.d_max)
+    cfg = _preflight(a.config(RunSpec(mpc, SimOptions(realtime=a.realtime, cmd_timeout_s=a.cmd_timeout)), agents, period_ms, period_auto, gui=a.gui,
+                              on_agent_loss=a.on_agent_loss, adapt_period=(period_auto if a.adapt_period is None else a.adapt_period) and not a.realtime), a.listen)
+    if a.realtime and not period_auto and mpc.iters_per_step * period_ms > 75.0:
         typer.echo(f"note: {mpc.iters_per_step} iterations x {period_ms:g} ms exceed the 75 ms control period: every step's command will be late", err=True)
-    if not quiet:
-        typer.echo(f"swarm up: {scenario} MPC, run {run}, router on {cfg.listen}, output {out}")
+    if not a.quiet:
+        typer.echo(f"swarm up: {a.scenario} MPC, run {a.run}, router on {cfg.listen}, output {cfg.out}")
 
     def describe(s: dict) -> list[str]:
         tm = s["timings"]
         capped = f"  capped={tm['capped_solves']}" if tm.get("capped_solves") is not None else ""
         lines = [
-            f"{status(s)}: {scenario} {method} N={len(s['goal_errors'])} P_delay={delay_prob} d_max={max_delay} seed={seed} period={s['timings']['period_ms']:g}ms{' (auto)' if period_auto else ''}{_lengthened(s)} {'realtime' if realtime else 'lock-step'} solver={mpc.solver.backend}  "
+            f"{status(s)}: {a.scenario} {a.head(len(s['goal_errors']), s, period_auto)}{_lengthened(s)} {'realtime' if a.realtime else 'lock-step'} solver={mpc.solver.backend}  "
             f"{mpc_outcome(s)}{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}{capped}  {safety_field(s)}wall={tm['wall_s']:.1f}s"
         ]
         al = s.get("agent_loss") or {}

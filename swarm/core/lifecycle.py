@@ -148,11 +148,13 @@ class InboxLoop:
                 continue
             self._take(item, control)
 
-    def wait_setup(self, apply, timeout_s: float, fatal: tuple[str, ...] = ()) -> dict:
-        """The first setup that `apply(body)` accepts. One whose config fails validation (a forged
-        or foreign setup: ConfigError) is dropped and counted as "setup", and the wait goes on: the
-        supervisor repeats its setup until every process is ready. A ConfigError naming one of
-        `fatal` is about this process itself (an agent id outside the run) and ends the wait."""
+    def wait_setup(self, apply, timeout_s: float, fatal: tuple[str, ...] = ("agent id",)) -> dict:
+        """The first setup that `apply(body)` accepts. On an unsealed run one whose config fails
+        validation (a foreign setup: ConfigError) is dropped and counted as "setup", and the wait
+        goes on: the supervisor repeats its setup until every process is ready; a ConfigError naming
+        one of `fatal` is about this process itself (an agent id outside the run) and ends the wait.
+        On a sealed run (`sealed`) every setup is the supervisor's: one this process cannot build (a
+        method, scenario, model or solver it has no code for, a plug-in not installed here) ends it."""
         deadline = time.monotonic() + timeout_s
         while True:
             body = self.wait_control("setup", max(0.0, deadline - time.monotonic()))
@@ -160,7 +162,7 @@ class InboxLoop:
                 apply(body)
                 return body
             except ConfigError as e:
-                if e.name in fatal:
+                if e.name in fatal or getattr(self, "sealed", False):
                     raise
                 self.rejected.add(MessageError("setup", str(e)))
                 print(f"dropped a setup that fails validation: {e}", file=sys.stderr, flush=True)
@@ -271,6 +273,13 @@ def run_lifecycle(node: LifecycleNode, stop: ShutdownFlag, work: Callable[[], st
         code = 0 if (stop.is_set() or node.stop_cmd) else 1
         if code:  # never silently: the reason goes to the process's log
             print(f"stopped without being asked: {e}", file=sys.stderr, flush=True)
+    except ConfigError as e:  # the run's setup asks for what this process cannot build (a plug-in not installed here): one line
+        try:
+            node.publish("status", {"state": "error", "detail": f"{type(e).__name__}: {e}"})
+        except Exception:
+            pass
+        print(f"error: {e}", file=sys.stderr, flush=True)
+        code = 2
     except Exception as e:  # report to the supervisor, then fail
         try:
             node.publish("status", {"state": "error", "detail": f"{type(e).__name__}: {e}"})

@@ -120,8 +120,9 @@ class Registry:
             if self._found is None:
                 found: dict[str, dict[str, Entry]] = {k: {} for k in KINDS}
                 problems = []
+                installed = metadata.entry_points()  # one scan of every distribution (~3 ms), then by group
                 for kind, group in GROUPS.items():
-                    for ep in metadata.entry_points(group=group):
+                    for ep in installed.select(group=group):
                         dist = ep.dist.name if ep.dist is not None else "an unknown distribution"
                         e = Entry(kind, ep.name, ep.value, dist)
                         if ep.name in self._own[kind] and self._own[kind][ep.name].builtin:

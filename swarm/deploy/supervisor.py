@@ -255,7 +255,6 @@ class Supervisor:
         self.schedule = mpc = replace(self.schedule, n_agents=self.n)
         sc = build_scenario(mpc, self.n)
         self.view.set_task(sc)  # the live line's step total and the task's progress
-        self.view.set_task(sc)  # the live line's step total and the task's progress
         self.inlet.state_shapes = Shapes(sc.K, sc.model.nx, sc.model.nu, n=sc.n)
         ready = lambda: lv.status.get(SIM) == NodeState.READY and all(lv.status.get(str(i)) == NodeState.READY for i in ids)
         late = lambda: [w for w in [SIM, *map(str, ids)] if lv.status.get(w) != NodeState.READY]

@@ -8,10 +8,11 @@ from dataclasses import dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
 
-from agent.qp_solvers import SOLVERS, with_backend
+from agent.policies import admm_methods
+from agent.qp_solvers import solvers, with_backend
 from agent.safety import SAFETY_MODES, SafetyConfig
 from bridge.delay import DelayConfig
-from sim.scenarios.mpc import make_scenario
+from sim.scenarios.mpc import make_scenario, scenarios
 from swarm.core.errors import ConfigError
 from swarm.core.limits import MAX_AGENTS, MAX_ITERATIONS, MAX_TRIALS, SEED_MAX, SEED_WHY, check_int, is_int, is_number
 from swarm.core.wire import MAX_AGE
@@ -22,9 +23,12 @@ from swarm.run.spec import OneShot, RecedingHorizon
 __all__ = ["ExperimentSpec", "build_trials", "builtin_names", "in_file", "load_spec"]
 
 KINDS = ("trajopt", "mpc")
-MPC_SCENARIOS = ("circle", "warehouse", "drones")
-TRAJOPT_METHODS = ("da", "lb", "fp", "rb", "fc", "central")
-MPC_METHODS = ("da", "lb", "fp", "rb", "fc")
+
+
+def methods_of(kind: str) -> tuple[str, ...]:
+    """The methods an experiment of `kind` may compare: every registered penalty policy (plug-ins
+    too), FC-Opt, and for trajectory optimisation the centralised reference."""
+    return (*admm_methods(), "fc", *(("central",) if kind == "trajopt" else ()))
 _NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}")
 
 
@@ -49,12 +53,12 @@ class ExperimentSpec:
         # and `trials = "two"` must be refused here, not fail in a comparison deep in the runner
         _name("name", self.name)
         _one_of("kind", self.kind, KINDS)
-        allowed = TRAJOPT_METHODS if self.kind == "trajopt" else MPC_METHODS
+        allowed = methods_of(self.kind)
         _list("methods", self.methods, lambda m: m in allowed, f"methods from {', '.join(allowed)}")
         if not isinstance(self.scenario, str):
             raise ConfigError("scenario", self.scenario, "a string")
-        if self.kind == "mpc" and self.scenario not in MPC_SCENARIOS:
-            raise ConfigError("scenario", self.scenario, f"one of {', '.join(MPC_SCENARIOS)} for kind = 'mpc'")
+        if self.kind == "mpc" and self.scenario not in scenarios():
+            raise ConfigError("scenario", self.scenario, f"one of {', '.join(scenarios())} for kind = 'mpc'")
         _list("delay_prob", self.delay_prob, lambda p: is_number(p) and 0.0 <= p <= 1.0, "numbers in [0, 1]")
         K = SHARED.scenario.K if self.kind == "trajopt" else make_scenario(self.scenario, None, 0).K
         _list("max_delay", self.max_delay, lambda d: is_int(d) and 1 <= d < K, f"integers in 1..{K - 1}, below K={K} (the planning horizon in knots)")
@@ -64,7 +68,7 @@ class ExperimentSpec:
         check_int("seed0", self.seed0, 0, last, f"(with trials = {self.trials}: the last seed travels on the wire as a 64-bit integer)" if last < SEED_MAX else SEED_WHY)
         check_int("agents", self.agents, 2, MAX_AGENTS)
         check_int("iterations", self.iterations, 1, MAX_ITERATIONS)
-        _list("solver", self.solver, lambda b: b in SOLVERS, f"solvers from {', '.join(SOLVERS)}", empty=True)
+        _list("solver", self.solver, lambda b: b in solvers(), f"solvers from {', '.join(solvers())}", empty=True)
         _list("safety", self.safety, lambda f: f in SAFETY_MODES, f"{' and/or '.join(SAFETY_MODES)}")
         if self.kind != "mpc" and self.safety != ("off",):
             raise ConfigError("safety", list(self.safety), "[\"off\"] for kind = 'trajopt' (the filter acts on MPC commands)")

@@ -81,10 +81,11 @@ class Trial:
         s, d = self.schedule, self.delay
         if self.zenoh is not None:
             return self.key
+        same = zero_delay_class(s.method)
         if self.receding:
-            if d.delay_prob > 0 or d.drop_prob > 0 or s.method not in ("da", "lb", "fp"):
+            if d.delay_prob > 0 or d.drop_prob > 0 or same is None:
                 return self.key
-            k = f"{s.scenario}|da|lb|fp|0|-|{d.seed}|{s.backend}|{s.solver.backend}"
+            k = f"{s.scenario}|{same}|0|-|{d.seed}|{s.backend}|{s.solver.backend}"
             k = k if s.margin is None else f"{k}|margin={s.margin}"
             return f"{k}|safety" if s.safety.enabled else k
         a, solver = s.admm, s.admm.solver.backend
@@ -92,8 +93,20 @@ class Trial:
             return f"{self.tag}|central|{a.global_update}|-|-|{d.seed}|{solver}"
         if d.delay_prob > 0 or d.drop_prob > 0:
             return self.key
-        method = "da|lb|fp" if a.method in ("da", "lb", "fp") and a.global_update == "full" else a.method
+        method = same if same is not None and a.global_update == "full" else a.method
         return f"{self.tag}|{method}|{a.global_update}|0|-|{d.seed}|{solver}"
+
+
+def zero_delay_class(method: str) -> str | None:
+    """The methods whose arithmetic equals `method`'s when every message is fresh (d = 0, d_max = 0):
+    those registered as the same as DA at zero delay (LB and FP: rho_base everywhere), with DA,
+    spelled "da|lb|fp"; None for a method that is its own (RB, FC-Opt, a plug-in unless it says)."""
+    from swarm.core import registry
+
+    if method not in registry.names("policy"):
+        return None
+    same = {m for m in registry.names("policy") if registry.entry("policy", m).meta.get("same_as_at_zero_delay") == "da"} | {"da"}
+    return "|".join(m for m in registry.names("policy") if m in same) if method in same else None
 
 
 def run_trial(t: Trial) -> dict:

@@ -16,6 +16,7 @@ from sim.backend import BACKENDS
 from sim.scenarios.trajopt import CircleSwapConfig
 from swarm.core.config import from_dict, to_jsonable
 from swarm.core.errors import ConfigError
+from swarm.run.shared import SHARED
 from swarm.core.limits import MAX_ADMM_ITERS, MAX_AGENTS, MAX_HORIZON, MAX_ITERATIONS, MAX_SIM_S, MAX_SQP_STEPS, MAX_WAIT_S, check_int, check_number
 
 __all__ = ["OneShot", "Phases", "RecedingHorizon", "RunSpec", "Schedule", "SimOptions", "is_receding"]
@@ -24,10 +25,10 @@ __all__ = ["OneShot", "Phases", "RecedingHorizon", "RunSpec", "Schedule", "SimOp
 @dataclass(frozen=True)
 class OneShot:
     """Trajectory optimisation: `iterations` ADMM iterations over the whole horizon, then the plans
-    are what the robots execute."""
+    are what the robots execute. The defaults are the project's (swarm/run/shared.py), as the CLI's."""
 
-    scenario: CircleSwapConfig = field(default_factory=CircleSwapConfig)
-    admm: ADMMConfig = field(default_factory=ADMMConfig)
+    scenario: CircleSwapConfig = field(default_factory=lambda: SHARED.scenario)
+    admm: ADMMConfig = field(default_factory=lambda: SHARED.admm)
     delay: DelayConfig = field(default_factory=DelayConfig)
     iterations: int = 30
     goal_tol: float = 0.1
@@ -46,6 +47,11 @@ class OneShot:
     @property
     def seed(self) -> int:
         return self.delay.seed
+
+    @property
+    def method(self) -> str:
+        """The run's method, as `RecedingHorizon.method` (one name for both schedules)."""
+        return self.admm.method
 
 
 @dataclass(frozen=True)
@@ -76,9 +82,9 @@ class RecedingHorizon:
     # from the shifted plan at each step
     solver: SolverConfig = field(default_factory=lambda: SolverConfig("piqp", osqp=OsqpSettings(scaling=10, max_iter=4000)))
     warm_shift: bool = True
-    # the safety filter between each robot's first command and the robot (agent/safety.py):
-    # off by default here, as in the paper's experiments; `swarm up` turns it on
-    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    # the safety filter between each robot's first command and the robot (agent/safety.py): on,
+    # as `swarm up` and `swarm plan` run; the experiments' paper rows set it off (their `safety` axis)
+    safety: SafetyConfig = field(default_factory=lambda: SafetyConfig(enabled=True))
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:

@@ -9,6 +9,7 @@ GOLDEN_RUNS = ("trajopt", "mpc")
 
 def run_golden(name: str, backend: str) -> dict:
     """Outcome of golden run `name` with the local-QP solver `backend` (the family's settings)."""
+    from agent.safety import SafetyConfig
     from bridge.delay import DelayConfig
     from swarm.bench.solvers import family_solver
 
@@ -26,7 +27,7 @@ def run_golden(name: str, backend: str) -> dict:
         from swarm.run.inproc import run_mpc
         from swarm.run.spec import RecedingHorizon
 
-        cfg = RecedingHorizon(scenario="circle", n_agents=4, method="da", delay=DelayConfig(0.2, 2, 0.0, 0), backend="kinematic", solver=family_solver("mpc", backend))
+        cfg = RecedingHorizon(scenario="circle", n_agents=4, method="da", delay=DelayConfig(0.2, 2, 0.0, 0), backend="kinematic", solver=family_solver("mpc", backend), safety=SafetyConfig())
         s = run_mpc(cfg).summary
         return {"config": "MPC circle N=4 da P_delay=0.2 d_max=2 seed=0, kinematic", "success": s["success"], "cost": s["cost"],
                 "makespan_s": s["makespan_s"], "min_separation": s["min_separation"], "collisions": s["collisions"]}

@@ -32,7 +32,7 @@ from tests.integration.util import Proc, keyed, parse_pids, pid_alive, recompute
 
 # ---- in process -----------------------------------------------------------------------------------
 def _circle(n=4, method="da"):
-    cfg = RecedingHorizon(scenario="circle", n_agents=n, method=method, admm_iters=3, backend="kinematic")
+    cfg = RecedingHorizon(scenario="circle", n_agents=n, method=method, admm_iters=3, backend="kinematic", safety=SafetyConfig())
     sc = make_scenario("circle", n, 0)
     return cfg, sc, cfg.admm(sc)
 

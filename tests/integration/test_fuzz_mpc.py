@@ -194,7 +194,7 @@ def test_forged_setups_are_dropped_counted_and_the_real_one_taken(tmp_path):
     put = lambda body: router.put(control_key(run), up.make("control", "all", -1, body))
     try:
         wait_for(lambda: {"0", "sim"} <= roster, 60, "the agent and the sim on the roster")
-        mpc = RecedingHorizon(scenario="circle", n_agents=2, backend="kinematic", time_limit=0.15, admm_iters=1, delay=DelayConfig(0.0, 2, 0.0, 0))
+        mpc = RecedingHorizon(scenario="circle", n_agents=2, backend="kinematic", time_limit=0.15, admm_iters=1, delay=DelayConfig(0.0, 2, 0.0, 0), safety=SafetyConfig())
         real = RunSpec(mpc, SimOptions(cmd_timeout_s=0.5, lead_ms=1.0)).to_dict()
         rh = real["receding_horizon"]
         forged = [{"receding_horizon": {**rh, "scenario": "nowhere"}}, {"receding_horizon": {**rh, "bogus": 1}}, {"receding_horizon": {**rh, "admm_iters": -3}, "sim": real["sim"]}]

@@ -65,7 +65,7 @@ def test_safety_filter_deployed_equals_in_process(tmp_path):
     """FC-Opt on the 8-car circle at zero delay collides at 2.5 s without the filter; with it, in
     the agent processes of `swarm up` (its default), the deployed lock-step run applies exactly the
     commands the in-process run's filter gives, interventions included."""
-    ref_off = run_mpc(RecedingHorizon(scenario="circle", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=3.0))
+    ref_off = run_mpc(RecedingHorizon(scenario="circle", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=3.0, safety=SafetyConfig()))
     assert ref_off.summary["collisions"] > 0  # the comparison is of a run the filter has to save
     ref = run_mpc(RecedingHorizon(scenario="circle", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=3.0, safety=SafetyConfig(enabled=True)))
     assert ref.summary["collisions"] == 0 and ref.summary["safety"]["interventions"] > 20
@@ -147,7 +147,7 @@ def test_missing_command_gets_the_fallback_and_bad_messages_are_counted(tmp_path
         wait_for(lambda: "sim" in r.roster, 30, "the sim on the roster")
         robots = [zenoh.open(client_config(r.ep)) for _ in range(4)]
         tokens = [s.liveliness().declare_token(f"swarm/{run}/roster/{i}") for i, s in enumerate(robots)]
-        mpc = RecedingHorizon(scenario="circle", n_agents=4, backend="kinematic", time_limit=0.225, admm_iters=1, delay=DelayConfig(0.0, 2, 0.0, 0))
+        mpc = RecedingHorizon(scenario="circle", n_agents=4, backend="kinematic", time_limit=0.225, admm_iters=1, delay=DelayConfig(0.0, 2, 0.0, 0), safety=SafetyConfig())
         wait_for(lambda: {"0", "1", "2", "3"} <= r.roster, 10, "the robots' tokens")
         r.control("setup", config=RunSpec(mpc, SimOptions(cmd_timeout_s=0.3, lead_ms=1.0)).to_dict(), n_agents=4)
         wait_for(lambda: any(e.payload["state"] == "ready" for e in r.kinds("status")), 30, "the sim ready")
@@ -205,7 +205,7 @@ def test_agent_drops_bad_state_messages(tmp_path):
     try:
         wait_for(lambda: "0" in roster, 30, "the agent on the roster")
         up, sim, fake = Stamper(run, SUPERVISOR), Stamper(run, "sim"), Stamper(run, "notsim")
-        mpc = RecedingHorizon(scenario="circle", n_agents=4, backend="kinematic", delay=DelayConfig(0.0, 2, 0.0, 0))
+        mpc = RecedingHorizon(scenario="circle", n_agents=4, backend="kinematic", delay=DelayConfig(0.0, 2, 0.0, 0), safety=SafetyConfig())
         put = lambda k, d: router.put(k, d)
         wait_for(lambda: (put(control_key(run), up.make("control", "all", -1, {"cmd": "setup", "config": RunSpec(mpc, SimOptions()).to_dict(), "n_agents": 4})) or True)
                  and any(e.kind == "status" and e.payload["state"] == "ready" for e in finals), 60, "the agent ready", )

@@ -1,13 +1,14 @@
-"""The command line's closed sets are the domain's, in the domain's order (the error messages list them so)."""
+"""The command line's sets are the domain's, in the domain's order (the error messages list them so);
+the open ones (methods, scenarios, solvers) are the registry's, plug-ins included."""
 
 from __future__ import annotations
 
 from agent.base import GLOBAL_UPDATES
-from agent.policies import METHODS
-from agent.qp_solvers import SOLVERS
+from agent.policies import methods
+from agent.qp_solvers import solvers
 from agent.safety import SAFETY_MODES
 from sim.backend import BACKENDS
-from sim.scenarios.mpc import SCENARIOS as MPC_SCENARIOS
+from sim.scenarios.mpc import scenarios
 from swarm.cli.params import (
     AgentLossPolicy,
     Backend,
@@ -34,9 +35,9 @@ def _values(enum) -> tuple[str, ...]:
 
 
 def test_sets_equal_the_domain():
-    assert _values(Method) == METHODS
-    assert _values(DistributedMethod) == tuple(m for m in METHODS if m != "central")
-    assert _values(Solver) == SOLVERS
+    assert _values(Method) == methods()
+    assert _values(DistributedMethod) == tuple(m for m in methods() if m != "central")
+    assert _values(Solver) == solvers()
     assert _values(Backend) == BACKENDS
     assert _values(GlobalUpdate) == GLOBAL_UPDATES
     assert _values(Transport) == TRANSPORTS
@@ -47,7 +48,7 @@ def test_sets_equal_the_domain():
 
 
 def test_scenarios_are_the_mpc_ones_then_trajopt():
-    assert _values(Scenario) == (*MPC_SCENARIOS, "trajopt")
+    assert _values(Scenario) == (*scenarios(), "trajopt")
 
 
 def test_plain_gives_the_bare_value():

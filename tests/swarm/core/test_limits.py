@@ -9,6 +9,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from agent.safety import SafetyConfig
 from bridge.delay import DelayConfig
 from swarm.core.errors import ConfigError
 from swarm.core.limits import MAX_AGENTS, SEED_MAX, check_int, check_number
@@ -55,11 +56,11 @@ def test_the_seed_bound_is_what_the_wire_packs():
         (lambda: DelayConfig(delay_prob=math.nan), "delay_prob"),
         (lambda: DelayConfig(drop_prob=math.inf), "drop_prob"),
         (lambda: DelayConfig(max_delay=True), "max_delay"),
-        (lambda: RecedingHorizon(time_limit=math.inf), "time_limit"),
-        (lambda: RecedingHorizon(n_agents=MAX_AGENTS + 1), "n_agents"),
-        (lambda: RecedingHorizon(admm_iters=2.0), "admm_iters"),
-        (lambda: RecedingHorizon(sqp_steps=0), "sqp_steps"),
-        (lambda: RecedingHorizon(margin=math.nan), "margin"),
+        (lambda: RecedingHorizon(time_limit=math.inf, safety=SafetyConfig()), "time_limit"),
+        (lambda: RecedingHorizon(n_agents=MAX_AGENTS + 1, safety=SafetyConfig()), "n_agents"),
+        (lambda: RecedingHorizon(admm_iters=2.0, safety=SafetyConfig()), "admm_iters"),
+        (lambda: RecedingHorizon(sqp_steps=0, safety=SafetyConfig()), "sqp_steps"),
+        (lambda: RecedingHorizon(margin=math.nan, safety=SafetyConfig()), "margin"),
         (lambda: SimOptions(cmd_timeout_s=math.inf), "cmd_timeout"),
     ],
 )
@@ -71,4 +72,4 @@ def test_configs_refuse_what_a_run_cannot_carry(make, name):
 
 def test_configs_take_the_bounds_themselves():
     assert DelayConfig(0.5, 2, 0.0, SEED_MAX).seed == SEED_MAX
-    assert RecedingHorizon(n_agents=MAX_AGENTS, time_limit=3600.0).n_agents == MAX_AGENTS
+    assert RecedingHorizon(n_agents=MAX_AGENTS, time_limit=3600.0, safety=SafetyConfig()).n_agents == MAX_AGENTS

@@ -29,7 +29,7 @@ def _ep(name: str, value: str, group: str, dist: str) -> metadata.EntryPoint:
 def installed(monkeypatch):
     """A fresh registry over the built-ins, whose entry points are the ones the test sets."""
     eps: list[metadata.EntryPoint] = []
-    monkeypatch.setattr(registry.metadata, "entry_points", lambda group: [e for e in eps if e.group == group])
+    monkeypatch.setattr(registry.metadata, "entry_points", lambda: metadata.EntryPoints(eps))
     reg = Registry(registry._builtins())
     return reg, eps
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agent.safety import SafetyConfig
 from bridge.delay import DelayConfig
 from swarm.cli import main
 from swarm.core.errors import ConfigError
@@ -212,7 +213,7 @@ def test_an_mpc_trial_over_zenoh_runs_the_scenarios_team(tmp_path, monkeypatch, 
         raise RuntimeError("stop here")
 
     monkeypatch.setattr(zt, "run_up", fake_run_up)
-    t = Trial(RecedingHorizon(scenario=scenario, method="da", delay=DelayConfig(0.6, 2, 0.0, 1), backend="kinematic"), zenoh=zt.ZenohOptions(root=tmp_path))
+    t = Trial(RecedingHorizon(scenario=scenario, method="da", delay=DelayConfig(0.6, 2, 0.0, 1), backend="kinematic", safety=SafetyConfig()), zenoh=zt.ZenohOptions(root=tmp_path))
     with pytest.raises(RuntimeError, match="stop here"):
         run_trial(t)
     cfg = seen["cfg"]
@@ -291,12 +292,12 @@ def test_mpc_trials_at_zero_delay_share_one_run_for_da_lb_fp(tmp_path, monkeypat
     assert len(merged) == 1 and sorted((t.method, t.delay.max_delay) for t in merged[0]) == [(m, d) for m in ("da", "fp", "lb") for d in (1, 2)]
     assert all(t.delay.delay_prob == 0 for t in merged[0])
     # the claim itself, on a short 4-car run (independent of the runner): identical arrays
-    runs = [run_mpc(RecedingHorizon(scenario="circle", n_agents=4, method=m, delay=DelayConfig(0.0, d, 0.0, 3), backend="kinematic", time_limit=0.6)) for m, d in (("da", 2), ("lb", 1), ("fp", 2))]
+    runs = [run_mpc(RecedingHorizon(scenario="circle", n_agents=4, method=m, delay=DelayConfig(0.0, d, 0.0, 3), backend="kinematic", time_limit=0.6, safety=SafetyConfig())) for m, d in (("da", 2), ("lb", 1), ("fp", 2))]
     for r in runs[1:]:
         np.testing.assert_array_equal(r.x, runs[0].x)
         np.testing.assert_array_equal(r.u, runs[0].u)
         assert r.summary["primal_residual"] == runs[0].summary["primal_residual"]
-    delayed = [run_mpc(RecedingHorizon(scenario="circle", n_agents=4, method=m, delay=DelayConfig(0.6, 2, 0.0, 3), backend="kinematic", time_limit=0.6)) for m in ("da", "fp")]
+    delayed = [run_mpc(RecedingHorizon(scenario="circle", n_agents=4, method=m, delay=DelayConfig(0.6, 2, 0.0, 3), backend="kinematic", time_limit=0.6, safety=SafetyConfig())) for m in ("da", "fp")]
     assert not np.array_equal(delayed[0].u, delayed[1].u)  # with delays the methods differ
     # the runner: one call per computation, a row for every trial with its own key and method
     calls = []

@@ -8,6 +8,7 @@ import pytest
 
 from agent import horizon
 from agent.models import DubinsCar
+from agent.safety import SafetyConfig
 from bridge.delay import DelayConfig
 from sim.backend import KinematicBackend
 from sim.scenarios.mpc import WarehouseTasks, circle, make_scenario, warehouse
@@ -33,7 +34,7 @@ def _small_circle(n: int, x0_patch=None):
 
 def test_four_car_circle_reaches_goals_without_collision(monkeypatch):
     monkeypatch.setattr(build, "make_scenario", _small_circle(4))
-    cfg = RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=12.0)
+    cfg = RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=12.0, safety=SafetyConfig())
     r = inproc.run_mpc(cfg)
     s = r.summary
     assert s["success"] and s["collisions"] == 0 and s["fallbacks"] == 0
@@ -57,7 +58,7 @@ def test_infeasible_local_problem_applies_the_fallback(monkeypatch):
         sc.x0[0, 3] = 3.0
 
     monkeypatch.setattr(build, "make_scenario", _small_circle(3, fast))
-    cfg = RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=1.2)
+    cfg = RecedingHorizon(scenario="circle", method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=1.2, safety=SafetyConfig())
     r = inproc.run_mpc(cfg)
     model = r.scenario.model
     assert r.summary["fallbacks"] >= 1
@@ -128,9 +129,9 @@ def test_reanchored_reference_starts_at_the_state_and_obeys_the_model():
 
 def test_mpc_options_are_validated():
     with pytest.raises(ConfigError, match="backend"):
-        RecedingHorizon(backend="unity")
+        RecedingHorizon(backend="unity", safety=SafetyConfig())
     with pytest.raises(ConfigError, match="admm_iters"):
-        RecedingHorizon(admm_iters=0)
+        RecedingHorizon(admm_iters=0, safety=SafetyConfig())
     with pytest.raises(ConfigError, match="scenario"):
         make_scenario("maze")
 
@@ -140,7 +141,7 @@ def test_rebase_reads_guesses_only_of_neighbours_not_carried(method):
     # rebase_agent computes guesses only where the agent does not carry data over (NaN elsewhere):
     # the agent must end up exactly as when every guess is given
     sc = make_scenario("circle", 6, 0)
-    admm = RecedingHorizon(method=method, backend="kinematic").admm(sc)
+    admm = RecedingHorizon(method=method, backend="kinematic", safety=SafetyConfig()).admm(sc)
     states = sc.x0.copy()
     nbrs = horizon.neighbourhoods(states, sc.model.pos_idx, 3)
     hold = horizon.holders_of(nbrs)
@@ -181,7 +182,7 @@ def test_warehouse_robots_leave_the_belt_for_their_next_task():
     # (With exact local solves, PIQP, the two robots meet head-on on the way back and circle
     # once before they pass: second deliveries by 16.4 s, against 11.9 s with OSQP's inexact
     # ones; a parked robot makes none at any time limit.)
-    cfg = RecedingHorizon(scenario="warehouse", n_agents=2, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=20.0)
+    cfg = RecedingHorizon(scenario="warehouse", n_agents=2, method="da", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", time_limit=20.0, safety=SafetyConfig())
     r = inproc.run_mpc(cfg)
     s = r.summary
     assert s["deliveries_per_robot"] == [2, 2] and s["deadlocks"] == 0 and s["collisions"] == 0
@@ -197,7 +198,7 @@ def test_warehouse_robots_leave_the_belt_for_their_next_task():
 
 def test_rebase_with_a_new_goal_restarts_the_own_plan_from_the_steering_guess():
     sc = make_scenario("warehouse", 4, 0)
-    admm = RecedingHorizon(method="da", backend="kinematic").admm(sc)
+    admm = RecedingHorizon(method="da", backend="kinematic", safety=SafetyConfig()).admm(sc)
     states = sc.x0.copy()
     nbrs = horizon.neighbourhoods(states, sc.model.pos_idx, 3)
     hold = horizon.holders_of(nbrs)

@@ -16,7 +16,7 @@ from swarm.run.spec import RecedingHorizon
 
 
 def test_fc_circle_collides_without_the_filter_and_arrives_with_it():
-    cfg = RecedingHorizon(scenario="circle", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic")
+    cfg = RecedingHorizon(scenario="circle", method="fc", delay=DelayConfig(0.0, 2, 0.0, 0), backend="kinematic", safety=SafetyConfig())
     off = run_mpc(cfg).summary
     on = run_mpc(RecedingHorizon(**{**cfg.__dict__, "safety": SafetyConfig(enabled=True)})).summary
     print(f"FC circle, seed 0: off {off['end']} min_sep {off['min_separation']:.3f}; on {on['end']} min_sep {on['min_separation']:.3f}, "
