@@ -56,7 +56,7 @@ class Supervisor:
         self.loss = AgentLoss(cfg.on_agent_loss)
         self.stamper = Stamper(cfg.run, SUPERVISOR)
         s = self.schedule
-        title = f"{s.scenario}  {s.method}  N={cfg.n_expected}" if self.receding else f"{s.admm.method}  N={cfg.n_expected}"
+        title = f"{s.scenario}  {s.method}  N={cfg.n_expected}" if self.receding else f"{s.method}  N={cfg.n_expected}"
         self.view = ProgressView(self.live, cfg.run, cfg.progress, self.receding, 0 if self.receding else s.iterations, title, self.tree.pids, console, cfg.period_s * 1e3)
         self.session: zenoh.Session | None = None
         self.t_start = time.monotonic()

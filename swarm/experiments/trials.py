@@ -47,7 +47,7 @@ class Trial:
 
     @property
     def method(self) -> str:
-        return self.schedule.method if self.receding else self.schedule.admm.method
+        return self.schedule.method
 
     @property
     def delay(self):

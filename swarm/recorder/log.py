@@ -134,10 +134,9 @@ def _new_log(path, run: str, setup: dict | None, connect: str | None) -> tuple[R
     if spec.receding:
         n = setup["n_agents"] if isinstance(setup["n_agents"], int) and setup["n_agents"] >= 1 else s.n_agents
         spec = replace(spec, schedule=replace(s, n_agents=n))
-        own_round = "lg" if s.method == "fc" else "gl"
     else:
         n = s.scenario.n_agents
-        own_round = "lg" if s.admm.method == "fc" else "gl"
+    own_round = "lg" if s.method == "fc" else "gl"  # FC-Opt's plans go out in the lg round; ADMM's consensus in gl
     return RunLog(spec, n, run, deploy={"run": run, "listen": connect}), own_round
 
 

@@ -46,7 +46,7 @@ from sim.scenarios.trajopt import circle_swap
 from swarm.core.errors import MessageError
 from swarm.core.wire import decode
 from swarm.recorder.reader import ARRIVAL, RecordedMessage, arrival
-from swarm.run.build import build_scenario
+from swarm.run.build import build_scenario, model_view
 from swarm.run.spec import OneShot, RecedingHorizon, RunSpec, is_receding
 
 __all__ = ["PALETTE", "RESIDUALS_CHANNEL", "RESIDUALS_TOPIC", "SCENE_CHANNEL", "SCENE_TOPIC", "SceneBuilder", "VizChannel", "VizMessage", "agent_topic", "link_topic", "safety_topic", "staleness_color"]
@@ -154,19 +154,20 @@ class _Geometry:
     boxes: list = None  # static scenery (sim.scenarios.mpc.Box)
 
     def infer(self, nx: int) -> None:
-        """For runs whose setup we cannot parse: guess positions from the state size."""
+        """For runs whose setup this build cannot read (a scenario plug-in not installed here):
+        positions from the first two state entries."""
         if self.pos_idx is None:
-            self.pos_idx = (0, 1, 2) if nx == 9 else (0, 1)
-            self.vel_idx = (3, 4, 5) if nx == 9 else ((2, 3) if nx == 4 else None)
+            self.pos_idx = (0, 1)
+
+    def use_view(self, view: dict) -> None:
+        """The robots' look as a recorded config holds it: {pos_idx, heading_idx, vel_idx}."""
+        self.pos_idx = tuple(view["pos_idx"])
+        self.heading_idx = view.get("heading_idx")
+        self.vel_idx = tuple(view["vel_idx"]) if view.get("vel_idx") is not None else None
 
     def use_model(self, m) -> None:
-        """Positions from the dynamics model `m`; its heading (dubins) or else its velocity, which follows the positions."""
-        self.pos_idx = tuple(m.pos_idx)
-        if m.name == "dubins":
-            self.heading_idx = 2
-        else:
-            d = len(m.pos_idx)
-            self.vel_idx = tuple(range(d, 2 * d))
+        """Positions from the dynamics model `m`; its heading, else its velocity, which the arrow follows."""
+        self.use_view(model_view(m))
 
 
 def _geometry_from_mpc(config: dict, n_agents: int | None) -> _Geometry:
@@ -183,7 +184,7 @@ def _geometry_from_config(config: dict, n_agents: int | None) -> _Geometry:
     if is_receding(config):
         try:
             return _geometry_from_mpc(config, n_agents)
-        except Exception:  # an MPC setup this build cannot read: positions are guessed from the state size
+        except Exception:  # an MPC setup this build cannot read (a scenario plug-in not installed here)
             return _Geometry(n=n_agents, mpc=True)
     g = _Geometry(n=n_agents)
     admm = config.get("admm", {}) if isinstance(config, dict) else {}

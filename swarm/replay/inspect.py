@@ -89,7 +89,7 @@ def inspect_recording(path: Path, progress=None) -> dict:
         report["note"] = err
         return report
     if report.get("kinds_from") == "topics":
-        fc = (log.schedule.method if log.receding else log.schedule.admm.method) == "fc"
+        fc = log.schedule.method == "fc"
         report["kinds"] = _kinds_by_topic(channels, fc)
     return _verdict(report, log)
 

@@ -36,7 +36,7 @@ class RunView:
     r_min: float
     margin: float
     dt: float  # knot spacing (one-shot) or control period (receding horizon) [s]
-    model: str  # "double_integrator", "dubins", ...
+    model: str  # the model's registered name
     scenario: str
     header: str  # what every title says about the run, under its subject
     source: str  # where the positions come from, for legends
@@ -50,6 +50,8 @@ class RunView:
     safety_delta: np.ndarray | None = None  # (S, N) how much the safety filter changed the command (nan: not filtered)
     safety_brake: np.ndarray | None = None  # (S, N) the filter braked (its QP had no solution)
     log: RunLog | None = None
+    heading_idx: int | None = None  # the state index of the robots' heading (the model's), None: none
+    counts: str = "reached"  # what `reached` counts (the task logic's: "reached", the warehouse's "delivered")
 
     # ---- constructors ---------------------------------------------------------------------------
     @classmethod
@@ -71,7 +73,8 @@ class RunView:
         header = f"{sc.name} MPC, {method_name(s['method'])}, N={sc.n}, P_delay={d['delay_prob']:g}, d_max={d['max_delay']}, seed={s['seed']}: {verdict}"
         dt = float(sc.model.dt)
         return cls(True, sc.n, np.arange(S) * dt, np.asarray(res.x), pos, goals, float(sc.r_min), float(sc.margin), dt, sc.model.name, sc.name,
-                   header, "executed", plans=plans[..., : len(pos)], boxes=tuple(sc.boxes), steps=np.arange(S))
+                   header, "executed", plans=plans[..., : len(pos)], boxes=tuple(sc.boxes), steps=np.arange(S),
+                   heading_idx=sc.model.heading_idx, counts=sc.task_logic().counts)
 
     # ---- what the pictures draw -------------------------------------------------------------------
     @property
@@ -80,12 +83,17 @@ class RunView:
         return self.x[..., self.pos]
 
     @property
+    def progress_label(self) -> str:
+        """What the task's progress count counts, as a plot names it."""
+        return "robots at their goal" if self.counts == "reached" else f"{self.counts} so far"
+
+    @property
     def is_3d(self) -> bool:
         return len(self.pos) == 3
 
     @property
     def heading(self) -> np.ndarray | None:
-        return self.x[..., 2] if self.model == "dubins" else None
+        return self.x[..., self.heading_idx] if self.heading_idx is not None else None
 
     def title(self, what: str) -> str:
         return f"{what}\n{self.header}"
@@ -102,7 +110,7 @@ class RunView:
         step = f"step {self.steps[k]:>3}  " if self.steps is not None else ""
         s = f"{step}t = {self.t[k]:5.2f} s  closest pair {dmin:.3f} m{close}"
         if self.reached is not None:
-            s += f"\n{'deliveries' if self.scenario == 'warehouse' else 'at goal'} {self.reached[k]}  fallbacks so far {self.fallbacks_cum[k]}"
+            s += f"\n{'at goal' if self.counts == 'reached' else self.counts} {self.reached[k]}  fallbacks so far {self.fallbacks_cum[k]}"
         if self.is_3d:
             s += f"\naltitude {self.p[:, k, 2].min():.2f}..{self.p[:, k, 2].max():.2f} m"
         return s
@@ -183,7 +191,8 @@ def _one_shot_of_log(log: RunLog) -> RunView:
     d = plan.delay
     header = f"{method_name(plan.admm.method)}, N={log.n}, P_delay={d.delay_prob:g}, d_max={d.max_delay}, seed={d.seed}  (run {log.run})"
     dt = float(m.dt)
-    return RunView(False, log.n, np.arange(S) * dt, x, pos, goals, float(problem.r_min), 0.0, dt, m.name, "circle", header, source, log=log)
+    return RunView(False, log.n, np.arange(S) * dt, x, pos, goals, float(problem.r_min), 0.0, dt, m.name, "circle", header, source, log=log,
+                   heading_idx=m.heading_idx)
 
 
 def _receding_of_log(log: RunLog) -> RunView:
@@ -232,4 +241,4 @@ def _receding_of_log(log: RunLog) -> RunView:
     return RunView(True, log.n, np.array([p["t"] for p in st]), x, pos, goals, float(sc.r_min), float(sc.margin), float(sc.model.dt), sc.model.name, sc.name,
                    header, "sim/state", plans=plans, boxes=tuple(sc.boxes), steps=steps, reached=np.array([p.get("reached", 0) for p in st]),
                    fallbacks_cum=np.array([p.get("fallbacks", 0) for p in st]), cmd_ok=ok, cmd_bad=bad,
-                   safety_delta=sdelta, safety_brake=sbrake, log=log)
+                   safety_delta=sdelta, safety_brake=sbrake, log=log, heading_idx=sc.model.heading_idx, counts=sc.task_logic().counts)

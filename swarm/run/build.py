@@ -10,7 +10,7 @@ from sim.scenarios.trajopt import TrajoptProblem, circle_swap
 from swarm.core.config import to_jsonable
 from swarm.run.spec import OneShot, RecedingHorizon
 
-__all__ = ["build_agents", "build_one", "build_scenario", "config_record", "make_backend", "problem_of"]
+__all__ = ["build_agents", "build_one", "build_scenario", "config_record", "make_world", "model_view", "problem_of"]
 
 
 def problem_of(spec: OneShot) -> TrajoptProblem:
@@ -47,15 +47,22 @@ def build_scenario(cfg: RecedingHorizon, n: int | None = None) -> MPCScenario:
     return sc
 
 
+def model_view(m) -> dict:
+    """How a robot of model `m` is shown (its DynamicsModel metadata), as configs record it."""
+    return {"name": m.name, "pos_idx": list(m.pos_idx), "heading_idx": m.heading_idx,
+            "vel_idx": list(m.vel_idx) if m.vel_idx is not None else None, "shape": m.shape}
+
+
 def config_record(cfg: RecedingHorizon, sc: MPCScenario) -> dict:
     """summary.json's `config` of an MPC run: every parameter, the scenario's geometry included."""
     model = sc.model
     return to_jsonable({"mpc": cfg, "admm": cfg.admm(sc), "scenario": {
         "n": sc.n, "K": sc.K, "dt": model.dt, "r_min": sc.r_min, "margin": sc.margin, "time_limit": sc.time_limit, "goal_tol": sc.goal_tol,
-        "k_neighbours": cfg.k_neighbours, "q": sc.q, "r": sc.r, "qf": sc.qf, "geometry": sc.geometry, "model": model.name}})
+        "k_neighbours": cfg.k_neighbours, "q": sc.q, "r": sc.r, "qf": sc.qf, "geometry": sc.geometry, "model": model.name,
+        "view": model_view(model)}})
 
 
-def make_backend(backend: str, sc: MPCScenario, gui: bool = False) -> SimBackend:
+def make_world(backend: str, sc: MPCScenario, gui: bool = False) -> SimBackend:
     """The world a receding-horizon run is stepped in: PyBullet, or the kinematic integrator."""
     if backend == "pybullet":
         from sim.world import PyBulletWorld  # here, not above: pybullet loads a large library and prints a banner

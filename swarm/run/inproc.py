@@ -22,7 +22,7 @@ from sim.episode import Episode
 from sim.scenarios.mpc import MPCScenario
 from sim.scenarios.trajopt import TrajoptProblem
 from swarm.core.config import to_jsonable
-from swarm.run.build import build_agents, build_scenario, config_record, make_backend, problem_of
+from swarm.run.build import build_agents, build_scenario, config_record, make_world, problem_of
 from swarm.run.engine import Engine
 from swarm.run.metrics import evaluate_trajectories, staleness_stats
 from swarm.run.spec import OneShot, RecedingHorizon
@@ -127,7 +127,7 @@ def run_mpc(cfg: RecedingHorizon, on_step=None) -> MPCResult:
     admm = cfg.admm(sc)
     model, K, N = sc.model, sc.K, sc.n
     pos = list(model.pos_idx)
-    ep = Episode(sc, make_backend(cfg.backend, sc))
+    ep = Episode(sc, make_world(cfg.backend, sc))
     states, task = ep.states, ep.task
     nbrs = neighbourhoods(states, pos, cfg.k_neighbours)
     hold = holders_of(nbrs)

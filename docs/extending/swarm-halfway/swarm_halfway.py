@@ -1,16 +1,20 @@
-"""An example swarm plug-in: a penalty policy, a robot model and a scenario, in one module.
+"""An example swarm plug-in: a penalty policy, a robot model, a scenario and a QP backend.
 
 `halfway`: DA-ADMM's penalty halved in the staleness, rho_base / (1 + d / 2), in the local,
 dual and global updates (an ADMM variant is one PenaltyPolicy). `damped`: a planar double
 integrator with linear drag. `corridor`: robots of that model swap ends of a corridor.
+`osqp-tight`: OSQP at tolerances 100 times tighter than the run's.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
 from agent.models import DoubleIntegrator2D
 from agent.policies import DelayAware
+from agent.qp_solvers import OsqpBackend
 from sim.scenarios.mpc import MPCScenario
 
 
@@ -53,3 +57,11 @@ def corridor(n: int, seed: int) -> MPCScenario:
 
 
 corridor.agents = 6  # the team when none is given
+
+
+def osqp_tight(structure, config) -> OsqpBackend:
+    """A QP backend: OsqpBackend with the run's OSQP settings, tolerances / 100."""
+    o = config.osqp
+    backend = OsqpBackend(structure, replace(o, eps_abs=o.eps_abs / 100, eps_rel=o.eps_rel / 100))
+    backend.name = "osqp-tight"
+    return backend
