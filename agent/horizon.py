@@ -1,14 +1,18 @@
 """The receding-horizon steps of an agent: neighbourhoods from observed states, holders, initial
-guesses and the re-base at each new step. Both runtimes (the in-process runner and the agent
-process) call these, so they start every step from the same data."""
+guesses, the re-base at each new step and the step's command. Both runtimes (the in-process runner
+and the agent process) take every control step through `StepTopology`, `begin_step` and
+`step_command`, so they start and end every step the same way; only how the step's iterations
+run between them differs (the engine's virtual clock, or the agent's phase scheduler)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from agent.admm import ADMMConfig, make_agent
+from agent.safety import safe_command
 
-__all__ = ["nearest_neighbourhoods", "neighbourhoods", "holders_of", "rollout_guess", "fallback_rollout", "goal_guess", "build_agent", "rebase_agent"]
+__all__ = ["StepTopology", "begin_step", "build_agent", "fallback_rollout", "goal_guess", "holders_of", "nearest_neighbourhoods", "neighbourhoods",
+           "rebase_agent", "rollout_guess", "step_command"]
 
 
 def nearest_neighbourhoods(pos: np.ndarray, k: int) -> list[list[int]]:
@@ -94,3 +98,36 @@ def rebase_agent(a, sc, t: int, states: np.ndarray, nb: list[int], hold: list[in
     if fresh:
         gx[0], gu[0] = goal_guess(sc.model, states[nb[0]], goal, sc.K)
     a.rebase(t, nb, hold, states[nb], gx, gu, sc.cost(goal), pinned=frozenset(pinned), fresh_own=fresh)
+
+
+# ---- one control step, as both runtimes take it ------------------------------------------------
+
+
+class StepTopology:
+    """Who plans with whom in one control step, from the states every agent observes alike: the
+    k nearest of each robot, the holders of each robot's copies, and (`active`: robots whose
+    agents plan this step; None: all) the neighbours held to their fallback because nobody plans them."""
+
+    def __init__(self, states: np.ndarray, pos_idx, k: int, active=None) -> None:
+        self.states, self.active = states, None if active is None else frozenset(active)
+        self.nbrs = neighbourhoods(states, pos_idx, k)
+        self.holders = holders_of(self.nbrs, self.active)
+
+    def pinned(self, i: int) -> frozenset[int]:
+        return frozenset() if self.active is None else frozenset(j for j in self.nbrs[i][1:] if j not in self.active)
+
+
+def begin_step(a, sc, it0: int, topo: StepTopology, goal: np.ndarray) -> None:
+    """Agent `a` at the start of the control step whose first iteration is `it0`: re-based on
+    the observed states, its neighbourhood and holders of this step, its goal."""
+    i = a.id
+    rebase_agent(a, sc, it0, topo.states, topo.nbrs[i], topo.holders[i], goal, topo.pinned(i))
+
+
+def step_command(flt, a, states: np.ndarray):
+    """The command of agent `a` at the end of its step's iterations: its plan's first input through
+    the robot's safety filter (None: no filter), with whether its last solve succeeded.
+    (command, ok, the filter's outcome)."""
+    ok = bool(a.last_ok)
+    u, out = safe_command(flt, a.id, states, a.plan()[1][0], ok)
+    return u, ok, out

@@ -20,9 +20,9 @@ import time
 import zenoh
 
 from agent.admm import ADMMAgent, FCAgent
-from agent.horizon import build_agent, fallback_rollout, holders_of, neighbourhoods, rebase_agent
+from agent.horizon import StepTopology, begin_step, build_agent, fallback_rollout, step_command
 from agent.messages import Message, from_envelope
-from agent.safety import make_filter, outcome_fields, safe_command
+from agent.safety import make_filter, outcome_fields
 from agent.schedule import IterationReport, Phases, PhaseScheduler
 from swarm.core.clock import Clock, RunClock, WallClock
 from swarm.core.errors import ConfigError, MessageError
@@ -264,8 +264,8 @@ class AgentNode(InboxLoop):
         self.mpc, self.sc, self.sim_opts = mpc, sc, spec.sim
         self.safety = make_filter(mpc.safety, sc.model, sc.r_min)
         self.admm_cfg = mpc.admm(sc)
-        nbrs = neighbourhoods(sc.x0, sc.model.pos_idx, mpc.k_neighbours)
-        self.agent = build_agent(self.id, sc, self.admm_cfg, sc.x0, nbrs, holders_of(nbrs), sc.goals[self.id])
+        topo = StepTopology(sc.x0, sc.model.pos_idx, mpc.k_neighbours)
+        self.agent = build_agent(self.id, sc, self.admm_cfg, sc.x0, topo.nbrs, topo.holders, sc.goals[self.id])
         self.shapes = Shapes(sc.K, sc.model.nx, sc.model.nu, n=sc.n)
         self._it_end = 0
 
@@ -358,9 +358,7 @@ class AgentNode(InboxLoop):
             if not planned and it0 > 0:
                 a.restart_at(it0)  # a late joiner's initial guesses are not messages of iteration -1
             planned = True
-            nbrs = neighbourhoods(st["x"], sc.model.pos_idx, self.mpc.k_neighbours)
-            pinned = frozenset(j for j in nbrs[self.id][1:] if j not in active)
-            rebase_agent(a, sc, it0, st["x"], nbrs[self.id], holders_of(nbrs, active)[self.id], st["goals"][self.id], pinned)
+            begin_step(a, sc, it0, StepTopology(st["x"], sc.model.pos_idx, self.mpc.k_neighbours, active), st["goals"][self.id])
             self._it_end = it0 + I
             # the messages of this step that came before it go to its scheduler, which hands each
             # to the agent in the phase that uses it, as for a message that comes now
@@ -368,10 +366,10 @@ class AgentNode(InboxLoop):
             self._held = [h for h in self._held if h[0].it >= self._it_end]
             p_ns = int(st.get("period_ns") or period_ns)  # the sim's states carry the period (lengthened in lock-step when agents fall behind)
             done += self.iterate(RunClock(int(st["epoch_ns"]) - it0 * p_ns, p_ns), phases, it0 + I, t_first=it0, early=due)
-            x, u = a.plan()
             # the safety filter sees the sensed states of this step, as in-process (swarm/run/inproc.py)
-            cmd, out = safe_command(self.safety, self.id, st["x"], u[0], bool(a.last_ok))
-            self.command(self._it_end - 1, {"u": cmd, "x": x, "t": float(st["t"]), "step": s, "ok": bool(a.last_ok), **outcome_fields(out, u[0])})
+            cmd, ok, out = step_command(self.safety, a, st["x"])
+            x, u = a.plan()
+            self.command(self._it_end - 1, {"u": cmd, "x": x, "t": float(st["t"]), "step": s, "ok": ok, **outcome_fields(out, u[0])})
             last = s
 
     def final(self, iterations_done: int) -> None:

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.central import solve_central
-from agent.horizon import build_agent, holders_of, neighbourhoods, rebase_agent
-from agent.safety import make_filter, safe_command
+from agent.horizon import StepTopology, begin_step, build_agent, step_command
+from agent.safety import make_filter
 from bridge.delay import DelayModel
 from sim.episode import Episode
 from sim.scenarios.mpc import MPCScenario
@@ -129,9 +129,8 @@ def run_mpc(cfg: RecedingHorizon, on_step=None) -> MPCResult:
     pos = list(model.pos_idx)
     ep = Episode(sc, make_world(cfg.backend, sc))
     states, task = ep.states, ep.task
-    nbrs = neighbourhoods(states, pos, cfg.k_neighbours)
-    hold = holders_of(nbrs)
-    agents = [build_agent(i, sc, admm, states, nbrs, hold, task.goals[i]) for i in range(N)]
+    topo = StepTopology(states, pos, cfg.k_neighbours)
+    agents = [build_agent(i, sc, admm, states, topo.nbrs, topo.holders, task.goals[i]) for i in range(N)]
     engine = Engine(agents, DelayModel(cfg.delay, record=False))
     flt = make_filter(cfg.safety, model, sc.r_min)
     plans = []
@@ -141,10 +140,9 @@ def run_mpc(cfg: RecedingHorizon, on_step=None) -> MPCResult:
     try:
         while not ep.over:
             states = ep.states
-            nbrs = neighbourhoods(states, pos, cfg.k_neighbours)
-            hold = holders_of(nbrs)
-            for i, a in enumerate(agents):
-                rebase_agent(a, sc, t, states, nbrs[i], hold[i], task.goals[i])
+            topo = StepTopology(states, pos, cfg.k_neighbours)
+            for a in agents:
+                begin_step(a, sc, t, topo, task.goals[a.id])
             w0 = time.perf_counter()
             for _ in range(cfg.iters_per_step):
                 rec = engine.step(t)
@@ -154,11 +152,7 @@ def run_mpc(cfg: RecedingHorizon, on_step=None) -> MPCResult:
             dual.append(rec.dual)
             disagreement.append(rec.disagreement)
             plans.append(np.stack([a.plan()[0][:, pos] for a in agents]))
-            cmds = []
-            for i, a in enumerate(agents):
-                u, out = safe_command(flt, i, states, a.plan()[1][0], a.last_ok)
-                cmds.append((u, a.last_ok, out))
-            ep.apply(cmds)
+            ep.apply([step_command(flt, a, states) for a in agents])
             if on_step is not None:
                 on_step(ep.step - 1, ep.states, task)
     finally:
