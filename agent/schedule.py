@@ -19,7 +19,7 @@ from swarm.core.clock import RunClock
 from swarm.core.errors import ConfigError
 from swarm.core.keys import ROUND_GL, ROUND_LG
 
-__all__ = ["Phases", "IterationReport", "PhaseScheduler"]
+__all__ = ["PHASE_ORDER", "USED_IN", "Phase", "Phases", "IterationReport", "PhaseScheduler", "rounds_used_in"]
 
 
 @dataclass(frozen=True)
@@ -59,16 +59,26 @@ class IterationReport:
     skipped: int  # iterations skipped because this one overran
 
 
-class _Phase(Enum):
+class Phase(Enum):
     LOCAL = "local"
     GLOBAL = "global"
     DUAL = "dual"
 
 
-# the order of the phases within an iteration, and the phase that uses each round's messages:
-# a copy (lg) is used by the global update, a consensus (gl) by the dual update
-_ORDER = {_Phase.LOCAL: 0, _Phase.GLOBAL: 1, _Phase.DUAL: 2}
-_USED_IN = {ROUND_LG: 1, ROUND_GL: 2}
+# The one table of both runtimes (the in-process engine and this scheduler): the order of the
+# phases within an iteration, and the phase of iteration t that uses a message of iteration t of
+# each round: a copy (lg) is used by the global update, a consensus (gl) by the dual update. A
+# message is handed to its receiver just before that phase, never earlier: an early plan would
+# otherwise enter the receiver's local update of the same iteration (the divergence fbc09ac mended).
+PHASE_ORDER = (Phase.LOCAL, Phase.GLOBAL, Phase.DUAL)
+USED_IN = {ROUND_LG: Phase.GLOBAL, ROUND_GL: Phase.DUAL}
+_ORDER = {p: k for k, p in enumerate(PHASE_ORDER)}
+_USED_IN = {rnd: _ORDER[p] for rnd, p in USED_IN.items()}
+
+
+def rounds_used_in(phase: Phase) -> tuple[str, ...]:
+    """The rounds whose messages of iteration t are handed over just before `phase` of t."""
+    return tuple(rnd for rnd, p in USED_IN.items() if p is phase)
 
 
 @dataclass
@@ -91,7 +101,7 @@ class PhaseScheduler:
     def __post_init__(self) -> None:
         a = self.agent
         self._lg_src, self._gl_src = a.stale_sources(ROUND_LG), a.stale_sources(ROUND_GL)
-        self._phase = _Phase.LOCAL
+        self._phase = Phase.LOCAL
         self._arrival: dict[str, tuple[int, int]] = {}  # round -> (recv, sent) of the newest fresh message
         self._compute = 0.0
         self._wait_ns = 0
@@ -104,9 +114,9 @@ class PhaseScheduler:
 
     def ready(self) -> bool:
         """The current phase may run before its deadline: every fresh message it waits for is in."""
-        if self._phase is _Phase.GLOBAL:
+        if self._phase is Phase.GLOBAL:
             return self.agent.fresh(ROUND_LG, self.t, self.dead)
-        if self._phase is _Phase.DUAL:
+        if self._phase is Phase.DUAL:
             return self.agent.fresh(ROUND_GL, self.t, self.dead)
         return False
 
@@ -118,7 +128,7 @@ class PhaseScheduler:
             # that comes before it (an early plan would otherwise enter this agent's local update)
             self._early.append((msg, recv_ns, sent_ns))
             return
-        if self._phase is not _Phase.LOCAL and msg.it >= self.t:
+        if self._phase is not Phase.LOCAL and msg.it >= self.t:
             self._arrival[msg.round] = (recv_ns, sent_ns)
         if self.agent.receive(msg) and self._progress() > (msg.it, _USED_IN[msg.round]):
             # taken in after the phase of iteration msg.it that was to use it: it is staler than
@@ -129,7 +139,7 @@ class PhaseScheduler:
         """Where this agent is: (iteration, phase), the phase's index in _ORDER."""
         return self.t, _ORDER[self._phase]
 
-    def _enter(self, phase: _Phase) -> None:
+    def _enter(self, phase: Phase) -> None:
         """Move to `phase`; the messages that waited for it are delivered now."""
         self._phase = phase
         early, self._early = self._early, []
@@ -156,7 +166,7 @@ class PhaseScheduler:
         while not self.finished:
             t = self.t
             now_ns = self.now()
-            if self._phase is _Phase.LOCAL:
+            if self._phase is Phase.LOCAL:
                 start = clock.at(t)
                 if now_ns < start:
                     return start
@@ -166,16 +176,16 @@ class PhaseScheduler:
                     a.set_deadline(time.perf_counter() + (clock.at(t, ph.solve_by) - now_ns) / 1e9)
                 self.send(self._timed(lambda: a.local_update(t)))
                 self._since = now_ns
-                self._enter(_Phase.GLOBAL)
+                self._enter(Phase.GLOBAL)
                 self._lg_wait_start = now_ns
-            elif self._phase is _Phase.GLOBAL:
+            elif self._phase is Phase.GLOBAL:
                 due = clock.at(t, ph.global_at)
                 if now_ns < due and not a.fresh(ROUND_LG, t, self.dead):
                     return due
                 self._wait_ns += now_ns - self._since
                 self.send(self._timed(lambda: a.global_update(t)))
                 self._since = now_ns
-                self._enter(_Phase.DUAL)
+                self._enter(Phase.DUAL)
                 self._gl_wait_start = now_ns
             else:
                 due = clock.at(t, ph.dual_at)
@@ -194,5 +204,5 @@ class PhaseScheduler:
                     self._wait_ns / 1e6, late, t_next - t - 1,
                 ))
                 self.t = t_next
-                self._enter(_Phase.LOCAL)
+                self._enter(Phase.LOCAL)
         return None

@@ -15,7 +15,8 @@ from typing import Protocol
 
 import numpy as np
 
-from agent.messages import ROUND_GL, ROUND_LG, Message
+from agent.messages import Message
+from agent.schedule import PHASE_ORDER, Phase, rounds_used_in
 from bridge.delay import Decision, DelayModel
 
 __all__ = ["Engine", "IterationRecord", "PhasedAgent"]
@@ -41,6 +42,9 @@ class IterationRecord:
     per_agent_primal: list[float] = field(default_factory=list)
     per_agent_dual: list[float] = field(default_factory=list)
     wall_ms: float = 0.0
+
+
+_PHASE_OF = {Phase.LOCAL: lambda a, t: a.local_update(t), Phase.GLOBAL: lambda a, t: a.global_update(t), Phase.DUAL: lambda a, t: a.dual_update(t)}
 
 
 class Engine:
@@ -75,18 +79,13 @@ class Engine:
 
     def step(self, t: int) -> IterationRecord:
         t0 = time.perf_counter()
-        out: list[Message] = []
-        for a in self.agents:
-            out.extend(a.local_update(t))
-        self._route(out, t)
-        self._deliver(ROUND_LG, t)
-        out = []
-        for a in self.agents:
-            out.extend(a.global_update(t))
-        self._route(out, t)
-        self._deliver(ROUND_GL, t)
-        for a in self.agents:
-            a.dual_update(t)
+        for phase in PHASE_ORDER:  # each phase gets the messages of iteration t it uses (agent/schedule.py USED_IN), then runs
+            for rnd in rounds_used_in(phase):
+                self._deliver(rnd, t)
+            out: list[Message] = []
+            for a in self.agents:
+                out.extend(_PHASE_OF[phase](a, t) or ())
+            self._route(out, t)
         wall = 1e3 * (time.perf_counter() - t0)
         st = [a.end_iteration() for a in self.agents]
         self.stats.append(st)
