@@ -24,6 +24,7 @@ from mcap.stream_reader import StreamReader
 from swarm.core.errors import MessageError, RecordingError
 from swarm.core.keys import parse_key
 from swarm.core.wire import peek_header
+from swarm.recorder.channels import VizChannel
 from swarm.recorder.modes import KINDS_METADATA, NOT_KEPT_METADATA, Contents
 
 __all__ = ["ARRIVAL", "MAGIC", "READ_ERRORS", "Arrival", "ChannelInfo", "RecordedMessage", "Recording", "arrival", "channel_counts", "delivery_ref", "is_finished", "iter_recording", "metadata_records", "mirror_out_topic", "network_messages", "not_finished", "not_kept_counts", "open_recording", "recording_counts", "recording_parts", "summary_counts"]
@@ -253,10 +254,8 @@ class Recording:
             total.update(k)
         return total
 
-    def viz_channels(self) -> list:
-        """The visualisation channels with their schemas (`swarm.recorder.scene.VizChannel`), by topic."""
-        from swarm.recorder.scene import VizChannel
-
+    def viz_channels(self) -> list[VizChannel]:
+        """The visualisation channels with their schemas, by topic."""
         out: dict[str, VizChannel] = {}
         for s in self.summaries:
             for _, ch in sorted(s.channels.items()):

@@ -45,6 +45,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from sim.scenarios.trajopt import circle_swap
 from swarm.core.errors import MessageError
 from swarm.core.wire import decode
+from swarm.recorder.channels import VizChannel
 from swarm.recorder.reader import ARRIVAL, RecordedMessage, arrival
 from swarm.run.build import build_scenario, model_view
 from swarm.run.spec import OneShot, RecedingHorizon, RunSpec, is_receding
@@ -93,17 +94,6 @@ _SCHEMAS = {
     "swarm.LinkIteration": _json_schema("swarm.LinkIteration", _LINK_PROPS),
     "swarm.Residuals": _json_schema("swarm.Residuals", _RES_PROPS),
 }
-
-
-@dataclass(frozen=True)
-class VizChannel:
-    """A visualisation channel: its topic, message encoding and schema."""
-
-    topic: str
-    encoding: str  # "protobuf" | "json"
-    schema_name: str
-    schema_encoding: str  # "protobuf" | "jsonschema"
-    schema_data: bytes
 
 
 @dataclass(frozen=True)

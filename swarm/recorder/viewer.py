@@ -27,7 +27,8 @@ from foxglove.websocket import ServerListener
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from swarm.core.errors import ConfigError
-from swarm.recorder.scene import SCENE_CHANNEL, SCENE_TOPIC, VizChannel, VizMessage
+from swarm.recorder.channels import VizChannel
+from swarm.recorder.scene import SCENE_CHANNEL, SCENE_TOPIC, VizMessage
 
 __all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "SUBPROTOCOL", "VizServer", "check_serve"]
 
