@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.base import GLOBAL_UPDATES, PIN_STAMP, ADMMConfig, IterationStats, _Base, _pairs, _shift
+from agent.base import GLOBAL_UPDATES, PIN_STAMP, ADMMConfig, AgentBase, IterationStats, copy_pairs, shift_plan
 from agent.fc import FCAgent
 from agent.local_qp import LocalQP, StageCost, collision_normals
 from agent.messages import ROUND_LG, ConsensusMsg, CopyMsg, Message
@@ -21,7 +21,7 @@ from swarm.core.errors import ConfigError
 __all__ = ["ADMMConfig", "ADMMAgent", "FCAgent", "IterationStats", "make_agent", "GLOBAL_UPDATES", "PIN_STAMP"]
 
 
-class ADMMAgent(_Base):
+class ADMMAgent(AgentBase):
     """Consensus-ADMM agent for DA, LB, FP and RB (the policy is the only difference)."""
 
     def __init__(
@@ -44,7 +44,7 @@ class ADMMAgent(_Base):
             raise ConfigError("holders", holders, f"a list containing the agent itself ({agent_id})")
         self.policy = policy or make_policy(cfg.method, cfg.rho_x, cfg.rho_u, cfg.d_max)
         m = len(self.nbrs)
-        self.qp = LocalQP(model, K, m, {0: cost}, _pairs(m), solver=cfg.solver, relin_tol=cfg.relin_tol, x_bounds=x_bounds, soft_collisions=cfg.soft_collisions)
+        self.qp = LocalQP(model, K, m, {0: cost}, copy_pairs(m), solver=cfg.solver, relin_tol=cfg.relin_tol, x_bounds=x_bounds, soft_collisions=cfg.soft_collisions)
         if model.linear:
             self._set_dynamics(self.qp, self.X, self.U, range(m))
         for c in range(m):
@@ -113,9 +113,9 @@ class ADMMAgent(_Base):
             if not keep[c]:
                 continue
             o = old[j]
-            X[c], U[c] = _shift(self.X[o]), _shift(self.U[o])
-            Y[c], L[c] = _shift(self.Y[o]), _shift(self.L[o])
-            Z[c], W[c], zst[c] = _shift(self.Z[o]), _shift(self.W[o]), self.z_stamp[o]
+            X[c], U[c] = shift_plan(self.X[o]), shift_plan(self.U[o])
+            Y[c], L[c] = shift_plan(self.Y[o]), shift_plan(self.L[o])
+            Z[c], W[c], zst[c] = shift_plan(self.Z[o]), shift_plan(self.W[o]), self.z_stamp[o]
         x0 = self._reanchor(x0, X, U)
         self.nbrs, self.index = list(neighbours), {j: c for c, j in enumerate(neighbours)}
         self.pinned = pinned
@@ -146,12 +146,12 @@ class ADMMAgent(_Base):
             o = oldh.get(j)
             if o is None:
                 continue
-            cx[k], cu[k], cy[k], cl[k] = _shift(self.cx[o]), _shift(self.cu[o]), _shift(self.cy[o]), _shift(self.cl[o])
+            cx[k], cu[k], cy[k], cl[k] = shift_plan(self.cx[o]), shift_plan(self.cu[o]), shift_plan(self.cy[o]), shift_plan(self.cl[o])
             c_rho[k], c_mu[k], c_stamp[k] = self.c_rho[o], self.c_mu[o], self.c_stamp[o]
         self.holders, self.hindex = list(holders), {j: k for k, j in enumerate(holders)}
         self.cx, self.cu, self.cy, self.cl = cx, cu, cy, cl
         self.c_rho, self.c_mu, self.c_stamp = c_rho, c_mu, c_stamp
-        self.z_own, self.w_own = (X[0].copy(), U[0].copy()) if fresh_own else (_shift(self.z_own), _shift(self.w_own))
+        self.z_own, self.w_own = (X[0].copy(), U[0].copy()) if fresh_own else (shift_plan(self.z_own), shift_plan(self.w_own))
         self.step_failed = False
         if self.cfg.warm_shift:
             self.qp.warm_start_primal(self.X, self.U)

@@ -1,6 +1,6 @@
 """What every agent kind shares: its configuration, its neighbourhood, the copies' data, the QP.
 
-`ADMMAgent` (agent/admm.py: DA, LB, FP, RB) and `FCAgent` (agent/fc.py: FC-Opt) build on `_Base`.
+`ADMMAgent` (agent/admm.py: DA, LB, FP, RB) and `FCAgent` (agent/fc.py: FC-Opt) build on `AgentBase`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from agent.policies import methods
 from swarm.core import registry
 from swarm.core.errors import ConfigError
 
-__all__ = ["ADMMConfig", "IterationStats", "GLOBAL_UPDATES", "PIN_STAMP"]
+__all__ = ["ADMMConfig", "AgentBase", "IterationStats", "GLOBAL_UPDATES", "PIN_STAMP", "copy_pairs", "shift_plan"]
 
 GLOBAL_UPDATES = ("full", "avg")
 # stamp of a pinned neighbour's data: always fresh (staleness 0), newer than any message
@@ -78,16 +78,17 @@ class IterationStats:
     rho: list[float] = field(default_factory=list)
 
 
-def _shift(a: np.ndarray) -> np.ndarray:
+def shift_plan(a: np.ndarray) -> np.ndarray:
     """Drop the first knot, repeat the last: a plan moved one control step forward."""
     return np.concatenate([a[1:], a[-1:]], axis=0)
 
 
-def _pairs(m: int) -> list[tuple[int, int]]:
+def copy_pairs(m: int) -> list[tuple[int, int]]:
+    """Every pair (a, b), a < b, of an agent's m copies: the pairs its local QP keeps apart."""
     return [(a, b) for a in range(m) for b in range(a + 1, m)]
 
 
-class _Base:
+class AgentBase:
     """Shared state of an agent: its neighbourhood, the copies' data and the QP."""
 
     def __init__(

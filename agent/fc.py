@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.base import PIN_STAMP, ADMMConfig, _Base, _shift
+from agent.base import PIN_STAMP, ADMMConfig, AgentBase, shift_plan
 from agent.local_qp import LocalQP, StageCost, collision_normals
 from agent.messages import ROUND_LG, Message, PlanMsg
 from agent.models import DynamicsModel
@@ -12,7 +12,7 @@ from agent.models import DynamicsModel
 __all__ = ["FCAgent"]
 
 
-class FCAgent(_Base):
+class FCAgent(AgentBase):
     """FC-Opt: plan alone against neighbours' latest predictions held fixed; no consensus."""
 
     def __init__(
@@ -60,7 +60,7 @@ class FCAgent(_Base):
         for c, j in enumerate(neighbours):
             if keep[c]:
                 o = old[j]
-                X[c], U[c], st[c] = _shift(self.X[o]), _shift(self.U[o]), self.pred_stamp[o]
+                X[c], U[c], st[c] = shift_plan(self.X[o]), shift_plan(self.U[o]), self.pred_stamp[o]
         x0 = self._reanchor(x0, X, U)
         for c, j in enumerate(neighbours):
             if j in pinned:
