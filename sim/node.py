@@ -22,17 +22,16 @@ import zenoh
 from agent.safety import outcome_of
 from sim.episode import Episode
 from sim.world import Z_CAR, _colour
-from swarm.core.config import to_jsonable
 from swarm.core.errors import MessageError
 from swarm.core.keys import SIM, SUPERVISOR, control_key, metrics_key, roster_key, sim_state_key
 from swarm.core.lifecycle import InboxLoop, ShutdownFlag, Stopped, guarded, node_main, node_parser, run_lifecycle
 from swarm.core.seal import Replays, RunKey
 from swarm.core.transport import client_config, opened, seal_of, undeclare_all
 from swarm.core.wire import MAX_AGE, RejectCounter, Shapes, Stamper, decode, outside_window
-from swarm.run.build import build_scenario, config_record, make_backend
+from swarm.run.build import build_scenario, make_world, world_summary
 from swarm.run.spec import RecedingHorizon, RunSpec, SimOptions
 
-__all__ = ["sim_episode", "sim_summary", "SimNode", "run_sim", "main", "FUTURE_SLACK", "MAX_AGE"]
+__all__ = ["sim_episode", "SimNode", "run_sim", "main", "FUTURE_SLACK", "MAX_AGE"]
 
 # the counter window (swarm/envelope.py) on commands' steps: at most the next step ahead (an
 # agent that saw the state early); older than MAX_AGE steps is "stale"
@@ -41,12 +40,7 @@ FUTURE_SLACK = 1
 def sim_episode(mpc, n: int | None, gui: bool = False) -> Episode:
     """The world of an MPC run as the sim process steps it: the run's scenario, its backend."""
     sc = build_scenario(mpc, n)
-    return Episode(sc, make_backend(mpc.backend, sc, gui=gui))
-
-
-def sim_summary(mpc, ep: Episode) -> dict:
-    """The sim's part of summary.json: what run_mpc's summary holds that the world can judge."""
-    return to_jsonable({"method": mpc.method, "seed": mpc.delay.seed, "scenario": ep.sc.name, "config": config_record(mpc, ep.sc), **ep.judge()})
+    return Episode(sc, make_world(mpc.backend, sc, gui=gui))
 
 
 class SimNode(InboxLoop):
@@ -290,7 +284,7 @@ class SimNode(InboxLoop):
     def final(self) -> None:
         st = self.stepper
         x, u, g = st.trajectories()
-        m = sim_summary(self.mpc, st)
+        m = world_summary(self.mpc, st)
         sm = self.step_ms
         m["late_commands"] = self.late_cmds
         m["agent_loss"] = {

@@ -25,7 +25,8 @@ from swarm.recorder.iteration import solve_values, stale_values
 from swarm.recorder.log import RunLog
 from swarm.run.build import problem_of
 from swarm.run.inproc import PlanResult, makespan
-from swarm.run.metrics import evaluate_trajectories, staleness_stats
+from swarm.run.metrics import evaluate_trajectories
+from swarm.run.summary import Measured, median, one_shot_summary, p95, receding_summary
 
 __all__ = ["not_delivered", "one_shot_result", "raw_counts", "rejections", "summarize", "summary_differences"]
 
@@ -117,39 +118,22 @@ def one_shot_result(log: RunLog) -> PlanResult:
     allm = [p for i in sorted(log.metrics) for _, p in sorted(log.metrics[i].items())]
     solve = solve_values(allm)
     d = log.deploy
-    summary = {
-        "method": plan.admm.method,
-        "seed": plan.seed,
-        "scenario": problem.name,
-        "config": to_jsonable({
-            "scenario": plan.scenario, "admm": plan.admm, "delay": plan.delay, "iterations": plan.iterations, "goal_tol": plan.goal_tol,
-            "geometry": problem.geometry,
-            "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "period_auto", "phases", "agents_local", "wait_for", "secure")},
-        }),
-        **ev,
-        "makespan_s": makespan(x, problem.goals, problem.model.pos_idx, problem.model.dt, plan.goal_tol),
-        "primal_residual": primal,
-        "dual_residual": dual,
-        "staleness": staleness_stats(stale_values(allm), log.spec.schedule.delay.max_delay),
-        "messages": _messages(log, None),
-        "solver_failures": int(sum(f["failures"] for f in log.finals.values())),
-        "timings": {
-            "wall_s": d.get("wall_s"),
-            "period_ms": d.get("period_ms"),
-            "solve_ms_median": float(np.median(solve)) if solve else None,
-            "solve_ms_p95": float(np.percentile(solve, 95)) if solve else None,
-            "compute_ms_median": float(np.median([p.compute_ms for p in allm])) if allm else None,
-            "compute_ms_max": float(np.max([p.compute_ms for p in allm])) if allm else None,
-            "comm_ms_median": float(np.median([p.comm_ms for p in allm])) if allm else None,
-            "late_iterations": int(sum(int(p.late) for p in allm)),
-            "late_messages": _reported_sum(log.finals, "late_messages"),  # taken in after the phase that was to use them
-            "skipped_iterations": int(sum(p.skipped for p in allm)),
-            "iterations_per_agent": [log.finals[i]["iterations"] for i in range(n)],
-        },
-        "pids": dict(d.get("pids") or {}),
-        "restarts": dict(d.get("restarts") or {}),
+    timings = {
+        "wall_s": d.get("wall_s"),
+        "period_ms": d.get("period_ms"),
+        "solve_ms_median": median(solve),
+        "solve_ms_p95": p95(solve),
+        "compute_ms_median": median([p.compute_ms for p in allm]),
+        "compute_ms_max": float(np.max([p.compute_ms for p in allm])) if allm else None,
+        "comm_ms_median": median([p.comm_ms for p in allm]),
+        "late_iterations": int(sum(int(p.late) for p in allm)),
+        "late_messages": _reported_sum(log.finals, "late_messages"),  # taken in after the phase that was to use them
+        "skipped_iterations": int(sum(p.skipped for p in allm)),
+        "iterations_per_agent": [log.finals[i]["iterations"] for i in range(n)],
     }
-    return PlanResult(to_jsonable(summary), x, u, problem)
+    m = Measured(primal, dual, stale_values(allm), solve, int(sum(f["failures"] for f in log.finals.values())), _messages(log, None), timings, deploy=d)
+    summary = one_shot_summary(plan, problem, ev, m, makespan(x, problem.goals, problem.model.pos_idx, problem.model.dt, plan.goal_tol))
+    return PlanResult(summary, x, u, problem)
 
 
 def _reported_sum(finals: dict, key: str) -> int | None:
@@ -180,40 +164,29 @@ def _receding(log: RunLog) -> dict:
     primal, dual = per_step("primal"), per_step("dual")
     finals, d, run = log.finals, log.deploy, log.run
     solve = solve_values(allm)
-    m = dict(fin["metrics"])
-    sim_t = m.pop("timings", {})
-    sm = m.get("sim_messages", {})
+    world = dict(fin["metrics"])
+    sm = world.get("sim_messages", {})
     rec = _recorded(log)
-    summary = {
-        **m,
-        "primal_residual": primal,
-        "dual_residual": dual,
-        "mean_primal_residual": float(np.mean([v for v in primal if v is not None])) if any(v is not None for v in primal) else None,
-        "mean_dual_residual": float(np.mean([v for v in dual if v is not None])) if any(v is not None for v in dual) else None,
-        "solver_failures": int(sum(f["failures"] for f in finals.values())),
-        "staleness": staleness_stats(stale_values(allm), log.spec.schedule.delay.max_delay),
-        "messages": {
-            **_messages(log, dict(fin.get("rejected", {}))),
-            "commands_received_by_sim": sm.get("received_cmds"),
-            "commands_recorded": rec("cmd/"),
-            "states_sent": sm.get("sent_states"),
-            "states_recorded": rec("sim/state"),
-        },
-        "timings": {
-            **sim_t,
-            "wall_s": d.get("wall_s"),
-            "period_ms": d.get("period_ms"),
-            "late_iterations": int(sum(f["late"] for f in finals.values())),
-            "late_messages": _reported_sum(finals, "late_messages"),
-            # local solves stopped at their deadline (--solve-by); None when no agent reports it
-            "capped_solves": _reported_sum(finals, "capped"),
-            "iterations_done": {str(i): f["iterations"] for i, f in sorted(finals.items())},
-            "solve_ms_median": float(np.median(solve)) if solve else None,
-        },
-        "deploy": {k: d.get(k) for k in ("run", "listen", "period_ms", "period_auto", "period_changes", "phases", "agents_local", "wait_for", "pids", "wall_s", "agent_loss", "secure")},
-        "pids": dict(d.get("pids") or {}),
-        "restarts": dict(d.get("restarts") or {}),
+    messages = {
+        **_messages(log, dict(fin.get("rejected", {}))),
+        "commands_received_by_sim": sm.get("received_cmds"),
+        "commands_recorded": rec("cmd/"),
+        "states_sent": sm.get("sent_states"),
+        "states_recorded": rec("sim/state"),
     }
+    timings = {
+        "wall_s": d.get("wall_s"),
+        "period_ms": d.get("period_ms"),
+        "late_iterations": int(sum(f["late"] for f in finals.values())),
+        "late_messages": _reported_sum(finals, "late_messages"),
+        # local solves stopped at their deadline (--solve-by); None when no agent reports it
+        "capped_solves": _reported_sum(finals, "capped"),
+        "iterations_done": {str(i): f["iterations"] for i, f in sorted(finals.items())},
+        "solve_ms_median": median(solve),
+        "solve_ms_p95": p95(solve),
+    }
+    m = Measured(primal, dual, stale_values(allm), solve, int(sum(f["failures"] for f in finals.values())), messages, timings, deploy=d)
+    summary = receding_summary(log.schedule, world, m)
     al = d.get("agent_loss") or {}
     lives = [e for e in al.get("events", []) if isinstance(e, dict) and e.get("event") == "lost"]
     if lives:

@@ -10,7 +10,7 @@ from sim.scenarios.trajopt import TrajoptProblem, circle_swap
 from swarm.core.config import to_jsonable
 from swarm.run.spec import OneShot, RecedingHorizon
 
-__all__ = ["build_agents", "build_one", "build_scenario", "config_record", "make_world", "model_view", "problem_of"]
+__all__ = ["build_agents", "build_one", "build_scenario", "config_record", "make_world", "model_view", "problem_of", "world_summary"]
 
 
 def problem_of(spec: OneShot) -> TrajoptProblem:
@@ -60,6 +60,12 @@ def config_record(cfg: RecedingHorizon, sc: MPCScenario) -> dict:
         "n": sc.n, "K": sc.K, "dt": model.dt, "r_min": sc.r_min, "margin": sc.margin, "time_limit": sc.time_limit, "goal_tol": sc.goal_tol,
         "k_neighbours": cfg.k_neighbours, "q": sc.q, "r": sc.r, "qf": sc.qf, "geometry": sc.geometry, "model": model.name,
         "view": model_view(model)}})
+
+
+def world_summary(cfg: RecedingHorizon, ep) -> dict:
+    """The world's part of an MPC run's summary (the sim process's `sim_final` metrics, the
+    in-process runner's alike): the run's names and config, and the episode's verdict."""
+    return to_jsonable({"method": cfg.method, "seed": cfg.delay.seed, "scenario": ep.sc.name, "config": config_record(cfg, ep.sc), **ep.judge()})
 
 
 def make_world(backend: str, sc: MPCScenario, gui: bool = False) -> SimBackend:

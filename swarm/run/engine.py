@@ -58,6 +58,7 @@ class Engine:
         self.sent = 0
         self.delivered = 0
         self.dropped = 0
+        self.delayed = 0  # held one iteration or more by the delay model
         self.records: list[IterationRecord] = []
         self.stats: list[list] = []  # per iteration, per agent IterationStats
 
@@ -68,6 +69,7 @@ class Engine:
             if dec.dropped:
                 self.dropped += 1
                 continue
+            self.delayed += int(dec.delay > 0)
             self._queue[(m.round, t + dec.delay)].append(m)
 
     def _deliver(self, rnd: str, t: int) -> None:

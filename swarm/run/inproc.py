@@ -21,10 +21,10 @@ from bridge.delay import DelayModel
 from sim.episode import Episode
 from sim.scenarios.mpc import MPCScenario
 from sim.scenarios.trajopt import TrajoptProblem
-from swarm.core.config import to_jsonable
-from swarm.run.build import build_agents, build_scenario, config_record, make_world, problem_of
+from swarm.run.build import build_agents, build_scenario, make_world, problem_of, world_summary
 from swarm.run.engine import Engine
-from swarm.run.metrics import evaluate_trajectories, staleness_stats
+from swarm.run.metrics import evaluate_trajectories
+from swarm.run.summary import Measured, median, one_shot_summary, p95, receding_summary
 from swarm.run.spec import OneShot, RecedingHorizon
 
 __all__ = ["MPCResult", "PlanResult", "makespan", "run_mpc", "run_plan"]
@@ -57,14 +57,10 @@ def run_plan(cfg: OneShot, on_iteration=None) -> PlanResult:
     problem = problem_of(cfg)
     t0 = time.perf_counter()
     engine = None
-    if cfg.admm.method == "central":
+    if cfg.method == "central":
         res = solve_central(problem.model, problem.K, problem.costs, problem.x0, problem.x_init, problem.u_init, cfg.admm.rhs, solver=cfg.admm.solver)
         x, u = res.x, res.u
-        primal, dual, primal_owner, disagreement, stale = [], [], [], [], []
-        failures = 0 if res.ok else 1
-        messages = {"sent": 0, "received": 0, "dropped_by_proxy": 0, "rejected": 0, "recorded": 0}
-        solve_ms: list[float] = []
-        extra = {"sqp_iterations": res.sqp_iterations}
+        m = Measured([], [], [], [], 0 if res.ok else 1, _engine_messages(None), {}, primal_owner=[], disagreement=[], extra={"sqp_iterations": res.sqp_iterations})
     else:
         agents = build_agents(problem, cfg.admm)
         engine = Engine(agents, DelayModel(cfg.delay))
@@ -72,41 +68,28 @@ def run_plan(cfg: OneShot, on_iteration=None) -> PlanResult:
         x = np.stack([a.plan()[0] for a in agents])
         u = np.stack([a.plan()[1] for a in agents])
         recs = engine.records
-        primal = [r.primal for r in recs]
-        dual = [r.dual for r in recs]
-        primal_owner = [r.primal_owner for r in recs]
-        disagreement = [r.disagreement for r in recs]
-        stale = [v for it in engine.stats for s in it for v in (s.stale_gl + s.stale_lg)]
-        failures = int(sum(a.failures for a in agents))
-        messages = {"sent": engine.sent, "received": engine.delivered, "dropped_by_proxy": engine.dropped, "rejected": 0, "recorded": 0}
         solve_ms = [v for it in engine.stats for s in it for v in s.solve_ms]
-        extra = {}
-    wall = time.perf_counter() - t0
+        m = Measured([r.primal for r in recs], [r.dual for r in recs], [v for it in engine.stats for s in it for v in (s.stale_gl + s.stale_lg)], solve_ms,
+                     int(sum(a.failures for a in agents)), _engine_messages(engine), {"solve_ms_median": median(solve_ms), "solve_ms_p95": p95(solve_ms)},
+                     primal_owner=[r.primal_owner for r in recs], disagreement=[r.disagreement for r in recs])
+    m.timings.update(wall_s=time.perf_counter() - t0, late_iterations=0, late_messages=0, skipped_iterations=0,
+                     iterations_per_agent=[cfg.iterations] * problem.n if engine is not None else [])  # a virtual clock: nothing is late
     ev = evaluate_trajectories(x, u, problem.goals, problem.model.pos_idx, problem.r_min, problem.costs, cfg.goal_tol)
-    if failures and cfg.admm.method == "central":
+    if m.failures and cfg.method == "central":
         ev["success"] = False
-    summary = {
-        "method": cfg.admm.method,
-        "seed": cfg.seed,
-        "scenario": problem.name,
-        "config": to_jsonable({"scenario": cfg.scenario, "admm": cfg.admm, "delay": cfg.delay, "iterations": cfg.iterations, "goal_tol": cfg.goal_tol, "geometry": problem.geometry}),
-        **ev,
-        "makespan_s": makespan(x, problem.goals, problem.model.pos_idx, problem.model.dt, cfg.goal_tol),
-        "primal_residual": primal,
-        "dual_residual": dual,
-        "primal_residual_owner": primal_owner,
-        "disagreement": disagreement,
-        "staleness": staleness_stats(stale),
-        "messages": messages,
-        "solver_failures": failures,
-        "timings": {
-            "wall_s": wall,
-            "solve_ms_median": float(np.median(solve_ms)) if solve_ms else None,
-            "solve_ms_p95": float(np.percentile(solve_ms, 95)) if solve_ms else None,
-        },
-        **extra,
-    }
-    return PlanResult(to_jsonable(summary), x, u, problem, engine)
+    summary = one_shot_summary(cfg, problem, ev, m, makespan(x, problem.goals, problem.model.pos_idx, problem.model.dt, cfg.goal_tol))
+    return PlanResult(summary, x, u, problem, engine)
+
+
+def _engine_messages(engine: Engine | None) -> dict:
+    """The messages section of an in-process run: the delay model routed everything; nothing was
+    rejected or recorded (no network, no recording)."""
+    if engine is None:
+        return {"sent": 0, "received": 0, "dropped_by_proxy": 0, "delayed_by_proxy": 0, "forwarded_by_proxy": 0, "rejected": 0, "rejected_by_reason": {},
+                "rejected_by_process": {}, "not_delivered": 0, "record": "none", "decisions": 0}
+    return {"sent": engine.sent, "received": engine.delivered, "dropped_by_proxy": engine.dropped, "delayed_by_proxy": engine.delayed,
+            "forwarded_by_proxy": engine.sent - engine.dropped, "rejected": 0, "rejected_by_reason": {}, "rejected_by_process": {},
+            "not_delivered": engine.sent - engine.delivered - engine.dropped, "record": "none", "decisions": 0}
 
 
 @dataclass
@@ -160,27 +143,10 @@ def run_mpc(cfg: RecedingHorizon, on_step=None) -> MPCResult:
     wall = time.perf_counter() - t_start
     stale = [v for it in engine.stats for st in it for v in (st.stale_gl + st.stale_lg)]
     solve_ms = [v for it in engine.stats for st in it for v in st.solve_ms]
-    summary = {
-        "method": cfg.method,
-        "seed": cfg.delay.seed,
-        "scenario": sc.name,
-        "config": config_record(cfg, sc),
-        **ep.judge(),
-        "primal_residual": primal,
-        "dual_residual": dual,
-        "disagreement": disagreement,
-        "mean_primal_residual": float(np.mean(primal)) if primal else None,
-        "mean_dual_residual": float(np.mean(dual)) if dual else None,
-        "solver_failures": int(sum(a.failures for a in agents)),
-        "staleness": staleness_stats(stale),
-        "messages": {"sent": engine.sent, "received": engine.delivered, "dropped_by_proxy": engine.dropped, "rejected": 0, "recorded": 0},
-        "timings": {
-            "wall_s": wall,
-            "mpc_step_ms_mean": float(np.mean(step_ms)) if step_ms else None,
-            "mpc_step_ms_p95": float(np.percentile(step_ms, 95)) if step_ms else None,
-            "mpc_step_ms": step_ms,
-            "solve_ms_median": float(np.median(solve_ms)) if solve_ms else None,
-        },
-    }
+    timings = {"wall_s": wall, "mpc_step_ms_mean": float(np.mean(step_ms)) if step_ms else None, "mpc_step_ms_median": median(step_ms), "mpc_step_ms_p95": p95(step_ms),
+               "mpc_step_ms": step_ms, "realtime": False, "solve_ms_median": median(solve_ms), "solve_ms_p95": p95(solve_ms), "late_iterations": 0, "late_messages": 0,
+               "iterations_done": {str(a.id): t for a in agents}}
+    m = Measured(primal, dual, stale, solve_ms, int(sum(a.failures for a in agents)), _engine_messages(engine), timings, disagreement=disagreement)
+    summary = receding_summary(cfg, world_summary(cfg, ep), m)
     x, u, goals = ep.trajectories()
-    return MPCResult(to_jsonable(summary), x, u, np.stack(plans) if plans else np.zeros((0, N, K + 1, len(pos))), goals, sc)
+    return MPCResult(summary, x, u, np.stack(plans) if plans else np.zeros((0, N, K + 1, len(pos))), goals, sc)
