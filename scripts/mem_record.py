@@ -1,4 +1,4 @@
-"""Bytes the supervisor keeps per agent-iteration: the decoded `metrics` payload vs IterationRecord.
+"""Bytes the supervisor keeps per agent-iteration: the decoded `metrics` payload vs MetricsRecord.
 
 10 000 synthetic metrics messages (8-agent neighbourhood: 7 links, 8 rho values, 1 solve time),
 encoded and decoded with swarm.core.wire as the supervisor receives them; tracemalloc measures what
@@ -11,7 +11,7 @@ import tracemalloc
 
 from swarm.core.keys import SUPERVISOR, metrics_key
 from swarm.core.wire import Stamper, decode
-from swarm.recorder.iteration import iteration_record
+from swarm.recorder.iteration import metrics_record
 
 RUN, N, K = "mem", 10_000, 7
 
@@ -51,5 +51,5 @@ def kept_bytes(msgs: list[bytes], keep) -> float:
 if __name__ == "__main__":
     msgs = messages()
     before = kept_bytes(msgs, lambda p: p)
-    after = kept_bytes(msgs, iteration_record)
-    print(f"per retained agent-iteration (incl. the t -> record dict slot): payload {before:.0f} B, IterationRecord {after:.0f} B ({before / after:.1f}x smaller)")
+    after = kept_bytes(msgs, metrics_record)
+    print(f"per retained agent-iteration (incl. the t -> record dict slot): payload {before:.0f} B, MetricsRecord {after:.0f} B ({before / after:.1f}x smaller)")

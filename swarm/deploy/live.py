@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm.recorder.iteration import IterationRecord
+from swarm.recorder.iteration import MetricsRecord
 
 __all__ = ["LiveRun"]
 
@@ -19,7 +19,7 @@ class LiveRun:
     status: dict[str, str] = field(default_factory=dict)  # who -> NodeState
     roster: set[str] = field(default_factory=set)
     ever: set[str] = field(default_factory=set)  # everyone who was ever on the roster
-    metrics: dict[int, dict[int, IterationRecord]] = field(default_factory=lambda: defaultdict(dict))  # agent -> t -> record
+    metrics: dict[int, dict[int, MetricsRecord]] = field(default_factory=lambda: defaultdict(dict))  # agent -> t -> record
     finals: dict[int, dict] = field(default_factory=dict)
     period_choice: dict | None = None  # --period-ms auto: how the period was chosen (swarm.deploy.period.PeriodChoice)
     period_changes: list = field(default_factory=list)  # lock-step MPC: periods lengthened while running (swarm.deploy.adapt)

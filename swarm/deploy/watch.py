@@ -18,7 +18,7 @@ from swarm.deploy.live import LiveRun
 from swarm.deploy.progress import ProgressView
 from swarm.deploy.roster import AgentLoss
 from swarm.deploy.tree import ProcessTree, describe_exit
-from swarm.recorder.iteration import iteration_record
+from swarm.recorder.iteration import metrics_record
 from swarm.recorder.log import merge_proxy_stats
 from swarm.recorder.seqs import INCARNATION_SHIFT
 
@@ -196,7 +196,7 @@ class Watch:
                 raise TreeFailure(f"{'agent ' if who.isdigit() else ''}{who} reported an error: {p.get('detail', '')}",
                                   {"process": f"agent-{who}" if who.isdigit() else who, "exception": exc, "message": msg})
         elif env.kind == "metrics":
-            lv.metrics[int(who)][p["t"]] = iteration_record(p)  # what the summaries read, not the whole payload
+            lv.metrics[int(who)][p["t"]] = metrics_record(p)  # what the summaries read, not the whole payload
             self.view.update()
         elif env.kind == "final":
             lv.finals[int(who)] = p

@@ -1,10 +1,14 @@
-"""The compact record of one agent-iteration that a run's log keeps.
+"""The compact record of one agent-iteration's metrics message that a run's log keeps.
+
+Names along the way: the agent's own numbers are its `IterationStats` (agent/base.py), the
+scheduler adds its timings in an `IterationReport` (agent/schedule.py), which the agent process
+publishes as a `metrics` message; `MetricsRecord` is what the supervisor and the readers keep of it.
 
 An agent's `metrics` message carries ~16 fields (≈2.3 KB decoded); the supervisor receives one per
 agent and iteration and keeps them all for the end-of-run summary, so a long MPC run grew the
-supervisor by tens of MiB. `IterationRecord` keeps only the fields that summary.json, the failure
+supervisor by tens of MiB. `MetricsRecord` keeps only the fields that summary.json, the failure
 summary and the progress display read, with the lists as tuples (the staleness values are small
-ints, shared by the interpreter). `iteration_record` is the one constructor: the live supervisor
+ints, shared by the interpreter). `metrics_record` is the one constructor: the live supervisor
 (swarm/deploy) and the recording reader (`swarm.recorder.log.read_log`) both
 build their logs with it, so the live summary and `swarm replay --summary` read the same values
 in the same order and cannot drift.
@@ -14,11 +18,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["IterationRecord", "iteration_record", "solve_values", "stale_values"]
+__all__ = ["MetricsRecord", "metrics_record", "solve_values", "stale_values"]
 
 
 @dataclass(frozen=True, slots=True)
-class IterationRecord:
+class MetricsRecord:
     t: int
     primal: float
     dual: float
@@ -33,11 +37,11 @@ class IterationRecord:
     received: int
 
 
-def iteration_record(p: dict) -> IterationRecord:
+def metrics_record(p: dict) -> MetricsRecord:
     """The record of a decoded `metrics` payload (swarm.core.wire has checked the field types).
     Values are kept as decoded (same Python ints / floats), so every sum and median over them is
     the one computed over the payloads."""
-    return IterationRecord(
+    return MetricsRecord(
         p["t"], p["primal"], p["dual"], tuple(p["stale_gl"]), tuple(p["stale_lg"]), tuple(p["solve_ms"]),
         p["compute_ms"], p["comm_ms"], p["late"], p["skipped"], p["sent"], p["received"],
     )

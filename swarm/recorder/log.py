@@ -20,7 +20,7 @@ import numpy as np
 from swarm.core.errors import ConfigError, MessageError, RecordingError
 from swarm.core.keys import PROXY, SIM, SUPERVISOR, control_key, parse_key, sim_state_key
 from swarm.core.wire import decode
-from swarm.recorder.iteration import IterationRecord, iteration_record
+from swarm.recorder.iteration import MetricsRecord, metrics_record
 from swarm.recorder.reader import RecordedMessage, open_recording
 from swarm.recorder.seqs import INCARNATION_SHIFT, SeqTally, seq_report
 from swarm.run.build import build_scenario
@@ -37,7 +37,7 @@ class RunLog:
     n: int
     run: str
     deploy: dict = field(default_factory=dict)  # the supervisor's `finish` facts (+ start's period and phases)
-    metrics: dict[int, dict[int, IterationRecord]] = field(default_factory=dict)  # agent -> t -> compact record
+    metrics: dict[int, dict[int, MetricsRecord]] = field(default_factory=dict)  # agent -> t -> compact record
     finals: dict[int, dict] = field(default_factory=dict)
     proxy_stats: dict = field(default_factory=dict)  # merged over the proxy's incarnations
     decisions: int = 0  # delay decisions recorded (only with --log-decisions)
@@ -281,7 +281,7 @@ def _apply(log: RunLog, env, key, t: int, inside: bool, proxy_by_inc: dict) -> N
     elif k == "metrics":
         i = int(env.src)
         if inside:
-            log.metrics.setdefault(i, {})[p["t"]] = iteration_record(p)
+            log.metrics.setdefault(i, {})[p["t"]] = metrics_record(p)
             if not log.receding:
                 log.links.setdefault(i, {})[p["t"]] = (tuple(p["stale_gl_src"]), tuple(p["rho"]))
     elif k == "final":

@@ -19,7 +19,7 @@ from agent.messages import Message
 from agent.schedule import PHASE_ORDER, Phase, rounds_used_in
 from bridge.delay import Decision, DelayModel
 
-__all__ = ["Engine", "IterationRecord", "PhasedAgent"]
+__all__ = ["Engine", "IterationTotals", "PhasedAgent"]
 
 
 class PhasedAgent(Protocol):
@@ -33,7 +33,10 @@ class PhasedAgent(Protocol):
 
 
 @dataclass
-class IterationRecord:
+class IterationTotals:
+    """One iteration of every agent at once: what only the in-process engine sees (each agent's
+    own numbers are its IterationStats, agent/base.py)."""
+
     t: int
     primal: float  # sqrt(sum_i primal_i^2), against the z each agent holds
     dual: float
@@ -59,7 +62,7 @@ class Engine:
         self.delivered = 0
         self.dropped = 0
         self.delayed = 0  # held one iteration or more by the delay model
-        self.records: list[IterationRecord] = []
+        self.records: list[IterationTotals] = []
         self.stats: list[list] = []  # per iteration, per agent IterationStats
 
     def _route(self, msgs: list[Message], t: int) -> None:
@@ -79,7 +82,7 @@ class Engine:
                 dst.receive(m)
                 self.delivered += 1
 
-    def step(self, t: int) -> IterationRecord:
+    def step(self, t: int) -> IterationTotals:
         t0 = time.perf_counter()
         for phase in PHASE_ORDER:  # each phase gets the messages of iteration t it uses (agent/schedule.py USED_IN), then runs
             for rnd in rounds_used_in(phase):
@@ -95,11 +98,11 @@ class Engine:
         self.records.append(rec)
         return rec
 
-    def _record(self, t: int, st: list, wall: float) -> IterationRecord:
+    def _record(self, t: int, st: list, wall: float) -> IterationTotals:
         pa = [s.primal for s in st]
         du = [s.dual for s in st]
         po, dis = self._owner_residuals()
-        return IterationRecord(t, float(np.linalg.norm(pa)), float(np.linalg.norm(du)), po, dis, pa, du, wall)
+        return IterationTotals(t, float(np.linalg.norm(pa)), float(np.linalg.norm(du)), po, dis, pa, du, wall)
 
     def _owner_residuals(self) -> tuple[float, float]:
         """Primal residual against the owners' current z and the largest copy/owner-plan gap."""
@@ -118,7 +121,7 @@ class Engine:
                     dis = max(dis, float(np.max(np.abs(a.X[c][:, pos] - owner.X[0][:, pos]))))
         return float(np.sqrt(sq)), dis
 
-    def run(self, iterations: int, on_iteration: Callable[[IterationRecord], None] | None = None) -> list[IterationRecord]:
+    def run(self, iterations: int, on_iteration: Callable[[IterationTotals], None] | None = None) -> list[IterationTotals]:
         for t in range(iterations):
             rec = self.step(t)
             if on_iteration is not None:

@@ -12,11 +12,11 @@ from rich.console import Console
 from sim.scenarios.mpc import make_scenario
 from swarm.deploy.live import LiveRun
 from swarm.deploy.progress import ProgressView
-from swarm.recorder.iteration import IterationRecord
+from swarm.recorder.iteration import MetricsRecord
 
 
-def _rec(t: int, late: bool, compute_ms: float) -> IterationRecord:
-    return IterationRecord(t, 1.0, 0.1, (0,), (0,), (3.0,), compute_ms, 1.0, late, 0, t, t)
+def _rec(t: int, late: bool, compute_ms: float) -> MetricsRecord:
+    return MetricsRecord(t, 1.0, 0.1, (0,), (0,), (3.0,), compute_ms, 1.0, late, 0, t, t)
 
 
 def _text(view: ProgressView) -> str:

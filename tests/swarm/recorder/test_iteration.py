@@ -9,7 +9,7 @@ import pytest
 
 from swarm.core.keys import SUPERVISOR, metrics_key
 from swarm.core.wire import Stamper, decode
-from swarm.recorder.iteration import IterationRecord, iteration_record
+from swarm.recorder.iteration import MetricsRecord, metrics_record
 
 RUN = "itrec"
 
@@ -28,8 +28,8 @@ def _decoded(t: int) -> dict:
 
 def test_record_keeps_the_summary_fields_as_decoded():
     p = _decoded(5)
-    r = iteration_record(p)
-    for f in dataclasses.fields(IterationRecord):
+    r = metrics_record(p)
+    for f in dataclasses.fields(MetricsRecord):
         v = getattr(r, f.name)
         assert (list(v) if isinstance(v, tuple) else v) == p[f.name], f.name
         assert all(type(a) is type(b) for a, b in zip(v, p[f.name])) if isinstance(v, tuple) else type(v) is type(p[f.name])
@@ -49,4 +49,4 @@ def test_record_is_much_smaller_than_the_payload():
         assert len(keep) == 2000
         return size
 
-    assert kept(iteration_record) < 0.5 * kept(lambda p: p)
+    assert kept(metrics_record) < 0.5 * kept(lambda p: p)
