@@ -43,7 +43,7 @@ class ADMMConfig:
     def __post_init__(self) -> None:
         if self.method not in methods():
             registry.raise_problem("policy", self.method)  # a plug-in of that name that cannot serve says why
-            raise ConfigError("method", self.method, f"one of {', '.join(methods())}")
+            raise ConfigError("method", self.method, f"one of {', '.join(methods())} (the swarm.policies plug-ins installed here included: a run's plug-in must be installed on every machine of the run)")
         if self.global_update not in GLOBAL_UPDATES:
             raise ConfigError("global_update", self.global_update, "'full' or 'avg'")
         if self.sqp_steps < 1:

@@ -79,13 +79,9 @@ class AgentNode(InboxLoop):
         self.agent: ADMMAgent | FCAgent | None = None
         self.sched: PhaseScheduler | None = None  # the iterations under way
         self.run_clock: RunClock | None = None  # trajopt: the run's, from the start message
-        self.sent = 0
-        self.received = 0
-        self.late = 0
+        self.sent = self.received = self.late = self.done = self.sent_cmds = 0  # done: iterations completed
         self.late_messages = 0  # agent messages that arrived after the phase that was to use them
-        self.done = 0  # iterations completed
         self.stop_cmd = False
-        self.sent_cmds = 0
         # MPC: agent messages of a step this agent has not re-based for yet wait here (a faster
         # peer may start step s+1 first); trajopt has one step, so nothing ever waits
         self._it_end = math.inf
@@ -270,20 +266,8 @@ class AgentNode(InboxLoop):
         self._it_end = 0
 
     def warmup(self, body: dict, n: int) -> list[float]:
-        """`n` iterations of this agent alone (local, global and dual update on its own data, no
-        messages), wall ms each, while the other agents do theirs on the same cores; then the agent
-        is built again from the setup, so the run starts as if none had run. [] if it cannot."""
-        a, ms = self.agent, []
-        try:
-            for t in range(min(max(n, 0), 50)):
-                t0 = time.perf_counter()
-                a.local_update(t)
-                if hasattr(a, "global_update"):  # FC-Opt has no consensus rounds
-                    a.global_update(t)
-                    a.dual_update(t)
-                ms.append(1e3 * (time.perf_counter() - t0))
-        except Exception as e:  # the warm-up is a measurement: a failure of it costs the numbers, not the run
-            print(f"warm-up failed after {len(ms)} iterations: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+        """`warm_up` this agent, then build it again from the setup: the run starts as if none had run."""
+        ms = warm_up(self.agent, n)
         self.setup(body)
         return ms
 
@@ -312,13 +296,7 @@ class AgentNode(InboxLoop):
         return sched.done
 
     def _metrics(self, r: IterationReport) -> None:
-        st = r.stats
-        self.publish("metrics", {
-            "t": r.t, "primal": st.primal, "dual": st.dual,
-            "stale_gl": st.stale_gl, "stale_gl_src": r.stale_gl_src, "stale_lg": st.stale_lg, "stale_lg_src": r.stale_lg_src,
-            "solve_ms": st.solve_ms, "rho": st.rho, "compute_ms": r.compute_ms, "comm_ms": r.comm_ms, "wait_ms": r.wait_ms,
-            "late": r.late, "skipped": r.skipped, "sent": self.sent, "received": self.received,
-        }, it=r.t)
+        self.publish("metrics", r.payload(self.sent, self.received), it=r.t)
 
     def wait_state(self, after: int, timeout_s: float) -> dict:
         """The newest sim state of a step after `after` (older ones are history in realtime)."""
@@ -383,6 +361,23 @@ class AgentNode(InboxLoop):
             "late": self.late, "failures": int(self.agent.failures), "capped": int(self.agent.qp.capped),
             "late_messages": self.late_messages,
         })
+
+
+def warm_up(a, n: int) -> list[float]:
+    """`n` iterations (at most 50) of agent `a` alone (local, global and dual update on its own
+    data, no messages), wall ms each, while the other agents do theirs on the same cores; what it
+    timed if one fails (the warm-up is a measurement: a failure costs the numbers, not the run)."""
+    ms: list[float] = []
+    try:
+        for t in range(min(max(n, 0), 50)):
+            t0 = time.perf_counter()
+            a.local_update(t)
+            a.global_update(t)  # FC-Opt's are no-ops: it has no consensus rounds
+            a.dual_update(t)
+            ms.append(1e3 * (time.perf_counter() - t0))
+    except Exception as e:  # noqa: BLE001
+        print(f"warm-up failed after {len(ms)} iterations: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+    return ms
 
 
 def _free_id(session: zenoh.Session, run: str, timeout_s: float = 2.0) -> int:

@@ -58,6 +58,17 @@ class IterationReport:
     late: bool  # the iteration overran the period
     skipped: int  # iterations skipped because this one overran
 
+    def payload(self, sent: int, received: int) -> dict:
+        """The `metrics` message of this iteration (swarm/core/wire.py schema), with the agent's
+        message counts so far."""
+        st = self.stats
+        return {
+            "t": self.t, "primal": st.primal, "dual": st.dual,
+            "stale_gl": st.stale_gl, "stale_gl_src": self.stale_gl_src, "stale_lg": st.stale_lg, "stale_lg_src": self.stale_lg_src,
+            "solve_ms": st.solve_ms, "rho": st.rho, "compute_ms": self.compute_ms, "comm_ms": self.comm_ms, "wait_ms": self.wait_ms,
+            "late": self.late, "skipped": self.skipped, "sent": sent, "received": received,
+        }
+
 
 class Phase(Enum):
     LOCAL = "local"

@@ -270,5 +270,8 @@ def default_agents(name: str) -> int:
 def make_scenario(name: str, n: int | None = None, seed: int = 0) -> MPCScenario:
     if name == "double_integrator":
         raise ConfigError("scenario", name, "trajectory optimisation: use `swarm plan`")
+    if name not in scenarios():
+        registry.raise_problem("scenario", name)
+        raise ConfigError("scenario", name, f"one of {', '.join(scenarios())} (the swarm.scenarios plug-ins installed here included: a run's plug-in must be installed on every machine of the run)")
     return registry.make("scenario", name, n or default_agents(name), seed, what="scenario")
 

@@ -28,7 +28,7 @@ from swarm.run.metrics import staleness_stats
 from swarm.run.outputs import save_trajectories, task_outcome, write_outputs
 from swarm.run.spec import RecedingHorizon
 
-__all__ = ["deploy_facts", "finish", "mpc_verdict", "repair_recordings", "run_summary", "verdict", "write_failure", "write_oneshot", "write_receding", "write_render"]
+__all__ = ["deploy_facts", "end_pids_line", "finish", "mpc_verdict", "repair_recordings", "run_summary", "verdict", "write_failure", "write_oneshot", "write_receding", "write_render"]
 
 
 def deploy_facts(cfg, security, tree, live: LiveRun, loss, wall_s: float, ending: dict | None = None) -> dict:
@@ -61,6 +61,14 @@ def repair_recordings(paths: list[Path], say) -> None:
             r = recover(p, tmp)
             os.replace(tmp, p)
             say(f"repaired {p.name} (its recorder was killed): {r.messages} messages kept, torn tail of {r.bytes_lost} bytes dropped")
+
+
+def end_pids_line(tree, loss, progress: bool) -> str | None:
+    """The processes again at the end, only when the live view did not show them (--quiet) or they
+    changed (a lost agent as lost, one back from elsewhere as remote, restarts said)."""
+    back = {str(e["agent"]) for e in loss.log if e["event"] == "rejoined"}
+    lost = {w: "lost" for w in loss.lost} | {w: "remote" for w in back - set(loss.lost)}
+    return tree.pids_line(lost) if not progress or lost or tree.restarts else None
 
 
 def verdict(s: dict) -> str:

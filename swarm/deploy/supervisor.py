@@ -10,14 +10,14 @@ agent dies (except an agent lost under `--on-agent-loss continue`). Every wait h
 
 from __future__ import annotations
 
-import os
 import queue
 import re
 import shutil
 import threading
 import time
 import traceback
-from dataclasses import asdict, replace
+from contextlib import suppress
+from dataclasses import replace
 from pathlib import Path
 
 import zenoh
@@ -28,12 +28,11 @@ from swarm.core.lifecycle import ShutdownFlag
 from swarm.core.seal import RunKey, key_from_env
 from swarm.core.transport import seal_of
 from swarm.core.wire import Shapes, Stamper
-from swarm.deploy import outputs
+from swarm.deploy import outputs, startup
 from swarm.deploy.adapt import PeriodAdapter
-from swarm.deploy.config import EXIT_INTERRUPTED, EXIT_OK, EXIT_TREE_FAILED, UpConfig, UpResult, join_command, router_of
+from swarm.deploy.config import EXIT_INTERRUPTED, EXIT_OK, EXIT_TREE_FAILED, UpConfig, UpResult, router_of
 from swarm.deploy.events import Crashed, Inlet, NodeState
 from swarm.deploy.live import LiveRun
-from swarm.deploy.period import WARMUP_ITERATIONS, choose_period
 from swarm.deploy.progress import ProgressView
 from swarm.deploy.roster import AgentLoss
 from swarm.deploy.tree import ProcessTree
@@ -105,10 +104,8 @@ class Supervisor:
                 print(f"the verdict could not be sent to joined agents: {type(e).__name__}: {e}", flush=True)
             return result
         finally:  # always: a Zenoh session left open keeps the interpreter from exiting (a futex wait)
-            try:
+            with suppress(Exception):
                 self.session.close()
-            except Exception:
-                pass
 
     def _run(self) -> tuple[int, str]:
         """The run from the router's first subscription to the tree's shutdown: (exit code, reason).
@@ -147,90 +144,19 @@ class Supervisor:
                                                       bool(self.tree.restarts.get(RECORDER)), self.recordings, cfg.render, code, reason, self.view.say,
                                                       self.failure_detail)
         logs = cfg.out / "logs"
-        # the processes again at the end only when the live view did not show them (--quiet) or they changed
-        back = {str(e["agent"]) for e in self.loss.log if e["event"] == "rejoined"}
-        lost = {w: "lost" for w in self.loss.lost} | {w: "remote" for w in back - set(self.loss.lost)}
-        line = self.tree.pids_line(lost) if not cfg.progress or lost or self.tree.restarts else None
-        return UpResult(code, reason, summary, paths, line, logs if logs.is_dir() else None)
+        return UpResult(code, reason, summary, paths, outputs.end_pids_line(self.tree, self.loss, cfg.progress), logs if logs.is_dir() else None)
 
     def _router_config(self) -> zenoh.Config:
         conf, self.security = router_of(self.cfg, self.view.say, self.key)
         self.tree.credentials = self.security
         return conf
 
-    def _spawn_common(self, with_sim: bool) -> list[int]:
-        """Recorder first (every other process's first message, seq 1, must reach the recording),
-        then the proxy (and the sim), then the agents; returns the agents' ids."""
-        cfg, tree = self.cfg, self.tree
-        roles = set()
-        if cfg.record != "none":
-            live = ["--foxglove-host", cfg.foxglove[0], "--foxglove-port", str(cfg.foxglove[1])] if cfg.foxglove is not None else []
-            tree.spawn(RECORDER, "swarm.recorder.node", ["--out", str(cfg.out / "run.mcap"), "--record", cfg.record, *live])
-            self.watch.wait_until(lambda: RECORDER in self.live.roster, 30.0, "the recorder")
-            roles.add(RECORDER)
-            if cfg.foxglove is not None:  # listening before the recorder declared its roster token
-                host, port = cfg.foxglove
-                url = f"ws://{'localhost' if host in ('127.0.0.1', '::1') else host}:{port}"
-                # asked for, so said even with --quiet (like the join command)
-                print(f"live view: {url} (Foxglove: Open connection -> {url}; logs/recorder.log says if it could not listen)", flush=True)
-        d = self.schedule.delay
-        tree.spawn(PROXY, "bridge.proxy", ["--delay-prob", repr(d.delay_prob), "--max-delay", str(d.max_delay), "--drop-prob", repr(d.drop_prob),
-                                           "--seed", str(d.seed), "--period-ms", repr(cfg.period_s * 1e3)] + (["--log-decisions"] if cfg.log_decisions else []))
-        roles.add(PROXY)
-        if with_sim:
-            tree.spawn(SIM, "sim.node", ["--gui"] if cfg.gui else [])
-            roles.add(SIM)
-        self.watch.wait_until(lambda: roles <= self.live.roster, 30.0, "the " + ", ".join(sorted(roles)))
-        self._declared += [self.session.liveliness().declare_token(keys.reserve_key(cfg.run, i)) for i in range(cfg.agents)]  # ids a joiner must not take
-        for i in range(cfg.agents):
-            tree.spawn(f"agent-{i}", "agent.node", ["--id", str(i)])
-        self.view.say(tree.pids_line())
-        if cfg.joiners:  # the run cannot start without them: said even with --quiet
-            print(f"waiting for {len(cfg.joiners)} more agent{'s' if len(cfg.joiners) > 1 else ''} to join; on each: {join_command(cfg, self.security, self.key)}", flush=True)
-        self._wait_roster()
-        ids = self.live.agents_present()
-        if ids != list(range(len(ids))):
-            raise TreeFailure(f"agent ids {ids} are not 0..{len(ids) - 1}")
-        self.live.n = len(ids)
-        self.loss.expected = {str(i) for i in ids} | ({SIM} if with_sim else set())
-        return ids
-
-    def _wait_roster(self) -> None:
-        """Until every expected agent is on the roster; with joiners expected, a line each time the
-        count changes once the local agents are in (k/N, and the time left)."""
-        cfg = self.cfg
-        need, shown = cfg.n_expected, -1
-        deadline = time.monotonic() + cfg.wait_timeout_s
-        while (have := len(self.live.agents_present())) < need:
-            if cfg.joiners and have >= cfg.agents and have != shown:
-                shown = have
-                self.view.say(f"agents: {have}/{need} on the roster, waiting for {need - have} more ({max(0.0, deadline - time.monotonic()):.0f} s left, --wait-timeout)")
-            if time.monotonic() >= deadline:
-                raise TreeFailure(f"timed out after {cfg.wait_timeout_s:.0f} s waiting for {need} agents on the roster ({have}/{need} came)")
-            self.watch.pump(0.1)
-        if cfg.joiners:
-            self.view.say(f"agents: {need}/{need} on the roster")
-
-    def _setup_until(self, ready, conf: dict, not_ready) -> None:
-        """Repeat the setup until `ready()`: a process that came late, or dropped one, gets the next."""
-        deadline = time.monotonic() + self.cfg.wait_timeout_s
-        self._setup_msg = dict(config=conf, n_agents=self.n, **({"warmup": WARMUP_ITERATIONS} if self.cfg.period_auto else {}))
-        while not ready():
-            self.control("setup", **self._setup_msg)
-            if time.monotonic() >= deadline:
-                raise TreeFailure(not_ready())
-            self.watch.pump(1.0)
-        if self.cfg.period_auto:  # the period from the agents' warm-ups, all on this machine at once
-            c = choose_period({w: self.live.warmups.get(w, []) for w in map(str, self.live.agents_present())}, self.cfg.phases.global_at, 10.0, 60_000.0)
-            self.cfg, self.view.period_ms, self.live.period_choice = replace(self.cfg, period_s=c.period_ms / 1e3), c.period_ms, asdict(c)
-            self.view.say(c.describe(self.cfg.phases.global_at))
-
     def _one_shot(self) -> tuple[int, str]:
         cfg, lv = self.cfg, self.live
-        ids = self._spawn_common(with_sim=False)
+        ids = startup.spawn(self, with_sim=False)
         self.schedule = plan = replace(self.schedule, scenario=replace(self.schedule.scenario, n_agents=self.n))
         ready = lambda: all(lv.status.get(str(i)) in (NodeState.READY, NodeState.FINISHED) or i in lv.metrics for i in ids)
-        self._setup_until(ready, replace(cfg.spec, schedule=plan).to_dict(), lambda: f"agents not ready within {cfg.wait_timeout_s:.0f} s: {[i for i in ids if lv.status.get(str(i)) != NodeState.READY]}")
+        startup.setup_until(self, ready, replace(cfg.spec, schedule=plan).to_dict(), lambda: f"agents not ready within {cfg.wait_timeout_s:.0f} s: {[i for i in ids if lv.status.get(str(i)) != NodeState.READY]}")
         cfg = self.cfg  # with the period chosen (--period-ms auto)
         epoch = time.time_ns() + int(cfg.start_lead_s * 1e9)
         period_ns = int(round(cfg.period_s * 1e9))
@@ -251,14 +177,14 @@ class Supervisor:
         """Receding horizon: the sim publishes every step's state, agents plan and command."""
         cfg, lv = self.cfg, self.live
         self._declared.append(self.session.declare_subscriber(keys.sim_state_key(cfg.run), self.inlet.on_state))
-        ids = self._spawn_common(with_sim=True)
+        ids = startup.spawn(self, with_sim=True)
         self.schedule = mpc = replace(self.schedule, n_agents=self.n)
         sc = build_scenario(mpc, self.n)
         self.view.set_task(sc)  # the live line's step total and the task's progress
         self.inlet.state_shapes = Shapes(sc.K, sc.model.nx, sc.model.nu, n=sc.n)
         ready = lambda: lv.status.get(SIM) == NodeState.READY and all(lv.status.get(str(i)) == NodeState.READY for i in ids)
         late = lambda: [w for w in [SIM, *map(str, ids)] if lv.status.get(w) != NodeState.READY]
-        self._setup_until(ready, replace(cfg.spec, schedule=mpc).to_dict(), lambda: f"not ready within {cfg.wait_timeout_s:.0f} s: {late()}")
+        startup.setup_until(self, ready, replace(cfg.spec, schedule=mpc).to_dict(), lambda: f"not ready within {cfg.wait_timeout_s:.0f} s: {late()}")
         cfg = self.cfg  # with the period chosen (--period-ms auto)
         period_ns = int(round(cfg.period_s * 1e9))
         self._start_msg = start = dict(epoch_ns=time.time_ns(), period_ns=period_ns, iterations=mpc.iters_per_step, phases=cfg.phases.as_list(), n_agents=self.n)
@@ -297,16 +223,12 @@ class Supervisor:
         self.view.stop()
         self.tree.expect_exits()
         kids = self.tree.children
-        try:
+        with suppress(Exception):  # shutting down whatever happens: the session may be gone
             self.control("stop", reason="run over")
-        except Exception:
-            pass
         self.tree.reap([c for r, c in kids.items() if r != RECORDER], grace_s=2.0)
         self.wall_s = time.monotonic() - self.t_start
-        try:
+        with suppress(Exception):
             self.control("finish", reason="run over", deploy=self.deploy_facts())
-        except Exception:
-            pass
         # the last messages (every agent that joined sends a final, the proxy its stats) reach the
         # recorder too: the live summary waits for them so that it equals the recorded one
         self.watch.settle(self._last_words_in, 0.3, 3.0)

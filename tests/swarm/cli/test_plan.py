@@ -24,7 +24,7 @@ def test_plan_writes_design_outputs(tmp_path, capsys):
     assert rc == (0 if s["success"] else 1)  # the exit codes of swarm up
     assert SUMMARY_KEYS <= set(s)
     assert s["method"] == "da" and s["seed"] == 3 and len(s["primal_residual"]) == 2
-    assert set(s["staleness"]) == {"mean", "p95", "max", "histogram"}
+    assert set(s["staleness"]) == {"mean", "p95", "max", "histogram", "beyond_d_max", "beyond_d_max_share"}  # as a deployed run's
     assert set(s["messages"]) >= {"sent", "received", "dropped_by_proxy", "rejected", "recorded"}
     assert s["config"]["delay"]["delay_prob"] == 0.4 and s["config"]["geometry"]["n_agents"] == 3
     t = np.load(tmp_path / "trajectories.npz")

@@ -17,6 +17,7 @@ from swarm.cli import main
 from swarm.core.lifecycle import ShutdownFlag
 from swarm.deploy import UpConfig, UpResult
 from swarm.deploy.config import join_command, reachable
+from swarm.deploy import startup
 from swarm.deploy.events import NodeState
 from swarm.deploy.preflight import PreflightError, port_problem, preflight, unwritable
 from swarm.deploy.supervisor import Supervisor, TreeFailure
@@ -226,7 +227,7 @@ def test_the_roster_wait_counts_joiners(tmp_path, capsys):
         sup.live.status[who] = NodeState.JOINED
 
     sup.watch.pump = pump
-    sup._wait_roster()
+    startup.wait_roster(sup)
     lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("agents: ")]
     assert [ln.split(" on the roster")[0] for ln in lines] == ["agents: 2/4", "agents: 3/4", "agents: 4/4"], lines
     assert "waiting for 2 more" in lines[0] and "waiting for 1 more" in lines[1]
@@ -247,4 +248,4 @@ def test_the_roster_wait_ends_at_its_deadline(tmp_path):
     sup.live.status.update({"0": NodeState.JOINED, "1": NodeState.JOINED})
     sup.watch.pump = sup.stop.wait  # nobody joins: the event loop only waits its turn
     with pytest.raises(TreeFailure, match=r"waiting for 4 agents on the roster \(2/4 came\)"):
-        sup._wait_roster()
+        startup.wait_roster(sup)
