@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from agent.horizon import build_agent, fallback_rollout, holders_of, neighbourhoods, rebase_agent
+from agent.safety import SafetyConfig
 from agent.node import AgentNode
 from sim.scenarios.mpc import make_scenario
 from swarm.cli import main as cli_main

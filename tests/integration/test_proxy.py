@@ -73,10 +73,12 @@ def test_decisions_delays_and_drops(sessions):
     sent_at: dict[tuple, float] = {}
     links = [(s, d) for s in range(4) for d in range(4) if s != d]
     n_it = 12
+    seq = dict.fromkeys(range(4), 0)  # every sender's seq grows across its messages (a repeated one is a replay)
     for it in range(n_it):
         for s, d in links:
             sent_at[(s, d, it)] = time.monotonic()
-            agent_s.put(out_key(RUN, s, d, "gl"), encode_message(ConsensusMsg(s, d, it, z, w), RUN, it), congestion_control=zenoh.CongestionControl.BLOCK)
+            seq[s] += 1
+            agent_s.put(out_key(RUN, s, d, "gl"), encode_message(ConsensusMsg(s, d, it, z, w), RUN, seq[s]), congestion_control=zenoh.CongestionControl.BLOCK)
     total = n_it * len(links)
     model = DelayModel(cfg, record=False)
     expect = {(s, d, it): model.decide("gl", s, d, it) for it in range(n_it) for s, d in links}

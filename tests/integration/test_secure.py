@@ -19,6 +19,7 @@ import pytest
 import zenoh
 
 from swarm.cli import main as cli_main
+from swarm.core.seal import RunKey
 from swarm.core.secure import generate, load_credentials, needs_tls, role_keys
 from swarm.core.transport import client_config
 from swarm.core.wire import Stamper, decode
@@ -191,12 +192,13 @@ def test_secure_run_refuses_strangers_and_blocks_spoofing(tmp_path):
             f"swarm/{run}/in/0/1/gl": b"spoofed delivery",
             f"swarm/{run}/decision/0/1/lg": b"spoofed decision",
         }
+        seal = RunKey.from_hex(a1.run_key)  # agent 1's credentials hold the run's key: its puts open; the ACL is what must stop them
         for key, data in spoofs.items():
-            att.put(key, data)
+            att.put(key, data, attachment=seal.tag(key, data))
         sessions.append(att.liveliness().declare_token(f"swarm/{run}/roster/7"))  # would break the roster (ids 0..n-1)
         # the positive control, last: one session's puts reach a subscriber in order, so once this
         # one is in, every earlier put that the router let through would be in too
-        att.put(f"swarm/{run}/cmd/1", b"agent 1 on its own key")
+        att.put(f"swarm/{run}/cmd/1", b"agent 1 on its own key", attachment=seal.tag(f"swarm/{run}/cmd/1", b"agent 1 on its own key"))
         wait_for(seen.is_set, 15, "agent 1's put on its own key at the observer")
         assert {k: observed[k] for k in spoofs} == {k: 0 for k in spoofs}
         assert nocred.wait(30) == 3 and "a secure run (swarm up --secure) admits only clients with --credentials" in nocred.text, nocred.text
