@@ -1,7 +1,14 @@
-"""The `swarm` command line: one module per command group, registered on one typer app."""
+"""The `swarm` command line: one module per command group, loaded when its command is used.
+
+`swarm --help` lists the commands from `COMMANDS` (name, module, function, one line) without
+importing a command's module; `swarm up ...` imports swarm/cli/up.py alone. So a command module
+imports what it needs at its top, and the listing stays fast (tests/swarm/cli/test_main.py holds
+`COMMANDS` to the modules' own docstrings)."""
 
 from __future__ import annotations
 
+import functools
+import importlib
 import sys
 
 import typer
@@ -32,8 +39,52 @@ class SwarmCommand(_FlagsWithoutMetavar, TyperCommand):
     pass
 
 
+# name -> (module, function, the start of its docstring: what `swarm --help` lists)
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "plan": ("swarm.cli.plan", "plan", "Plan in this process: the circle swap once (trajectory optimisation), or one MPC run (--scenario circle|warehouse|drones)."),
+    "up": ("swarm.cli.up", "up", "Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."),
+    "agent": ("swarm.cli.up", "agent", "Join a running `swarm up` as one more agent process, or (--id K, MPC with --on-agent-loss continue) rejoin as lost agent K."),
+    "replay": ("swarm.cli.record", "replay", "Re-plot, re-render, re-publish, re-summarise or re-view (Foxglove) a recording."),
+    "inspect": ("swarm.cli.record", "inspect", "Channels, message counts per kind, duration, run config, seed and success of a recording, from its summary section"),
+    "recover": ("swarm.cli.record", "recover", "Rebuild a finished MCAP from a cut one: every completed chunk is kept."),
+    "experiment": ("swarm.cli.experiment", "experiment", "Run an experiment: every method x condition x seed, resumable, with a report and figures."),
+    "bench": ("swarm.cli.bench", "bench", "Print one JSON object of timings measured on this machine."),
+    "plugins": ("swarm.cli.plugins", "plugins", "List the policies, scenarios, models and solvers a run may name, with their distributions."),
+}
+
+
+@functools.cache
+def _command(name: str):
+    """The click command `name`, its module imported now."""
+    mod, fn, _ = COMMANDS[name]
+    one = typer.Typer()
+    one.command(name, cls=SwarmCommand)(getattr(importlib.import_module(mod), fn))
+    return typer.main.get_command(one)
+
+
 class SwarmGroup(_FlagsWithoutMetavar, TyperGroup):
-    pass
+    """The commands of COMMANDS, each loaded when used; the help lists them unloaded."""
+
+    _listing = False
+
+    def list_commands(self, ctx) -> list[str]:
+        return list(COMMANDS)
+
+    def get_command(self, ctx, name: str):
+        if name not in COMMANDS:
+            return None
+        if self._listing:  # a name and a line for the list, no import
+            from typer.core import TyperCommand as _Listed
+
+            return _Listed(name, help=COMMANDS[name][2], callback=lambda: None)
+        return _command(name)
+
+    def format_help(self, ctx, formatter) -> None:
+        self._listing = True
+        try:
+            return super().format_help(ctx, formatter)
+        finally:
+            self._listing = False
 
 
 app = typer.Typer(
@@ -68,19 +119,6 @@ def _root(
     """Delay-aware distributed multi-robot motion planning (DA-ADMM) and its baselines."""
 
 
-def _register() -> None:
-    """Every command, from its module (imported here, so `swarm --help` lists them all)."""
-    from swarm.cli import bench, experiment, plan, plugins, record, up
-
-    if app.registered_commands:
-        return  # main() called again in the same process (tests)
-    for m in (plan, up, record, experiment, bench, plugins):
-        m.register(app)
-    for info in app.registered_commands:
-        if info.cls in (None, TyperCommand):
-            info.cls = SwarmCommand
-
-
 def _bad_value(e: _cx.BadParameter) -> str:
     """typer's complaint about an option's value, in the form of every other bad input:
     `--name='value' is invalid: allowed ...` (typer's own message when it cannot be read)."""
@@ -106,7 +144,6 @@ def _bad_value(e: _cx.BadParameter) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point: one-line errors with exit code 2 for bad input, never a traceback."""
-    _register()
     try:
         rv = app(args=argv, standalone_mode=False, prog_name="swarm")
     except _cx.NoArgsIsHelpError:

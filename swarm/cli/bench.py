@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 
 import typer
+from swarm.bench.deploy import bench_deploy
+from swarm.bench.inproc import run_bench
 
 __all__ = ["bench", "register"]
 
@@ -16,11 +18,9 @@ def bench(
     safety: bool = typer.Option(False, "--safety", help="Only the safety filter (safety_filter_ms per robot-step, its share of a control step)."),
 ) -> None:
     """Print one JSON object of timings measured on this machine."""
-    from swarm.bench.inproc import run_bench
 
     res = run_bench(quick=quick, solvers_only=solvers, safety_only=safety)
     if deploy:
-        from swarm.bench.deploy import bench_deploy
 
         res["deploy"] = bench_deploy()
     typer.echo(json.dumps(res, indent=2))

@@ -27,6 +27,12 @@ from swarm.cli.params import (
 )
 from swarm.core.errors import ConfigError
 from swarm.core.limits import MAX_TRIALS, MAX_WORKERS, PERIOD_MS, SEED_MAX, check_int, check_number
+from swarm.core import registry
+from swarm.experiments.report import safety_of, write_report
+from swarm.experiments.runner import EXECUTORS, run_trials
+from swarm.experiments.spec import build_trials, in_file, load_spec
+from swarm.experiments.trials import read_rows, widen_header
+from swarm.experiments.zenoh_trials import TRANSPORTS, ZenohOptions
 
 __all__ = ["experiment", "register", "run_experiment"]
 
@@ -35,10 +41,6 @@ def run_experiment(spec, out: Path, workers: int | None, report_only: bool = Fal
     """Run what is missing from out/trials.csv, then write report.md and figures. Returns facts.
     `zenoh` (a ZenohOptions): every trial through the real multi-process system. `executor` (a
     runner Executor, e.g. a DaskExecutor): where the trials compute; default `workers` processes here."""
-    from swarm.experiments.report import write_report
-    from swarm.experiments.runner import run_trials
-    from swarm.experiments.spec import build_trials
-    from swarm.experiments.trials import read_rows, widen_header
 
     path = out / "trials.csv"
     trials = build_trials(spec, zenoh)
@@ -58,7 +60,6 @@ def run_experiment(spec, out: Path, workers: int | None, report_only: bool = Fal
         for s in spec.solver:
             write_report([r for r in rows if r["solver"] == s], replace(spec, solver=(s,)), out / f"solver-{s}", wall_s=None)
     if len(spec.safety) > 1:  # a safety axis: each row set also on its own, like a one-mode experiment
-        from swarm.experiments.report import safety_of
 
         for f in spec.safety:
             write_report([r for r in rows if safety_of(r) == f], replace(spec, safety=(f,)), out / f"safety-{f}", wall_s=None)
@@ -100,15 +101,12 @@ def experiment(
 
     OUT/report.md has the paper's tables with Fisher / Mann-Whitney tests against DA-ADMM; box_*.png and trend.png are its figures.
     """
-    from swarm.experiments.spec import build_trials, in_file, load_spec
 
     transport, solver, safety, executor = plain(transport), plain(solver), plain(safety), plain(executor)
-    from swarm.core import registry
 
     registry.check()  # a broken plug-in installed: one line naming it, no trial run
     if name is None and config is None:
         raise _cx.UsageError(f"say which experiment: a name ({', '.join(_builtin_names())}) or --config FILE")
-    from swarm.experiments.zenoh_trials import TRANSPORTS, ZenohOptions
 
     if transport not in TRANSPORTS:
         raise ConfigError("--transport", transport, f"one of {', '.join(TRANSPORTS)}")
@@ -182,7 +180,6 @@ def _rows_of(path: Path, keys: set[str]) -> int:
 
 
 def _check_executor(executor: str, scheduler: str | None, transport: str) -> None:
-    from swarm.experiments.runner import EXECUTORS
 
     if executor not in EXECUTORS:
         raise ConfigError("--executor", executor, f"one of {', '.join(EXECUTORS)}")

@@ -1,6 +1,7 @@
 """Fields of the result lines that `swarm up` and `swarm plan` share."""
 
 from __future__ import annotations
+from swarm.run.outputs import task_outcome
 
 __all__ = ["mpc_outcome", "safety_field", "status"]
 
@@ -14,7 +15,6 @@ def mpc_outcome(s: dict) -> str:
     """What an MPC run's world ended as: makespan, steps and ending, what its task judges (robots
     home and the largest goal error; deliveries and deadlocks in the warehouse: swarm.run.outputs.
     task_outcome), collisions, separation, fallbacks."""
-    from swarm.run.outputs import task_outcome
 
     mk = s["makespan_s"]
     return (

@@ -24,6 +24,17 @@ from swarm.cli.fields import mpc_outcome, safety_field, status
 from swarm.core.errors import ConfigError
 from swarm.core.limits import MAX_ADMM_ITERS, MAX_AGENTS, MAX_HORIZON, MAX_ITERATIONS, MAX_SIM_S, MAX_SQP_STEPS, SEED_MAX, SEED_WHY, check_int, check_number
 from swarm.core.lifecycle import EXIT_OK, EXIT_PLAN_FAILED
+from agent.admm import ADMMConfig
+from agent.qp_solvers import with_backend
+from agent.safety import SafetyConfig
+from bridge.delay import DelayConfig
+from sim.scenarios.mpc import default_agents, make_scenario
+from sim.scenarios.trajopt import CircleSwapConfig
+from swarm.core import registry
+from swarm.run.inproc import run_mpc, run_plan
+from swarm.run.outputs import write_outputs
+from swarm.run.shared import SHARED
+from swarm.run.spec import OneShot, RecedingHorizon
 
 __all__ = ["METHOD_HELP", "SOLVER_HELP", "plan", "register"]
 
@@ -55,7 +66,6 @@ def plan(
 ) -> int:
     """Plan in this process: the circle swap once (trajectory optimisation), or one MPC run (--scenario circle|warehouse|drones)."""
     method, global_update, solver, scenario, backend, safety = map(plain, (method, global_update, solver, scenario, backend, safety))
-    from swarm.core import registry
 
     registry.check()  # a broken plug-in installed: one line naming it
     check_number("--delay-prob", delay_prob, 0.0, 1.0)
@@ -86,14 +96,6 @@ def plan(
 
 
 def _plan_trajopt(agents, neighbourhood, margin, method, iterations, sqp_steps, global_update, solver, delay_prob, max_delay, drop_prob, seed, out, quiet) -> int:
-    from agent.admm import ADMMConfig
-    from agent.qp_solvers import with_backend
-    from bridge.delay import DelayConfig
-    from sim.scenarios.trajopt import CircleSwapConfig
-    from swarm.run.inproc import run_plan
-    from swarm.run.outputs import write_outputs
-    from swarm.run.shared import SHARED
-    from swarm.run.spec import OneShot
 
     K = SHARED.scenario.K
     lo = 1 if delay_prob > 0 else 0
@@ -135,13 +137,6 @@ def _plan_mpc(scenario, agents, margin, time_limit, backend, method, admm_iters,
     filter and judge as `swarm up`, without processes or sockets."""
     from dataclasses import replace
 
-    from agent.qp_solvers import with_backend
-    from agent.safety import SafetyConfig
-    from bridge.delay import DelayConfig
-    from sim.scenarios.mpc import default_agents, make_scenario
-    from swarm.run.inproc import run_mpc
-    from swarm.run.outputs import write_outputs
-    from swarm.run.spec import RecedingHorizon
 
     if method == "central":
         raise ConfigError("--method", method, "a distributed method in MPC (central is trajopt's reference)")

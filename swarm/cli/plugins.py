@@ -4,6 +4,7 @@ plug-in that cannot serve (swarm/core/registry.py)."""
 from __future__ import annotations
 
 import typer
+from swarm.core import registry
 
 __all__ = ["plugins", "register"]
 
@@ -12,7 +13,6 @@ def plugins(
     load: bool = typer.Option(False, "--load", help="Also import every plug-in's factory (the listing alone imports nothing)."),
 ) -> int:
     """List the policies, scenarios, models and solvers a run may name, with their distributions."""
-    from swarm.core import registry
 
     bad = 0
     for kind in registry.KINDS:

@@ -11,6 +11,21 @@ import typer
 from swarm.cli import _cx
 from swarm.core.errors import ConfigError
 from swarm.core.limits import PORT_MAX, check_number, is_int
+from swarm.core.errors import RecordingError
+from swarm.core.lifecycle import ShutdownFlag, init_zenoh_log
+from swarm.core.transport import check_endpoint
+from swarm.recorder.log import is_receding_recording, read_log
+from swarm.recorder.reader import open_recording
+from swarm.recorder.recover import recover_run
+from swarm.recorder.summary import summarize, summary_differences
+from swarm.recorder.viewer import check_serve
+from swarm.replay.inspect import format_report, inspect_recording, needs_scan
+from swarm.replay.plots import write_plots
+from swarm.replay.progress import progress_bar
+from swarm.replay.render import render_gif
+from swarm.replay.republish import republish as do_republish
+from swarm.replay.serve import serve_recording
+from swarm.replay.view import RunView
 
 __all__ = ["inspect", "recover", "register", "replay"]
 
@@ -25,9 +40,6 @@ def inspect(
 
     Exit code 2 for a file that is no finished recording of a run, as `swarm replay` gives for it:
     one cut short (after its report of what it read), damaged, or holding no run."""
-    from swarm.core.errors import RecordingError
-    from swarm.replay.inspect import format_report, inspect_recording, needs_scan
-    from swarm.replay.progress import progress_bar
 
     with progress_bar("reading (no summary section)" if needs_scan(file) else "reading", "bytes") as bar:
         r = inspect_recording(file, bar)
@@ -43,8 +55,6 @@ def recover(
     """Rebuild a finished MCAP from a cut one: every completed chunk is kept.
 
     The continuation files of restarted recorders (FILE.1.mcap, ...) are rebuilt with it (OUT.1.mcap, ...)."""
-    from swarm.recorder.recover import recover_run
-    from swarm.replay.progress import progress_bar
 
     with progress_bar("recovering", "bytes") as bar:
         results = recover_run(file, out, bar)
@@ -90,13 +100,6 @@ def replay(
     foxglove_host: str = typer.Option("127.0.0.1", "--foxglove-host", help="Address --foxglove listens on (0.0.0.0: every interface)."),
 ) -> None:
     """Re-plot, re-render, re-publish, re-summarise or re-view (Foxglove) a recording."""
-    from swarm.core.lifecycle import ShutdownFlag
-    from swarm.core.transport import check_endpoint
-    from swarm.recorder.log import is_receding_recording, read_log
-    from swarm.recorder.reader import open_recording
-    from swarm.recorder.summary import summarize, summary_differences
-    from swarm.recorder.viewer import check_serve
-    from swarm.replay.progress import progress_bar
 
     if not (plot or render or republish or summary or summary_out or foxglove):
         raise _cx.UsageError("say what to do with the recording: --plot DIR, --render FILE.gif, --republish, --summary and/or --foxglove")
@@ -135,9 +138,6 @@ def replay(
             diff = summary_differences(s, json.loads(live.read_text()))
             typer.echo(f"recomputed summary {'equals' if not diff else 'differs from'} {live}" + (f" in {', '.join(diff)}" if diff else ""), err=True)
     if plot or render:
-        from swarm.replay.plots import write_plots
-        from swarm.replay.render import render_gif
-        from swarm.replay.view import RunView
 
         with progress_bar("reading") as bar:
             log = read_log(file, lo, hi, progress=bar)
@@ -153,15 +153,12 @@ def replay(
                 p, n = render_gif(RunView.of_log(log), render, progress=bar)
             typer.echo(f"wrote {p} ({n} frames)")
     if republish:
-        from swarm.core.lifecycle import init_zenoh_log
-        from swarm.replay.republish import republish as do_republish
 
         init_zenoh_log(terminal=True)  # its lines are not this command's output
         with progress_bar("republishing") as bar:
             r = do_republish(rec, connect, speed, lo, hi, ShutdownFlag(), progress=bar)
         typer.echo(f"republished {r.published} messages on {connect} in {r.wall_s:.2f} s (recorded span {r.recorded_s:.2f} s, speed {speed:g}); skipped {r.skipped} liveliness/visualisation")
     if foxglove:
-        from swarm.replay.serve import serve_recording
 
         with progress_bar("serving") as bar:
             r = serve_recording(rec, foxglove_host, foxglove_port, speed, lo, hi, ShutdownFlag(), say=lambda line: typer.echo(line, err=True), progress=bar)

@@ -33,6 +33,28 @@ from swarm.core.errors import ConfigError
 from swarm.core.limits import MAX_ADMM_ITERS, MAX_AGENTS, MAX_HORIZON, MAX_ITERATIONS, MAX_SIM_S, MAX_WAIT_S, PERIOD_MS, PORT_MAX, SEED_MAX, SEED_WHY, check_int, check_number, is_int
 from swarm.deploy.config import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS, EXIT_TREE_FAILED
 from swarm.deploy.preflight import DEFAULT_LISTEN
+from agent.admm import ADMMConfig
+from agent.node import run_node
+from agent.policies import NOT_POLICIES, make_policy
+from agent.qp_solvers import with_backend
+from agent.safety import SafetyConfig
+from bridge.delay import DelayConfig
+from sim.backend import BACKENDS
+from sim.scenarios.mpc import default_agents, make_scenario
+from sim.scenarios.trajopt import CircleSwapConfig
+from swarm.cli import main as cli_main
+from swarm.core import registry
+from swarm.core.lifecycle import init_zenoh_log
+from swarm.core.seal import RunKey, key_from_env
+from swarm.core.secure import agent_join
+from swarm.core.transport import check_endpoint, check_run_id, client_config, host_port
+from swarm.core.wire import MAX_AGE
+from swarm.deploy import EXIT_OK, EXIT_TREE_FAILED, UpConfig, run_up
+from swarm.deploy.preflight import preflight
+from swarm.recorder.modes import check_record_mode
+from swarm.recorder.viewer import check_serve
+from swarm.run.shared import SHARED
+from swarm.run.spec import OneShot, Phases, RecedingHorizon, RunSpec, SimOptions
 
 __all__ = ["UpArgs", "agent", "register", "up"]
 
@@ -61,7 +83,6 @@ def _check_shared(method: str, agents: int, wait_for: int | None, delay_prob: fl
 def _check_max_delay(max_delay: int, delay_prob: float, K: int) -> None:
     """--max-delay below the horizon (the paper's d_max < K) and within the iterations a deployed
     receiver still takes (swarm.core.wire.MAX_AGE: a message older is dropped as stale)."""
-    from swarm.core.wire import MAX_AGE
 
     lo, hi = (1 if delay_prob > 0 else 0), min(K - 1, MAX_AGE)
     _check("--max-delay", is_int(max_delay) and lo <= max_delay <= hi, max_delay,
@@ -70,7 +91,6 @@ def _check_max_delay(max_delay: int, delay_prob: float, K: int) -> None:
 
 def _run_id(run: str | None) -> str:
     """--run, or one made from the date and time."""
-    from swarm.core.transport import check_run_id
 
     run = run or time.strftime("run-%Y%m%d-%H%M%S")
     try:
@@ -82,7 +102,6 @@ def _run_id(run: str | None) -> str:
 def _preflight(cfg, listen: str | None):
     """The machine's checks before anything starts (swarm/deploy/preflight.py): refused in one line
     with exit 2, or the config to run with its endpoint (the default one moved off a taken port)."""
-    from swarm.deploy.preflight import preflight
 
     pf = preflight(listen, cfg.out, gui=cfg.gui, secure=cfg.secure, default=DEFAULT_LISTEN)
     for note in pf.notes:
@@ -127,7 +146,6 @@ def _traffic(s: dict) -> str:
 def _report(res, describe) -> None:
     """The end of both `up` paths: the pids and the files written, then, last, the result line(s)
     `describe(summary)` makes (or why the run failed); exits with the run's code."""
-    from swarm.deploy import EXIT_OK, EXIT_TREE_FAILED
 
     if res.pids_line:
         typer.echo(res.pids_line)
@@ -205,8 +223,6 @@ def up(
     _check("--foxglove-port", is_int(a.foxglove_port) and 1 <= a.foxglove_port <= PORT_MAX, a.foxglove_port, f"a TCP port in 1..{PORT_MAX}")
     if a.scenario is None:
         a = replace(a, scenario="trajopt" if (a.iterations is not None or a.horizon is not None) else "circle")
-    from swarm.core import registry
-    from swarm.run.spec import Phases
 
     registry.check()  # a broken plug-in installed: one line naming it, nothing started
     a = replace(a, live=_recording(a.record, a.foxglove, a.foxglove_host, a.foxglove_port, a.render, a.scenario),
@@ -215,7 +231,6 @@ def up(
     check_number("--wait-timeout", a.wait_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
     _check("--render", a.render is None or a.render.suffix.lower() == ".gif", a.render, "a path ending in .gif")
     if a.listen is not None:
-        from swarm.core.transport import check_endpoint
 
         check_endpoint("--listen", a.listen)
     a = replace(a, run=_run_id(a.run))
@@ -267,7 +282,6 @@ class UpArgs:
 
     def config(self, spec, agents: int, period_ms: float, period_auto: bool, **more):
         """The deployment's config (swarm.deploy.UpConfig) of this run and its spec."""
-        from swarm.deploy import UpConfig
 
         return UpConfig(spec=spec, run=self.run, out=self.out or Path("recordings") / self.run, agents=agents, wait_for=self.wait_for, listen=self.listen or DEFAULT_LISTEN,
                         period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=self.wait_timeout, progress=not self.quiet, secure=self.secure, tls=self.tls,
@@ -286,13 +300,6 @@ def _up_oneshot(a: UpArgs) -> None:
     agents = 8 if a.agents is None else a.agents
     period_ms, period_auto = _period(a.period_ms, DEFAULT_PERIOD_MS, *PERIOD_MS["trajopt"], "[10, 600000] ms")
     iterations = 30 if a.iterations is None else a.iterations
-    from agent.admm import ADMMConfig
-    from agent.qp_solvers import with_backend
-    from bridge.delay import DelayConfig
-    from sim.scenarios.trajopt import CircleSwapConfig
-    from swarm.deploy import run_up
-    from swarm.run.shared import SHARED
-    from swarm.run.spec import OneShot, RunSpec
 
     _check_shared(a.method, agents, a.wait_for, a.delay_prob, a.drop_prob, a.seed)
     check_int("--iterations", iterations, 1, MAX_ITERATIONS)
@@ -320,7 +327,6 @@ def _up_oneshot(a: UpArgs) -> None:
 def _policy_builds(method: str, rho: float, mu: float, d_max: int) -> None:
     """The run's penalty policy is made once here, so that a plug-in that cannot serve is refused
     in one line before anything starts (every agent process makes its own the same way)."""
-    from agent.policies import NOT_POLICIES, make_policy
 
     if method not in NOT_POLICIES:
         make_policy(method, rho, mu, d_max)
@@ -334,13 +340,6 @@ def _lengthened(s: dict) -> str:
 
 def _up_mpc(a: UpArgs) -> None:
     """swarm up with an MPC scenario: the sim steps the world, every agent plans each control step."""
-    from agent.qp_solvers import with_backend
-    from agent.safety import SafetyConfig
-    from bridge.delay import DelayConfig
-    from sim.backend import BACKENDS
-    from sim.scenarios.mpc import default_agents, make_scenario
-    from swarm.deploy import run_up
-    from swarm.run.spec import RecedingHorizon, RunSpec, SimOptions
 
     agents = default_agents(a.scenario) if a.agents is None else a.agents
     period_ms, period_auto = _period(a.period_ms, DEFAULT_MPC_PERIOD_MS, *PERIOD_MS["mpc"], "[1, 60000] ms for MPC")
@@ -394,11 +393,6 @@ def agent(
     """Join a running `swarm up` as one more agent process, or (--id K, MPC with --on-agent-loss continue) rejoin as lost agent K."""
     import zenoh
 
-    from agent.node import run_node
-    from swarm.core.lifecycle import init_zenoh_log
-    from swarm.core.seal import RunKey, key_from_env
-    from swarm.core.secure import agent_join
-    from swarm.core.transport import check_endpoint, client_config
 
     check_endpoint("--connect", connect)
     run = _run_id(run)
@@ -425,8 +419,6 @@ def agent(
 
 def _recording(record: str, foxglove: bool, host: str, port: int, render: Path | None, scenario: str) -> tuple[str, int] | None:
     """--record and the live view, checked before anything starts: (host, port) to serve on, or None."""
-    from swarm.recorder.modes import check_record_mode
-    from swarm.recorder.viewer import check_serve
 
     check_record_mode("--record", record)
     _check("--render", render is None or record == "all" or scenario == "trajopt", render,
@@ -455,7 +447,6 @@ def _listening(endpoint: str) -> bool:
     rather than no router at all."""
     import socket
 
-    from swarm.core.transport import host_port
 
     try:
         with socket.create_connection(host_port(endpoint), timeout=2.0):
@@ -471,7 +462,6 @@ def register(app: typer.Typer) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Standalone entry with the house error handling."""
-    from swarm.cli import main as cli_main
 
     return cli_main(argv)
 

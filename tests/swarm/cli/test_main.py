@@ -139,3 +139,19 @@ def test_messages_name_options_not_internals(args, needle, capsys):
     line = _one_error_line(capsys)
     assert needle in line, line
     assert "None" not in line and "action=" not in line and "experiment=" not in line and "key-expression" not in line, line
+
+
+def test_the_listing_is_each_commands_own_docstring_and_imports_none_of_them():
+    import importlib
+    import subprocess
+    import sys
+
+    from swarm.cli import COMMANDS
+
+    for name, (mod, fn, line) in COMMANDS.items():
+        doc = " ".join((getattr(importlib.import_module(mod), fn).__doc__ or "").split())
+        assert doc.startswith(line), (name, line, doc)
+    code = ("import sys; from swarm.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in sys.modules if m.startswith(('swarm.cli.', 'numpy', 'zenoh', 'agent', 'sim'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip().splitlines()[-1]
+    assert eval(out) == ["swarm.cli.params"] or eval(out) == [], out  # no command module, no numpy, no zenoh

@@ -34,11 +34,12 @@ def nothing_runs(tmp_path, monkeypatch):
     def refuse(*a, **k):
         raise Started("the checks let it through")
 
-    monkeypatch.setattr("swarm.deploy.run_up", refuse)  # swarm up: the router, the processes
-    monkeypatch.setattr("swarm.run.inproc.run_plan", refuse)  # swarm plan
-    monkeypatch.setattr("swarm.run.inproc.run_mpc", refuse)
-    monkeypatch.setattr("agent.node.run_node", refuse)  # swarm agent: the connection
-    monkeypatch.setattr("swarm.experiments.spec.build_trials", refuse)  # swarm experiment
+    # where each is defined and where each command binds it
+    for where in ("swarm.deploy.run_up", "swarm.cli.up.run_up",  # swarm up: the router, the processes
+                  "swarm.run.inproc.run_plan", "swarm.cli.plan.run_plan", "swarm.run.inproc.run_mpc", "swarm.cli.plan.run_mpc",  # swarm plan
+                  "agent.node.run_node", "swarm.cli.up.run_node",  # swarm agent: the connection
+                  "swarm.experiments.spec.build_trials", "swarm.cli.experiment.build_trials"):  # swarm experiment
+        monkeypatch.setattr(where, refuse)
     return tmp_path
 
 
@@ -117,6 +118,7 @@ def test_the_largest_seed_reaches_the_run_and_its_setup_packs(nothing_runs, monk
         raise Started
 
     monkeypatch.setattr("swarm.deploy.run_up", capture)
+    monkeypatch.setattr("swarm.cli.up.run_up", capture)
     for scenario in ("trajopt", "circle"):
         with pytest.raises(Started):
             main(["up", "--scenario", scenario, "--agents", "2", "--seed", str(SEED_MAX), "--quiet", "--out", str(nothing_runs / scenario)])
