@@ -57,6 +57,7 @@ class IterationReport:
     wait_ms: float  # waiting for messages or the phase deadline
     late: bool  # the iteration overran the period
     skipped: int  # iterations skipped because this one overran
+    cpu_ms: float = 0.0  # the agent process's CPU time over the iteration (all its threads), not wall
 
     def payload(self, sent: int, received: int) -> dict:
         """The `metrics` message of this iteration (swarm/core/wire.py schema), with the agent's
@@ -66,7 +67,7 @@ class IterationReport:
             "t": self.t, "primal": st.primal, "dual": st.dual,
             "stale_gl": st.stale_gl, "stale_gl_src": self.stale_gl_src, "stale_lg": st.stale_lg, "stale_lg_src": self.stale_lg_src,
             "solve_ms": st.solve_ms, "rho": st.rho, "compute_ms": self.compute_ms, "comm_ms": self.comm_ms, "wait_ms": self.wait_ms,
-            "late": self.late, "skipped": self.skipped, "sent": sent, "received": received,
+            "late": self.late, "skipped": self.skipped, "sent": sent, "received": received, "cpu_ms": self.cpu_ms,
         }
 
 
@@ -183,6 +184,7 @@ class PhaseScheduler:
                     return start
                 self._arrival.clear()
                 self._compute, self._wait_ns = 0.0, 0
+                self._cpu0 = time.process_time()  # the process's CPU (every thread: transport callbacks too) over the iteration
                 if ph.solve_by is not None:  # the local solves end by this point of the period
                     a.set_deadline(time.perf_counter() + (clock.at(t, ph.solve_by) - now_ns) / 1e9)
                 self.send(self._timed(lambda: a.local_update(t)))
@@ -212,7 +214,7 @@ class PhaseScheduler:
                 self.report(IterationReport(
                     t, st, self._gl_src, self._lg_src, 1e3 * self._compute,
                     self._comm_ms(ROUND_LG, self._lg_wait_start) + self._comm_ms(ROUND_GL, self._gl_wait_start),
-                    self._wait_ns / 1e6, late, t_next - t - 1,
+                    self._wait_ns / 1e6, late, t_next - t - 1, 1e3 * (time.process_time() - self._cpu0),
                 ))
                 self.t = t_next
                 self._enter(Phase.LOCAL)

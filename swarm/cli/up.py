@@ -332,6 +332,14 @@ def _policy_builds(method: str, rho: float, mu: float, d_max: int) -> None:
         make_policy(method, rho, mu, d_max)
 
 
+def _bound(tm: dict) -> str:
+    """The result line's runtime cost: the step's compute bound (the agents' CPU over the cores) and
+    the wall step over it, and the agents' CPU per iteration (median / p99)."""
+    if tm.get("compute_bound_ms_mean") is None:
+        return ""
+    return f" bound={tm['compute_bound_ms_mean']:.0f}ms (x{tm['step_over_bound']:.1f})  cpu/it={tm['cpu_ms_median']:.1f}/{tm['cpu_ms_p99']:.1f}ms (median/p99)"
+
+
 def _lengthened(s: dict) -> str:
     """The result line's note of a period lengthened while running (lock-step MPC)."""
     ch = (s.get("deploy") or {}).get("period_changes") or []
@@ -371,7 +379,7 @@ def _up_mpc(a: UpArgs) -> None:
         capped = f"  capped={tm['capped_solves']}" if tm.get("capped_solves") is not None else ""
         lines = [
             f"{status(s)}: {a.scenario} {a.head(len(s['goal_errors']), s, period_auto)}{_lengthened(s)} {'realtime' if a.realtime else 'lock-step'} solver={mpc.solver.backend}  "
-            f"{mpc_outcome(s)}{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall)  late={tm['late_iterations']}{capped}  {safety_field(s)}wall={tm['wall_s']:.1f}s"
+            f"{mpc_outcome(s)}{_traffic(s)}step={tm['mpc_step_ms_mean']:.0f}ms (mean wall){_bound(tm)}  late={tm['late_iterations']}{capped}  {safety_field(s)}wall={tm['wall_s']:.1f}s"
         ]
         al = s.get("agent_loss") or {}
         if al.get("events"):

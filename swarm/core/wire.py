@@ -86,6 +86,7 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "compute_ms": ("f", True),  # local + global + dual update, this iteration
         "comm_ms": ("f", True),  # transport the agent waited on: last fresh message of each round
         "wait_ms": ("f", True),  # idle time waiting for messages or the phase deadline
+        "cpu_ms": ("f", False),  # the agent process's CPU time over the iteration (all threads), not wall
         "late": ("b", True),  # the local update overran the period
         "skipped": ("i", True),  # iterations skipped because this one overran
         "sent": ("i", True),

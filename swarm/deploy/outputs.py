@@ -48,6 +48,7 @@ def deploy_facts(cfg, security, tree, live: LiveRun, loss, wall_s: float, ending
         "rejected": dict(sorted(live.rejected.items())),  # what this supervisor dropped (metrics, decisions, states)
         "agent_loss": loss.facts(),
         "record": cfg.record,
+        "cores": os.cpu_count(),  # of this machine, which runs the tree: the compute bound divides by them
     } | ({"ending": ending} if ending else {}) | ({"secure": security.facts()} if security is not None else {})
 
 

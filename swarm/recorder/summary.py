@@ -130,10 +130,31 @@ def one_shot_result(log: RunLog) -> PlanResult:
         "late_messages": _reported_sum(log.finals, "late_messages"),  # taken in after the phase that was to use them
         "skipped_iterations": int(sum(p.skipped for p in allm)),
         "iterations_per_agent": [log.finals[i]["iterations"] for i in range(n)],
+        **cpu_timings(log.metrics, d.get("cores")),
     }
     m = Measured(primal, dual, stale_values(allm), solve, int(sum(f["failures"] for f in log.finals.values())), _messages(log, None), timings, deploy=d)
     summary = one_shot_summary(plan, problem, ev, m, makespan(x, problem.goals, problem.model.pos_idx, problem.model.dt, plan.goal_tol))
     return PlanResult(summary, x, u, problem)
+
+
+def cpu_timings(metrics: dict, cores: int | None, iters_per_step: int | None = None, step_ms: float | None = None) -> dict:
+    """The agents' own work, from their CPU time per iteration (process CPU, all threads; not wall):
+    its median and p99 (a robot with a core of its own keeps real time while the p99 is under
+    dt / iterations), and for an MPC run the compute bound of a control step, the agents' CPU for
+    the step's iterations summed over agents, over the cores the tree has, and the ratio of the
+    step's mean wall time to it (1: the runtime costs nothing beyond the agents' work)."""
+    cpu = [r.cpu_ms for m in metrics.values() for r in m.values() if r.cpu_ms is not None]
+    out = {"cpu_ms_median": median(cpu), "cpu_ms_p99": float(np.percentile(cpu, 99)) if cpu else None, "cores": cores}
+    if iters_per_step:
+        per_step: dict[int, float] = {}
+        for m in metrics.values():
+            for t, r in m.items():
+                if r.cpu_ms is not None:
+                    per_step[t // iters_per_step] = per_step.get(t // iters_per_step, 0.0) + r.cpu_ms
+        bound = float(np.mean(list(per_step.values()))) / cores if per_step and cores else None
+        out["compute_bound_ms_mean"] = bound
+        out["step_over_bound"] = step_ms / bound if bound and step_ms else None
+    return out
 
 
 def _reported_sum(finals: dict, key: str) -> int | None:
@@ -184,6 +205,7 @@ def _receding(log: RunLog) -> dict:
         "iterations_done": {str(i): f["iterations"] for i, f in sorted(finals.items())},
         "solve_ms_median": median(solve),
         "solve_ms_p95": p95(solve),
+        **cpu_timings(log.metrics, d.get("cores"), I, (world.get("timings") or {}).get("mpc_step_ms_mean")),
     }
     m = Measured(primal, dual, stale_values(allm), solve, int(sum(f["failures"] for f in finals.values())), messages, timings, deploy=d)
     summary = receding_summary(log.schedule, world, m)

@@ -27,16 +27,17 @@ MESSAGES = ("sent", "received", "dropped_by_proxy", "delayed_by_proxy", "forward
             "not_delivered", "record", "seq", "recorded", "recorded_in", "recorded_total", "decisions")
 RECEDING_MESSAGES = MESSAGES + ("commands_received_by_sim", "commands_recorded", "states_sent", "states_recorded")
 ONE_SHOT_TIMINGS = ("wall_s", "period_ms", "solve_ms_median", "solve_ms_p95", "compute_ms_median", "compute_ms_max", "comm_ms_median",
-                    "late_iterations", "late_messages", "skipped_iterations", "iterations_per_agent")
+                    "late_iterations", "late_messages", "skipped_iterations", "iterations_per_agent", "cpu_ms_median", "cpu_ms_p99", "cores")
 RECEDING_TIMINGS = ("wall_s", "period_ms", "mpc_step_ms_mean", "mpc_step_ms_median", "mpc_step_ms_p95", "mpc_step_ms", "realtime",
-                    "solve_ms_median", "solve_ms_p95", "late_iterations", "late_messages", "capped_solves", "iterations_done")
+                    "solve_ms_median", "solve_ms_p95", "late_iterations", "late_messages", "capped_solves", "iterations_done",
+                    "cpu_ms_median", "cpu_ms_p99", "cores", "compute_bound_ms_mean", "step_over_bound")
 # what the sim process adds to the world's verdict (null in-process: no commands arrive late, no
 # agent is lost, no message crosses a network)
 SIM_PROCESS = ("late_commands", "agent_loss", "sim_messages")
 # null in the other runtime: what only the in-process engine sees, and what only a deployment has
 RUNTIME_ONLY = {
     "in-process": ("primal_residual_owner", "disagreement (one-shot)", "messages.delayed_by_proxy"),
-    "deployed": ("timings.period_ms", "timings.compute_ms_*", "timings.comm_ms_median", "timings.capped_solves", "messages.seq", "messages.recorded*",
+    "deployed": ("timings.period_ms", "timings.compute_ms_*", "timings.cpu_ms_*", "timings.cores", "timings.compute_bound_ms_mean", "timings.step_over_bound", "timings.comm_ms_median", "timings.capped_solves", "messages.seq", "messages.recorded*",
                  "deploy", "config.deploy", "config.sim (MPC)", "late_commands", "agent_loss", "sim_messages"),
 }
 
