@@ -14,6 +14,7 @@ from enum import StrEnum
 from swarm.core import registry
 
 __all__ = [
+    "METHOD_HELP",
     "PANEL_METHOD",
     "PANEL_NETWORK",
     "PANEL_OUTPUT",
@@ -21,6 +22,7 @@ __all__ = [
     "PANEL_RUNTIME",
     "PANEL_SCENARIO",
     "PANEL_SECURITY",
+    "SOLVER_HELP",
     "AgentLossPolicy",
     "Backend",
     "DistributedMethod",
@@ -44,6 +46,9 @@ PANEL_RECORDING = "Recording"
 PANEL_SECURITY = "Security"
 PANEL_OUTPUT = "Output"
 PANEL_RUNTIME = "Runtime"
+
+SOLVER_HELP = "Local-QP solver: osqp, piqp, hybrid (OSQP capped, PIQP for the solves that reach the cap) or an installed solver plug-in; default: the problem family's (docs/sweeps/solver.md)."
+METHOD_HELP = "da (delay-aware), lb (lower-bound), fp (fixed penalty), rb (residual balancing), an installed policy plug-in, fc (fixed-constraint) or central (joint QP reference)."
 
 
 def open_set(name: str, values: tuple[str, ...], doc: str) -> type[StrEnum]:

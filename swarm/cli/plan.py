@@ -8,6 +8,8 @@ from pathlib import Path
 import typer
 
 from swarm.cli.params import (
+    METHOD_HELP,
+    SOLVER_HELP,
     PANEL_METHOD,
     PANEL_NETWORK,
     PANEL_OUTPUT,
@@ -23,23 +25,13 @@ from swarm.cli.params import (
 from swarm.cli.fields import mpc_outcome, safety_field, status
 from swarm.core.errors import ConfigError
 from swarm.core.limits import MAX_ADMM_ITERS, MAX_AGENTS, MAX_HORIZON, MAX_ITERATIONS, MAX_SIM_S, MAX_SQP_STEPS, SEED_MAX, SEED_WHY, check_int, check_number
-from swarm.core.lifecycle import EXIT_OK, EXIT_PLAN_FAILED
-from agent.admm import ADMMConfig
-from agent.qp_solvers import with_backend
-from agent.safety import SafetyConfig
-from bridge.delay import DelayConfig
-from sim.scenarios.mpc import default_agents, make_scenario
-from sim.scenarios.trajopt import CircleSwapConfig
 from swarm.core import registry
-from swarm.run.inproc import run_mpc, run_plan
-from swarm.run.outputs import write_outputs
-from swarm.run.shared import SHARED
-from swarm.run.spec import OneShot, RecedingHorizon
 
 __all__ = ["METHOD_HELP", "SOLVER_HELP", "plan", "register"]
 
-SOLVER_HELP = "Local-QP solver: osqp, piqp, hybrid (OSQP capped, PIQP for the solves that reach the cap) or an installed solver plug-in; default: the problem family's (docs/sweeps/solver.md)."
-METHOD_HELP = "da (delay-aware), lb (lower-bound), fp (fixed penalty), rb (residual balancing), an installed policy plug-in, fc (fixed-constraint) or central (joint QP reference)."
+# The domain and numpy load in the two functions that run a plan (not at the top): `swarm plan
+# --help` and an option refused at the edge load neither (swarm/cli/__init__.py).
+
 
 
 def plan(
@@ -97,6 +89,16 @@ def plan(
 
 def _plan_trajopt(agents, neighbourhood, margin, method, iterations, sqp_steps, global_update, solver, delay_prob, max_delay, drop_prob, seed, out, quiet) -> int:
 
+    from agent.admm import ADMMConfig
+    from agent.qp_solvers import with_backend
+    from bridge.delay import DelayConfig
+    from sim.scenarios.trajopt import CircleSwapConfig
+    from swarm.core.lifecycle import EXIT_OK, EXIT_PLAN_FAILED
+    from swarm.run.inproc import run_plan
+    from swarm.run.outputs import write_outputs
+    from swarm.run.shared import SHARED
+    from swarm.run.spec import OneShot
+
     K = SHARED.scenario.K
     lo = 1 if delay_prob > 0 else 0
     if not lo <= max_delay < K:
@@ -135,6 +137,14 @@ def _plan_trajopt(agents, neighbourhood, margin, method, iterations, sqp_steps, 
 def _plan_mpc(scenario, agents, margin, time_limit, backend, method, admm_iters, k_neighbours, sqp_steps, global_update, solver, safety, delay_prob, max_delay, drop_prob, seed, out, quiet) -> int:
     """One receding-horizon run in this process (swarm.run.inproc.run_mpc): the same planning,
     filter and judge as `swarm up`, without processes or sockets."""
+    from agent.qp_solvers import with_backend
+    from agent.safety import SafetyConfig
+    from bridge.delay import DelayConfig
+    from sim.scenarios.mpc import default_agents, make_scenario
+    from swarm.core.lifecycle import EXIT_OK, EXIT_PLAN_FAILED
+    from swarm.run.inproc import run_mpc
+    from swarm.run.outputs import write_outputs
+    from swarm.run.spec import RecedingHorizon
     from dataclasses import replace
 
 

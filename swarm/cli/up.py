@@ -12,6 +12,7 @@ import typer
 
 from swarm.cli.fields import mpc_outcome, safety_field, status
 from swarm.cli.params import (
+    SOLVER_HELP,
     PANEL_METHOD,
     PANEL_NETWORK,
     PANEL_OUTPUT,
@@ -28,33 +29,32 @@ from swarm.cli.params import (
     Solver,
     plain,
 )
-from swarm.cli.plan import SOLVER_HELP
 from swarm.core.errors import ConfigError
-from swarm.core.limits import MAX_ADMM_ITERS, MAX_AGENTS, MAX_HORIZON, MAX_ITERATIONS, MAX_SIM_S, MAX_WAIT_S, PERIOD_MS, PORT_MAX, SEED_MAX, SEED_WHY, check_int, check_number, is_int
-from swarm.deploy.config import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS, EXIT_TREE_FAILED
-from swarm.deploy.preflight import DEFAULT_LISTEN
-from agent.admm import ADMMConfig
-from agent.node import run_node
-from agent.policies import NOT_POLICIES, make_policy
-from agent.qp_solvers import with_backend
-from agent.safety import SafetyConfig
-from bridge.delay import DelayConfig
-from sim.backend import BACKENDS
-from sim.scenarios.mpc import default_agents, make_scenario
-from sim.scenarios.trajopt import CircleSwapConfig
-from swarm.cli import main as cli_main
 from swarm.core import registry
-from swarm.core.lifecycle import init_zenoh_log
+from swarm.core.limits import (
+    DEFAULT_LISTEN,
+    DEFAULT_MPC_PERIOD_MS,
+    DEFAULT_PERIOD_MS,
+    EXIT_OK,
+    EXIT_TREE_FAILED,
+    MAX_ADMM_ITERS,
+    MAX_AGENTS,
+    MAX_HORIZON,
+    MAX_ITERATIONS,
+    MAX_SIM_S,
+    MAX_WAIT_S,
+    PERIOD_MS,
+    PORT_MAX,
+    SEED_MAX,
+    SEED_WHY,
+    check_int,
+    check_number,
+    is_int,
+)
 from swarm.core.seal import RunKey, key_from_env
-from swarm.core.secure import agent_join
-from swarm.core.transport import check_endpoint, check_run_id, client_config, host_port
-from swarm.core.wire import MAX_AGE
-from swarm.deploy import EXIT_OK, EXIT_TREE_FAILED, UpConfig, run_up
-from swarm.deploy.preflight import preflight
-from swarm.recorder.modes import check_record_mode
-from swarm.recorder.viewer import check_serve
-from swarm.run.shared import SHARED
-from swarm.run.spec import OneShot, Phases, RecedingHorizon, RunSpec, SimOptions
+
+# The domain, numpy and Zenoh load in the functions that start a run (not at the top): `swarm up
+# --help` and an option refused at the edge load none of them (swarm/cli/__init__.py).
 
 __all__ = ["UpArgs", "agent", "register", "up"]
 
@@ -83,6 +83,7 @@ def _check_shared(method: str, agents: int, wait_for: int | None, delay_prob: fl
 def _check_max_delay(max_delay: int, delay_prob: float, K: int) -> None:
     """--max-delay below the horizon (the paper's d_max < K) and within the iterations a deployed
     receiver still takes (swarm.core.wire.MAX_AGE: a message older is dropped as stale)."""
+    from swarm.core.wire import MAX_AGE
 
     lo, hi = (1 if delay_prob > 0 else 0), min(K - 1, MAX_AGE)
     _check("--max-delay", is_int(max_delay) and lo <= max_delay <= hi, max_delay,
@@ -91,6 +92,7 @@ def _check_max_delay(max_delay: int, delay_prob: float, K: int) -> None:
 
 def _run_id(run: str | None) -> str:
     """--run, or one made from the date and time."""
+    from swarm.core.transport import check_run_id
 
     run = run or time.strftime("run-%Y%m%d-%H%M%S")
     try:
@@ -102,6 +104,7 @@ def _run_id(run: str | None) -> str:
 def _preflight(cfg, listen: str | None):
     """The machine's checks before anything starts (swarm/deploy/preflight.py): refused in one line
     with exit 2, or the config to run with its endpoint (the default one moved off a taken port)."""
+    from swarm.deploy.preflight import preflight
 
     pf = preflight(listen, cfg.out, gui=cfg.gui, secure=cfg.secure, default=DEFAULT_LISTEN)
     for note in pf.notes:
@@ -219,7 +222,10 @@ def up(
     quiet: bool = typer.Option(False, "--quiet", "-q", rich_help_panel=PANEL_OUTPUT, help="No live progress; only the result lines (and the join command, with --wait-for)."),
 ) -> None:
     """Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."""
-    a = UpArgs(**{k: plain(v) if isinstance(v, StrEnum) else v for k, v in locals().items()})
+    from swarm.core.transport import check_endpoint
+    from swarm.run.spec import Phases
+
+    a = UpArgs(**{k: plain(v) if isinstance(v, StrEnum) else v for k, v in locals().items() if k in UpArgs.__dataclass_fields__})
     _check("--foxglove-port", is_int(a.foxglove_port) and 1 <= a.foxglove_port <= PORT_MAX, a.foxglove_port, f"a TCP port in 1..{PORT_MAX}")
     if a.scenario is None:
         a = replace(a, scenario="trajopt" if (a.iterations is not None or a.horizon is not None) else "circle")
@@ -282,6 +288,7 @@ class UpArgs:
 
     def config(self, spec, agents: int, period_ms: float, period_auto: bool, **more):
         """The deployment's config (swarm.deploy.UpConfig) of this run and its spec."""
+        from swarm.deploy import UpConfig
 
         return UpConfig(spec=spec, run=self.run, out=self.out or Path("recordings") / self.run, agents=agents, wait_for=self.wait_for, listen=self.listen or DEFAULT_LISTEN,
                         period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=self.wait_timeout, progress=not self.quiet, secure=self.secure, tls=self.tls,
@@ -294,6 +301,14 @@ class UpArgs:
 
 def _up_oneshot(a: UpArgs) -> None:
     """swarm up --scenario trajopt: every agent plans the circle swap once."""
+    from agent.admm import ADMMConfig
+    from agent.qp_solvers import with_backend
+    from bridge.delay import DelayConfig
+    from sim.scenarios.trajopt import CircleSwapConfig
+    from swarm.deploy import run_up
+    from swarm.run.shared import SHARED
+    from swarm.run.spec import OneShot, RunSpec
+
     _check("--safety", a.safety in ("on", "off"), a.safety, "on or off")
     _check("--on-agent-loss", a.on_agent_loss == "abort", a.on_agent_loss, "abort for --scenario trajopt (continue needs an MPC scenario: a trajopt result is every agent's final plan, one lost agent leaves none)")
     _check("--gui", not a.gui, a.gui, "only with an MPC scenario (circle, warehouse, drones): trajopt has no sim to show")
@@ -327,6 +342,7 @@ def _up_oneshot(a: UpArgs) -> None:
 def _policy_builds(method: str, rho: float, mu: float, d_max: int) -> None:
     """The run's penalty policy is made once here, so that a plug-in that cannot serve is refused
     in one line before anything starts (every agent process makes its own the same way)."""
+    from agent.policies import NOT_POLICIES, make_policy
 
     if method not in NOT_POLICIES:
         make_policy(method, rho, mu, d_max)
@@ -348,6 +364,13 @@ def _lengthened(s: dict) -> str:
 
 def _up_mpc(a: UpArgs) -> None:
     """swarm up with an MPC scenario: the sim steps the world, every agent plans each control step."""
+    from agent.qp_solvers import with_backend
+    from agent.safety import SafetyConfig
+    from bridge.delay import DelayConfig
+    from sim.backend import BACKENDS
+    from sim.scenarios.mpc import default_agents, make_scenario
+    from swarm.deploy import run_up
+    from swarm.run.spec import RecedingHorizon, RunSpec, SimOptions
 
     agents = default_agents(a.scenario) if a.agents is None else a.agents
     period_ms, period_auto = _period(a.period_ms, DEFAULT_MPC_PERIOD_MS, *PERIOD_MS["mpc"], "[1, 60000] ms for MPC")
@@ -399,6 +422,10 @@ def agent(
     key: str | None = typer.Option(None, "--key", metavar="HEX", rich_help_panel=PANEL_SECURITY, help="The run's key, which seals every message (in the join command swarm up prints; or set SWARM_RUN_KEY). A secure run's credentials file holds it."),
 ) -> None:
     """Join a running `swarm up` as one more agent process, or (--id K, MPC with --on-agent-loss continue) rejoin as lost agent K."""
+    from agent.node import run_node
+    from swarm.core.lifecycle import init_zenoh_log
+    from swarm.core.secure import agent_join
+    from swarm.core.transport import check_endpoint, client_config
     import zenoh
 
 
@@ -427,6 +454,8 @@ def agent(
 
 def _recording(record: str, foxglove: bool, host: str, port: int, render: Path | None, scenario: str) -> tuple[str, int] | None:
     """--record and the live view, checked before anything starts: (host, port) to serve on, or None."""
+    from swarm.recorder.modes import check_record_mode
+    from swarm.recorder.viewer import check_serve
 
     check_record_mode("--record", record)
     _check("--render", render is None or record == "all" or scenario == "trajopt", render,
@@ -453,6 +482,7 @@ def _period(text: str, default_ms: float, lo: float, hi: float, allowed: str) ->
 def _listening(endpoint: str) -> bool:
     """Something accepts TCP connections at tcp/HOST:PORT (or tls/...): a router that refused us,
     rather than no router at all."""
+    from swarm.core.transport import host_port
     import socket
 
 
@@ -470,6 +500,7 @@ def register(app: typer.Typer) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Standalone entry with the house error handling."""
+    from swarm.cli import main as cli_main
 
     return cli_main(argv)
 

@@ -57,11 +57,7 @@ def parent_alive(ppid: int | None) -> bool:
     return ppid is None or os.getppid() == ppid
 
 
-# exit codes of `swarm up` and of a joined `swarm agent` (which exits with the run's)
-EXIT_OK = 0  # run completed, plan successful
-EXIT_PLAN_FAILED = 1  # run completed, but the plan collides or misses a goal
-EXIT_TREE_FAILED = 3  # a process died, a wait timed out, the router could not listen
-EXIT_INTERRUPTED = 130
+from swarm.core.limits import EXIT_INTERRUPTED, EXIT_OK, EXIT_PLAN_FAILED, EXIT_TREE_FAILED  # noqa: E402 - re-exported: the nodes' codes
 
 POLL_S = 0.2  # longest wait between checks of the shutdown flag and the parent
 

@@ -12,6 +12,13 @@ import numbers
 from swarm.core.errors import ConfigError
 
 __all__ = [
+    "DEFAULT_LISTEN",
+    "DEFAULT_MPC_PERIOD_MS",
+    "DEFAULT_PERIOD_MS",
+    "EXIT_INTERRUPTED",
+    "EXIT_OK",
+    "EXIT_PLAN_FAILED",
+    "EXIT_TREE_FAILED",
     "MAX_ADMM_ITERS",
     "MAX_AGENTS",
     "MAX_HORIZON",
@@ -30,6 +37,18 @@ __all__ = [
     "is_int",
     "is_number",
 ]
+
+# the defaults the command line shows, here so that its --help loads none of the machinery:
+# 8 agents on 2 cores: an iteration of all agents costs ~0.3-1 s of CPU early in the run (SQP
+# steps over 8 copies), ~0.2 s later (docs/deploy.md)
+DEFAULT_PERIOD_MS = 1000.0
+DEFAULT_MPC_PERIOD_MS = 150.0  # MPC: the default period of the 8-car quick start (docs/sweeps/up_period.md)
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"  # the embedded router: loopback only
+# exit codes of `swarm up`, `swarm plan` and a joined `swarm agent` (which exits with the run's)
+EXIT_OK = 0  # run completed, plan successful
+EXIT_PLAN_FAILED = 1  # run completed, but the plan collides or misses a goal
+EXIT_TREE_FAILED = 3  # a process died, a wait timed out, the router could not listen
+EXIT_INTERRUPTED = 130
 
 # A seed travels in the setup message of every process of a deployed run, and a recording keeps
 # it: msgpack's signed 64-bit integer is the widest every reader takes (beyond it `swarm up`

@@ -19,11 +19,7 @@ __all__ = ["DEFAULT_MPC_PERIOD_MS", "DEFAULT_PERIOD_MS", "EXIT_INTERRUPTED", "EX
            "join_command", "reachable", "router_of"]
 
 
-# 8 agents on 2 cores: an iteration of all agents costs ~0.3-1 s of CPU early in the
-# run (SQP steps over 8 copies), ~0.2 s later; see docs/deploy.md
-DEFAULT_PERIOD_MS = 1000.0
-# MPC: the default period of the 8-car quick start (docs/sweeps/up_period.md)
-DEFAULT_MPC_PERIOD_MS = 150.0
+from swarm.core.limits import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS  # noqa: E402 - where the CLI reads them, without this module
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from swarm.core.transport import host_port
 
 __all__ = ["DEFAULT_LISTEN", "PORT_SCAN", "Preflight", "PreflightError", "display_missing", "free_port_after", "port_problem", "preflight", "unwritable"]
 
-DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+from swarm.core.limits import DEFAULT_LISTEN  # noqa: E402 - where the CLI reads it, without this module
 PORT_SCAN = 100  # ports tried after a taken default one
 
 

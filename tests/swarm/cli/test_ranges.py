@@ -34,10 +34,10 @@ def nothing_runs(tmp_path, monkeypatch):
     def refuse(*a, **k):
         raise Started("the checks let it through")
 
-    # where each is defined and where each command binds it
-    for where in ("swarm.deploy.run_up", "swarm.cli.up.run_up",  # swarm up: the router, the processes
-                  "swarm.run.inproc.run_plan", "swarm.cli.plan.run_plan", "swarm.run.inproc.run_mpc", "swarm.cli.plan.run_mpc",  # swarm plan
-                  "agent.node.run_node", "swarm.cli.up.run_node",  # swarm agent: the connection
+    # where each is defined, and where a command that imports it at its top binds it
+    for where in ("swarm.deploy.run_up",  # swarm up: the router, the processes
+                  "swarm.run.inproc.run_plan", "swarm.run.inproc.run_mpc",  # swarm plan
+                  "agent.node.run_node",  # swarm agent: the connection
                   "swarm.experiments.spec.build_trials", "swarm.cli.experiment.build_trials"):  # swarm experiment
         monkeypatch.setattr(where, refuse)
     return tmp_path
@@ -118,7 +118,6 @@ def test_the_largest_seed_reaches_the_run_and_its_setup_packs(nothing_runs, monk
         raise Started
 
     monkeypatch.setattr("swarm.deploy.run_up", capture)
-    monkeypatch.setattr("swarm.cli.up.run_up", capture)
     for scenario in ("trajopt", "circle"):
         with pytest.raises(Started):
             main(["up", "--scenario", scenario, "--agents", "2", "--seed", str(SEED_MAX), "--quiet", "--out", str(nothing_runs / scenario)])

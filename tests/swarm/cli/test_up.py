@@ -45,7 +45,7 @@ def no_run(monkeypatch):
         calls.append(cfg)
         raise AssertionError("run_up was called: the process tree would have started")
 
-    monkeypatch.setattr("swarm.cli.up.run_up", refuse)
+    monkeypatch.setattr("swarm.deploy.run_up", refuse)
     return calls
 
 
@@ -179,7 +179,7 @@ def test_up_on_a_taken_default_port_runs_on_the_next_one(tmp_path, capsys, monke
         seen.append(cfg)
         return UpResult(3, "stopped by the test")
 
-    monkeypatch.setattr("swarm.cli.up.run_up", fake_run_up)
+    monkeypatch.setattr("swarm.deploy.run_up", fake_run_up)
     with _taken_port() as port:
         monkeypatch.setattr("swarm.cli.up.DEFAULT_LISTEN", f"tcp/127.0.0.1:{port}")
         rc = main(["up", "--scenario", "trajopt", "--agents", "2", "--run", "moved", "--out", str(tmp_path / "out")])
@@ -192,7 +192,7 @@ def test_up_on_a_taken_default_port_runs_on_the_next_one(tmp_path, capsys, monke
 
 
 def test_up_warns_about_an_open_router_and_goes_on(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr("swarm.cli.up.run_up", lambda cfg, stop=None: UpResult(3, "stopped by the test"))
+    monkeypatch.setattr("swarm.deploy.run_up", lambda cfg, stop=None: UpResult(3, "stopped by the test"))
     assert main(["up", "--scenario", "trajopt", "--agents", "2", "--listen", f"tcp/0.0.0.0:{_free()}", "--out", str(tmp_path / "out")]) == 3
     assert "warning: --listen tcp/0.0.0.0:" in capsys.readouterr().err
 
