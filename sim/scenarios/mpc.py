@@ -88,6 +88,8 @@ class TaskLogic:
     makespan: float | None
     counts: str
     needed: int
+    # the columns of its metrics() that an experiment's report tabulates: (column, label, unit)
+    report: tuple[tuple[str, str, str], ...] = ()
 
     def update(self, states: np.ndarray, t: float) -> None: ...
 
@@ -127,6 +129,8 @@ class WarehouseTasks(TaskLogic):
     every robot has made `deliveries_target` deliveries; a robot that gets no closer to its
     goal for `deadlock_s` is deadlocked.
     """
+
+    report = (("deliveries", "deliveries (all robots, until done or the time limit)", ""), ("deadlocks", "robots deadlocked (no progress for 10 s)", ""))
 
     def __init__(self, sc: MPCScenario, deliveries_target: int = 2, deadlock_s: float = 10.0) -> None:
         self.sc = sc

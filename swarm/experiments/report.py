@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.scenarios.mpc import make_scenario
 from swarm.experiments.spec import ExperimentSpec, build_trials
 from swarm.experiments.stats import fisher_p, mannwhitney_p, stars
 
@@ -19,10 +20,11 @@ METRICS = {
 }
 
 
-# tables only (no box plot), for the scenario whose task logic counts them
-SCENARIO_TABLES = {
-    "warehouse": [("deliveries", "deliveries (all robots, until done or the time limit)", ""), ("deadlocks", "robots deadlocked (no progress for 10 s)", "")],
-}
+def task_tables(spec: ExperimentSpec) -> list[tuple[str, str, str]]:
+    """Tables only (no box plot) of the columns the scenario's task logic counts (its `report`)."""
+    if spec.kind != "mpc":
+        return []
+    return list(make_scenario(spec.scenario, 2, 0).task_logic().report)
 
 
 def _positive(row: dict, col: str) -> bool:
@@ -120,7 +122,7 @@ def tables(rows: list[dict], spec: ExperimentSpec) -> str:
                     txt += stars(mannwhitney_p(v, ref))
                 cells.append(txt)
             out.append(f"| {lab.upper()} | " + " | ".join(cells) + " |")
-        for col, name, unit in METRICS[spec.kind][1:] + SCENARIO_TABLES.get(spec.scenario or "", []):
+        for col, name, unit in METRICS[spec.kind][1:] + task_tables(spec):
             out += [f"\n**{name}** (median over all trials{', ' + unit if unit else ''})\n", head, "|---" * (len(spec.delay_prob) + 1) + "|"]
             for lab in _labels(spec):
                 cells = []
