@@ -15,7 +15,7 @@ from agent.policies import methods
 from swarm.core import registry
 from swarm.core.errors import ConfigError
 
-__all__ = ["ADMMConfig", "AgentBase", "IterationStats", "GLOBAL_UPDATES", "PIN_STAMP", "copy_pairs", "shift_plan"]
+__all__ = ["ADMMConfig", "AgentBase", "IterationStats", "GLOBAL_UPDATES", "PIN_STAMP", "copy_pairs", "fallback_rollout", "shift_plan"]
 
 GLOBAL_UPDATES = ("full", "avg")
 # stamp of a pinned neighbour's data: always fresh (staleness 0), newer than any message
@@ -76,6 +76,19 @@ class IterationStats:
     qp_iters: list[int] = field(default_factory=list)
     failures: int = 0
     rho: list[float] = field(default_factory=list)
+    capped: int = 0  # local solves stopped at their deadline (the solver's current iterate kept)
+
+
+def fallback_rollout(model, x0: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """A robot without an agent: the sim applies its fallback every step, so predict exactly that
+    (rolled out, then re-anchored so the last braking input keeps the speed in bounds)."""
+    u = np.zeros((K, model.nu))
+    x = np.empty((K + 1, model.nx))
+    x[0] = x0
+    for k in range(K):
+        u[k] = model.fallback(x[k])
+        x[k + 1] = model.step(x[k], u[k])
+    return model.reanchor(x0, x, u)
 
 
 def shift_plan(a: np.ndarray) -> np.ndarray:
@@ -156,6 +169,7 @@ class AgentBase:
         st = self.stats
         st.solve_ms.append(res.solve_ms)
         st.qp_iters.append(res.iterations)
+        st.capped += int(bool(res.capped))
         if not res.ok:
             st.failures += 1
             self.failures += 1

@@ -68,6 +68,7 @@ class IterationReport:
             "stale_gl": st.stale_gl, "stale_gl_src": self.stale_gl_src, "stale_lg": st.stale_lg, "stale_lg_src": self.stale_lg_src,
             "solve_ms": st.solve_ms, "rho": st.rho, "compute_ms": self.compute_ms, "comm_ms": self.comm_ms, "wait_ms": self.wait_ms,
             "late": self.late, "skipped": self.skipped, "sent": sent, "received": received, "cpu_ms": self.cpu_ms,
+            "capped": st.capped,
         }
 
 

@@ -5,10 +5,16 @@
 2. A real `swarm up` of 8 agents at zero added delay, read back from its recording: the
    share of an iteration spent solving, in transport (the last fresh message of each
    round, the critical path) and waiting for slower peers.
+3. The quick start's control step (8 Dubins cars, P 0.4) in one process (`swarm plan`) and
+   deployed (`swarm up`), run one after the other for each seed: the mean wall time of a
+   step in each, the deployed tree's compute bound (its agents' CPU for a step over the
+   cores) and the ratios. The in-process step is every agent's work on one core, so it over
+   the cores is the bound the deployed tree could reach if the runtime cost nothing.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -32,7 +38,7 @@ from swarm.recorder import iter_recording
 from swarm.run.shared import SHARED
 from swarm.run.spec import OneShot, RunSpec
 
-__all__ = ["bench_deploy", "iteration_shares", "message_path", "proxy_latency"]
+__all__ = ["bench_deploy", "iteration_shares", "message_path", "mpc_step_compare", "proxy_latency"]
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -154,14 +160,45 @@ def message_path(mcap: Path, agent_iterations: int) -> dict:
     }
 
 
+def _swarm(args: list[str], out: Path) -> dict:
+    """Run `swarm ARGS --out OUT -q` as a user would; its summary.json."""
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
+    p = subprocess.run([sys.executable, "-m", "swarm.cli", *args, "--out", str(out), "-q"], env=env, cwd=str(REPO_ROOT), capture_output=True, text=True)
+    path = out / "summary.json"
+    if p.returncode not in (0, 1) or not path.is_file():  # 1: the run ended without success, still measured
+        raise RuntimeError(f"swarm {' '.join(args)} exited {p.returncode}: {p.stderr.strip()[-400:]}")
+    return json.loads(path.read_text())
+
+
+def mpc_step_compare(seeds=(0,), time_limit: float = 3.0, agents: int = 8, delay_prob: float = 0.4) -> dict:
+    """The quick start's control step in one process and deployed, interleaved per seed."""
+    common = ["--scenario", "circle", "--agents", str(agents), "--delay-prob", str(delay_prob), "--time-limit", str(time_limit)]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for s in seeds:
+            a = _swarm(["plan", *common, "--seed", str(s)], Path(tmp) / f"plan-{s}")
+            b = _swarm(["up", *common, "--seed", str(s)], Path(tmp) / f"up-{s}")
+            ta, tb = a["timings"], b["timings"]
+            cores = tb.get("cores") or os.cpu_count()
+            rows.append({
+                "seed": s, "steps": len(ta["mpc_step_ms"]), "inproc_step_ms": ta["mpc_step_ms_mean"], "deployed_step_ms": tb["mpc_step_ms_mean"],
+                "deployed_over_inproc": tb["mpc_step_ms_mean"] / ta["mpc_step_ms_mean"],
+                "deployed_over_inproc_per_core": tb["mpc_step_ms_mean"] / (ta["mpc_step_ms_mean"] / cores),
+                "compute_bound_ms": tb.get("compute_bound_ms_mean"), "step_over_bound": tb.get("step_over_bound"),
+                "period_ms": tb.get("period_ms"), "late_iterations": tb.get("late_iterations"),
+                "cpu_ms_median": tb.get("cpu_ms_median"), "cpu_ms_p99": tb.get("cpu_ms_p99"), "cores": cores,
+            })
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in ("inproc_step_ms", "deployed_step_ms", "deployed_over_inproc", "deployed_over_inproc_per_core", "step_over_bound") if all(r[k] is not None for r in rows)}
+    return {"agents": agents, "delay_prob": delay_prob, "time_limit_s": time_limit, "runs": rows, "mean": mean}
+
+
 def bench_deploy(quick: bool = False) -> dict:
     return {
         "proxy_latency": proxy_latency(n=100 if quick else 500),
         "iteration": deployed_iteration(iterations=4 if quick else 10),
+        "mpc_step": mpc_step_compare(seeds=(0,) if quick else (0, 1), time_limit=1.5 if quick else 3.0),
     }
 
 
 if __name__ == "__main__":
-    import json
-
     print(json.dumps(bench_deploy(quick="--quick" in sys.argv), indent=2))

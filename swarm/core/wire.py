@@ -87,6 +87,7 @@ _SCHEMAS: dict[str, dict[str, tuple[str, bool]]] = {
         "comm_ms": ("f", True),  # transport the agent waited on: last fresh message of each round
         "wait_ms": ("f", True),  # idle time waiting for messages or the phase deadline
         "cpu_ms": ("f", False),  # the agent process's CPU time over the iteration (all threads), not wall
+        "capped": ("i", False),  # local solves of the iteration stopped at their deadline
         "late": ("b", True),  # the local update overran the period
         "skipped": ("i", True),  # iterations skipped because this one overran
         "sent": ("i", True),

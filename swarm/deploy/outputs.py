@@ -49,7 +49,19 @@ def deploy_facts(cfg, security, tree, live: LiveRun, loss, wall_s: float, ending
         "agent_loss": loss.facts(),
         "record": cfg.record,
         "cores": os.cpu_count(),  # of this machine, which runs the tree: the compute bound divides by them
+        "cpu_s": cpu_by_role(tree.cpu_at_end),  # the processes' CPU when the run's work ended, the runtime's beside the agents'
     } | ({"ending": ending} if ending else {}) | ({"secure": security.facts()} if security is not None else {})
+
+
+def cpu_by_role(cpu: dict[str, float]) -> dict | None:
+    """CPU seconds of the tree's processes: the agents summed, each runtime process, and the
+    runtime's share of all of it (what the tree costs beyond the agents' own work)."""
+    if not cpu:
+        return None
+    agents = round(sum(v for r, v in cpu.items() if r.startswith("agent-")), 2)
+    runtime = {r: round(v, 2) for r, v in cpu.items() if not r.startswith("agent-")}
+    total = agents + sum(runtime.values())
+    return {"agents": agents, **runtime, "runtime_share": round(1 - agents / total, 3) if total > 0 else None}
 
 
 def repair_recordings(paths: list[Path], say) -> None:

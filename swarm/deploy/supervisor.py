@@ -195,7 +195,7 @@ class Supervisor:
         self.view.start()
         # a lock-step is bounded by its iterations plus the command timeout; anything longer is a hang
         stall_s = 30.0 + cfg.spec.sim.cmd_timeout_s + 2 * mpc.iters_per_step * cfg.period_s
-        adapt = PeriodAdapter(period_ns, mpc.iters_per_step) if cfg.adapt_period and not cfg.spec.sim.realtime else None
+        adapt = PeriodAdapter.for_run(period_ns, mpc.iters_per_step, cfg.phases) if cfg.adapt_period and not cfg.spec.sim.realtime else None
         last_seen, last_t = -1, time.monotonic()
         while lv.sim_final is None:
             self.watch.pump(0.2)
@@ -220,6 +220,7 @@ class Supervisor:
     # ---- shutdown -----------------------------------------------------------------------------------
     def shutdown(self) -> None:
         """Stop everything in order (agents + proxy + sim, then the recorder); a few seconds in all."""
+        self.tree.note_cpu()  # the run's work is over: what each process spent on it, before any stops
         self.view.stop()
         self.tree.expect_exits()
         kids = self.tree.children

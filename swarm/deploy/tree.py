@@ -88,6 +88,7 @@ class ProcessTree:
         self.restarts: dict[str, int] = {}
         self.credentials = None  # a secure run's SecureSetup: (connect endpoint, per-role credentials file)
         self.run_key = None  # swarm.core.seal.RunKey: every child seals its messages with it
+        self.cpu_at_end: dict[str, float] = {}  # CPU seconds by role when the run's work ended (note_cpu)
 
     def spawn(self, role: str, module: str, args: list[str], log_name: str | None = None) -> Child:
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -146,6 +147,21 @@ class ProcessTree:
         for c in self.children.values():
             if c.state is ChildState.RUNNING:
                 c.state = ChildState.EXPECTED_EXIT
+
+    def note_cpu(self) -> None:
+        """Keep each process's CPU seconds (user + system, all threads) as the run's work ends,
+        before any is told to stop: the agents', and the runtime's own (proxy, recorder, sim, and
+        this supervisor with its embedded router). Linux /proc; elsewhere only this process's."""
+        t = os.times()
+        out = {"supervisor": t.user + t.system}
+        tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        for r, c in self.children.items():
+            try:
+                f = Path(f"/proc/{c.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                out[r] = (int(f[11]) + int(f[12])) / tick  # utime, stime (fields 14, 15)
+            except (OSError, IndexError, ValueError):
+                continue  # gone, or no /proc
+        self.cpu_at_end = out
 
     def pids(self) -> dict[str, int]:
         return {r: c.pid for r, c in self.children.items()}

@@ -36,6 +36,7 @@ class MetricsRecord:
     sent: int  # cumulative, as of this iteration
     received: int
     cpu_ms: float | None = None  # the agent process's CPU over the iteration (None: a recording of an older version)
+    capped: int | None = None  # its local solves stopped at their deadline (None: an older recording)
 
 
 def metrics_record(p: dict) -> MetricsRecord:
@@ -44,7 +45,7 @@ def metrics_record(p: dict) -> MetricsRecord:
     the one computed over the payloads."""
     return MetricsRecord(
         p["t"], p["primal"], p["dual"], tuple(p["stale_gl"]), tuple(p["stale_lg"]), tuple(p["solve_ms"]),
-        p["compute_ms"], p["comm_ms"], p["late"], p["skipped"], p["sent"], p["received"], p.get("cpu_ms"),
+        p["compute_ms"], p["comm_ms"], p["late"], p["skipped"], p["sent"], p["received"], p.get("cpu_ms"), p.get("capped"),
     )
 
 

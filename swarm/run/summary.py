@@ -123,7 +123,7 @@ def receding_summary(mpc, world: dict, m: Measured) -> dict:
         "staleness": staleness_stats(m.stale, mpc.delay.max_delay),
         "messages": fields_of(m.messages, RECEDING_MESSAGES),
         "timings": fields_of({**sim_t, **m.timings}, RECEDING_TIMINGS),
-        "deploy": None if m.deploy is None else {k: m.deploy.get(k) for k in ("run", "listen", "period_ms", "period_auto", "period_changes", "phases", "agents_local", "wait_for", "pids", "wall_s", "agent_loss", "secure")},
+        "deploy": None if m.deploy is None else {k: m.deploy.get(k) for k in ("run", "listen", "period_ms", "period_auto", "period_changes", "phases", "agents_local", "wait_for", "pids", "wall_s", "agent_loss", "secure", "cpu_s")},
         **_deployed(m),
         **m.extra,
     }

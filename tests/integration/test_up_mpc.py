@@ -36,6 +36,10 @@ def test_circle_end_to_end_with_render(tmp_path):
     assert s["messages"]["recorded"] == s["messages"]["sent"]
     # the MPC default bounds every solve at 0.65 T = 78 ms; how many hit it depends on the load
     assert 0 <= s["timings"]["capped_solves"] <= 4 * 6 * 3 and any("capped=" in ln for ln in p.lines), p.text
+    # the CPU each process spent on the run, the agents' beside the runtime's own
+    cpu = s["deploy"]["cpu_s"]
+    assert {"agents", "proxy", "recorder", "sim", "supervisor"} <= set(cpu) and all(cpu[k] > 0 for k in ("agents", "sim", "supervisor")), cpu
+    assert cpu["runtime_share"] == round(1 - cpu["agents"] / (cpu["agents"] + sum(v for k, v in cpu.items() if k not in ("agents", "runtime_share"))), 3)
     with Image.open(gif) as im:
         assert im.n_frames == 7  # drawn from the recording: the initial state and the 6 steps
 

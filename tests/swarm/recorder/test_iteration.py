@@ -19,6 +19,7 @@ def _payload(t: int) -> dict:
         "t": t, "primal": 0.1 * t + 1e-3, "dual": 0.2, "stale_gl": [0, 1, 2, 0, 0, 1, 3], "stale_gl_src": [0, 1, 2, 4, 5, 6, 7],
         "stale_lg": [1, 0, 0, 2, 0, 0, 0], "stale_lg_src": [0, 1, 2, 4, 5, 6, 7], "solve_ms": [3.25, 4.5], "rho": [1.0] * 8,
         "compute_ms": 7.5, "comm_ms": 0.25, "wait_ms": 40.0, "late": t % 3 == 0, "skipped": t % 2, "sent": 1000 + 14 * t, "received": 990 + 14 * t, "cpu_ms": 6.25,
+        "capped": t % 2,
     }
 
 
