@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.base import PIN_STAMP, ADMMConfig, AgentBase, shift_plan
+from agent.base import PIN_STAMP, ADMMConfig, AgentBase, fallback_rollout, shift_plan
 from agent.local_qp import LocalQP, StageCost, collision_normals
 from agent.messages import ROUND_LG, Message, PlanMsg
 from agent.models import DynamicsModel
@@ -100,6 +100,10 @@ class FCAgent(AgentBase):
             if not self._record_solve(res):
                 break
         self.last_ok = res.ok
+        if not res.ok and cfg.soft_collisions is None:
+            # hard rows (Luis et al.'s FC-Opt): an infeasible QP is relaxed to the robot's fallback,
+            # which the sim applies; the neighbours are told that, not a plan it will not follow
+            Xr, Ur = (a[None] for a in fallback_rollout(self.model, self.x0[0], self.K))
         self.X[0], self.U[0] = Xr[0], Ur[0]
         return [PlanMsg(self.id, j, t, self.X[0].copy(), self.U[0].copy()) for j in self.nbrs[1:] if j not in self.pinned]
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from agent.admm import ADMMConfig, make_agent
+from agent.base import fallback_rollout  # here too: the runtimes take it from the MPC step's module
 from agent.safety import safe_command
 
 __all__ = ["StepTopology", "begin_step", "build_agent", "fallback_rollout", "goal_guess", "holders_of", "nearest_neighbourhoods", "neighbourhoods",
@@ -40,18 +41,6 @@ def holders_of(nbrs: list[list[int]], active=None) -> list[list[int]]:
             if active is None or j in active:
                 P[j].append(i)
     return P
-
-
-def fallback_rollout(model, x0: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:
-    """A robot without an agent: the sim applies its fallback every step, so predict exactly that
-    (rolled out, then re-anchored so the last braking input keeps the speed in bounds)."""
-    u = np.zeros((K, model.nu))
-    x = np.empty((K + 1, model.nx))
-    x[0] = x0
-    for k in range(K):
-        u[k] = model.fallback(x[k])
-        x[k + 1] = model.step(x[k], u[k])
-    return model.reanchor(x0, x, u)
 
 
 def rollout_guess(model, x0: np.ndarray, K: int) -> tuple[np.ndarray, np.ndarray]:

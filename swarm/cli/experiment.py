@@ -94,6 +94,7 @@ def experiment(
     executor: Executor = typer.Option(Executor.local, "--executor", case_sensitive=False, rich_help_panel=PANEL_RUNTIME, help="local (worker processes on this machine) or dask (a dask cluster: a local one of --workers processes, or --scheduler's workers; pip install 'swarm\\[dask]')."),
     scheduler: str | None = typer.Option(None, "--scheduler", metavar="tcp://HOST:PORT", rich_help_panel=PANEL_RUNTIME, help="dask: a running scheduler, tcp://HOST:PORT (default: start a local cluster)."),
     verbose: bool = typer.Option(False, "--verbose", "-v", rich_help_panel=PANEL_OUTPUT, help="dask: show the cluster's log messages (default: errors only)."),
+    reuse: list[Path] = typer.Option([], "--reuse", metavar="TRIALS.CSV", rich_help_panel=PANEL_OUTPUT, help="inproc: first copy in the rows of another experiment's trials.csv whose key is a trial of this one (an equal key is an equal computation), instead of running them again; repeatable."),
 ) -> None:
     """Run an experiment: every method x condition x seed, resumable, with a report and figures.
 
@@ -142,6 +143,17 @@ def experiment(
         keys = {t.key for t in build_trials(spec, zenoh)}
     except ConfigError as e:  # a field of the file that --transport zenoh cannot run
         raise in_file(where, e) from None
+    if reuse:
+        if transport != "inproc":
+            raise ConfigError("--reuse", [str(r) for r in reuse], "only with --transport inproc (a zenoh trial's timing is its own)")
+        for r in reuse:
+            if not Path(r).is_file():
+                raise ConfigError("--reuse", str(r), "an existing trials.csv")
+        from swarm.experiments.runner import reuse_rows
+
+        trials_ = build_trials(spec)
+        n = reuse_rows(out / "trials.csv", reuse, trials_, trials_[0].fields)
+        typer.echo(f"reused {n} rows from {', '.join(map(str, reuse))}")
     if report_only:
         facts = run_experiment(spec, out, workers, True, None, zenoh)
         typer.echo(f"report:  {facts['report']}, from {facts['rows']}/{facts['expected']} trials in {facts['csv']}")

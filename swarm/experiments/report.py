@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.scenarios.mpc import make_scenario
+from swarm.experiments.sensitivity import is_reference, sensitivity_figures, sensitivity_tables
 from swarm.experiments.spec import ExperimentSpec, build_trials
 from swarm.experiments.stats import fisher_p, mannwhitney_p, stars
 
@@ -309,7 +310,11 @@ def write_report(rows: list[dict], spec: ExperimentSpec, out: Path, wall_s: floa
     both = rows
     if len(spec.safety) > 1:  # the paper's tables and figures are of the methods as they are
         rows = [r for r in rows if safety_of(r) == "off"]
+    every = rows
+    if spec.sensitivity:  # the paper's layout for the shared cell; the cells side by side below
+        rows = [r for r in rows if is_reference(r)]
     figs = box_plots(rows, spec, out) + [trend_plot(rows, spec, out)] if rows else []
+    figs += sensitivity_figures(every, spec, out) if spec.sensitivity and every else []
 
     trials = build_trials(spec)
     if len(spec.safety) > 1:  # as many expected as the rows shown: the trials without the filter
@@ -317,11 +322,13 @@ def write_report(rows: list[dict], spec: ExperimentSpec, out: Path, wall_s: floa
     n_expected = len(trials)
     text = [
         f"# Experiment `{spec.name}`\n",
-        f"{len(rows)} of {n_expected} trials in trials.csv" + (f"; this invocation took {wall_s:.0f} s" if wall_s is not None else "") + ".",
-        compute_time(rows, trials),
+        f"{len(every)} of {n_expected} trials in trials.csv" + (f"; this invocation took {wall_s:.0f} s" if wall_s is not None else "") + ".",
+        compute_time(every, trials),
         f"Kind {spec.kind}" + (f", scenario {spec.scenario}" if spec.kind == "mpc" else f", N={spec.agents}, {spec.iterations} ADMM iterations") + f", seeds {spec.seed0}..{spec.seed0 + spec.trials - 1}.",
         "Tests: Fisher's exact test (two-sided) for success counts, Mann-Whitney U (two-sided) for continuous metrics, each baseline against DA-ADMM in the same condition; * p<0.05, ** p<0.01, *** p<0.001.",
+        *(["\nThe tables below are of the shared cell (ρ_base 0.1, cost×1), in the paper's layout; the section after them puts every cell side by side."] if spec.sensitivity else []),
         tables(rows, spec) if rows else "\n(no trials yet)",
+        *([sensitivity_tables(every, spec)] if spec.sensitivity and every else []),
         *([f"\nSafety filter: {', '.join(spec.safety)}" + ("; the tables above and the figures are of the trials without it (safety-on/report.md has the same for the trials with it)." if len(spec.safety) > 1 else ".")] if spec.kind == "mpc" else []),
         *([safety_table(both, spec)] if spec.kind == "mpc" and "on" in spec.safety and both else []),
         "\n## Figures\n",

@@ -19,9 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-from swarm.experiments.trials import run_trial
+from swarm.experiments.trials import run_trial, widen_header
 
-__all__ = ["EXECUTORS", "Executor", "LocalPool", "run_trials"]
+__all__ = ["EXECUTORS", "Executor", "LocalPool", "reuse_rows", "run_trials"]
 
 EXECUTORS = ("local", "dask")  # swarm experiment --executor
 
@@ -100,7 +100,7 @@ def run_trials(
         n = 0
         for row in rows:
             for t in members[row["key"]]:
-                r = row if t.key == row["key"] else {**row, "key": t.key, "method": t.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay}
+                r = row if t.key == row["key"] else {**row, **_own(t)}
                 # the file is opened for each row: a file replaced while the sweep runs (a
                 # checkout, an editor) gets the row, where a held handle would write to the
                 # unlinked old one and lose every row from then on
@@ -113,6 +113,38 @@ def run_trials(
         rows.close()
         restore()
     return len(todo)
+
+
+def _own(t) -> dict:
+    """The columns of a shared run's row that are the trial's own (its key, method, delay, cell)."""
+    own = getattr(t, "own", None)
+    return own if own is not None else {"key": t.key, "method": t.method, "delay_prob": t.delay.delay_prob, "max_delay": t.delay.max_delay}
+
+
+def reuse_rows(path: Path, sources: Iterable[Path], trials: Iterable, fields: list[str]) -> int:
+    """Copy into `path` the rows of other trials.csv files whose key is one of `trials` and not yet
+    in `path`: an equal key is an equal computation of the in-process engine, so the row is the
+    one a run would give. Columns a source lacks are taken from the trial (`own`) or left empty.
+    Returns the rows copied."""
+    by_key = {t.key: t for t in trials}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        widen_header(path, fields)
+    done = _done_keys(path)
+    if not path.exists():
+        with path.open("w", newline="") as f:
+            csv.DictWriter(f, fieldnames=fields).writeheader()
+    n = 0
+    for src in sources:
+        with Path(src).open(newline="") as f:
+            rows = [r for r in csv.DictReader(f) if r.get("key") in by_key and r["key"] not in done]
+        with path.open("a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore", restval="")
+            for r in rows:
+                w.writerow({**{k: v for k, v in _own(by_key[r["key"]]).items() if r.get(k) in (None, "")}, **{k: v for k, v in r.items() if v != ""}})
+                done.add(r["key"])
+                n += 1
+    return n
 
 
 def _exit_on_signals(signums) -> Callable[[], None]:

@@ -27,8 +27,9 @@ KINDS = ("trajopt", "mpc")
 
 def methods_of(kind: str) -> tuple[str, ...]:
     """The methods an experiment of `kind` may compare: every registered penalty policy (plug-ins
-    too), FC-Opt, and for trajectory optimisation the centralised reference."""
-    return (*admm_methods(), "fc", *(("central",) if kind == "trajopt" else ()))
+    too), FC-Opt, for trajectory optimisation the centralised reference, for MPC FC-Opt with hard
+    collision rows (`fc-hard`, Luis et al.'s formulation; `fc` keeps the shared soft rows)."""
+    return (*admm_methods(), "fc", *(("central",) if kind == "trajopt" else ("fc-hard",)))
 _NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}")
 
 
@@ -47,6 +48,11 @@ class ExperimentSpec:
     iterations: int = 30
     solver: tuple[str, ...] = ()  # local-QP backends as an axis; empty: the problem family's default
     safety: tuple[str, ...] = ("off",)  # MPC: the safety filter as an axis (agent/safety.py), "off" and/or "on"
+    # MPC sensitivity axes, shared by every method (empty: the shared value): rho_base scales the
+    # penalty pair (rho_x, rho_u) together, cost_scale the scenario's weights (q, r, qf)
+    rho_base: tuple[float, ...] = ()
+    cost_scale: tuple[float, ...] = ()
+    design: str = "grid"  # grid: every (rho_base, cost_scale) pair; cross: each axis with the other at its shared value
 
     def __post_init__(self) -> None:
         # every field's type too: a TOML file gives str, int, float, bool and lists of any of them,
@@ -70,12 +76,33 @@ class ExperimentSpec:
         check_int("iterations", self.iterations, 1, MAX_ITERATIONS)
         _list("solver", self.solver, lambda b: b in solvers(), f"solvers from {', '.join(solvers())}", empty=True)
         _list("safety", self.safety, lambda f: f in SAFETY_MODES, f"{' and/or '.join(SAFETY_MODES)}")
+        for key in ("rho_base", "cost_scale"):
+            _list(key, getattr(self, key), lambda v: is_number(v) and 0.0 < v <= 1e6, "numbers in (0, 1e6]", empty=True)
+            if self.kind != "mpc" and getattr(self, key):
+                raise ConfigError(key, list(getattr(self, key)), "[] for kind = 'trajopt' (an MPC sensitivity axis)")
+        _one_of("design", self.design, ("grid", "cross"))
         if self.kind != "mpc" and self.safety != ("off",):
             raise ConfigError("safety", list(self.safety), "[\"off\"] for kind = 'trajopt' (the filter acts on MPC commands)")
 
     @property
     def seeds(self) -> range:
         return range(self.seed0, self.seed0 + self.trials)
+
+    @property
+    def cells(self) -> list[tuple[float, float]]:
+        """The (rho_base, cost_scale) points of an MPC experiment, in the file's order; one point,
+        the shared values, when neither axis is given."""
+        ref = RecedingHorizon()
+        r0, c0 = ref.rho_x, ref.cost_scale
+        R, C = self.rho_base or (r0,), self.cost_scale or (c0,)
+        if self.design == "grid":
+            return [(r, c) for c in C for r in R]
+        out = [(r, c0) for r in R] + [(r0, c) for c in C]
+        return list(dict.fromkeys(out))
+
+    @property
+    def sensitivity(self) -> bool:
+        return len(self.cells) > 1
 
 
 def _name(key: str, v: object) -> None:
@@ -164,13 +191,19 @@ def build_trials(spec: ExperimentSpec, zenoh=None) -> list:
         raise ConfigError("max_delay", list(spec.max_delay), f"integers <= {MAX_AGE} with --transport zenoh (a receiver drops older messages as stale)")
     if spec.kind == "mpc":
         solvers = [with_backend(RecedingHorizon().solver, b) for b in spec.solver] or [RecedingHorizon().solver]
+        ref = RecedingHorizon()
         for s in spec.seeds:
             for d in spec.max_delay:
                 for p in spec.delay_prob:
-                    for m in spec.methods:
-                        for q in solvers:
-                            for f in spec.safety:
-                                out.append(Trial(RecedingHorizon(scenario=spec.scenario, method=m, delay=DelayConfig(p, d, 0.0, s), backend="kinematic", solver=q, safety=SafetyConfig.of(f)), zenoh=zenoh))
+                    for rho, cost in spec.cells:
+                        for m in spec.methods:
+                            hard = m == "fc-hard"  # FC-Opt, its collision rows hard (None: no soft weight)
+                            for q in solvers:
+                                for f in spec.safety:
+                                    out.append(Trial(RecedingHorizon(
+                                        scenario=spec.scenario, method="fc" if hard else m, delay=DelayConfig(p, d, 0.0, s), backend="kinematic", solver=q,
+                                        safety=SafetyConfig.of(f), rho_x=rho, rho_u=rho * ref.rho_u / ref.rho_x, cost_scale=cost,
+                                        soft_collisions=None if hard else ref.soft_collisions), zenoh=zenoh))
         return out
     sc = replace(SHARED.scenario, n_agents=spec.agents)
     solvers = [with_backend(SHARED.admm.solver, b) for b in spec.solver] or [SHARED.admm.solver]

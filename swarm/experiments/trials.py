@@ -30,7 +30,7 @@ RECEDING_FIELDS = [
     "key", "scenario", "method", "delay_prob", "max_delay", "seed", "success", "collisions", "min_separation",
     "makespan_s", "sim_time_s", "fallbacks", "solver_failures", "deliveries", "deadlocks", "mean_primal", "mean_dual",
     "staleness_mean", "solve_ms_median", "mpc_step_ms_mean", "wall_s", "solver",
-    "safety", "interventions", "safety_brakes", "safety_deadlocks", "safety_ms_p99",
+    "safety", "interventions", "safety_brakes", "safety_deadlocks", "safety_ms_p99", "rho_base", "cost_scale",
 ]
 _TEXT = {"key", "tag", "method", "global_update", "scenario", "solver", "safety"}
 
@@ -47,11 +47,21 @@ class Trial:
 
     @property
     def method(self) -> str:
-        return self.schedule.method
+        """The method as rows and reports name it (`fc-hard`: FC-Opt with hard collision rows)."""
+        return self.schedule.label if self.receding else self.schedule.method
 
     @property
     def delay(self):
         return self.schedule.delay
+
+    @property
+    def own(self) -> dict:
+        """The columns of its row that are this trial's own when a shared run's row stands for it."""
+        d = self.delay
+        out = {"key": self.key, "method": self.method, "delay_prob": d.delay_prob, "max_delay": d.max_delay}
+        if self.receding:
+            out.update(rho_base=self.schedule.rho_x, cost_scale=self.schedule.cost_scale)
+        return out
 
     @property
     def fields(self) -> list[str]:
@@ -64,6 +74,7 @@ class Trial:
             k = f"{s.scenario}|{s.method}|{d.delay_prob}|{d.max_delay}|{d.seed}|{s.backend}|{s.solver.backend}"
             k = k if s.margin is None else f"{k}|margin={s.margin}"
             k = f"{k}|safety" if s.safety.enabled else k  # keys of filter-off trials stay as published
+            k += _variant(s)
         else:
             k = f"{self.tag}|{s.admm.method}|{s.admm.global_update}|{d.delay_prob}|{d.max_delay}|{d.seed}|{s.admm.solver.backend}"
         return k if self.zenoh is None else f"{k}|zenoh"
@@ -83,11 +94,13 @@ class Trial:
             return self.key
         same = zero_delay_class(s.method)
         if self.receding:
+            if s.method == "fc":  # FC-Opt has no consensus, so no penalty: rho_base plays no part
+                return self.key.replace(_variant(s), _variant(s, rho=False))
             if d.delay_prob > 0 or d.drop_prob > 0 or same is None:
                 return self.key
             k = f"{s.scenario}|{same}|0|-|{d.seed}|{s.backend}|{s.solver.backend}"
             k = k if s.margin is None else f"{k}|margin={s.margin}"
-            return f"{k}|safety" if s.safety.enabled else k
+            return (f"{k}|safety" if s.safety.enabled else k) + _variant(s)
         a, solver = s.admm, s.admm.solver.backend
         if a.method == "central":
             return f"{self.tag}|central|{a.global_update}|-|-|{d.seed}|{solver}"
@@ -95,6 +108,17 @@ class Trial:
             return self.key
         method = same if same is not None and a.global_update == "full" else a.method
         return f"{self.tag}|{method}|{a.global_update}|0|-|{d.seed}|{solver}"
+
+
+_REF = RecedingHorizon()
+
+
+def _variant(s: RecedingHorizon, rho: bool = True) -> str:
+    """The key's suffix for what a sensitivity trial moves off the shared values (ρ_base, the cost
+    scale) and for FC-Opt's hard rows; empty for every published trial, whose keys stay as they are."""
+    out = f"|rho_base={s.rho_x:g}" if rho and s.rho_x != _REF.rho_x else ""
+    out += f"|cost_scale={s.cost_scale:g}" if s.cost_scale != _REF.cost_scale else ""
+    return out + ("|hard" if s.method == "fc" and s.soft_collisions is None else "")
 
 
 def zero_delay_class(method: str) -> str | None:
@@ -117,7 +141,7 @@ def run_trial(t: Trial) -> dict:
     if t.receding:
         sf = summary.get("safety") or {}
         return {
-            "key": t.key, "scenario": s.scenario, "method": s.method, "delay_prob": d.delay_prob, "max_delay": d.max_delay, "seed": d.seed,
+            "key": t.key, "scenario": s.scenario, "method": t.method, "delay_prob": d.delay_prob, "max_delay": d.max_delay, "seed": d.seed,
             "success": int(summary["success"]), "collisions": summary["collisions"], "min_separation": summary["min_separation"],
             "makespan_s": summary["makespan_s"], "sim_time_s": summary["sim_time_s"], "fallbacks": summary["fallbacks"],
             "solver_failures": summary["solver_failures"], "deliveries": summary.get("deliveries"), "deadlocks": summary.get("deadlocks"),
@@ -126,6 +150,7 @@ def run_trial(t: Trial) -> dict:
             "mpc_step_ms_mean": tm["mpc_step_ms_mean"], "wall_s": tm["wall_s"], "solver": s.solver.backend,
             "safety": "on" if s.safety.enabled else "off", "interventions": sf.get("interventions", 0), "safety_brakes": sf.get("brakes", 0),
             "safety_deadlocks": sf.get("deadlocks", 0), "safety_ms_p99": sf.get("ms_p99"),
+            "rho_base": s.rho_x, "cost_scale": s.cost_scale,
         }
     last = lambda v: v[-1] if v else float("nan")
     return {

@@ -37,13 +37,15 @@ def build_one(problem: TrajoptProblem, cfg: ADMMConfig, i: int):
 
 
 def build_scenario(cfg: RecedingHorizon, n: int | None = None) -> MPCScenario:
-    """The scenario of a run, with the config's overrides (robots, time limit, margin): every
+    """The scenario of a run, with the config's overrides (robots, time limit, margin, cost scale): every
     runtime and every summary builds it here, so they plan and judge the same world."""
     sc = make_scenario(cfg.scenario, n if n is not None else cfg.n_agents, cfg.delay.seed)
     if cfg.time_limit is not None:
         sc.time_limit = cfg.time_limit
     if cfg.margin is not None:
         sc.margin = cfg.margin
+    if cfg.cost_scale != 1.0:
+        sc.q, sc.r, sc.qf = sc.q * cfg.cost_scale, sc.r * cfg.cost_scale, sc.qf * cfg.cost_scale
     return sc
 
 

@@ -85,8 +85,12 @@ class RecedingHorizon:
     # the safety filter between each robot's first command and the robot (agent/safety.py): on,
     # as `swarm up` and `swarm plan` run; the experiments' paper rows set it off (their `safety` axis)
     safety: SafetyConfig = field(default_factory=lambda: SafetyConfig(enabled=True))
+    # the scenario's stage and terminal weights (q, r, qf) times this: an axis of the sensitivity
+    # experiment (swarm/experiments/configs/mpc-sensitivity.toml), 1 everywhere else
+    cost_scale: float = 1.0
 
     def __post_init__(self) -> None:
+        check_number("cost_scale", self.cost_scale, 0.0, lo_open=True)
         if self.backend not in BACKENDS:
             raise ConfigError("backend", self.backend, f"one of {', '.join(BACKENDS)}")
         if self.n_agents is not None:
@@ -112,6 +116,12 @@ class RecedingHorizon:
     @property
     def iters_per_step(self) -> int:
         return 1 if self.method == "fc" else self.admm_iters  # FC-Opt plans once per step
+
+    @property
+    def label(self) -> str:
+        """The method as reports name it: FC-Opt with hard collision rows (Luis et al.'s: relaxed
+        to the fallback only when the QP is infeasible) is `fc-hard`, beside the soft-row `fc`."""
+        return "fc-hard" if self.method == "fc" and self.soft_collisions is None else self.method
 
 
 Schedule = OneShot | RecedingHorizon

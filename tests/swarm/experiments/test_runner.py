@@ -65,7 +65,7 @@ def test_mann_whitney_matches_exact_enumeration():
 
 
 def test_builtin_configs_give_the_paper_grids():
-    assert builtin_names() == ["drones", "mpc-circle", "trajopt", "trajopt-updates", "warehouse"]
+    assert builtin_names() == ["drones", "mpc-circle", "mpc-circle-fc", "mpc-sensitivity", "trajopt", "trajopt-updates", "warehouse"]
     u = load_spec("trajopt-updates")  # issue #2's grid: 4 ADMM methods x 2 updates + fc + central
     assert len(build_trials(u)) == (4 * 2 + 2) * 4 * 20 and u.max_delay == (2,)
     t = load_spec("trajopt")

@@ -253,8 +253,10 @@ def test_ten_drone_swap_at_zero_delay_is_collision_free_within_the_speed_limit(f
 def test_fc_drones_with_hard_collision_rows_go_infeasible_where_soft_rows_stay_feasible(fc_drones_soft):
     # docs/sweeps/drones_hard.md: FC plans against its neighbours' previous predictions; with
     # hard rows those can leave its QP without a solution (the paper's FC-Opt failure mode),
-    # answered by the fallback. The soft rows are what keeps the same run feasible.
+    # answered by the fallback, which the drone announces as its prediction (agent/fc.py): its
+    # neighbours plan around the braking drone, and this run still gets through. The soft rows
+    # are what keeps the same run feasible throughout.
     hard, soft = _fc_drones(soft_collisions=None).summary, fc_drones_soft.summary
     assert hard["solver_failures"] > 0 and hard["fallbacks"] == hard["solver_failures"], hard
-    assert not hard["success"]
+    assert hard["success"] and hard["collisions"] == 0, hard
     assert soft["solver_failures"] == 0 and soft["fallbacks"] == 0 and soft["success"], soft
