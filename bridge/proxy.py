@@ -28,6 +28,8 @@ from swarm.core.keys import (
     decision_key,
     in_key,
     metrics_key,
+    out_pattern,
+    parse_ids,
     parse_key,
     roster_key,
     section_pattern,
@@ -43,13 +45,18 @@ __all__ = ["Proxy", "run_proxy", "main"]
 class Proxy:
     """Decides, holds and forwards. Transport callbacks only enqueue; one thread publishes."""
 
-    def __init__(self, bus: Bus, run: str, delay: DelayConfig, period_s: float, incarnation: int = 0, log_decisions: bool = False) -> None:
+    def __init__(self, bus: Bus, run: str, delay: DelayConfig, period_s: float, incarnation: int = 0, log_decisions: bool = False,
+                 sources: list[int] | None = None, name: str = PROXY) -> None:
+        """`sources`: the agents whose messages this proxy takes (a shard on a host of a run across
+        machines: its local senders); None: every agent. Every decision is a function of the seed
+        and the message's key, so any placement of shards gives the same realisation."""
         if not period_s > 0:
             raise ConfigError("period", period_s, "> 0 seconds")
         self.bus, self.run, self.log_decisions = bus, run, log_decisions
+        self.sources, self.name = sources, name
         self.queue = DelayQueue(delay, period_s)
         self.rejected = RejectCounter()
-        self.stamper = Stamper(run, PROXY, incarnation)
+        self.stamper = Stamper(run, name, incarnation)
         self._in: queue.Queue = queue.Queue()
         self.replays = Replays()  # a sealed message repeated by a stranger is forwarded once
         self.stop_seen = threading.Event()
@@ -57,9 +64,10 @@ class Proxy:
         self.held_at_stop = 0
 
     def start(self) -> None:
-        self.bus.subscribe(section_pattern(self.run, "out"), guarded(self._on_out, self._in))
+        for pattern in [section_pattern(self.run, "out")] if self.sources is None else [out_pattern(self.run, i) for i in self.sources]:
+            self.bus.subscribe(pattern, guarded(self._on_out, self._in))
         self.bus.subscribe(control_key(self.run), guarded(self._on_control, self._in))
-        self.bus.token(roster_key(self.run, PROXY))
+        self.bus.token(roster_key(self.run, self.name))
 
     def _on_out(self, key: str, data: bytes) -> None:
         self._in.put((time.monotonic(), key, data))
@@ -134,15 +142,15 @@ class Proxy:
         self._release_due()
 
     def publish_stats(self) -> None:
-        self.bus.put(metrics_key(self.run, PROXY), self.stamper.make("proxy_stats", SUPERVISOR, -1, self.stats()))
+        self.bus.put(metrics_key(self.run, self.name), self.stamper.make("proxy_stats", SUPERVISOR, -1, self.stats()))
 
 
 def run_proxy(connect: str, run: str, delay: DelayConfig, period_s: float, parent_pid: int | None = None, stop: ShutdownFlag | None = None,
-              incarnation: int = 0, credentials=None, log_decisions: bool = False, seal=None) -> dict:
+              incarnation: int = 0, credentials=None, log_decisions: bool = False, seal=None, sources: list[int] | None = None, name: str = PROXY) -> dict:
     stop = stop or ShutdownFlag()
     with zenoh.open(client_config(connect, credentials, run)) as session:
         bus = ZenohBus(session, seal)
-        proxy = Proxy(bus, run, delay, period_s, incarnation, log_decisions)
+        proxy = Proxy(bus, run, delay, period_s, incarnation, log_decisions, sources, name)
         bus.reject = proxy.on_unsealed
         proxy.start()
         last_stats = time.monotonic()
@@ -168,12 +176,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--period-ms", type=float, required=True)
     ap.add_argument("--incarnation", type=int, default=0, help="restarts before this one (swarm up restarts a dead proxy)")
     ap.add_argument("--log-decisions", action="store_true", help="publish every delay decision on decision/<src>/<dst>/<round>")
+    ap.add_argument("--sources", default=None, help="only these agents' messages, e.g. 4-7 (a host's shard); default: every agent's")
+    ap.add_argument("--name", default=PROXY, help="roster name (a shard's: proxy-<host>)")
 
     def body(a) -> int:
         delay = DelayConfig(a.delay_prob, a.max_delay, a.drop_prob, a.seed)
         if a.incarnation < 0:
             raise ConfigError("incarnation", a.incarnation, ">= 0")
-        stats = run_proxy(a.connect, a.run, delay, a.period_ms / 1e3, a.parent_pid, incarnation=a.incarnation, credentials=a.credentials, log_decisions=a.log_decisions, seal=a.seal)
+        try:
+            sources = parse_ids(a.sources) if a.sources is not None else None
+        except ValueError as e:
+            raise ConfigError("--sources", a.sources, f"agent ids and ranges, e.g. 4-7,9 ({e})") from None
+        stats = run_proxy(a.connect, a.run, delay, a.period_ms / 1e3, a.parent_pid, incarnation=a.incarnation, credentials=a.credentials,
+                          log_decisions=a.log_decisions, seal=a.seal, sources=sources, name=a.name)
         print(json.dumps({"proxy": stats}), flush=True)
         return 0
 

@@ -47,6 +47,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "replay": ("swarm.cli.record", "replay", "Re-plot, re-render, re-publish, re-summarise or re-view (Foxglove) a recording."),
     "inspect": ("swarm.cli.record", "inspect", "Channels, message counts per kind, duration, run config, seed and success of a recording, from its summary section"),
     "recover": ("swarm.cli.record", "recover", "Rebuild a finished MCAP from a cut one: every completed chunk is kept."),
+    "merge": ("swarm.cli.record", "merge", "Merge the recordings of a run across hosts (the head's, then each `swarm host`'s) into one by log time."),
     "experiment": ("swarm.cli.experiment", "experiment", "Run an experiment: every method x condition x seed, resumable, with a report and figures."),
     "bench": ("swarm.cli.bench", "bench", "Print one JSON object of timings measured on this machine."),
     "plugins": ("swarm.cli.plugins", "plugins", "List the policies, scenarios, models and solvers a run may name, with their distributions."),

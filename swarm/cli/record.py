@@ -1,4 +1,4 @@
-"""`swarm inspect`, `swarm recover`, `swarm replay`: working with recordings (registered into swarm/cli/__init__.py)."""
+"""`swarm inspect`, `swarm recover`, `swarm merge`, `swarm replay`: working with recordings (registered into swarm/cli/__init__.py)."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from swarm.replay.republish import republish as do_republish
 from swarm.replay.serve import serve_recording
 from swarm.replay.view import RunView
 
-__all__ = ["inspect", "recover", "register", "replay"]
+__all__ = ["inspect", "merge", "recover", "register", "replay"]
 
 
 def inspect(
@@ -166,7 +166,21 @@ def replay(
         typer.echo(f"served {r.served} /viz messages on {r.url} in {r.wall_s:.2f} s (recorded span {r.recorded_s:.2f} s, speed {speed:g}){state}")
 
 
+def merge(
+    files: list[Path] = typer.Argument(..., metavar="FILE...", help="The shards of one run: the head's run.mcap first, then each host's."),
+    out: Path = typer.Option(..., "--out", "-o", help="The merged recording to write."),
+) -> None:
+    """Merge the recordings of a run across hosts (the head's, then each `swarm host`'s) into one by log time.
+
+    The result reads as a one-host run.mcap: `swarm replay`, `swarm inspect` and `--summary` take it."""
+    from swarm.recorder.merge import merge_recordings
+
+    r = merge_recordings(list(files), out)
+    typer.echo(f"wrote {r['out']}: {r['messages']} messages from {len(files)} files ({', '.join(str(n) for n in r['by_file'])}), {r['duplicates']} duplicates dropped")
+
+
 def register(app: typer.Typer) -> None:
+    app.command("merge")(merge)
     app.command("inspect")(inspect)
     app.command("recover")(recover)
     app.command("replay")(replay)

@@ -25,7 +25,11 @@ __all__ = [
     "control_key",
     "decision_key",
     "in_key",
+    "ids_text",
     "in_pattern",
+    "out_pattern",
+    "parse_ids",
+    "shard_patterns",
     "metrics_key",
     "out_key",
     "parse_key",
@@ -104,6 +108,45 @@ def section_pattern(run: str, section: str) -> str:
 
 def out_key(run: str, src: int, dst: int, rnd: str) -> str:
     return f"swarm/{run}/out/{src}/{dst}/{rnd}"
+
+
+def out_pattern(run: str, src: int) -> str:
+    """Every agent message agent `src` sends (a proxy shard takes only its host's senders)."""
+    return f"swarm/{run}/out/{src}/**"
+
+
+def shard_patterns(run: str, ids, rest: bool) -> list[str]:
+    """What a recorder of the agents `ids` records: the agent messages they send (`out`) and get
+    (`in`), and with `rest` (the head's, beside hosts) every other section of the run; a host's shard
+    has only its agents' messages, so the shards' union holds each message once. The sections are
+    named one by one: `swarm/<run>/**` would draw the other hosts' agent traffic here."""
+    return [f"swarm/{run}/{s}/**" for s in SECTIONS if rest and s not in ("out", "in", "roster")] + [
+        p for i in ids for p in (out_pattern(run, i), in_pattern(run, i))]
+
+
+def parse_ids(text: str) -> list[int]:
+    """`0-3,8,10-11` as [0, 1, 2, 3, 8, 10, 11] (sorted, each once); ValueError names the part."""
+    out: set[int] = set()
+    for part in str(text).split(","):
+        lo, sep, hi = part.strip().partition("-")
+        if not lo.isdigit() or (sep and not hi.isdigit()):
+            raise ValueError(f"{part!r} is not an id or a range A-B")
+        a, b = int(lo), int(hi) if sep else int(lo)
+        if b < a or b - a > 4096:
+            raise ValueError(f"{part!r} is not a range A-B with A <= B")
+        out.update(range(a, b + 1))
+    return sorted(out)
+
+
+def ids_text(ids) -> str:
+    """[0, 1, 2, 3, 8] as `0-3,8` (parse_ids reads it back)."""
+    ids, parts = sorted(set(ids)), []
+    for i in ids:
+        if parts and parts[-1][1] == i - 1:
+            parts[-1][1] = i
+        else:
+            parts.append([i, i])
+    return ",".join(f"{a}-{b}" if b > a else f"{a}" for a, b in parts)
 
 
 def in_key(run: str, dst: int, src: int, rnd: str) -> str:

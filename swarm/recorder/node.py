@@ -22,8 +22,8 @@ from pathlib import Path
 import msgpack
 import zenoh
 
-from swarm.core.errors import MessageError
-from swarm.core.keys import RECORDER, SUPERVISOR, control_key, parse_key, roster_key
+from swarm.core.errors import ConfigError, MessageError
+from swarm.core.keys import RECORDER, SUPERVISOR, control_key, parse_ids, parse_key, roster_key, shard_patterns
 from swarm.core.lifecycle import Crashed, ShutdownFlag, guarded, node_main, node_parser, parent_alive
 from swarm.core.seal import Replays
 from swarm.core.transport import client_config, opened
@@ -113,9 +113,11 @@ def _viewer(serve: tuple[str, int] | None, run: str):
 
 
 def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent_pid: int | None = None, stop: ShutdownFlag | None = None, viz: bool = True, credentials=None,
-                 record: str = "all", serve: tuple[str, int] | None = None, seal=None) -> dict:
+                 record: str = "all", serve: tuple[str, int] | None = None, seal=None, shard: tuple[list[int], bool] | None = None, name: str = RECORDER) -> dict:
     """Records the run into `out` (`record`: all or viz, swarm.recorder.modes); with `serve` =
-    (host, port) it also serves the visualisation channels live."""
+    (host, port) it also serves the visualisation channels live. `shard` = (agent ids, rest): a
+    run across hosts, where each host records its agents' messages and the head (rest) also every
+    other section (swarm.core.keys.shard_patterns); `swarm recording merge` joins the files."""
     stop = stop or ShutdownFlag()
     q: queue.Queue = queue.Queue()
     rec = McapRecorder(out, run, {"connect": connect, "record": record})
@@ -198,6 +200,16 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
                 finish_seen.set()
                 q.put(_STOP)  # enqueued after the control message itself, so it is recorded
 
+    def on_finish(sample: zenoh.Sample) -> None:
+        try:
+            key, data = opened(seal, sample)
+            env = decode(data, run=run, key=key)
+        except MessageError:
+            return
+        if env.src == SUPERVISOR and env.payload.get("cmd") == "finish":
+            finish_seen.set()
+            q.put(_STOP)
+
     def on_liveliness(sample: zenoh.Sample) -> None:
         alive = sample.kind == zenoh.SampleKind.PUT
         now = time.time_ns()
@@ -205,9 +217,13 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
 
     stats: dict = {}
     with zenoh.open(client_config(connect, credentials, run)) as session:
-        sub = session.declare_subscriber(f"swarm/{run}/**", guarded(on_sample, q))
-        lsub = session.liveliness().declare_subscriber(f"swarm/{run}/roster/**", guarded(on_liveliness, q), history=True)
-        token = session.liveliness().declare_token(roster_key(run, RECORDER))
+        patterns = [f"swarm/{run}/**"] if shard is None else shard_patterns(run, *shard)
+        subs = [session.declare_subscriber(p, guarded(on_sample, q)) for p in patterns]
+        if shard is not None and not shard[1]:  # a host's shard: the run's end, told on control, which the head records
+            subs.append(session.declare_subscriber(ckey, guarded(on_finish, q)))
+        rest = shard is None or shard[1]  # the roster is the head's to record
+        lsub = session.liveliness().declare_subscriber(f"swarm/{run}/roster/**", guarded(on_liveliness, q), history=True) if rest else None
+        token = session.liveliness().declare_token(roster_key(run, name))
         last_flush = time.monotonic()
         try:
             while True:
@@ -231,8 +247,8 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
                     break
         finally:
             token.undeclare()
-            sub.undeclare()
-            lsub.undeclare()
+            for s in subs + ([lsub] if lsub is not None else []):
+                s.undeclare()
             # whatever already arrived is written, then the summary section
             while True:
                 try:
@@ -278,10 +294,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--record", choices=("all", "viz"), default="all", help="all: every message; viz: the visualisation channels and what the verdict needs")
     ap.add_argument("--foxglove-port", type=int, default=None, help="serve the visualisation channels live on this port (Foxglove WebSocket)")
     ap.add_argument("--foxglove-host", default="127.0.0.1", help="address the live view listens on")
+    ap.add_argument("--agents", default=None, help="a run across hosts: record only these agents' messages, e.g. 4-7 (with --rest, and every other section)")
+    ap.add_argument("--rest", action="store_true", help="with --agents: also every section that is not agent messages (the head's recorder)")
+    ap.add_argument("--name", default=RECORDER, help="roster name (a host's shard: recorder-<host>)")
 
     def body(a) -> int:
         serve = (a.foxglove_host, a.foxglove_port) if a.foxglove_port is not None else None
-        stats = run_recorder(a.connect, a.run, a.out, flush_s=a.flush_s, parent_pid=a.parent_pid, viz=not a.no_viz, credentials=a.credentials, record=a.record, serve=serve, seal=a.seal)
+        try:
+            shard = (parse_ids(a.agents), a.rest) if a.agents is not None else None
+        except ValueError as e:
+            raise ConfigError("--agents", a.agents, f"agent ids and ranges, e.g. 4-7,9 ({e})") from None
+        stats = run_recorder(a.connect, a.run, a.out, flush_s=a.flush_s, parent_pid=a.parent_pid, viz=not a.no_viz, credentials=a.credentials, record=a.record, serve=serve,
+                             seal=a.seal, shard=shard, name=a.name)
         print(json.dumps({"recorder": stats}), flush=True)
         return 0
 
