@@ -44,6 +44,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "plan": ("swarm.cli.plan", "plan", "Plan in this process: the circle swap once (trajectory optimisation), or one MPC run (--scenario circle|warehouse|drones)."),
     "up": ("swarm.cli.up", "up", "Run a scenario as a real distributed system: router, proxy, recorder, (sim,) one process per agent."),
     "agent": ("swarm.cli.up", "agent", "Join a running `swarm up` as one more agent process, or (--id K, MPC with --on-agent-loss continue) rejoin as lost agent K."),
+    "host": ("swarm.cli.host", "host", "Run this machine's part of a `swarm up --hosts` run: a router peered with the head's, a proxy and a recorder shard, and its agents."),
     "replay": ("swarm.cli.record", "replay", "Re-plot, re-render, re-publish, re-summarise or re-view (Foxglove) a recording."),
     "inspect": ("swarm.cli.record", "inspect", "Channels, message counts per kind, duration, run config, seed and success of a recording, from its summary section"),
     "recover": ("swarm.cli.record", "recover", "Rebuild a finished MCAP from a cut one: every completed chunk is kept."),

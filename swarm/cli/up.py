@@ -202,6 +202,8 @@ def up(
     seed: int = typer.Option(0, "--seed", rich_help_panel=PANEL_NETWORK, help="Seed (>= 0) of the delay realisation and the start jitter."),
     listen: str | None = typer.Option(None, "--listen", metavar="tcp/HOST:PORT", rich_help_panel=PANEL_NETWORK, help=f"Endpoint of the embedded router. Default {DEFAULT_LISTEN} (loopback only), moved to the next free port when taken; tcp/0.0.0.0:PORT lets other machines join (with --secure for authentication)."),
     wait_for: int | None = typer.Option(None, "--wait-for", rich_help_panel=PANEL_NETWORK, help="Start the clock once this many agents (local + joined) are on the roster (>= --agents); the join command is printed."),
+    hosts: int = typer.Option(0, "--hosts", rich_help_panel=PANEL_NETWORK, help="Other machines in the run, each a `swarm host` (its own router, proxy and recorder shards, --host-agents agents); their commands are printed. --listen must be reachable from them."),
+    host_agents: int = typer.Option(4, "--host-agents", rich_help_panel=PANEL_NETWORK, help="Agents on each host (with --hosts; ids after the head's)."),
     period_ms: str = typer.Option("auto", "--period-ms", metavar="MS|auto", rich_help_panel=PANEL_RUNTIME, help="Iteration period T in ms (trajopt [10, 600000], MPC [1, 60000]), or auto: chosen from a warm-up of every agent on this machine."),
     adapt_period: bool | None = typer.Option(None, "--adapt-period/--fixed-period", rich_help_panel=PANEL_RUNTIME, show_default=False, help="MPC lock-step: lengthen the period (x1.5, announced, recorded) when more than 10 % of the agent-iterations of the last 5 steps missed it. Default: on with --period-ms auto, off with a fixed period; never with --realtime."),
     realtime: bool = typer.Option(False, "--realtime", rich_help_panel=PANEL_RUNTIME, help="MPC: a step every dt = 75 ms of wall time; late commands are late (default: lock-step)."),
@@ -233,7 +235,12 @@ def up(
     registry.check()  # a broken plug-in installed: one line naming it, nothing started
     a = replace(a, live=_recording(a.record, a.foxglove, a.foxglove_host, a.foxglove_port, a.render, a.scenario),
                 phases=Phases(solve_by=_solve_by(a.solve_by, DEFAULT_MPC_SOLVE_BY if a.scenario != "trajopt" else None, Phases().global_at)))
-    _check_shared(a.method, a.agents if a.agents is not None else 2, a.wait_for, a.delay_prob, a.drop_prob, a.seed)
+    check_int("--hosts", a.hosts, 0, 64)
+    if a.hosts:
+        check_int("--host-agents", a.host_agents, 1, MAX_AGENTS)
+        _check("--wait-for", a.wait_for is None, a.wait_for, "unset with --hosts (the run waits for --agents + --hosts x --host-agents)")
+        _check("--secure", not a.secure, a.secure, "not yet with --hosts (the mesh's routers would need their own credentials and TLS)")
+    _check_shared(a.method, a.agents if a.agents is not None else 2, a.total(a.agents or 0) if a.hosts else a.wait_for, a.delay_prob, a.drop_prob, a.seed)
     check_number("--wait-timeout", a.wait_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
     _check("--render", a.render is None or a.render.suffix.lower() == ".gif", a.render, "a path ending in .gif")
     if a.listen is not None:
@@ -265,6 +272,8 @@ class UpArgs:
     seed: int
     listen: str | None
     wait_for: int | None
+    hosts: int
+    host_agents: int
     period_ms: str
     adapt_period: bool | None
     realtime: bool
@@ -292,7 +301,14 @@ class UpArgs:
 
         return UpConfig(spec=spec, run=self.run, out=self.out or Path("recordings") / self.run, agents=agents, wait_for=self.wait_for, listen=self.listen or DEFAULT_LISTEN,
                         period_s=period_ms / 1e3, period_auto=period_auto, wait_timeout_s=self.wait_timeout, progress=not self.quiet, secure=self.secure, tls=self.tls,
-                        phases=self.phases, log_decisions=self.log_decisions, render=self.render, record=self.record, foxglove=self.live, **more)
+                        phases=self.phases, log_decisions=self.log_decisions, render=self.render, record=self.record, foxglove=self.live,
+                        hosts=self.hosts, host_agents=self.host_agents if self.hosts else 0, **more)
+
+    def total(self, agents: int) -> int:
+        """The agents of the run: here, joined (--wait-for) and on the hosts."""
+        if self.hosts:
+            return agents + self.hosts * self.host_agents
+        return self.wait_for if self.wait_for is not None else agents
 
     def head(self, n: int, s: dict, period_auto: bool) -> str:
         """The result line's start: the method and the network of the run."""
@@ -316,12 +332,12 @@ def _up_oneshot(a: UpArgs) -> None:
     period_ms, period_auto = _period(a.period_ms, DEFAULT_PERIOD_MS, *PERIOD_MS["trajopt"], "[10, 600000] ms")
     iterations = 30 if a.iterations is None else a.iterations
 
-    _check_shared(a.method, agents, a.wait_for, a.delay_prob, a.drop_prob, a.seed)
+    _check_shared(a.method, agents, a.total(agents) if a.hosts else a.wait_for, a.delay_prob, a.drop_prob, a.seed)
     check_int("--iterations", iterations, 1, MAX_ITERATIONS)
     K = SHARED.scenario.K if a.horizon is None else check_int("--horizon", a.horizon, 2, MAX_HORIZON)
     _check_max_delay(a.max_delay, a.delay_prob, K)
     delay = DelayConfig(a.delay_prob, a.max_delay, a.drop_prob, a.seed)
-    sc = CircleSwapConfig(**{**SHARED.scenario_kwargs(), "n_agents": a.wait_for if a.wait_for is not None else agents, "K": K})
+    sc = CircleSwapConfig(**{**SHARED.scenario_kwargs(), "n_agents": a.total(agents), "K": K})
     admm = ADMMConfig(**{**SHARED.admm_kwargs(), "method": a.method, "d_max": delay.d_max, "r_min": sc.r_min, "solver": with_backend(SHARED.admm.solver, a.solver, "--solver")})
     plan = OneShot(scenario=sc, admm=admm, delay=delay, iterations=iterations)
     _policy_builds(a.method, admm.rho_x, admm.rho_u, admm.d_max)
@@ -376,7 +392,7 @@ def _up_mpc(a: UpArgs) -> None:
     period_ms, period_auto = _period(a.period_ms, DEFAULT_MPC_PERIOD_MS, *PERIOD_MS["mpc"], "[1, 60000] ms for MPC")
     _check("--iterations", a.iterations is None, a.iterations, "only with --scenario trajopt (MPC: --admm-iters per step)")
     _check("--horizon", a.horizon is None, a.horizon, "only with --scenario trajopt (the MPC horizon is the scenario's)")
-    _check_shared(a.method, agents, a.wait_for, a.delay_prob, a.drop_prob, a.seed)
+    _check_shared(a.method, agents, a.total(agents) if a.hosts else a.wait_for, a.delay_prob, a.drop_prob, a.seed)
     check_int("--admm-iters", a.admm_iters, 1, MAX_ADMM_ITERS)
     check_int("--k-neighbours", a.k_neighbours, 1, MAX_AGENTS)
     check_number("--cmd-timeout", a.cmd_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
@@ -385,7 +401,7 @@ def _up_mpc(a: UpArgs) -> None:
         check_number("--time-limit", a.time_limit, 0.0, MAX_SIM_S, lo_open=True, unit="s")
     # the scenario's horizon; a scenario plug-in that cannot serve is refused here, in one line
     _check_max_delay(a.max_delay, a.delay_prob, make_scenario(a.scenario, agents, a.seed).K)
-    mpc = RecedingHorizon(scenario=a.scenario, n_agents=a.wait_for if a.wait_for is not None else agents, method=a.method,
+    mpc = RecedingHorizon(scenario=a.scenario, n_agents=a.total(agents), method=a.method,
                           delay=DelayConfig(a.delay_prob, a.max_delay, a.drop_prob, a.seed), admm_iters=a.admm_iters, k_neighbours=a.k_neighbours,
                           backend=a.backend, time_limit=a.time_limit)
     mpc = replace(mpc, solver=with_backend(mpc.solver, a.solver, "--solver"), safety=SafetyConfig.of(a.safety))

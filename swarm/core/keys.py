@@ -127,6 +127,8 @@ def shard_patterns(run: str, ids, rest: bool) -> list[str]:
 def parse_ids(text: str) -> list[int]:
     """`0-3,8,10-11` as [0, 1, 2, 3, 8, 10, 11] (sorted, each once); ValueError names the part."""
     out: set[int] = set()
+    if not str(text).strip():
+        return []  # no agents (a head whose agents are all on hosts)
     for part in str(text).split(","):
         lo, sep, hi = part.strip().partition("-")
         if not lo.isdigit() or (sep and not hi.isdigit()):

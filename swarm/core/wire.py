@@ -395,7 +395,7 @@ def _check_key(env: Envelope, key: str, run: str) -> None:
             raise MessageError("key", f"{env.kind!r} from {env.src!r} on {key!r}")
     elif section == "decision":
         p = env.payload
-        if len(rest) != 3 or env.kind != "decision" or env.src != PROXY:
+        if len(rest) != 3 or env.kind != "decision" or not (env.src == PROXY or str(env.src).startswith(PROXY + "-")):  # a host's shard: proxy-<host>
             raise MessageError("key", f"{env.kind!r} from {env.src!r} on {key!r}")
         if [str(p["src"]), str(p["dst"]), p["round"]] != rest:
             raise MessageError("key", f"decision payload does not match {key!r}")

@@ -16,7 +16,7 @@ from swarm.recorder.modes import check_record_mode
 from swarm.run.spec import Phases, RunSpec
 
 __all__ = ["DEFAULT_MPC_PERIOD_MS", "DEFAULT_PERIOD_MS", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_PLAN_FAILED", "EXIT_TREE_FAILED", "UpConfig", "UpResult",
-           "join_command", "reachable", "router_of"]
+           "host_command", "join_command", "reachable", "router_of"]
 
 
 from swarm.core.limits import DEFAULT_MPC_PERIOD_MS, DEFAULT_PERIOD_MS  # noqa: E402 - where the CLI reads them, without this module
@@ -45,6 +45,8 @@ class UpConfig:
     log_decisions: bool = False  # the proxy publishes every delay decision (replay recomputes them otherwise)
     record: str = "all"  # what run.mcap keeps: all, viz, none (no recorder: summary from live data); swarm.recorder.modes
     foxglove: tuple[str, int] | None = None  # (host, port): the recorder serves the /viz channels live (Foxglove WebSocket)
+    hosts: int = 0  # other machines, each a `swarm host` with its router, proxy shard, recorder shard and host_agents agents
+    host_agents: int = 0
 
     def __post_init__(self) -> None:
         check_record_mode("record", self.record)
@@ -69,6 +71,13 @@ class UpConfig:
             raise ConfigError("period", self.period_s, "> 0")
         if not self.wait_timeout_s > 0:
             raise ConfigError("wait_timeout", self.wait_timeout_s, "> 0")
+        if self.hosts:
+            if self.host_agents < 1:
+                raise ConfigError("host_agents", self.host_agents, ">= 1 agent on each host (with --hosts)")
+            if self.wait_for is not None:
+                raise ConfigError("wait_for", self.wait_for, "unset with --hosts (the run waits for --agents + hosts x --host-agents)")
+            if self.secure:
+                raise ConfigError("--secure", True, "not yet with --hosts (the mesh's routers would need their own credentials and TLS)")
         if (self.tls or self.listen.startswith("tls/")) and not self.secure:
             raise ConfigError("--tls" if self.tls else "--listen", True if self.tls else self.listen, "TLS only with --secure (its certificates are generated per run)")
 
@@ -78,7 +87,17 @@ class UpConfig:
 
     @property
     def n_expected(self) -> int:
+        if self.hosts:
+            return self.agents + self.hosts * self.host_agents
         return self.agents if self.wait_for is None else self.wait_for
+
+    def host_ids(self, h: int) -> range:
+        """The agent ids of host h (0-based): after the head's, `host_agents` each."""
+        return range(self.agents + h * self.host_agents, self.agents + (h + 1) * self.host_agents)
+
+    @property
+    def host_names(self) -> list[str]:
+        return [f"h{h + 1}" for h in range(self.hosts)]
 
     @property
     def connect(self) -> str:
@@ -87,8 +106,9 @@ class UpConfig:
 
     @property
     def joiners(self) -> range:
-        """The ids left for agents that join from elsewhere (`--wait-for` beyond `--agents`)."""
-        return range(self.agents, self.n_expected)
+        """The ids left for agents that join from elsewhere (`--wait-for` beyond `--agents`; a
+        host's agents are its own)."""
+        return range(self.agents, self.agents if self.hosts else self.n_expected)
 
 
 @dataclass
@@ -132,6 +152,15 @@ def join_command(cfg: UpConfig, security=None, key=None) -> str:
         which = f"agent-{ids[0]}.json" if len(ids) == 1 else f"agent-<id>.json, <id> one of {ids[0]}..{ids[-1]}" if ids else "agent-<id>.json"
         line += f" --credentials {security.folder}/{which}"
     return line
+
+
+def host_command(cfg: UpConfig, h: int, delay, key=None) -> str:
+    """The exact `swarm host` line for host h (0-based): the run's router, key, the host's agent
+    ids and the run's delay model (its proxy shard decides for its agents' messages)."""
+    ids = cfg.host_ids(h)
+    line = f"swarm host --connect {reachable(cfg.listen)} --run {cfg.run} --name {cfg.host_names[h]} --ids {ids[0]}-{ids[-1]}"
+    line += f" --delay-prob {delay.delay_prob!r} --max-delay {delay.max_delay} --drop-prob {delay.drop_prob!r} --seed {delay.seed}"
+    return line + (f" --key {key.hex}" if key is not None else "")
 
 
 def router_of(cfg: UpConfig, say, key=None):

@@ -25,7 +25,7 @@ class LiveRun:
     period_changes: list = field(default_factory=list)  # lock-step MPC: periods lengthened while running (swarm.deploy.adapt)
     warmups: dict[str, list[float]] = field(default_factory=dict)  # agent -> its warm-up iterations (ms), --period-ms auto
     proxy_stats: dict = field(default_factory=dict)  # merged over the proxy's incarnations
-    proxy_stats_by_inc: dict[int, dict] = field(default_factory=dict)
+    proxy_stats_by_inc: dict[tuple[str, int], dict] = field(default_factory=dict)  # (proxy or shard, incarnation)
     decisions: int = 0  # delay decisions the proxy published (only with --log-decisions)
     dropped_decisions: int = 0
     rejected: dict[str, int] = field(default_factory=lambda: defaultdict(int))

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from swarm.core.config import to_jsonable
 from swarm.core.errors import RecordingError, SwarmError
+from swarm.core.keys import ids_text
 from swarm.deploy.config import EXIT_OK, EXIT_PLAN_FAILED, EXIT_TREE_FAILED
 from swarm.deploy.live import LiveRun
 from swarm.recorder.iteration import stale_values
@@ -49,7 +50,8 @@ def deploy_facts(cfg, security, tree, live: LiveRun, loss, wall_s: float, ending
         "agent_loss": loss.facts(),
         "record": cfg.record,
         "cores": os.cpu_count(),  # of this machine, which runs the tree: the compute bound divides by them
-        "cpu_s": cpu_by_role(tree.cpu_at_end),  # the processes' CPU when the run's work ended, the runtime's beside the agents'
+        "cpu_s": cpu_by_role(tree.cpu_at_end),
+        "hosts": [{"name": cfg.host_names[h], "agents": ids_text(cfg.host_ids(h))} for h in range(cfg.hosts)],  # swarm host: each with its shards  # the processes' CPU when the run's work ended, the runtime's beside the agents'
     } | ({"ending": ending} if ending else {}) | ({"secure": security.facts()} if security is not None else {})
 
 
@@ -238,4 +240,7 @@ def finish(out: Path, run: str, spec, n: int, live: LiveRun, deploy: dict, recor
         paths = [write_failure(out, run, schedule, spec.sim, live, deploy, reason, failure_detail)]
     if mcap.exists() and mcap not in paths:
         paths.insert(0, mcap)
+    if deploy.get("hosts") and mcap.exists():  # the head recorded its agents' messages and the rest; each host its agents'
+        say(f"the hosts recorded their agents' messages; one recording of the run: swarm merge {mcap} "
+            + " ".join(f"<{h['name']}'s {h['name']}.mcap>" for h in deploy["hosts"]) + f" -o {out / 'merged.mcap'}")
     return code, reason or "completed", summary, paths

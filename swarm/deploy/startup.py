@@ -9,7 +9,8 @@ from dataclasses import asdict, replace
 
 from swarm.core import keys
 from swarm.core.keys import PROXY, RECORDER, SIM
-from swarm.deploy.config import join_command
+from swarm.core.keys import ids_text
+from swarm.deploy.config import host_command, join_command
 from swarm.deploy.period import WARMUP_ITERATIONS, choose_period
 from swarm.deploy.watch import TreeFailure
 
@@ -23,7 +24,8 @@ def spawn(sup, with_sim: bool) -> list[int]:
     roles = set()
     if cfg.record != "none":
         live = ["--foxglove-host", cfg.foxglove[0], "--foxglove-port", str(cfg.foxglove[1])] if cfg.foxglove is not None else []
-        tree.spawn(RECORDER, "swarm.recorder.node", ["--out", str(cfg.out / "run.mcap"), "--record", cfg.record, *live])
+        shard = ["--agents", ids_text(range(cfg.agents)), "--rest"] if cfg.hosts else []  # the hosts record their agents' messages
+        tree.spawn(RECORDER, "swarm.recorder.node", ["--out", str(cfg.out / "run.mcap"), "--record", cfg.record, *live, *shard])
         sup.watch.wait_until(lambda: RECORDER in sup.live.roster, 30.0, "the recorder")
         roles.add(RECORDER)
         if cfg.foxglove is not None:  # listening before the recorder declared its roster token
@@ -33,7 +35,8 @@ def spawn(sup, with_sim: bool) -> list[int]:
             print(f"live view: {url} (Foxglove: Open connection -> {url}; logs/recorder.log says if it could not listen)", flush=True)
     d = sup.schedule.delay
     tree.spawn(PROXY, "bridge.proxy", ["--delay-prob", repr(d.delay_prob), "--max-delay", str(d.max_delay), "--drop-prob", repr(d.drop_prob),
-                                       "--seed", str(d.seed), "--period-ms", repr(cfg.period_s * 1e3)] + (["--log-decisions"] if cfg.log_decisions else []))
+                                       "--seed", str(d.seed), "--period-ms", repr(cfg.period_s * 1e3)] + (["--log-decisions"] if cfg.log_decisions else [])
+               + (["--sources", ids_text(range(cfg.agents))] if cfg.hosts else []))  # each host's shard takes its agents' messages
     roles.add(PROXY)
     if with_sim:
         tree.spawn(SIM, "sim.node", ["--gui"] if cfg.gui else [])
@@ -45,6 +48,8 @@ def spawn(sup, with_sim: bool) -> list[int]:
     sup.view.say(tree.pids_line())
     if cfg.joiners:  # the run cannot start without them: said even with --quiet
         print(f"waiting for {len(cfg.joiners)} more agent{'s' if len(cfg.joiners) > 1 else ''} to join; on each: {join_command(cfg, sup.security, sup.key)}", flush=True)
+    for h in range(cfg.hosts):
+        print(f"waiting for host {cfg.host_names[h]} (agents {ids_text(cfg.host_ids(h))}); on it: {host_command(cfg, h, d, sup.key)}", flush=True)
     wait_roster(sup)
     ids = sup.live.agents_present()
     if ids != list(range(len(ids))):
@@ -59,15 +64,18 @@ def wait_roster(sup) -> None:
     cfg = sup.cfg
     need, shown = cfg.n_expected, -1
     deadline = time.monotonic() + cfg.wait_timeout_s
-    while (have := len(sup.live.agents_present())) < need:
-        if cfg.joiners and have >= cfg.agents and have != shown:
+    shards = {f"{role}-{h}" for h in cfg.host_names for role in (PROXY, RECORDER)}  # each host's, before its agents may start
+    while (have := len(sup.live.agents_present())) < need or not shards <= sup.live.roster:
+        if (cfg.joiners or cfg.hosts) and have >= cfg.agents and have != shown:
             shown = have
             sup.view.say(f"agents: {have}/{need} on the roster, waiting for {need - have} more ({max(0.0, deadline - time.monotonic()):.0f} s left, --wait-timeout)")
         if time.monotonic() >= deadline:
+            if have >= need:
+                raise TreeFailure(f"timed out after {cfg.wait_timeout_s:.0f} s waiting for the hosts' proxy and recorder shards: {sorted(shards - sup.live.roster)} did not come")
             raise TreeFailure(f"timed out after {cfg.wait_timeout_s:.0f} s waiting for {need} agents on the roster ({have}/{need} came)")
         sup.watch.pump(0.1)
-    if cfg.joiners:
-        sup.view.say(f"agents: {need}/{need} on the roster")
+    if cfg.joiners or cfg.hosts:
+        sup.view.say(f"agents: {need}/{need} on the roster" + (f", {len(cfg.host_names)} hosts with their proxy and recorder shards" if cfg.hosts else ""))
 
 def setup_until(sup, ready, conf: dict, not_ready) -> None:
     """Repeat the setup until `ready()`: a process that came late, or dropped one, gets the next."""

@@ -201,7 +201,7 @@ class Watch:
         elif env.kind == "final":
             lv.finals[int(who)] = p
         elif env.kind == "proxy_stats":
-            lv.proxy_stats_by_inc[env.seq >> INCARNATION_SHIFT] = p
+            lv.proxy_stats_by_inc[(who, env.seq >> INCARNATION_SHIFT)] = p
             lv.proxy_stats = merge_proxy_stats(lv.proxy_stats_by_inc)
         elif env.kind == "sim_final":
             lv.sim_final = p

@@ -70,9 +70,15 @@ class RunLog:
         return build_scenario(self.schedule, self.n)
 
 
-def merge_proxy_stats(by_incarnation: dict[int, dict]) -> dict:
+def is_proxy(who: str) -> bool:
+    """The run's proxy, or a host's shard of it (`proxy-<host>`, swarm host)."""
+    return who == PROXY or who.startswith(PROXY + "-")
+
+
+def merge_proxy_stats(by_incarnation: dict[tuple[str, int], dict]) -> dict:
     """The proxy's counts over all its incarnations (swarm up restarts a dead proxy; each one
-    counts from zero and is told apart by its seq's upper bits)."""
+    counts from zero and is told apart by its seq's upper bits) and, on a run across hosts, over
+    its shards: keyed by (proxy, incarnation)."""
     if not by_incarnation:
         return {}
     out: dict = {k: 0 for k in ("received", "forwarded", "dropped", "delayed")}
@@ -166,7 +172,7 @@ def read_log(path: Path, start_ns: int | None = None, end_ns: int | None = None,
     hi = end_ns if end_ns is not None else 1 << 63
     topics = [c.topic for c in rec.channels if c.fmt == "envelope" and _wanted(c.topic, run, own_round)]
     total = rec.topic_count(topics)
-    proxy_by_inc: dict[int, dict] = {}
+    proxy_by_inc: dict[tuple[str, int], dict] = {}
     for k, m in enumerate(rec.messages(topics=topics)):
         if progress is not None and k % PROGRESS_EVERY == 0:
             progress(k, total)
@@ -190,7 +196,7 @@ def read_results(path: Path) -> RunLog:
     run = rec.run
     log, _ = _new_log(path, run, setup_of_recording(rec), rec.metadata.get("connect"))
     log.counts, log.record = rec.raw_counts(), rec.record
-    proxy_by_inc: dict[int, dict] = {}
+    proxy_by_inc: dict[tuple[str, int], dict] = {}
     everything = (-1, 1 << 63)
     for m in rec.messages(topics=[control_key(run)]):
         _feed(log, m, *everything, proxy_by_inc)
@@ -205,7 +211,7 @@ def read_results(path: Path) -> RunLog:
             continue
         who, k = str(env.src), env.kind
         newer_seen = (k == "final" and int(env.src) in log.finals) or (k == "sim_final" and log.sim_final is not None) or \
-            (k == "proxy_stats" and env.seq >> INCARNATION_SHIFT in proxy_by_inc) or (k == "state" and log.states)
+            (k == "proxy_stats" and (who, env.seq >> INCARNATION_SHIFT) in proxy_by_inc) or (k == "state" and log.states)
         if k in ("final", "sim_final", "proxy_stats", "state") and not newer_seen:
             _feed(log, m, *everything, proxy_by_inc)
         if k in ("final", "metrics", "sim_final", "state"):
@@ -226,7 +232,7 @@ class LogBuilder:
         self.log: RunLog | None = None
         self.error: str | None = None
         self._own_round = ""
-        self._proxy: dict[int, dict] = {}
+        self._proxy: dict[tuple[str, int], dict] = {}
         self._tally = SeqTally(run)
 
     def feed(self, m: RecordedMessage) -> None:
@@ -286,8 +292,8 @@ def _apply(log: RunLog, env, key, t: int, inside: bool, proxy_by_inc: dict) -> N
                 log.links.setdefault(i, {})[p["t"]] = (tuple(p["stale_gl_src"]), tuple(p["rho"]))
     elif k == "final":
         log.finals[int(env.src)] = p
-    elif k == "proxy_stats" and env.src == PROXY:
-        proxy_by_inc[env.seq >> INCARNATION_SHIFT] = p
+    elif k == "proxy_stats" and is_proxy(str(env.src)):
+        proxy_by_inc[(str(env.src), env.seq >> INCARNATION_SHIFT)] = p
     elif k in ("consensus", "plan") and key.section == "out" and not log.receding:
         if inside:
             log.plans[int(env.src)] = p["z"] if k == "consensus" else p["x"]

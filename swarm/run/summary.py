@@ -82,7 +82,7 @@ def one_shot_summary(plan, problem, judged: dict, m: Measured, makespan_s: float
     d = m.deploy
     config = {"scenario": plan.scenario, "admm": plan.admm, "delay": plan.delay, "iterations": plan.iterations, "goal_tol": plan.goal_tol, "geometry": problem.geometry}
     if d is not None:
-        config["deploy"] = {k: d.get(k) for k in ("run", "listen", "period_ms", "period_auto", "phases", "agents_local", "wait_for", "secure")}
+        config["deploy"] = {k: d.get(k) for k in ("run", "listen", "period_ms", "period_auto", "phases", "agents_local", "wait_for", "secure", "hosts")}
     s = {
         "method": plan.method,
         "seed": plan.seed,
@@ -123,7 +123,7 @@ def receding_summary(mpc, world: dict, m: Measured) -> dict:
         "staleness": staleness_stats(m.stale, mpc.delay.max_delay),
         "messages": fields_of(m.messages, RECEDING_MESSAGES),
         "timings": fields_of({**sim_t, **m.timings}, RECEDING_TIMINGS),
-        "deploy": None if m.deploy is None else {k: m.deploy.get(k) for k in ("run", "listen", "period_ms", "period_auto", "period_changes", "phases", "agents_local", "wait_for", "pids", "wall_s", "agent_loss", "secure", "cpu_s")},
+        "deploy": None if m.deploy is None else {k: m.deploy.get(k) for k in ("run", "listen", "period_ms", "period_auto", "period_changes", "phases", "agents_local", "wait_for", "pids", "wall_s", "agent_loss", "secure", "cpu_s", "hosts")},
         **_deployed(m),
         **m.extra,
     }

@@ -128,7 +128,7 @@ def test_bad_enum_value_as_a_command_line():
 @pytest.mark.parametrize(
     "args, needle",
     [
-        (["experiment"], "say which experiment: a name (drones, mpc-circle, trajopt, trajopt-updates, warehouse) or --config FILE"),
+        (["experiment"], "say which experiment: a name (drones, mpc-circle, mpc-circle-fc, mpc-sensitivity, trajopt, trajopt-updates, warehouse) or --config FILE"),
         (["replay", "missing.mcap"], "say what to do with the recording: --plot DIR"),
         (["up", "--run", "a b"], "--run='a b' is invalid"),
         (["agent", "--run", "a/b"], "--run='a/b' is invalid"),
