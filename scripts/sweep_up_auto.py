@@ -6,7 +6,8 @@ recording and compares it with the live summary.json. One CSV row per run.
 
     python scripts/sweep_up_auto.py --seeds 0 1 2 3 4 --burners 2 [--scenario circle] [--out docs/sweeps/up_safety.csv]
 
-(docs/sweeps/up_auto.csv holds the rows from before the safety and period-change columns.)
+(docs/sweeps/up_auto.csv holds the rows from before the safety and period-change columns;
+docs/sweeps/up_pace.csv the ones with the pace columns, `--out docs/sweeps/up_pace.csv`.)
 """
 
 from __future__ import annotations
@@ -28,7 +29,9 @@ from swarm.deploy.period import MARGIN  # noqa: E402
 
 FIELDS = ["scenario", "seed", "burners", "margin", "exit_code", "success", "end", "period_ms", "warmup_median_ms", "warmup_slowest_q90_ms", "late_iterations",
           "agent_iterations", "capped_solves", "beyond_d_max", "staleness_max", "collisions", "reached", "makespan_s", "wall_s", "replay_equal",
-          "min_separation", "safety_interventions", "safety_brakes", "period_changes"]
+          "min_separation", "safety_interventions", "safety_brakes", "period_changes",
+          # the pace (issue 27): the mean wall step, the compute bound, their ratio, the agents' CPU per iteration, the runtime's share of the CPU
+          "step_ms_mean", "compute_bound_ms", "step_over_bound", "cpu_ms_median", "cpu_ms_p99", "runtime_share"]
 
 
 def one(scenario: str, seed: int, burners: int, extra: list[str]) -> dict:
@@ -58,7 +61,9 @@ def one(scenario: str, seed: int, burners: int, extra: list[str]) -> dict:
                 "staleness_max": st.get("max"), "collisions": s.get("collisions"), "reached": s.get("reached"), "makespan_s": s.get("makespan_s"),
                 "wall_s": round(wall, 1), "replay_equal": equal, "min_separation": s.get("min_separation"),
                 "safety_interventions": (s.get("safety") or {}).get("interventions"), "safety_brakes": (s.get("safety") or {}).get("brakes"),
-                "period_changes": " ".join(f"{c['from_ms']:g}->{c['to_ms']:g}@{c['step']}" for c in (s.get("deploy") or {}).get("period_changes") or [])}
+                "period_changes": " ".join(f"{c['from_ms']:g}->{c['to_ms']:g}@{c['step']}" for c in (s.get("deploy") or {}).get("period_changes") or []),
+                "step_ms_mean": tm.get("mpc_step_ms_mean"), "compute_bound_ms": tm.get("compute_bound_ms_mean"), "step_over_bound": tm.get("step_over_bound"),
+                "cpu_ms_median": tm.get("cpu_ms_median"), "cpu_ms_p99": tm.get("cpu_ms_p99"), "runtime_share": ((s.get("deploy") or {}).get("cpu_s") or {}).get("runtime_share")}
 
 
 def main() -> int:
