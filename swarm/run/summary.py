@@ -82,7 +82,7 @@ def one_shot_summary(plan, problem, judged: dict, m: Measured, makespan_s: float
     d = m.deploy
     config = {"scenario": plan.scenario, "admm": plan.admm, "delay": plan.delay, "iterations": plan.iterations, "goal_tol": plan.goal_tol, "geometry": problem.geometry}
     if d is not None:
-        config["deploy"] = {k: d.get(k) for k in ("run", "listen", "period_ms", "period_auto", "phases", "agents_local", "wait_for", "secure", "hosts")}
+        config["deploy"] = {k: d.get(k) for k in ("run", "listen", "period_ms", "period_auto", "phases", "agents_local", "wait_for", "secure", "hosts", "cpu_s")}
     s = {
         "method": plan.method,
         "seed": plan.seed,
