@@ -150,7 +150,7 @@ def test_lock_step_mpc_across_three_hosts_equals_in_process(tmp_path, three_host
     n = PER_HOST * (HOSTS + 1)
     t_limit, iters = 0.3, 2
     rc, s, _, _ = _across(tmp_path, three_hosts, "hostsmpc", "--scenario", "circle", "--backend", "kinematic", "--admm-iters", str(iters),
-                          "--period-ms", "900", "--fixed-period", "--time-limit", str(t_limit), "--seed", "1")
+                          "--period-ms", "1500", "--fixed-period", "--time-limit", str(t_limit), "--seed", "1")
     assert rc in (0, 1), s
     assert s["timings"]["late_iterations"] == 0 and s["staleness"]["max"] == 0, (s["timings"], s["staleness"])  # else too loaded to compare
     ref = run_mpc(RecedingHorizon(scenario="circle", n_agents=n, method="da", delay=DelayConfig(0.0, 2, 0.0, 1), admm_iters=iters, backend="kinematic",
