@@ -69,7 +69,7 @@ def sensitivity_tables(rows: list[dict], spec: ExperimentSpec) -> str:
     head = "| method | " + " | ".join(cell_name(c) for c in cells) + " |"
     rule = "|---" * (len(cells) + 1) + "|"
     out = ["\n## Sensitivity over the shared parameters\n",
-           "Cells: " + ", ".join(cell_name(c) for c in cells) + f" (ρ_base scales the penalty pair, rho_u = ρ_base × {_REF.rho_u / _REF.rho_x:g}; "
+           "Cells: " + "; ".join(cell_name(c) for c in cells) + f" (ρ_base scales the penalty pair, rho_u = ρ_base × {_REF.rho_u / _REF.rho_x:g}; "
            "cost× scales the scenario's weights q, r, qf); every method at every cell, nothing per method."]
     for p in spec.delay_prob:
         out += [f"\n### P = {p}\n", "**Success** (x/n; Fisher's exact two-sided p vs DA-ADMM in the same cell, * p<0.05)\n", head, rule]
