@@ -28,8 +28,8 @@ from swarm.core.keys import (
     decision_key,
     in_key,
     metrics_key,
+    ids_option,
     out_pattern,
-    parse_ids,
     parse_key,
     roster_key,
     section_pattern,
@@ -183,10 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         delay = DelayConfig(a.delay_prob, a.max_delay, a.drop_prob, a.seed)
         if a.incarnation < 0:
             raise ConfigError("incarnation", a.incarnation, ">= 0")
-        try:
-            sources = parse_ids(a.sources) if a.sources is not None else None
-        except ValueError as e:
-            raise ConfigError("--sources", a.sources, f"agent ids and ranges, e.g. 4-7,9 ({e})") from None
+        sources = ids_option("--sources", a.sources) if a.sources is not None else None
         stats = run_proxy(a.connect, a.run, delay, a.period_ms / 1e3, a.parent_pid, incarnation=a.incarnation, credentials=a.credentials,
                           log_decisions=a.log_decisions, seal=a.seal, sources=sources, name=a.name)
         print(json.dumps({"proxy": stats}), flush=True)

@@ -140,9 +140,10 @@ def experiment(
     out = out or Path("recordings") / (spec.name if transport == "inproc" else f"{spec.name}-zenoh")
     zenoh = ZenohOptions(out.resolve(), period_ms, keep_recordings) if transport == "zenoh" else None
     try:
-        keys = {t.key for t in build_trials(spec, zenoh)}
+        planned = build_trials(spec, zenoh)
     except ConfigError as e:  # a field of the file that --transport zenoh cannot run
         raise in_file(where, e) from None
+    keys = {t.key for t in planned}
     if reuse:
         if transport != "inproc":
             raise ConfigError("--reuse", [str(r) for r in reuse], "only with --transport inproc (a zenoh trial's timing is its own)")
@@ -151,8 +152,7 @@ def experiment(
                 raise ConfigError("--reuse", str(r), "an existing trials.csv")
         from swarm.experiments.runner import reuse_rows
 
-        trials_ = build_trials(spec)
-        n = reuse_rows(out / "trials.csv", reuse, trials_, trials_[0].fields)
+        n = reuse_rows(out / "trials.csv", reuse, planned, planned[0].fields)
         typer.echo(f"reused {n} rows from {', '.join(map(str, reuse))}")
     if report_only:
         facts = run_experiment(spec, out, workers, True, None, zenoh)

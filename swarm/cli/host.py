@@ -7,7 +7,6 @@ from pathlib import Path
 import typer
 
 from swarm.cli.params import PANEL_NETWORK, PANEL_OUTPUT, PANEL_RUNTIME, PANEL_SECURITY
-from swarm.core.errors import ConfigError
 from swarm.core.limits import MAX_AGENTS, MAX_WAIT_S, SEED_MAX, SEED_WHY, check_int, check_number
 
 __all__ = ["host", "register"]
@@ -30,15 +29,12 @@ def host(
 ) -> None:
     """Run this machine's part of a `swarm up --hosts` run: a router peered with the head's, a proxy and a recorder shard, and its agents."""
     from bridge.delay import DelayConfig
-    from swarm.core.keys import parse_ids
+    from swarm.core.keys import ids_option
     from swarm.core.lifecycle import init_zenoh_log
     from swarm.core.seal import RunKey, key_from_env
     from swarm.deploy.host import HostConfig, run_host
 
-    try:
-        agent_ids = parse_ids(ids)
-    except ValueError as e:
-        raise ConfigError("--ids", ids, f"agent ids and ranges, e.g. 4-7 ({e})") from None
+    agent_ids = ids_option("--ids", ids)
     for i in agent_ids:
         check_int("--ids", i, 0, MAX_AGENTS - 1, "(agent ids of the run)")
     check_number("--delay-prob", delay_prob, 0.0, 1.0)

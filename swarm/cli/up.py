@@ -236,10 +236,8 @@ def up(
     a = replace(a, live=_recording(a.record, a.foxglove, a.foxglove_host, a.foxglove_port, a.render, a.scenario),
                 phases=Phases(solve_by=_solve_by(a.solve_by, DEFAULT_MPC_SOLVE_BY if a.scenario != "trajopt" else None, Phases().global_at)))
     check_int("--hosts", a.hosts, 0, 64)
-    if a.hosts:
+    if a.hosts:  # what else --hosts cannot go with, UpConfig refuses
         check_int("--host-agents", a.host_agents, 1, MAX_AGENTS)
-        _check("--wait-for", a.wait_for is None, a.wait_for, "unset with --hosts (the run waits for --agents + --hosts x --host-agents)")
-        _check("--secure", not a.secure, a.secure, "not yet with --hosts (the mesh's routers would need their own credentials and TLS)")
     _check_shared(a.method, a.agents if a.agents is not None else 2, a.total(a.agents or 0) if a.hosts else a.wait_for, a.delay_prob, a.drop_prob, a.seed)
     check_number("--wait-timeout", a.wait_timeout, 0.0, MAX_WAIT_S, lo_open=True, unit="s")
     _check("--render", a.render is None or a.render.suffix.lower() == ".gif", a.render, "a path ending in .gif")

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from swarm.core.errors import ConfigError
+
 __all__ = [
     "reserve_key",
     "AGENT_KINDS",
@@ -25,10 +27,13 @@ __all__ = [
     "control_key",
     "decision_key",
     "in_key",
+    "ids_option",
     "ids_text",
     "in_pattern",
+    "is_proxy",
     "out_pattern",
     "parse_ids",
+    "shard_name",
     "shard_patterns",
     "metrics_key",
     "out_key",
@@ -138,6 +143,24 @@ def parse_ids(text: str) -> list[int]:
             raise ValueError(f"{part!r} is not a range A-B with A <= B")
         out.update(range(a, b + 1))
     return sorted(out)
+
+
+def ids_option(option: str, text: str) -> list[int]:
+    """The ids of a command-line option (parse_ids), a ConfigError naming the option otherwise."""
+    try:
+        return parse_ids(text)
+    except ValueError as e:
+        raise ConfigError(option, text, f"agent ids and ranges, e.g. 4-7,9 ({e})") from None
+
+
+def shard_name(role: str, host: str) -> str:
+    """A host's proxy or recorder shard on the roster: `proxy-h1`, `recorder-h1`."""
+    return f"{role}-{host}"
+
+
+def is_proxy(who: str) -> bool:
+    """The run's proxy, or a host's shard of it (`proxy-<host>`)."""
+    return who == PROXY or who.startswith(PROXY + "-")
 
 
 def ids_text(ids) -> str:

@@ -20,7 +20,7 @@ import msgpack
 import numpy as np
 
 from swarm.core.errors import MessageError
-from swarm.core.keys import AGENT_KINDS, PROXY, SIM, SUPERVISOR
+from swarm.core.keys import AGENT_KINDS, SIM, SUPERVISOR, is_proxy
 
 __all__ = [
     "FUTURE_SLACK",
@@ -395,7 +395,7 @@ def _check_key(env: Envelope, key: str, run: str) -> None:
             raise MessageError("key", f"{env.kind!r} from {env.src!r} on {key!r}")
     elif section == "decision":
         p = env.payload
-        if len(rest) != 3 or env.kind != "decision" or not (env.src == PROXY or str(env.src).startswith(PROXY + "-")):  # a host's shard: proxy-<host>
+        if len(rest) != 3 or env.kind != "decision" or not is_proxy(str(env.src)):  # the proxy, or a host's shard of it
             raise MessageError("key", f"{env.kind!r} from {env.src!r} on {key!r}")
         if [str(p["src"]), str(p["dst"]), p["round"]] != rest:
             raise MessageError("key", f"decision payload does not match {key!r}")

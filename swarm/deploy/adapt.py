@@ -41,16 +41,16 @@ class PeriodChange:
     late: int  # agent-iterations late in the window
     of: int  # agent-iterations in the window
     capped: int = 0  # local solves of the window stopped at their deadline
+    why: str = "behind"  # behind (too many late: longer), fits (the work fits a shorter one), back (a shortening taken back)
 
     def say(self) -> str:
-        if self.to_ns < self.from_ns:
-            return (f"period {self.from_ns / 1e6:.0f} ms -> {self.to_ns / 1e6:.0f} ms after step {self.step}: "
-                    f"{self.late} of the last {self.of} agent-iterations missed it, {self.capped} solves were cut, and the agents' work fits the shorter one")
-        if self.capped > self.late:
-            return (f"period {self.from_ns / 1e6:.0f} ms -> {self.to_ns / 1e6:.0f} ms after step {self.step}: "
-                    f"back to the last period that kept up ({self.capped} solves of the last {self.of} agent-iterations were cut at their deadline)")
-        return (f"period {self.from_ns / 1e6:.0f} ms -> {self.to_ns / 1e6:.0f} ms after step {self.step}: "
-                f"{self.late} of the last {self.of} agent-iterations missed it (lock-step: a longer period costs wall time, not staleness)")
+        head = f"period {self.from_ns / 1e6:.0f} ms -> {self.to_ns / 1e6:.0f} ms after step {self.step}: "
+        if self.why == "fits":
+            return head + f"{self.late} of the last {self.of} agent-iterations missed it, {self.capped} solves were cut, and the agents' work fits the shorter one"
+        if self.why == "back":
+            return head + (f"back to the last period that kept up ({self.late} of the last {self.of} agent-iterations missed it, "
+                           f"{self.capped} solves were cut at their deadline)")
+        return head + f"{self.late} of the last {self.of} agent-iterations missed it (lock-step: a longer period costs wall time, not staleness)"
 
     def as_dict(self) -> dict:
         return {"step": self.step, "from_ms": self.from_ns / 1e6, "to_ms": self.to_ns / 1e6, "late": self.late, "of": self.of, "capped": self.capped}
@@ -120,24 +120,24 @@ class PeriodAdapter:
         if late > self.threshold * of:
             if longer >= self.max_changes:
                 return None
-            new = min(self.max_ns, _up5(self.period_ns * self.factor))
+            new, why = min(self.max_ns, _up5(self.period_ns * self.factor)), "behind"
         elif self._good is not None and not quiet:
             # the last shortening went too far (solves cut at their deadline, or late): back to
             # the last period that kept quiet, and no more shortening in this run
-            new, self._good, self._settled = self._good, None, True
+            new, why, self._good, self._settled = self._good, "back", None, True
         elif self.cores and measured and quiet and not self._settled and len(work) == hi - lo and len(self.changes) - longer < self.max_shorter:
             need = float(np.percentile(list(work.values()), 90)) / self.cores / self.global_at  # ms
             new = max(self.min_ns, _up5(need * 1e6), _up5(self.period_ns * self.shrink))
             if new > self.period_ns - 5_000_000:
                 return None
-            self._good = self.period_ns
+            why, self._good = "fits", self.period_ns
         else:
             if quiet:
                 self._good = None  # the shorter period kept quiet for a window: it is the good one now
             return None
         if new == self.period_ns:
             return None
-        ch = PeriodChange(last, self.period_ns, new, late, of, capped)
+        ch = PeriodChange(last, self.period_ns, new, late, of, capped, why)
         self.changes.append(ch)
         self.period_ns = new
         self._since = step + 1  # lateness under the old period does not count against the new one

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from swarm.core.errors import ConfigError
+from swarm.core.keys import ids_text
 from swarm.core.lifecycle import EXIT_INTERRUPTED, EXIT_OK, EXIT_PLAN_FAILED, EXIT_TREE_FAILED
 from swarm.core.secure import generate, needs_tls
 from swarm.core.transport import check_endpoint, check_run_id, router_config
@@ -73,9 +74,9 @@ class UpConfig:
             raise ConfigError("wait_timeout", self.wait_timeout_s, "> 0")
         if self.hosts:
             if self.host_agents < 1:
-                raise ConfigError("host_agents", self.host_agents, ">= 1 agent on each host (with --hosts)")
+                raise ConfigError("--host-agents", self.host_agents, ">= 1 agent on each host (with --hosts)")
             if self.wait_for is not None:
-                raise ConfigError("wait_for", self.wait_for, "unset with --hosts (the run waits for --agents + hosts x --host-agents)")
+                raise ConfigError("--wait-for", self.wait_for, "unset with --hosts (the run waits for --agents + --hosts x --host-agents)")
             if self.secure:
                 raise ConfigError("--secure", True, "not yet with --hosts (the mesh's routers would need their own credentials and TLS)")
         if (self.tls or self.listen.startswith("tls/")) and not self.secure:
@@ -157,8 +158,7 @@ def join_command(cfg: UpConfig, security=None, key=None) -> str:
 def host_command(cfg: UpConfig, h: int, delay, key=None) -> str:
     """The exact `swarm host` line for host h (0-based): the run's router, key, the host's agent
     ids and the run's delay model (its proxy shard decides for its agents' messages)."""
-    ids = cfg.host_ids(h)
-    line = f"swarm host --connect {reachable(cfg.listen)} --run {cfg.run} --name {cfg.host_names[h]} --ids {ids[0]}-{ids[-1]}"
+    line = f"swarm host --connect {reachable(cfg.listen)} --run {cfg.run} --name {cfg.host_names[h]} --ids {ids_text(cfg.host_ids(h))}"
     line += f" --delay-prob {delay.delay_prob!r} --max-delay {delay.max_delay} --drop-prob {delay.drop_prob!r} --seed {delay.seed}"
     return line + (f" --key {key.hex}" if key is not None else "")
 

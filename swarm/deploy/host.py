@@ -58,12 +58,13 @@ class HostConfig:
 
 
 class _Control:
-    """The run's control messages as this host sees them: the setup (to check the delay model
-    against), the verdict, and whether the head's supervisor is on the roster."""
+    """The run's control messages as this host sees them (the setup, to check the delay model
+    against; the verdict), and the roster: who is on it, and whether the head's supervisor is."""
 
     def __init__(self, cfg: HostConfig) -> None:
         self.cfg, self.events = cfg, queue.Queue()
         self.head_seen = self.head_gone_at = None
+        self.roster: set[str] = set()
 
     def on_control(self, sample) -> None:
         try:
@@ -76,8 +77,11 @@ class _Control:
 
     def on_roster(self, sample) -> None:
         k = keys.parse_key(str(sample.key_expr))
-        if k is not None and k.who == SUPERVISOR:
-            alive = sample.kind == zenoh.SampleKind.PUT
+        if k is None:
+            return
+        alive = sample.kind == zenoh.SampleKind.PUT
+        (self.roster.add if alive else self.roster.discard)(k.who)
+        if k.who == SUPERVISOR:
             self.head_seen = self.head_seen or alive
             self.head_gone_at = None if alive else time.monotonic()
 
@@ -96,25 +100,24 @@ def run_host(cfg: HostConfig, stop: ShutdownFlag | None = None) -> int:
     conf.insert_json5("connect/endpoints", json.dumps([cfg.connect]))
     ids, d = keys.ids_text(cfg.ids), cfg.delay
     shard = cfg.out / f"{cfg.name}.mcap"
+    proxy, recorder = keys.shard_name(PROXY, cfg.name), keys.shard_name(RECORDER, cfg.name)
     tree = ProcessTree(cfg.run, cfg.out / "logs", listen)
     tree.run_key = cfg.key
     ctl = _Control(cfg)
-    roster: set[str] = set()
     with zenoh.open(conf) as session:
         held = [session.declare_subscriber(keys.control_key(cfg.run), ctl.on_control),
-                session.liveliness().declare_subscriber(keys.roster_pattern(cfg.run), ctl.on_roster, history=True),
-                session.liveliness().declare_subscriber(keys.roster_pattern(cfg.run), lambda s: (roster.add if s.kind == zenoh.SampleKind.PUT else roster.discard)(str(keys.parse_key(str(s.key_expr)).who)), history=True)]
+                session.liveliness().declare_subscriber(keys.roster_pattern(cfg.run), ctl.on_roster, history=True)]
         try:
-            roles = {f"{PROXY}-{cfg.name}"}
+            roles = {proxy}
             if cfg.record:
-                tree.spawn(f"{RECORDER}-{cfg.name}", "swarm.recorder.node", ["--out", str(shard), "--agents", ids, "--no-viz", "--name", f"{RECORDER}-{cfg.name}"])
-                roles.add(f"{RECORDER}-{cfg.name}")
-            tree.spawn(f"{PROXY}-{cfg.name}", "bridge.proxy", ["--sources", ids, "--name", f"{PROXY}-{cfg.name}", "--delay-prob", repr(d.delay_prob), "--max-delay", str(d.max_delay),
-                                                           "--drop-prob", repr(d.drop_prob), "--seed", str(d.seed), "--period-ms", "1000"])
+                tree.spawn(recorder, "swarm.recorder.node", ["--out", str(shard), "--agents", ids, "--no-viz", "--name", recorder])
+                roles.add(recorder)
+            tree.spawn(proxy, "bridge.proxy", ["--sources", ids, "--name", proxy, "--delay-prob", repr(d.delay_prob), "--max-delay", str(d.max_delay),
+                                               "--drop-prob", repr(d.drop_prob), "--seed", str(d.seed), "--period-ms", "1000"])
             t_end = time.monotonic() + 30.0
-            while not roles <= roster:
+            while not roles <= ctl.roster:
                 if time.monotonic() > t_end or tree.poll():
-                    say(f"error: host {cfg.name}: its {', '.join(sorted(roles - roster))} did not come up (logs in {cfg.out / 'logs'})")
+                    say(f"error: host {cfg.name}: its {', '.join(sorted(roles - ctl.roster))} did not come up (logs in {cfg.out / 'logs'})")
                     return EXIT_TREE_FAILED
                 time.sleep(0.05)
             for i in cfg.ids:
@@ -124,8 +127,8 @@ def run_host(cfg: HostConfig, stop: ShutdownFlag | None = None) -> int:
             return _until_verdict(cfg, ctl, tree, stop, say, shard)
         finally:
             tree.expect_exits()
-            tree.reap([c for r, c in tree.children.items() if not r.startswith(RECORDER)], grace_s=3.0)
-            rec = tree.children.get(f"{RECORDER}-{cfg.name}")
+            tree.reap([c for r, c in tree.children.items() if r != recorder], grace_s=3.0)
+            rec = tree.children.get(recorder)
             if rec is not None:
                 tree.drain(rec, shard, idle_s=5.0, limit_s=120.0)
             for h in held:
@@ -141,7 +144,7 @@ def _until_verdict(cfg: HostConfig, ctl: _Control, tree: ProcessTree, stop: Shut
             p = None
         if p is not None and p.get("cmd") == "setup":
             d = _delay_of(p)
-            if d is not None and (d.delay_prob, d.max_delay, d.drop_prob, d.seed) != (cfg.delay.delay_prob, cfg.delay.max_delay, cfg.delay.drop_prob, cfg.delay.seed):
+            if d is not None and d != cfg.delay:
                 say(f"error: host {cfg.name}: the run's delay model is {d}, this host's proxy shard was given {cfg.delay}: start it with the command swarm up printed")
                 return EXIT_TREE_FAILED
         if p is not None and p.get("cmd") in ("stop", "finish"):

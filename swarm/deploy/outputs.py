@@ -50,8 +50,8 @@ def deploy_facts(cfg, security, tree, live: LiveRun, loss, wall_s: float, ending
         "agent_loss": loss.facts(),
         "record": cfg.record,
         "cores": os.cpu_count(),  # of this machine, which runs the tree: the compute bound divides by them
-        "cpu_s": cpu_by_role(tree.cpu_at_end),
-        "hosts": [{"name": cfg.host_names[h], "agents": ids_text(cfg.host_ids(h))} for h in range(cfg.hosts)],  # swarm host: each with its shards  # the processes' CPU when the run's work ended, the runtime's beside the agents'
+        "cpu_s": cpu_by_role(tree.cpu_at_end),  # the processes' CPU when the run's work ended, the runtime's beside the agents'
+        "hosts": [{"name": cfg.host_names[h], "agents": ids_text(cfg.host_ids(h))} for h in range(cfg.hosts)],  # swarm host: each with its shards
     } | ({"ending": ending} if ending else {}) | ({"secure": security.facts()} if security is not None else {})
 
 

@@ -8,8 +8,7 @@ import time
 from dataclasses import asdict, replace
 
 from swarm.core import keys
-from swarm.core.keys import PROXY, RECORDER, SIM
-from swarm.core.keys import ids_text
+from swarm.core.keys import PROXY, RECORDER, SIM, ids_text, shard_name
 from swarm.deploy.config import host_command, join_command
 from swarm.deploy.period import WARMUP_ITERATIONS, choose_period
 from swarm.deploy.watch import TreeFailure
@@ -64,7 +63,7 @@ def wait_roster(sup) -> None:
     cfg = sup.cfg
     need, shown = cfg.n_expected, -1
     deadline = time.monotonic() + cfg.wait_timeout_s
-    shards = {f"{role}-{h}" for h in cfg.host_names for role in (PROXY, RECORDER)}  # each host's, before its agents may start
+    shards = {shard_name(role, h) for h in cfg.host_names for role in (PROXY, RECORDER)}  # each host's, before its agents may start
     while (have := len(sup.live.agents_present())) < need or not shards <= sup.live.roster:
         if (cfg.joiners or cfg.hosts) and have >= cfg.agents and have != shown:
             shown = have

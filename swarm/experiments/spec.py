@@ -18,7 +18,7 @@ from swarm.core.limits import MAX_AGENTS, MAX_ITERATIONS, MAX_TRIALS, SEED_MAX, 
 from swarm.core.wire import MAX_AGE
 from swarm.experiments.trials import Trial
 from swarm.run.shared import SHARED
-from swarm.run.spec import OneShot, RecedingHorizon
+from swarm.run.spec import FC_HARD, OneShot, RecedingHorizon
 
 __all__ = ["ExperimentSpec", "build_trials", "builtin_names", "in_file", "load_spec"]
 
@@ -29,7 +29,7 @@ def methods_of(kind: str) -> tuple[str, ...]:
     """The methods an experiment of `kind` may compare: every registered penalty policy (plug-ins
     too), FC-Opt, for trajectory optimisation the centralised reference, for MPC FC-Opt with hard
     collision rows (`fc-hard`, Luis et al.'s formulation; `fc` keeps the shared soft rows)."""
-    return (*admm_methods(), "fc", *(("central",) if kind == "trajopt" else ("fc-hard",)))
+    return (*admm_methods(), "fc", *(("central",) if kind == "trajopt" else (FC_HARD,)))
 _NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}")
 
 
@@ -197,7 +197,7 @@ def build_trials(spec: ExperimentSpec, zenoh=None) -> list:
                 for p in spec.delay_prob:
                     for rho, cost in spec.cells:
                         for m in spec.methods:
-                            hard = m == "fc-hard"  # FC-Opt, its collision rows hard (None: no soft weight)
+                            hard = m == FC_HARD  # FC-Opt, its collision rows hard (None: no soft weight)
                             for q in solvers:
                                 for f in spec.safety:
                                     out.append(Trial(RecedingHorizon(

@@ -69,12 +69,16 @@ class Trial:
 
     @property
     def key(self) -> str:
+        return self._key()
+
+    def _key(self, rho: bool = True) -> str:
+        """The trial's key; `rho=False`: without its rho_base (for a method that has no penalty)."""
         s, d = self.schedule, self.delay
         if self.receding:
             k = f"{s.scenario}|{s.method}|{d.delay_prob}|{d.max_delay}|{d.seed}|{s.backend}|{s.solver.backend}"
             k = k if s.margin is None else f"{k}|margin={s.margin}"
             k = f"{k}|safety" if s.safety.enabled else k  # keys of filter-off trials stay as published
-            k += _variant(s)
+            k += _variant(s, rho)
         else:
             k = f"{self.tag}|{s.admm.method}|{s.admm.global_update}|{d.delay_prob}|{d.max_delay}|{d.seed}|{s.admm.solver.backend}"
         return k if self.zenoh is None else f"{k}|zenoh"
@@ -95,7 +99,7 @@ class Trial:
         same = zero_delay_class(s.method)
         if self.receding:
             if s.method == "fc":  # FC-Opt has no consensus, so no penalty: rho_base plays no part
-                return self.key.replace(_variant(s), _variant(s, rho=False))
+                return self._key(rho=False)
             if d.delay_prob > 0 or d.drop_prob > 0 or same is None:
                 return self.key
             k = f"{s.scenario}|{same}|0|-|{d.seed}|{s.backend}|{s.solver.backend}"

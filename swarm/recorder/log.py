@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from swarm.core.errors import ConfigError, MessageError, RecordingError
-from swarm.core.keys import PROXY, SIM, SUPERVISOR, control_key, parse_key, sim_state_key
+from swarm.core.keys import SIM, SUPERVISOR, control_key, is_proxy, parse_key, sim_state_key
 from swarm.core.wire import decode
 from swarm.recorder.iteration import MetricsRecord, metrics_record
 from swarm.recorder.reader import RecordedMessage, open_recording
@@ -68,11 +68,6 @@ class RunLog:
     def scenario(self):
         """A receding-horizon run's scenario, as the sim built it."""
         return build_scenario(self.schedule, self.n)
-
-
-def is_proxy(who: str) -> bool:
-    """The run's proxy, or a host's shard of it (`proxy-<host>`, swarm host)."""
-    return who == PROXY or who.startswith(PROXY + "-")
 
 
 def merge_proxy_stats(by_incarnation: dict[tuple[str, int], dict]) -> dict:

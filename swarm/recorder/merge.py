@@ -27,7 +27,8 @@ __all__ = ["merge_recordings"]
 
 def _messages(path: Path, k: int) -> Iterator[tuple[int, int, int, str, str, str, str, bytes, str, bytes, bytes]]:
     """(log time, file, order, topic, encoding, format, schema name, schema data, schema encoding,
-    data, publish time as bytes) of every message of `path` (and its continuation files), in log time."""
+    data, publish time) of every message of `path` (and its continuation files), in log time; the
+    order breaks ties of log time within a file, so heapq never compares further."""
     n = 0
     for part in recording_parts(path):
         with open(part, "rb") as fh:
@@ -52,13 +53,14 @@ def merge_recordings(paths: list[Path], out: Path) -> dict:
             raise RecordingError(f"{p}: its recorder did not finish it; `swarm recover {p}` first")
     if Path(out).resolve() in {Path(p).resolve() for p in paths}:
         raise RecordingError(f"{out}: the output would overwrite one of the inputs")
-    meta = metadata_records(paths[0])
+    metas = [metadata_records(p) for p in paths]
+    meta = metas[0]
     run = (meta.get("run") or {}).get("run")
     if not run:
         raise RecordingError(f"{paths[0]}: no run metadata (is it a swarm recording?)")
     tally = SeqTally(run)
-    for p in paths:
-        if (metadata_records(p).get("run") or {}).get("run") != run:
+    for p, m in zip(paths, metas):
+        if (m.get("run") or {}).get("run") != run:
             raise RecordingError(f"{p}: a recording of another run than {paths[0]}'s ({run})")
         for part in recording_parts(Path(p)):
             tally.merge(tally_of_recording(part, run))
@@ -79,7 +81,9 @@ def merge_recordings(paths: list[Path], out: Path) -> dict:
             seen.add((topic, data))
             sid = 0
             if sname:
-                sid = schemas.get((sname, senc, sdata)) or schemas.setdefault((sname, senc, sdata), w.register_schema(sname, senc, sdata))
+                if (sname, senc, sdata) not in schemas:
+                    schemas[(sname, senc, sdata)] = w.register_schema(sname, senc, sdata)
+                sid = schemas[(sname, senc, sdata)]
             ck = (topic, enc, fmt, sid)
             cid = channels.get(ck)
             if cid is None:

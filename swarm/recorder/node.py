@@ -22,8 +22,8 @@ from pathlib import Path
 import msgpack
 import zenoh
 
-from swarm.core.errors import ConfigError, MessageError
-from swarm.core.keys import RECORDER, SUPERVISOR, control_key, parse_ids, parse_key, roster_key, shard_patterns
+from swarm.core.errors import MessageError
+from swarm.core.keys import RECORDER, SUPERVISOR, control_key, ids_option, parse_key, roster_key, shard_patterns
 from swarm.core.lifecycle import Crashed, ShutdownFlag, guarded, node_main, node_parser, parent_alive
 from swarm.core.seal import Replays
 from swarm.core.transport import client_config, opened
@@ -192,23 +192,24 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
             deliveries.sent(key, data)
         q.put((key, data, now, "envelope"))
         if key == ckey:
-            try:
-                env = decode(data, run=run, key=key)
-            except MessageError:
-                return
-            if env.src == SUPERVISOR and env.payload.get("cmd") == "finish":
-                finish_seen.set()
-                q.put(_STOP)  # enqueued after the control message itself, so it is recorded
+            stop_at_finish(key, data)  # enqueued after the control message itself, so it is recorded
 
-    def on_finish(sample: zenoh.Sample) -> None:
+    def stop_at_finish(key: str, data: bytes) -> None:
+        """The supervisor's `finish` on control ends the recording."""
         try:
-            key, data = opened(seal, sample)
             env = decode(data, run=run, key=key)
         except MessageError:
             return
         if env.src == SUPERVISOR and env.payload.get("cmd") == "finish":
             finish_seen.set()
             q.put(_STOP)
+
+    def on_finish(sample: zenoh.Sample) -> None:
+        """A host's shard, which does not record control: only its end."""
+        try:
+            stop_at_finish(*opened(seal, sample))
+        except MessageError:
+            return
 
     def on_liveliness(sample: zenoh.Sample) -> None:
         alive = sample.kind == zenoh.SampleKind.PUT
@@ -219,9 +220,9 @@ def run_recorder(connect: str, run: str, out: Path, flush_s: float = 1.0, parent
     with zenoh.open(client_config(connect, credentials, run)) as session:
         patterns = [f"swarm/{run}/**"] if shard is None else shard_patterns(run, *shard)
         subs = [session.declare_subscriber(p, guarded(on_sample, q)) for p in patterns]
-        if shard is not None and not shard[1]:  # a host's shard: the run's end, told on control, which the head records
+        rest = shard is None or shard[1]  # the control channel and the roster are the head's to record
+        if not rest:  # a host's shard: only the run's end, told on control
             subs.append(session.declare_subscriber(ckey, guarded(on_finish, q)))
-        rest = shard is None or shard[1]  # the roster is the head's to record
         lsub = session.liveliness().declare_subscriber(f"swarm/{run}/roster/**", guarded(on_liveliness, q), history=True) if rest else None
         token = session.liveliness().declare_token(roster_key(run, name))
         last_flush = time.monotonic()
@@ -300,10 +301,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def body(a) -> int:
         serve = (a.foxglove_host, a.foxglove_port) if a.foxglove_port is not None else None
-        try:
-            shard = (parse_ids(a.agents), a.rest) if a.agents is not None else None
-        except ValueError as e:
-            raise ConfigError("--agents", a.agents, f"agent ids and ranges, e.g. 4-7,9 ({e})") from None
+        shard = (ids_option("--agents", a.agents), a.rest) if a.agents is not None else None
         stats = run_recorder(a.connect, a.run, a.out, flush_s=a.flush_s, parent_pid=a.parent_pid, viz=not a.no_viz, credentials=a.credentials, record=a.record, serve=serve,
                              seal=a.seal, shard=shard, name=a.name)
         print(json.dumps({"recorder": stats}), flush=True)

@@ -19,7 +19,10 @@ from swarm.core.errors import ConfigError
 from swarm.run.shared import SHARED
 from swarm.core.limits import MAX_ADMM_ITERS, MAX_AGENTS, MAX_HORIZON, MAX_ITERATIONS, MAX_SIM_S, MAX_SQP_STEPS, MAX_WAIT_S, check_int, check_number
 
-__all__ = ["OneShot", "Phases", "RecedingHorizon", "RunSpec", "Schedule", "SimOptions", "is_receding"]
+__all__ = ["FC_HARD", "OneShot", "Phases", "RecedingHorizon", "RunSpec", "Schedule", "SimOptions", "is_receding"]
+
+
+FC_HARD = "fc-hard"  # FC-Opt with hard collision rows (RecedingHorizon.label), beside the soft-row "fc"
 
 
 @dataclass(frozen=True)
@@ -121,7 +124,7 @@ class RecedingHorizon:
     def label(self) -> str:
         """The method as reports name it: FC-Opt with hard collision rows (Luis et al.'s: relaxed
         to the fallback only when the QP is infeasible) is `fc-hard`, beside the soft-row `fc`."""
-        return "fc-hard" if self.method == "fc" and self.soft_collisions is None else self.method
+        return FC_HARD if self.method == "fc" and self.soft_collisions is None else self.method
 
 
 Schedule = OneShot | RecedingHorizon

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import subprocess
 
@@ -159,7 +158,7 @@ def test_lock_step_mpc_across_three_hosts_equals_in_process(tmp_path, three_host
     assert tr["x"].shape == ref.x.shape and np.abs(ref.u).max() > 0.1
     assert max(np.abs(tr["x"] - ref.x).max(), np.abs(tr["u"] - ref.u).max()) <= 1e-6
     m = _merged(tmp_path, "hostsmpc")
-    assert m["messages"]["seq"]["missing"] == 0 and re.fullmatch(r"\d+", str(m["steps"]))
+    assert m["messages"]["seq"]["missing"] == 0 and m["steps"] == s["steps"]
 
 
 def test_a_host_killed_mid_run_is_an_agent_loss_for_each_of_its_agents(tmp_path, three_hosts):

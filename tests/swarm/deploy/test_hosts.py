@@ -27,9 +27,9 @@ def test_each_host_has_its_ids_and_its_exact_command():
     key = RunKey.new()
     line = host_command(cfg, 1, DelayConfig(0.4, 2, 0.0, 7), key)
     assert line == f"swarm host --connect tcp/10.1.2.3:7447 --run r1 --name h2 --ids 8-11 --delay-prob 0.4 --max-delay 2 --drop-prob 0.0 --seed 7 --key {key.hex}"
-    with pytest.raises(ConfigError, match="host_agents"):
+    with pytest.raises(ConfigError, match="--host-agents"):
         _cfg(hosts=2, host_agents=0)
-    with pytest.raises(ConfigError, match="wait_for"):
+    with pytest.raises(ConfigError, match="--wait-for"):
         _cfg(hosts=1, host_agents=2, wait_for=8)
 
 
